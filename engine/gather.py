@@ -11,7 +11,7 @@ on its side of the surface, times f / (pi r^2). No final gather, no filtering.
 
 Photon indexes, chosen by name (INDEXES, like the traversal registry):
   kd-cells  the paper's: the geometry's SAH kd-tree is reused, every leaf is cut into a
-            uniform grid of cells about r wide (built on the host once per geometry and
+            uniform grid of cells about cell_factor x r wide (built on the host once per geometry and
             radius); each stored photon finds its leaf by descending the tree on the device,
             then its cell; photons are sorted by cell (wp.utils.radix_sort_pairs), cell counts
             come from a counting kernel and offsets from wp.utils.array_scan, and every SoA
@@ -145,11 +145,10 @@ def resolve_pixels(vp_acc: wp.array(dtype=wp.vec3), spp: int, out: wp.array(dtyp
 
 
 @wp.func
-def photon_counts(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, q: wp.vec3, qdir: wp.vec3, qflags: int) -> bool:
-    """A photon contributes if it lies within r, arrived on the visible point's side of the
-    surface and its path is short enough for this eye path."""
-    dx = q - x
-    return wp.dot(dx, dx) <= r2 and wp.dot(qdir, n) < 0.0 and photon_segments(qflags) <= max_seg
+def photon_arrives(n: wp.vec3, max_seg: int, qdir: wp.vec3, qflags: int) -> bool:
+    """A photon within the radius contributes if it arrived on the visible point's side of
+    the surface and its path is short enough for this eye path."""
+    return wp.dot(qdir, n) < 0.0 and photon_segments(qflags) <= max_seg
 
 
 # -- the index interface -------------------------------------------------------------------------
@@ -161,10 +160,10 @@ def register(cls):
     return cls
 
 
-def get_index(name: str, tracer) -> "PhotonIndex":
+def get_index(name: str, tracer, cell_factor: float = 1.0) -> "PhotonIndex":
     if name not in INDEXES:
         raise unknown("photon index", name, INDEXES)
-    return INDEXES[name](tracer)
+    return INDEXES[name](tracer, cell_factor)
 
 
 def names() -> list[str]:
@@ -189,13 +188,13 @@ class PhotonIndex:
 
     Subclasses set `name` and implement `set_radius(r, base)` (host-side layout for radius r of
     a render whose first radius is base), `write_keys(block, n)` (fill block.sort_keys[:n]),
-    optionally `finish(block, n_stored)` (after the permutation), `gather(vp, block, n_stored, r)`
-    and `stats()`.
+    optionally `finish(block)` (after the permutation), `gather(vp, block, r)` and `stats()`.
     """
     name = ""
 
-    def __init__(self, tracer):
+    def __init__(self, tracer, cell_factor: float = 1.0):
         self.tracer = tracer
+        self.cell_factor = float(cell_factor)  # cell edge / gather radius
         self.device = tracer.device
         self.num_keys = 1
         self.counts = None
@@ -207,10 +206,10 @@ class PhotonIndex:
     def write_keys(self, block, n: int):
         raise NotImplementedError
 
-    def finish(self, block, n_stored: int):
+    def finish(self, block):
         pass
 
-    def gather(self, vp: VisiblePoints, block, n_stored: int, radius: float):
+    def gather(self, vp: VisiblePoints, block, radius: float):
         raise NotImplementedError
 
     def stats(self) -> dict:
@@ -221,8 +220,9 @@ class PhotonIndex:
             self.counts = wp.zeros(self.num_keys + 2, dtype=wp.int32, device=self.device)
             self.offsets = wp.zeros(self.num_keys + 2, dtype=wp.int32, device=self.device)
 
-    def build(self, block, n: int) -> tuple[int, int]:
-        """Index the first n photons of the block; returns (stored, alive = stored + in flight)."""
+    def build(self, block, n: int, stored_total: wp.array):
+        """Index the first n photons of the block; adds the stored count to stored_total[0] on
+        the device (no host round trip). `tally()` reads (stored, alive) when the host needs it."""
         self._count_buffers()
         self.write_keys(block, n)
         keys = block.sort_keys
@@ -233,11 +233,19 @@ class PhotonIndex:
         wp.utils.radix_sort_pairs(keys, block.sort_vals, n, 0, end_bit)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
         block.permute(n)
-        tail = self.offsets[self.num_keys:].numpy()  # [stored, stored + in flight]
-        n_stored, n_alive = int(tail[0]), int(tail[1])
         wp.copy(block.cell, keys, 0, 0, n)
-        self.finish(block, n_stored)
-        return n_stored, n_alive
+        wp.launch(add_stored, 1, inputs=[self.offsets, self.num_keys, stored_total], device=self.device)
+        self.finish(block)
+
+    def tally(self) -> tuple[int, int]:
+        """(stored, stored + in flight) of the last build: synchronises with the device."""
+        tail = self.offsets[self.num_keys:].numpy()
+        return int(tail[0]), int(tail[1])
+
+
+@wp.kernel
+def add_stored(offsets: wp.array(dtype=wp.int32), num_keys: int, total: wp.array(dtype=wp.int64)):
+    total[0] = total[0] + wp.int64(offsets[num_keys])
 
 
 # -- kd-cells ------------------------------------------------------------------------------------
@@ -368,12 +376,14 @@ def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.
         z1 = cell_coord(lo[2], sc[2], dm[2], qhi[2])
         for cz in range(z0, z1 + 1):
             for cy in range(y0, y1 + 1):
+                # Cells x0..x1 of a row are consecutive keys, so their photons are one run
+                # of the sorted list: two offsets per row instead of two per cell.
                 row = base + (cz * dm[1] + cy) * dm[0]
-                for cx in range(x0, x1 + 1):
-                    c = row + cx
-                    b = cells.cell_start[c]
-                    for j in range(b, b + cells.cell_count[c]):
-                        if photon_counts(x, nv, max_seg, r2, ph_pos[j], ph_dir[j], ph_flags[j]):
+                for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
+                    q = ph_pos[j]
+                    dx = q - x
+                    if wp.dot(dx, dx) <= r2:  # position first: most photons of the box are outside
+                        if photon_arrives(nv, max_seg, ph_dir[j], ph_flags[j]):
                             total += ph_power[j]
         if sp == 0:
             break
@@ -387,8 +397,8 @@ class KdCellsIndex(PhotonIndex):
     """The paper's index: the geometry's kd-tree leaves cut into radius-sized cells."""
     name = "kd-cells"
 
-    def __init__(self, tracer):
-        super().__init__(tracer)
+    def __init__(self, tracer, cell_factor: float = 1.0):
+        super().__init__(tracer, cell_factor)
         self.tree = tracer.tree
         self._layouts: dict[float, tuple] = {}
         self.cells = None
@@ -409,7 +419,7 @@ class KdCellsIndex(PhotonIndex):
         if lr == self.layout_radius:
             return
         if lr not in self._layouts:
-            dims, lbase, total, cell = cell_layout(self.tree, lr)
+            dims, lbase, total, cell = cell_layout(self.tree, lr * self.cell_factor)
             tree = self.tree
             lo = tree.leaf_bounds[:, 0].astype(np.float64)
             ext = tree.leaf_bounds[:, 1].astype(np.float64) - lo
@@ -434,7 +444,7 @@ class KdCellsIndex(PhotonIndex):
     def write_keys(self, block, n: int):
         wp.launch(kd_cells_keys, n, inputs=[self.cells, block.pos, block.flags, block.sort_keys], device=self.device)
 
-    def gather(self, vp: VisiblePoints, block, n_stored: int, radius: float):
+    def gather(self, vp: VisiblePoints, block, radius: float):
         wp.launch(gather_kd_cells, vp.n, device=self.device,
                   inputs=[self.cells, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
                           block.power, block.flags, float(radius), 1.0 / (math.pi * radius * radius)])
@@ -474,19 +484,22 @@ def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp
     query = wp.hash_grid_query(grid, x, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if photon_counts(x, nv, max_seg, r2, ph_pos[j], ph_dir[j], ph_flags[j]):
-            total += ph_power[j]
+        q = ph_pos[j]
+        dx = q - x
+        if wp.dot(dx, dx) <= r2:
+            if photon_arrives(nv, max_seg, ph_dir[j], ph_flags[j]):
+                total += ph_power[j]
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
 @register
 class HashGridIndex(PhotonIndex):
-    """Warp's hash grid (cells of the gather radius) over the stored photons: the baseline."""
+    """Warp's hash grid (cells of cell_factor x the gather radius) over the stored photons: the baseline."""
     name = "hashgrid"
     GRID_DIM = 128
 
-    def __init__(self, tracer):
-        super().__init__(tracer)
+    def __init__(self, tracer, cell_factor: float = 1.0):
+        super().__init__(tracer, cell_factor)
         self.grid = wp.HashGrid(self.GRID_DIM, self.GRID_DIM, self.GRID_DIM, device=self.device)
         self.num_keys = 1
         self.radius = None
@@ -497,11 +510,15 @@ class HashGridIndex(PhotonIndex):
     def write_keys(self, block, n: int):
         wp.launch(state_keys, n, inputs=[block.flags, block.sort_keys], device=self.device)
 
-    def finish(self, block, n_stored: int):
+    def finish(self, block):
+        n_stored = self.tally()[0]  # wp.HashGrid.build takes its point count on the host
+        self.n_stored = n_stored
         if n_stored:
-            self.grid.build(block.pos[:n_stored], self.radius)
+            self.grid.build(block.pos[:n_stored], self.radius * self.cell_factor)
 
-    def gather(self, vp: VisiblePoints, block, n_stored: int, radius: float):
+    def gather(self, vp: VisiblePoints, block, radius: float):
+        if not self.n_stored:
+            return
         wp.launch(gather_hashgrid, vp.n, device=self.device,
                   inputs=[self.grid.id, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
                           block.power, block.flags, float(radius), 1.0 / (math.pi * radius * radius)])

@@ -13,7 +13,6 @@ equals the single-device one.
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
@@ -31,6 +30,7 @@ from .gather import INDEXES, VisiblePoints, eye_kernel, get_index, resolve_pixel
 from .photon_bsdf import upload_surfaces
 from .photons import (GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, bounce_photons, emit_photons,
                       total_power, trace_kernel, upload_lights)
+from .timing import StageTimer
 from .traversal.common import make_side
 
 log = logging.getLogger("photonbench")
@@ -78,6 +78,7 @@ class PhotonParams:
     progressive: bool = False       # shrink the radius per pass (Knaus & Zwicker 2011)
     alpha: float = 2.0 / 3.0        # progressive: fraction of photons kept per pass
     photon_index: str = "kd-cells"  # kd-cells (the paper's) | hashgrid (wp.HashGrid)
+    cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
     photon_groups: str = "coherent"  # coherent: groups of 32 share a sample (paper section 3) | independent
     cone_angle: float = 0.05        # coherent groups: spread of a group's directions, radians
     rr_depth: int = 3               # Russian roulette from this many photon segments on
@@ -122,6 +123,9 @@ class PhotonParams:
             raise unknown("photon index", self.photon_index, INDEXES)
         if self.photon_groups not in PHOTON_GROUPS:
             raise unknown("photon grouping", self.photon_groups, PHOTON_GROUPS)
+        self.cell_factor = float(self.cell_factor)
+        if not (math.isfinite(self.cell_factor) and 0.25 <= self.cell_factor <= 16):
+            bad(f"cell_factor must be in [0.25, 16] (got {self.cell_factor:g})")
         self.cone_angle = float(self.cone_angle)
         if not 0.0 <= self.cone_angle <= math.pi:
             bad(f"cone_angle must be in [0, pi] (got {self.cone_angle:g})")
@@ -191,6 +195,7 @@ def _mix(*xs: int) -> int:
 
 
 _EYE, _EMIT, _EMIT_GROUP, _BOUNCE, _BOUNCE_GROUP = range(5)
+STAGES = ("eye_s", "emit_s", "trace_s", "index_s", "gather_s")  # per-stage seconds in the stats
 
 
 def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int) -> "_PassRunner":
@@ -198,14 +203,15 @@ def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int
     are made once per (index, spp, block size, depth), not per frame (section 4: the index is
     "built once for given geometry"); counters and timers restart every frame."""
     cache = tracer.__dict__.setdefault("_photon_runners", {})
-    key = (params.photon_index, params.spp, block_photons, max_depth)
+    key = (params.photon_index, params.cell_factor, params.spp, block_photons, max_depth)
     r = cache.get(key)
     if r is None:
         r = cache[key] = _PassRunner(tracer, params, max_depth, block_photons)
     r.params = params
-    r.times = {k: 0.0 for k in r.times}
+    r.timer.reset()
     r.counts = {k: 0 for k in r.counts}
     r.side.rays.zero_()
+    r.stored.zero_()
     return r
 
 
@@ -227,15 +233,17 @@ class _PassRunner:
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
-        self.index = get_index(params.photon_index, tracer)
+        self.index = get_index(params.photon_index, tracer, params.cell_factor)
         self.vp = VisiblePoints(self.pixels * params.spp, dev)
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
         m = math.isqrt(params.spp)
         self.strata = m if m * m == params.spp else 0
-        self.times = dict(eye_s=0.0, emit_s=0.0, trace_s=0.0, index_s=0.0, gather_s=0.0)
-        self.counts = dict(photons_emitted=0, photons_stored=0, blocks=0, generations=0)
+        self.acc = None  # float64 sum of the pass images (one device, several passes)
+        self.stored = wp.zeros(1, dtype=wp.int64, device=dev)  # photons stored, counted on the device
+        self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
+        self.counts = dict(photons_emitted=0, blocks=0, generations=0)
 
     def compile(self) -> float:
         t0 = time.perf_counter()
@@ -243,15 +251,26 @@ class _PassRunner:
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
 
-    @contextlib.contextmanager
     def _stage(self, name: str):
-        wp.synchronize_device(self.device)
-        t0 = time.perf_counter()
-        yield
-        wp.synchronize_device(self.device)
-        self.times[name] += time.perf_counter() - t0
+        return self.timer.stage(name)
 
-    def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> np.ndarray:
+    def times(self) -> dict[str, float]:
+        """Seconds per stage of this frame (synchronises)."""
+        ms = self.timer.ms()
+        return {name: ms.get(name, 0.0) * 1e-3 for name in STAGES}
+
+    def add_to_sum(self, first: bool):
+        """acc (+)= img in float64, on the device: the host's pass-order sum, bit for bit."""
+        if self.acc is None:
+            self.acc = wp.empty(self.pixels, dtype=wp.vec3d, device=self.device)
+        wp.launch(accumulate_image, self.pixels, device=self.device, inputs=[self.img, self.acc, int(first)])
+
+    def mean_of_sum(self, passes: int) -> wp.array:
+        wp.launch(mean_image, self.pixels, device=self.device, inputs=[self.acc, float(passes), self.img])
+        return self.img
+
+    def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> wp.array:
+        """Render pass k into self.img (on the device)."""
         p = self.params
         dev = self.device
         seed = _mix(p.seed, k)
@@ -283,12 +302,13 @@ class _PassRunner:
                     wp.launch(self.k_trace, n, device=dev, inputs=[
                         accel, sf, self.side, block.pos, block.dir, block.prim, block.flags])
                 with self._stage("index_s"):
-                    n_stored, n_alive = index.build(block, n)
-                self.counts["photons_stored"] += n_stored
-                if n_stored:
-                    with self._stage("gather_s"):
-                        index.gather(vp, block, n_stored, radius)
-                if n_alive == 0 or seg + 1 > max_seg:
+                    index.build(block, n, self.stored)
+                with self._stage("gather_s"):
+                    index.gather(vp, block, radius)
+                if seg + 1 > max_seg:
+                    break
+                n_alive = index.tally()[1]  # the one host round trip of a generation, when another follows
+                if n_alive == 0:
                     break
                 with self._stage("trace_s"):
                     wp.launch(bounce_photons, n_alive, device=dev, inputs=[
@@ -299,9 +319,7 @@ class _PassRunner:
                 seg += 1
         with self._stage("gather_s"):
             wp.launch(resolve_pixels, self.pixels, device=dev, inputs=[vp.acc, p.spp, self.img])
-            out = self.img.numpy().copy()  # on the CPU numpy() is a view of the reused buffer
-        cam = self.tracer.scene.camera
-        return out.reshape(cam.height, cam.width, 3)
+        return self.img
 
 
 def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = None,
@@ -351,6 +369,8 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
     compile_s = sum(r.compile() for r in runners)  # serially: module loading is not thread safe
 
     images: dict[int, np.ndarray] = {}
+    single = len(runners) == 1
+    shape = (cam.height, cam.width, 3)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -361,8 +381,14 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         r = runners[ri]
         for k in range(ri, params.passes, len(runners)):
             img = r.run_pass(k, counts[k], radii[k], r0)
+            if single:
+                if params.passes > 1:
+                    r.add_to_sum(k == 0)
+            else:  # several devices: the host sums the passes in pass order
+                host = img.numpy().reshape(shape).copy()  # on the CPU numpy() is a view of the reused buffer
             with lock:
-                images[k] = img
+                if not single:
+                    images[k] = host
                 if bar is not None:
                     bar.update(1)
 
@@ -387,17 +413,27 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         if bar is not None:
             bar.close()
 
-    if params.passes == 1:
-        img = images[0]
+    if single:
+        r = runners[0]
+        dev_img = r.img if params.passes == 1 else r.mean_of_sum(params.passes)
+        wp.synchronize_device(r.device)
+        frame_s = time.perf_counter() - t_start  # the image is in device memory
+        t0 = time.perf_counter()
+        img = dev_img.numpy().reshape(shape).copy()
+        readback_s = time.perf_counter() - t0
     else:
-        acc = np.zeros((cam.height, cam.width, 3), np.float64)
+        acc = np.zeros(shape, np.float64)
         for k in range(params.passes):  # pass order: the same sum whichever device rendered a pass
             acc += images[k]
-        img = (acc / params.passes).astype(np.float32)
+        img = (acc if params.passes == 1 else acc / params.passes).astype(np.float32)
+        frame_s = time.perf_counter() - t_start
+        readback_s = 0.0  # inside the passes
 
-    stats: dict = {name: sum(r.times[name] for r in runners) for name in runners[0].times}
+    stage_times = [r.times() for r in runners]
+    stats: dict = {name: sum(t[name] for t in stage_times) for name in STAGES}
     for name in runners[0].counts:
         stats[name] = sum(r.counts[name] for r in runners)
+    stats["photons_stored"] = int(sum(int(r.stored.numpy()[0]) for r in runners))
     stats.update(
         photons=params.photons, passes=params.passes,
         photons_per_pass=counts[0] if len(set(counts)) == 1 else counts,
@@ -406,9 +442,27 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         memory_budget=params.memory_budget, photon_index=params.photon_index,
         photon_groups=params.photon_groups, progressive=params.progressive, alpha=params.alpha,
         spp=params.spp, seed=params.seed, devices=devices, compile_s=compile_s,
-        index=runners[0].index.stats(), render_s=time.perf_counter() - t_start,
+        index=runners[0].index.stats(), frame_s=frame_s, readback_s=readback_s,
+        render_s=time.perf_counter() - t_start,
         rays=int(sum(int(r.side.rays.numpy()[0]) for r in runners)))  # photon segments + eye rays
     return img, stats
+
+
+@wp.kernel
+def accumulate_image(img: wp.array(dtype=wp.vec3), acc: wp.array(dtype=wp.vec3d), first: int):
+    i = wp.tid()
+    c = img[i]
+    v = wp.vec3d(wp.float64(c[0]), wp.float64(c[1]), wp.float64(c[2]))
+    if first == 0:
+        v = acc[i] + v
+    acc[i] = v
+
+
+@wp.kernel
+def mean_image(acc: wp.array(dtype=wp.vec3d), passes: wp.float64, img: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    m = acc[i] / passes
+    img[i] = wp.vec3(wp.float32(m[0]), wp.float32(m[1]), wp.float32(m[2]))
 
 
 def _capture(fn, i, errs):
@@ -435,6 +489,8 @@ def add_photon_args(parser):
     _add(parser, "--progressive", action="store_true", help="progressive photon mapping: shrink the radius every pass")
     _add(parser, "--alpha", type=float, default=None, help=f"progressive: radius shrink parameter (default {d.alpha:.3f})")
     _add(parser, "--photon-index", default=None, choices=sorted(INDEXES), help=f"photon index (default {d.photon_index})")
+    _add(parser, "--cell-factor", type=float, default=None,
+         help=f"photon-index cell edge over the gather radius (default {d.cell_factor:g})")
     _add(parser, "--photon-groups", default=None, choices=PHOTON_GROUPS, help=f"photon emission (default {d.photon_groups})")
     _add(parser, "--seed", type=int, default=None, help=f"random seed (default {d.seed})")
     _add(parser, "--spp", type=int, default=None, help=f"eye samples per pixel (default {d.spp})")
@@ -444,7 +500,7 @@ def add_photon_args(parser):
 
 def params_from_args(args) -> PhotonParams:
     d = {}
-    for name in ("photons", "passes", "radius", "max_depth", "alpha", "photon_index", "photon_groups", "seed",
+    for name in ("photons", "passes", "radius", "max_depth", "alpha", "photon_index", "cell_factor", "photon_groups", "seed",
                  "spp", "memory_budget"):
         v = getattr(args, name, None)
         if v is not None:

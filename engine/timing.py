@@ -16,6 +16,9 @@ class StageTimer:
         self.enabled = enabled
         self.cuda = self.device.is_cuda
         self._events: list[tuple[str, object, object]] = []
+        # The device's own stream, not the current device's: the photon mapper times several
+        # devices from several threads.
+        self._stream = wp.get_stream(self.device) if self.cuda else None
         self._cpu: dict[str, float] = defaultdict(float)
 
     @contextlib.contextmanager
@@ -26,15 +29,19 @@ class StageTimer:
         if self.cuda:
             a = wp.Event(self.device, enable_timing=True)
             b = wp.Event(self.device, enable_timing=True)
-            wp.record_event(a)
+            self._stream.record_event(a)
             yield
-            wp.record_event(b)
+            self._stream.record_event(b)
             self._events.append((name, a, b))
         else:
             t0 = time.perf_counter()
             yield
             wp.synchronize_device(self.device)
             self._cpu[name] += (time.perf_counter() - t0) * 1e3
+
+    def reset(self):
+        self._events.clear()
+        self._cpu.clear()
 
     def ms(self) -> dict[str, float]:
         out = dict(self._cpu)

@@ -144,6 +144,7 @@ KINDS: dict[str, dict[str, Param]] = {
         "photon_index": Param(_S, help="spatial index of the photon map"),
         "photon_groups": Param((str, int, bool), help="coherent (groups of 32 share a direction) or independent"),
         "seed": Param(_I, minimum=0),
+        "cell_factor": Param(_F, minimum=0.25, help="photon-index cell edge / gather radius"),
         **{k: v for k, v in _COMMON.items()},
     },
     "kernels": {

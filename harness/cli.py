@@ -159,6 +159,7 @@ def cmd_render(args) -> int:
         rays = st["rays"]
         secs = sum(st.get(f"{k}_s", 0.0) for k in ("emit", "trace", "index", "eye", "gather"))
         stages["frame (sum)"] = secs
+        stages["readback"] = st["readback_s"]
         tracer = tracers[0]
     exr, png = write_image(out, img)
     print(f"{scene.name}: {scene.num_triangles} triangles, {scene.camera.width}x{scene.camera.height}, "

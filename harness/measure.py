@@ -214,12 +214,14 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
                     strategy: str = "local-stack", layout: str = "uber", photon_index: str = "kd-cells",
                     photon_groups: str = "coherent", device: str = "best", repeats: int = 3, seed: int = 0,
                     warmup: int = 1, spp: int = 1, max_depth: int | None = 3, image: str | None = None,
-                    **_ignored) -> dict:
+                    cell_factor: float | None = None, **_ignored) -> dict:
     """A whole photon-mapped frame (emit + trace + index + eye rays + gather), `photons` per pass.
 
     max_depth 3 is the paper's "photon depth 2" (two photon bounces: light -> surface ->
-    surface, then the eye segment). Stage times are summed over passes; the frame time is
-    the wall-clock median over repeats with the kernels already compiled.
+    surface, then the eye segment). Stage times (CUDA events) are summed over passes; the
+    frame time is the wall-clock median over repeats, kernels already compiled, from the call
+    until the image is in device memory (the frame a GPU renderer would display); copying it
+    to the host is `readback_ms`, beside it.
     """
     from engine.photonmap import PhotonParams, parse_count, render_photonmap
     from engine.tracer import resolve_device
@@ -228,21 +230,22 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     device = resolve_device(device)
     tr = _tracer((scene, int(width), int(height)), strategy, (), device)
     per_pass = parse_count(photons)
+    extra = {} if cell_factor is None else {"cell_factor": cell_factor}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),
                                            photon_index=photon_index, photon_groups=photon_groups, spp=int(spp),
-                                           max_depth=max_depth))
+                                           max_depth=max_depth, **extra))
     for _ in range(warmup):
         render_photonmap(tr, params, progress=False)
     runs = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
         img, st = render_photonmap(tr, params, progress=False)
-        runs.append(((time.perf_counter() - t0) * 1e3, st, img))
+        runs.append((st["frame_s"] * 1e3, st, img))
     runs.sort(key=lambda r: r[0])
     total, st, img = runs[len(runs) // 2]
     row = {"triangles": tr.scene.num_triangles, "photons_per_pass": per_pass, "photons_emitted": st["photons_emitted"],
            "photons_stored": st["photons_stored"], "radius": float(st["radius"][0]), "total_ms": total,
-           "min_ms": runs[0][0], "fps": 1e3 / total, "validated": True, **environment(device)}
+           "min_ms": runs[0][0], "fps": 1e3 / total, "readback_ms": st["readback_s"] * 1e3,
+           "cell_factor": params.cell_factor, "validated": True, **environment(device)}
     for k in ("emit", "trace", "index", "eye", "gather"):
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
     if image:

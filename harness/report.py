@@ -61,7 +61,7 @@ MATCH_KEYS = {k for spec in KINDS.values() for k in spec} | {"stage", "kernel"}
 TEXT_KEYS = ("work", "label", "structure", "note", "device", "approx")
 HIGHER_IS_BETTER = ("fps", "mrays_per_s")
 STAGES = (("traversal", "traversal_ms"), ("intersection", "intersection_ms"), ("rest", "shading_ms"))
-PHOTON_STAGES = ("emit_ms", "trace_ms", "index_ms", "gather_ms")
+PHOTON_STAGES = ("eye_ms", "emit_ms", "trace_ms", "index_ms", "gather_ms")
 DETAIL_COLUMNS = ("triangles", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "nodes", "leaves",
                   "triangles_tested", "restarts", "overflows", "max_depth", "mismatches", "shadow_mismatches")
 # Counts: shown as integers even where a missing value made the CSV column float.
@@ -514,10 +514,15 @@ def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
 
 
 def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
-    lines: list[str] = ["Times are for the whole frame (every pass); speed-up = the paper's time over ours.", ""]
+    lines: list[str] = ["Times are for the whole frame (every pass), until the image is in GPU memory; "
+                        "readback_ms (copying it to the host) is beside it, not in it. "
+                        "speed-up = the paper's time over ours.", ""]
     stages = [c for c in PHOTON_STAGES if any(not _missing(r.get(c)) for r in ok)]
-    extra = [c for c in ("photons_stored", "radius") if any(not _missing(r.get(c)) for r in ok)]
-    hdr = ["scene", "photons", "passes", "photon groups", *extra, *stages, "total_ms", "FPS", "s",
+    varying = [c for c in ("photon_index", "cell_factor")
+               if len({str(r.get(c)) for r in ok if not _missing(r.get(c))}) > 1]
+    extra = varying + [c for c in ("photons_stored", "radius") if any(not _missing(r.get(c)) for r in ok)]
+    after = [c for c in ("readback_ms",) if any(not _missing(r.get(c)) for r in ok)]
+    hdr = ["scene", "photons", "passes", "photon groups", *extra, *stages, "total_ms", "FPS", "s", *after,
            "paper", "speed-up", "paper's scene"]
     body = []
     for r in ok:
@@ -533,7 +538,7 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
             paper, speed, label = "–", "–", ""
         body.append([r.get("scene"), r.get("photons"), r.get("passes"), r.get("photon_groups"),
                      *[r.get(c) for c in extra], *[r.get(c) for c in stages], total, fps, total / 1000.0,
-                     paper, speed if _valid(r) else "–", label])
+                     *[r.get(c) for c in after], paper, speed if _valid(r) else "–", label])
     lines += _md(hdr, body)
     pngs = []
     scenes = list(dict.fromkeys(r.get("scene") for r in ok))
@@ -548,7 +553,9 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
                 ax.barh(range(len(rs)), v, left=left, color=f"C{i}", label=c.removesuffix("_ms"))
                 left += v
             ax.set_yticks(range(len(rs)), [f"{_fmt(r.get('photons'))} × {_fmt(r.get('passes'))} pass, "
-                                           f"{r.get('photon_groups', '')}" for r in rs], fontsize=7)
+                                           f"{r.get('photon_groups', '')}"
+                                           + "".join(f", {c} {_fmt(r.get(c))}" for c in varying) for r in rs],
+                          fontsize=7)
             ax.invert_yaxis()
             ax.set_title(str(s), fontsize=9)
             ax.set_xlabel("ms", fontsize=8)
