@@ -1,35 +1,88 @@
-"""GPU-only checks (marked `gpu`: skipped, with the reason shown, where Warp sees no CUDA device)."""
+"""GPU-only checks (marked `gpu`: skipped, with the reason shown, where Warp sees no CUDA device).
+
+They use only the GPU and Mitsuba (the GPU machine's Warp may lack the CPU back end):
+every pair on the GPU against local-stack/uber on the GPU, local-stack on the GPU against
+Mitsuba's ray_intersect, the photon map on the GPU against Mitsuba's path tracer, and the
+photon map's bit-for-bit guarantees (same seed; one device summing passes on the device
+versus the host summing them).
+"""
 import numpy as np
 import pytest
 
+from agreement import hit_agreement
 from engine.layouts import valid_pairs
 from engine.scene import load_scene
 from engine.tracer import Tracer
 
 pytestmark = pytest.mark.gpu
+GPU = "cuda:0"
+
+
+@pytest.fixture(scope="module")
+def chairs():
+    scene = load_scene("chairs-4", 64, 64)
+    return scene, Tracer(scene, "local-stack", GPU).trace_primary_layout("uber")
 
 
 @pytest.mark.parametrize("algo, layout", valid_pairs())
-def test_gpu_hits_equal_cpu_hits(algo, layout):
-    scene = load_scene("chairs-4", 64, 64)
-    cpu = Tracer(scene, algo, "cpu").trace_primary_layout(layout)
-    gpu = Tracer(scene, algo, "cuda:0").trace_primary_layout(layout)
-    # CUDA contracts multiply-adds (FMA), the CPU build may not: rays on edges can differ.
-    assert (gpu["prim"] == cpu["prim"]).mean() >= 0.999
-    both = (gpu["prim"] == cpu["prim"]) & (cpu["prim"] >= 0)
-    np.testing.assert_allclose(gpu["t"][both], cpu["t"][both], rtol=1e-5)
+def test_gpu_pair_equals_reference_pair(chairs, algo, layout):
+    scene, ref = chairs
+    out = Tracer(scene, algo, GPU).trace_primary_layout(layout)
+    same = out["prim"] == ref["prim"]
+    if algo == "warp-bvh":  # a different structure and triangle test: listed in the CPU tests, loose here
+        assert same.mean() >= 0.99
+    else:  # the same triangle test on the same device: only exact ties may pick another triangle
+        assert same.mean() >= 0.999
+    both = same & (ref["prim"] >= 0)
+    np.testing.assert_allclose(out["t"][both], ref["t"][both], rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["cornell-box", "chairs-4"])
+def test_gpu_trace_matches_mitsuba(name):
+    from reference.mitsuba import load_mitsuba, ray_intersect
+    res = 64
+    scene = load_scene(name, res, res)
+    hits = Tracer(scene, "local-stack", GPU).trace_primary()
+    o, d = scene.camera.pixel_centre_rays()
+    t_ref, _ = ray_intersect(load_mitsuba(name, width=res, height=res), o, d)
+    a = hit_agreement(scene, o, d, hits["t"], t_ref)
+    assert a["hitmiss"] >= 0.999, a
+    assert a["t_within"] >= 0.999, a
+    assert a["excused"] <= 0.01 * res * res, a
 
 
 def test_kernel_attributes_on_gpu():
     from harness.measure import measure_kernels
-    rows = measure_kernels("local-stack", "split", "cuda:0")["kernels"]
+    rows = measure_kernels("local-stack", "split", GPU)["kernels"]
     assert all(r["registers"] > 0 and 0 < r["occupancy"] <= 1 for r in rows)
 
 
-def test_photon_map_gpu_matches_cpu_mean():
+def test_photon_map_gpu_matches_mitsuba_path():
+    """The CPU test's scene, photons and thresholds (tests/test_photons.py), on the GPU."""
+    from engine.photonmap import render_photonmap
+    from harness.metrics import mean_ratio, relmse
+    from reference.mitsuba import load_mitsuba, render
+    res, depth = 24, 8
+    scene = load_scene("cornell-box", res, res)
+    ref, _ = render(load_mitsuba("cornell-box", width=res, height=res,
+                                 integrator={"type": "path", "max_depth": depth}), spp=2048, seed=11)
+    img, st = render_photonmap(Tracer(scene, "local-stack", GPU),
+                               dict(photons="1M", radius=0.02, spp=64, seed=1, max_depth=depth), progress=False)
+    assert abs(mean_ratio(img, ref) - 1) < 0.02
+    assert relmse(img, ref) < 0.01
+    assert st["photons_stored"] > st["photons_emitted"]
+
+
+def test_photon_map_gpu_bit_for_bit():
+    """Same seed: the same image. Passes summed on the device (one tracer) equal passes summed
+    on the host in pass order (a list of tracers), bit for bit."""
     from engine.photonmap import render_photonmap
     scene = load_scene("cornell-box", 32, 32)
-    p = dict(photons=200_000, seed=1, radius=0.05)
-    a, _ = render_photonmap(Tracer(scene, "local-stack", "cpu"), p, progress=False)
-    b, _ = render_photonmap(Tracer(scene, "local-stack", "cuda:0"), p, progress=False)
-    assert abs(b.mean() / a.mean() - 1) < 0.01
+    p = dict(photons=300_000, passes=3, seed=5, radius=0.05)
+    t = Tracer(scene, "local-stack", GPU)
+    a, _ = render_photonmap(t, p, progress=False)
+    b, _ = render_photonmap(t, p, progress=False)
+    c, _ = render_photonmap([t, Tracer(scene, "local-stack", GPU)], p, progress=False)
+    assert a.max() > 0
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, c)
