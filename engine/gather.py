@@ -12,8 +12,10 @@ on its side of the surface, times f / (pi r^2). No final gather, no filtering.
 Photon indexes, chosen by name (INDEXES, like the traversal registry):
   kd-cells  the paper's: the geometry's SAH kd-tree is reused, every leaf is cut into a
             uniform grid of cells about cell_factor x r wide (built on the host once per geometry and
-            radius); each stored photon finds its leaf by descending the tree on the device,
-            then its cell; photons are sorted by cell (wp.utils.radix_sort_pairs), cell counts
+            radius). Beyond the paper, cut_factor > 0 first merges every subtree whose box fits
+            in cut_factor cells into one grid leaf (index_leaves): a deep tree's leaves can be
+            far smaller than the radius. Each stored photon finds its grid leaf by descending
+            the tree on the device, then its cell; photons are sorted by cell (wp.utils.radix_sort_pairs), cell counts
             come from a counting kernel and offsets from wp.utils.array_scan, and every SoA
             array is permuted once. A gather descends to the leaves that overlap the query
             box [x - r, x + r] (small stack) and visits the cells of each leaf inside the box.
@@ -35,6 +37,7 @@ from .errors import unknown
 from .photon_bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
 from .photons import FLIGHT, STORED, photon_segments, photon_state
 from .scene import DIELECTRIC, DIFFUSE, MIRROR
+from .accel.kdtree import node_boxes
 from .traversal.common import LEAF, KdAccel, Side, geometric_normal, stack_int
 
 # kd-cells grid limits: cells per leaf axis, and in total (the index costs 8 bytes a cell).
@@ -44,8 +47,34 @@ EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_de
 
 
 # -- visible points ---------------------------------------------------------------------------
+TILE_W, TILE_H = 8, 4  # a warp's 32 pixels: a compact tile, not 32 pixels of one row
+_TILE_W, _TILE_H = wp.constant(TILE_W), wp.constant(TILE_H)
+
+
+def tiled_pixels(width: int, height: int) -> int:
+    """Pixel slots in tile order: the image padded to whole 8x4 tiles."""
+    return -(-width // TILE_W) * TILE_W * -(-height // TILE_H) * TILE_H
+
+
+@wp.func
+def tile_pixel(j: int, width: int) -> wp.vec2i:
+    """(x, y) of pixel slot j: slots run through 8x4 tiles (row-major inside a tile, tiles
+    row-major), so the 32 threads of a warp trace and gather 32 neighbouring pixels."""
+    tiles_x = (width + _TILE_W - 1) // _TILE_W
+    t = j // (_TILE_W * _TILE_H)
+    w = j - t * (_TILE_W * _TILE_H)
+    return wp.vec2i((t % tiles_x) * _TILE_W + w % _TILE_W, (t // tiles_x) * _TILE_H + w // _TILE_W)
+
+
+@wp.func
+def pixel_slot(x: int, y: int, width: int) -> int:
+    tiles_x = (width + _TILE_W - 1) // _TILE_W
+    return ((y // _TILE_H) * tiles_x + x // _TILE_W) * (_TILE_W * _TILE_H) + (y % _TILE_H) * _TILE_W + x % _TILE_W
+
+
 class VisiblePoints:
-    """W * H * spp eye samples of one pass: pixel p owns slots p * spp ... p * spp + spp - 1.
+    """spp eye samples per pixel slot (tiled_pixels of them, in tile order) of one pass: slot j
+    owns samples j * spp ... j * spp + spp - 1; padding slots beyond the image see nothing.
     BYTES per sample, outside the photon memory budget."""
     BYTES = 4 * 12 + 4
 
@@ -67,8 +96,13 @@ def eye_kernel(walk):
                   vp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
         pix = i // spp
-        x = pix % cam.width
-        y = pix // cam.width
+        xy = tile_pixel(pix, cam.width)
+        x = xy[0]
+        y = xy[1]
+        if x >= cam.width or y >= cam.height:  # padding of the last tiles
+            vp_max_seg[i] = 0
+            vp_acc[i] = wp.vec3(0.0)
+            return
         rng = wp.rand_init(seed, i)
         jx = wp.randf(rng)
         jy = wp.randf(rng)
@@ -136,11 +170,12 @@ def eye_kernel(walk):
 
 
 @wp.kernel
-def resolve_pixels(vp_acc: wp.array(dtype=wp.vec3), spp: int, out: wp.array(dtype=wp.vec3)):
-    p = wp.tid()
+def resolve_pixels(vp_acc: wp.array(dtype=wp.vec3), spp: int, width: int, out: wp.array(dtype=wp.vec3)):
+    p = wp.tid()  # row-major pixel of the image
+    j = pixel_slot(p % width, p // width, width)
     s = wp.vec3(0.0)
     for k in range(spp):
-        s += vp_acc[p * spp + k]
+        s += vp_acc[j * spp + k]
     out[p] = s / float(spp)
 
 
@@ -160,10 +195,10 @@ def register(cls):
     return cls
 
 
-def get_index(name: str, tracer, cell_factor: float = 1.0) -> "PhotonIndex":
+def get_index(name: str, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0) -> "PhotonIndex":
     if name not in INDEXES:
         raise unknown("photon index", name, INDEXES)
-    return INDEXES[name](tracer, cell_factor)
+    return INDEXES[name](tracer, cell_factor, cut_factor)
 
 
 def names() -> list[str]:
@@ -192,9 +227,10 @@ class PhotonIndex:
     """
     name = ""
 
-    def __init__(self, tracer, cell_factor: float = 1.0):
+    def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
         self.tracer = tracer
         self.cell_factor = float(cell_factor)  # cell edge / gather radius
+        self.cut_factor = float(cut_factor)    # kd-cells: merge subtrees of at most cut_factor x the cell edge
         self.device = tracer.device
         self.num_keys = 1
         self.counts = None
@@ -262,14 +298,40 @@ class KdCells:
     cell_count: wp.array(dtype=wp.int32)
 
 
-def cell_layout(tree, radius: float, max_cells: int = MAX_CELLS, axis_max: int = CELLS_PER_AXIS_MAX):
-    """Cells per axis of every leaf: ceil(extent / cell) clamped to [1, axis_max], with the cell
-    size starting at the radius and grown until the total fits max_cells; empty leaves get one
-    cell (no photon can land in them). Returns (dims (L,3) int32, base (L,) int32, cell size)."""
-    lo = tree.leaf_bounds[:, 0].astype(np.float64)
-    ext = np.maximum(tree.leaf_bounds[:, 1].astype(np.float64) - lo, 0.0)
-    empty = np.diff(tree.leaf_begin) == 0
-    cell = float(radius)
+def index_leaves(tree, cut_size: float):
+    """The grid leaves of the index: the kd-tree's nodes where a descent from the root stops,
+    at a tree leaf or at the first node whose box is at most cut_size on every side (cut_size
+    0: exactly the tree's leaves). A deep tree has leaves far smaller than the gather radius
+    (Conference: ~1 mm against a 4 cm radius), and a gather would visit thousands of them;
+    merging each small subtree into one grid keeps the tree (its upper levels locate photons
+    and queries) and visits a few. Returns (node_info with every grid leaf marked as a leaf
+    of its grid-leaf id, lo (G,3), hi (G,3), empty (G,) bool)."""
+    info = tree.node_info
+    lo, hi, _ = node_boxes(tree)
+    is_leaf = (info & 3) == LEAF
+    small = (hi - lo).max(1) <= cut_size
+    picked = []
+    frontier = np.array([0])
+    while frontier.size:
+        stop = is_leaf[frontier] | small[frontier]
+        picked.append(frontier[stop])
+        c = info[frontier[~stop]] >> 2
+        frontier = np.concatenate([c, c + 1])
+    nodes = np.sort(np.concatenate(picked))
+    out = info.copy()
+    out[nodes] = (np.arange(len(nodes), dtype=np.int32) << 2) | LEAF
+    counts = np.diff(tree.leaf_begin)
+    leaf = np.where(is_leaf[nodes], info[nodes] >> 2, 0)
+    empty = is_leaf[nodes] & (counts[leaf] == 0)  # a merged subtree holds triangles
+    return out, lo[nodes], hi[nodes], empty
+
+
+def cell_layout(lo, hi, empty, cell: float, max_cells: int = MAX_CELLS, axis_max: int = CELLS_PER_AXIS_MAX):
+    """Cells per axis of every grid leaf: ceil(extent / cell) clamped to [1, axis_max], with the
+    cell size grown from `cell` until the total fits max_cells; empty leaves get one cell (no
+    photon can land in them). Returns (dims (G,3) int32, base (G,) int32, total, cell size)."""
+    ext = np.maximum(hi.astype(np.float64) - lo, 0.0)
+    cell = float(cell)
     while True:
         dims = np.clip(np.ceil(ext / cell), 1, axis_max).astype(np.int64)
         dims[empty] = 1
@@ -397,8 +459,8 @@ class KdCellsIndex(PhotonIndex):
     """The paper's index: the geometry's kd-tree leaves cut into radius-sized cells."""
     name = "kd-cells"
 
-    def __init__(self, tracer, cell_factor: float = 1.0):
-        super().__init__(tracer, cell_factor)
+    def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
+        super().__init__(tracer, cell_factor, cut_factor)
         self.tree = tracer.tree
         self._layouts: dict[float, tuple] = {}
         self.cells = None
@@ -419,15 +481,16 @@ class KdCellsIndex(PhotonIndex):
         if lr == self.layout_radius:
             return
         if lr not in self._layouts:
-            dims, lbase, total, cell = cell_layout(self.tree, lr * self.cell_factor)
-            tree = self.tree
-            lo = tree.leaf_bounds[:, 0].astype(np.float64)
-            ext = tree.leaf_bounds[:, 1].astype(np.float64) - lo
+            cell0 = lr * self.cell_factor
+            info, lo, hi, empty = index_leaves(self.tree, self.cut_factor * cell0)
+            dims, lbase, total, cell = cell_layout(lo, hi, empty, cell0)
+            lo = lo.astype(np.float64)
+            ext = hi.astype(np.float64) - lo
             scale = np.where(ext > 0, dims / np.where(ext > 0, ext, 1.0), 0.0)
             c = KdCells()
             dev = self.device
             c.node_split = self.tracer.accel.node_split
-            c.node_info = self.tracer.accel.node_info
+            c.node_info = wp.array(info, dtype=wp.int32, device=dev)
             c.leaf_lo = wp.array(lo.astype(np.float32), dtype=wp.vec3, device=dev)
             c.leaf_scale = wp.array(scale.astype(np.float32), dtype=wp.vec3, device=dev)
             c.leaf_dims = wp.array(dims, dtype=wp.vec3i, device=dev)
@@ -435,8 +498,8 @@ class KdCellsIndex(PhotonIndex):
             c.num_cells = int(total)
             c.cell_start = wp.zeros(total + 2, dtype=wp.int32, device=dev)
             c.cell_count = wp.zeros(total + 2, dtype=wp.int32, device=dev)
-            self._layouts = {lr: (c, cell)}  # keep one: a shrinking radius never returns
-        self.cells, self.cell_size = self._layouts[lr]
+            self._layouts = {lr: (c, cell, len(lo))}  # keep one: a shrinking radius never returns
+        self.cells, self.cell_size, self.grid_leaves = self._layouts[lr]
         self.layout_radius = lr
         self.num_keys = self.cells.num_cells
         self.counts, self.offsets = self.cells.cell_count, self.cells.cell_start
@@ -451,7 +514,8 @@ class KdCellsIndex(PhotonIndex):
 
     def stats(self) -> dict:
         return dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
-                    leaves=int(len(self.tree.leaf_bounds)))
+                    leaves=int(len(self.tree.leaf_bounds)), grid_leaves=int(self.grid_leaves),
+                    cut_factor=self.cut_factor)
 
 
 # -- hashgrid ------------------------------------------------------------------------------------
@@ -498,8 +562,8 @@ class HashGridIndex(PhotonIndex):
     name = "hashgrid"
     GRID_DIM = 128
 
-    def __init__(self, tracer, cell_factor: float = 1.0):
-        super().__init__(tracer, cell_factor)
+    def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
+        super().__init__(tracer, cell_factor, cut_factor)
         self.grid = wp.HashGrid(self.GRID_DIM, self.GRID_DIM, self.GRID_DIM, device=self.device)
         self.num_keys = 1
         self.radius = None

@@ -26,7 +26,7 @@ import numpy as np
 import warp as wp
 
 from .errors import PhotonbenchError, unknown
-from .gather import INDEXES, VisiblePoints, eye_kernel, get_index, resolve_pixels
+from .gather import INDEXES, VisiblePoints, eye_kernel, get_index, resolve_pixels, tiled_pixels
 from .photon_bsdf import upload_surfaces
 from .photons import (GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, bounce_photons, emit_photons,
                       total_power, trace_kernel, upload_lights)
@@ -79,6 +79,7 @@ class PhotonParams:
     alpha: float = 2.0 / 3.0        # progressive: fraction of photons kept per pass
     photon_index: str = "kd-cells"  # kd-cells (the paper's) | hashgrid (wp.HashGrid)
     cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
+    cut_factor: float = 4.0         # kd-cells: subtrees within cut_factor cells become one grid leaf (0: the tree's leaves, the paper)
     photon_groups: str = "coherent"  # coherent: groups of 32 share a sample (paper section 3) | independent
     cone_angle: float = 0.05        # coherent groups: spread of a group's directions, radians
     rr_depth: int = 3               # Russian roulette from this many photon segments on
@@ -126,6 +127,9 @@ class PhotonParams:
         self.cell_factor = float(self.cell_factor)
         if not (math.isfinite(self.cell_factor) and 0.25 <= self.cell_factor <= 16):
             bad(f"cell_factor must be in [0.25, 16] (got {self.cell_factor:g})")
+        self.cut_factor = float(self.cut_factor)
+        if not (math.isfinite(self.cut_factor) and 0.0 <= self.cut_factor <= 1024):
+            bad(f"cut_factor must be in [0, 1024] (got {self.cut_factor:g})")
         self.cone_angle = float(self.cone_angle)
         if not 0.0 <= self.cone_angle <= math.pi:
             bad(f"cone_angle must be in [0, pi] (got {self.cone_angle:g})")
@@ -203,7 +207,7 @@ def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int
     are made once per (index, spp, block size, depth), not per frame (section 4: the index is
     "built once for given geometry"); counters and timers restart every frame."""
     cache = tracer.__dict__.setdefault("_photon_runners", {})
-    key = (params.photon_index, params.cell_factor, params.spp, block_photons, max_depth)
+    key = (params.photon_index, params.cell_factor, params.cut_factor, params.spp, block_photons, max_depth)
     r = cache.get(key)
     if r is None:
         r = cache[key] = _PassRunner(tracer, params, max_depth, block_photons)
@@ -233,8 +237,8 @@ class _PassRunner:
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
-        self.index = get_index(params.photon_index, tracer, params.cell_factor)
-        self.vp = VisiblePoints(self.pixels * params.spp, dev)
+        self.index = get_index(params.photon_index, tracer, params.cell_factor, params.cut_factor)
+        self.vp = VisiblePoints(tiled_pixels(cam.width, cam.height) * params.spp, dev)
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
@@ -318,7 +322,7 @@ class _PassRunner:
                 n = n_alive
                 seg += 1
         with self._stage("gather_s"):
-            wp.launch(resolve_pixels, self.pixels, device=dev, inputs=[vp.acc, p.spp, self.img])
+            wp.launch(resolve_pixels, self.pixels, device=dev, inputs=[vp.acc, p.spp, self.tracer.scene.camera.width, self.img])
         return self.img
 
 
@@ -491,6 +495,9 @@ def add_photon_args(parser):
     _add(parser, "--photon-index", default=None, choices=sorted(INDEXES), help=f"photon index (default {d.photon_index})")
     _add(parser, "--cell-factor", type=float, default=None,
          help=f"photon-index cell edge over the gather radius (default {d.cell_factor:g})")
+    _add(parser, "--cut-factor", type=float, default=None,
+         help=f"kd-cells: merge subtrees that fit in this many cells into one grid leaf, 0 = the tree's leaves "
+              f"(default {d.cut_factor:g})")
     _add(parser, "--photon-groups", default=None, choices=PHOTON_GROUPS, help=f"photon emission (default {d.photon_groups})")
     _add(parser, "--seed", type=int, default=None, help=f"random seed (default {d.seed})")
     _add(parser, "--spp", type=int, default=None, help=f"eye samples per pixel (default {d.spp})")
@@ -500,7 +507,7 @@ def add_photon_args(parser):
 
 def params_from_args(args) -> PhotonParams:
     d = {}
-    for name in ("photons", "passes", "radius", "max_depth", "alpha", "photon_index", "cell_factor", "photon_groups", "seed",
+    for name in ("photons", "passes", "radius", "max_depth", "alpha", "photon_index", "cell_factor", "cut_factor", "photon_groups", "seed",
                  "spp", "memory_budget"):
         v = getattr(args, name, None)
         if v is not None:

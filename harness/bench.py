@@ -145,6 +145,7 @@ KINDS: dict[str, dict[str, Param]] = {
         "photon_groups": Param((str, int, bool), help="coherent (groups of 32 share a direction) or independent"),
         "seed": Param(_I, minimum=0),
         "cell_factor": Param(_F, minimum=0.25, help="photon-index cell edge / gather radius"),
+        "cut_factor": Param(_F, minimum=0.0, help="kd-cells: merge subtrees within this many cells (0: tree leaves)"),
         **{k: v for k, v in _COMMON.items()},
     },
     "kernels": {

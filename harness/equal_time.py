@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run_study(scene: str, device: str = "best", width: int = 256, height: int = 256, ref_spp: int = 8192,
               spps=(1, 4, 16, 64, 256, 1024), photons=(65536, 262144, 1 << 20, 1 << 22),
-              progressive_passes=(1, 4, 16, 64), progressive_photons: int = 1 << 20, max_depth: int = 8,
+              progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
               out_dir: Path | None = None, progress: bool = True):
     import drjit as dr
     import pandas as pd
@@ -66,12 +66,13 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
         t0 = time.perf_counter()
         img, _ = render_photonmap(tr, PhotonParams.from_params(dict(base, photons=n)), progress=False)
         add("photon map (fixed r)", n, time.perf_counter() - t0, img)
-    r0 = PhotonParams.from_params(dict(base, photons=progressive_photons)).default_radius(tr.scene) * 2
-    for k in progressive_passes:
-        p = PhotonParams.from_params(dict(base, photons=progressive_photons * k, passes=k, progressive=True, radius=r0))
-        t0 = time.perf_counter()
-        img, _ = render_photonmap(tr, p, progress=False)
-        add("photon map (progressive)", k, time.perf_counter() - t0, img)
+    for per_pass, passes in progressive:  # (photons per pass, pass counts): each series its own curve
+        r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+        for k in passes:
+            p = PhotonParams.from_params(dict(base, photons=per_pass * k, passes=k, progressive=True, radius=r0))
+            t0 = time.perf_counter()
+            img, _ = render_photonmap(tr, p, progress=False)
+            add(f"{PROGRESSIVE} {_count(per_pass)}/pass", k, time.perf_counter() - t0, img)
 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
@@ -80,6 +81,13 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     plot(df, out_dir / f"{scene}.png")
     write_readme(out_dir)
     return df
+
+
+PROGRESSIVE = "photon map (progressive)"
+
+
+def _count(n: int) -> str:
+    return f"{n >> 20}M" if n % (1 << 20) == 0 else f"{n >> 10}K" if n % 1024 == 0 else str(n)
 
 
 def write_readme(out_dir: Path):
@@ -92,7 +100,8 @@ def write_readme(out_dir: Path):
     lines = ["# Equal-time study: error against GPU time", "",
              "relMSE against an independent high-spp Mitsuba `path` render, as a function of the time of "
              "(a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing photon counts "
-             "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M photons per pass). "
+             "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
+             "1 eye sample per pixel per pass). "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
              "`python -m harness equal-time cornell-box cornell-glass --device cuda:0 --ref-spp 4096`.", ""]
     for csv in sorted(Path(out_dir).glob("*.csv")):
@@ -103,12 +112,12 @@ def write_readme(out_dir: Path):
         for _, r in df.iterrows():
             lines.append(f"| {r.method} | {r.setting} | {r.seconds * 1e3:.2f} | {r.relMSE:.5f} | {r.mean_ratio:.4f} |")
         path = df[df.method == "mitsuba path"].sort_values("seconds")
-        prog = df[df.method == "photon map (progressive)"]
+        prog = df[df.method.str.startswith(PROGRESSIVE)]
         ratios = []
         for _, r in prog.iterrows():  # the path tracer's error at the same time (log-log interpolation)
             if path.seconds.min() <= r.seconds <= path.seconds.max():
                 pe = np.exp(np.interp(np.log(r.seconds), np.log(path.seconds), np.log(path.relMSE)))
-                ratios.append((r.setting, r.seconds, r.relMSE / pe))
+                ratios.append((f"{r.method.removeprefix(PROGRESSIVE).strip()} x {r.setting}", r.seconds, r.relMSE / pe))
         if not ratios:
             lines += ["", "Target (at most 0.5): not determined: no progressive point lies within the time "
                       "range of the path-tracer points."]
@@ -160,8 +169,8 @@ def run(args) -> int:
         return 0
     for sc in args.scene:
         if args.tiny:
-            run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive_passes=(1, 2),
-                      progressive_photons=4096, out_dir=args.out_dir)
+            run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
+                      out_dir=args.out_dir)
         else:
             run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir)
     return 0

@@ -214,7 +214,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
                     strategy: str = "local-stack", layout: str = "uber", photon_index: str = "kd-cells",
                     photon_groups: str = "coherent", device: str = "best", repeats: int = 3, seed: int = 0,
                     warmup: int = 1, spp: int = 1, max_depth: int | None = 3, image: str | None = None,
-                    cell_factor: float | None = None, **_ignored) -> dict:
+                    cell_factor: float | None = None, cut_factor: float | None = None, **_ignored) -> dict:
     """A whole photon-mapped frame (emit + trace + index + eye rays + gather), `photons` per pass.
 
     max_depth 3 is the paper's "photon depth 2" (two photon bounces: light -> surface ->
@@ -230,7 +230,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     device = resolve_device(device)
     tr = _tracer((scene, int(width), int(height)), strategy, (), device)
     per_pass = parse_count(photons)
-    extra = {} if cell_factor is None else {"cell_factor": cell_factor}
+    extra = {k: v for k, v in (("cell_factor", cell_factor), ("cut_factor", cut_factor)) if v is not None}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),
                                            photon_index=photon_index, photon_groups=photon_groups, spp=int(spp),
                                            max_depth=max_depth, **extra))
@@ -245,7 +245,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     row = {"triangles": tr.scene.num_triangles, "photons_per_pass": per_pass, "photons_emitted": st["photons_emitted"],
            "photons_stored": st["photons_stored"], "radius": float(st["radius"][0]), "total_ms": total,
            "min_ms": runs[0][0], "fps": 1e3 / total, "readback_ms": st["readback_s"] * 1e3,
-           "cell_factor": params.cell_factor, "validated": True, **environment(device)}
+           "cell_factor": params.cell_factor, "cut_factor": params.cut_factor, "validated": True, **environment(device)}
     for k in ("emit", "trace", "index", "eye", "gather"):
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
     if image:

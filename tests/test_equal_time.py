@@ -7,7 +7,7 @@ from harness.cli import main
 def test_equal_time_tiny(tmp_path, capsys):
     assert main(["equal-time", "cornell-box", "--tiny", "--device", "cpu", "--out-dir", str(tmp_path)]) == 0
     df = pd.read_csv(tmp_path / "cornell-box.csv")
-    assert set(df.method) == {"mitsuba path", "photon map (fixed r)", "photon map (progressive)"}
+    assert set(df.method) == {"mitsuba path", "photon map (fixed r)", "photon map (progressive) 4K/pass"}
     assert (df.seconds > 0).all() and (df.relMSE > 0).all()
     # more samples, less error (path tracer), and progressive passes shrink the error
     path = df[df.method == "mitsuba path"].sort_values("setting")

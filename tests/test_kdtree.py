@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from engine.accel import kdtree  # noqa: E402
 from engine.accel.kdtree import LEAF, KdParams, KdTree, build_kdtree  # noqa: E402
+from engine.accel.kdtree import node_boxes as kd_node_boxes  # noqa: E402
 
 CONFERENCE = Path("/work/shared/scenes/conference/conference.obj")
 
@@ -149,27 +150,17 @@ def trace_tree(tree: KdTree, T: np.ndarray, o: np.ndarray, d: np.ndarray) -> flo
 # ----------------------------------------------------------------------------- invariant checks
 
 def node_boxes(tree: KdTree):
-    """Walk the tree breadth-first; return (lo, hi, depth) per node, checking the links."""
+    """engine's node_boxes (lo, hi, depth per node), after checking the links it relies on."""
     info, split = tree.node_info, tree.node_split
     M = len(info)
-    lo = np.zeros((M, 3), np.float32)
-    hi = np.zeros((M, 3), np.float32)
-    depth = np.full(M, -1)
-    lo[0], hi[0], depth[0] = tree.bounds[0], tree.bounds[1], 0
     inner = np.flatnonzero((info & 3) != LEAF)
     c = info[inner] >> 2
     assert (c > inner).all() and (c + 1 < M).all(), "children must follow their parent, in range"
     parents = np.bincount(np.concatenate([c, c + 1]), minlength=M)
     assert parents[0] == 0 and (parents[1:] == 1).all(), "every node but the root has one parent"
-    frontier = np.array([0])
-    while frontier.size:                        # level by level from the root
-        i = frontier[(info[frontier] & 3) != LEAF]
-        ci, k, s = info[i] >> 2, info[i] & 3, split[i]
-        assert ((lo[i, k] < s) & (s < hi[i, k])).all(), "split not strictly inside its node's box"
-        for child, face in ((ci, hi), (ci + 1, lo)):
-            lo[child], hi[child], depth[child] = lo[i], hi[i], depth[i] + 1
-            face[child, k] = s
-        frontier = np.concatenate([ci, ci + 1])
+    lo, hi, depth = kd_node_boxes(tree)
+    k, s = info[inner] & 3, split[inner]
+    assert ((lo[inner, k] < s) & (s < hi[inner, k])).all(), "split not strictly inside its node's box"
     assert (depth >= 0).all(), "every node is reachable from the root"
     return lo, hi, depth
 

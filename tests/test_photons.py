@@ -73,10 +73,11 @@ def test_max_depth_means_what_mitsuba_means(tracers):
     the depth rule fails the 2% check."""
     ms = load_mitsuba("cornell-box-point", width=RES, height=RES, integrator={"type": "path", "max_depth": 3})
     ref, _ = render(ms, spp=2048, seed=12)
-    img, st = pm(tracers["cornell-box-point"], photons="1M", radius=0.015, spp=16, max_depth=3, seed=3)
+    # 4M photons in 4 passes: with 1M the mean moves by +-2.5% from seed to seed (measured)
+    img, st = pm(tracers["cornell-box-point"], photons="4M", passes=4, radius=0.015, spp=16, max_depth=3, seed=3)
     mr, ed = mean_ratio(img, ref), relmse(down(img), down(ref))
     print(f"max_depth 3: mean ratio {mr:.4f}, downsampled relMSE {ed:.4f}")
-    assert st["max_depth"] == 3 and st["generations"] == 2  # photons traced up to 2 segments
+    assert st["max_depth"] == 3 and st["generations"] == 2 * 4  # photons traced up to 2 segments, 4 passes
     assert abs(mr - 1) < 0.02
     assert ed < 0.005
 
@@ -117,15 +118,20 @@ def test_coherent_and_independent_converge(name, tracers):
     assert e < 0.005
 
 
-@pytest.mark.parametrize("radius", [0.05, 0.004])
-def test_kd_cells_equals_hashgrid(tracers, radius):
+@pytest.mark.parametrize("radius, cell_factor, cut_factor", [(0.05, 1.0, 0.0), (0.004, 1.0, 0.0), (0.05, 2.0, 0.0),
+                                                             (0.02, 1.0, 8.0), (0.05, 0.5, 64.0)])
+def test_kd_cells_equals_hashgrid(tracers, radius, cell_factor, cut_factor):
     """The same photons through both indexes: the same image up to float summation order.
-    At r = 0.004 the cell budget (MAX_CELLS) makes the cells larger than the radius."""
+    At r = 0.004 the cell budget (MAX_CELLS) makes the cells larger than the radius; a cut
+    factor merges subtrees into grid leaves (at 64, the whole box is one grid)."""
     for name, t in tracers.items():
-        a, sa = pm(t, photons=60_000, radius=radius, photon_index="kd-cells", seed=4)
+        a, sa = pm(t, photons=60_000, radius=radius, photon_index="kd-cells", seed=4, cell_factor=cell_factor,
+                   cut_factor=cut_factor)
         b, sb = pm(t, photons=60_000, radius=radius, photon_index="hashgrid", seed=4)
         assert sa["photons_stored"] == sb["photons_stored"]
-        assert (sa["index"]["cell_size"] > radius) == (radius < 0.01)
+        assert (sa["index"]["cell_size"] > radius * cell_factor) == (radius < 0.01)
+        if cut_factor:
+            assert sa["index"]["grid_leaves"] < sa["index"]["leaves"]
         assert a.max() > 0
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
@@ -249,3 +255,34 @@ def test_cli_helpers():
     assert (p.photon_index, p.photon_groups, p.seed) == ("hashgrid", "independent", 9)
     d = params_from_args(ap.parse_args([]))
     assert d.photons == PhotonParams().photons and d.seed == 0
+
+
+def test_tile_order_covers_every_pixel_once():
+    """Eye samples run through 8x4 tiles; at a size that is no multiple of the tile, every
+    pixel gets exactly one slot and the padding slots none."""
+    import warp as wp
+    from engine.gather import pixel_slot, tile_pixel, tiled_pixels
+
+    @wp.kernel
+    def slots(width: int, height: int, out: wp.array(dtype=wp.int32)):
+        j = wp.tid()
+        xy = tile_pixel(j, width)
+        out[j] = -1
+        if xy[0] < width and xy[1] < height:
+            out[j] = xy[1] * width + xy[0]
+            if pixel_slot(xy[0], xy[1], width) != j:
+                out[j] = -2
+
+    w, h = 13, 7
+    n = tiled_pixels(w, h)
+    out = wp.zeros(n, dtype=wp.int32, device="cpu")
+    wp.launch(slots, n, inputs=[w, h, out], device="cpu")
+    o = out.numpy()
+    assert n == 16 * 8 and not (o == -2).any()
+    assert sorted(o[o >= 0]) == list(range(w * h))
+
+
+def test_odd_resolution_renders_every_pixel():
+    scene = load_scene("cornell-box", 13, 7)
+    img, _ = pm(Tracer(scene, "local-stack", "cpu"), photons=20_000, radius=0.1, spp=4, seed=1)
+    assert img.shape == (7, 13, 3) and (img.sum(-1) > 0).mean() > 0.9

@@ -180,6 +180,26 @@ class KdTree:
         return cls(stats=stats, **arrays)
 
 
+def node_boxes(tree: KdTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, depth) of every node, from the root box and the split planes, level by level
+    (children follow their parent in breadth-first order). A leaf's box is its leaf_bounds."""
+    info, split = tree.node_info, tree.node_split
+    M = len(info)
+    lo = np.zeros((M, 3), np.float32)
+    hi = np.zeros((M, 3), np.float32)
+    depth = np.full(M, -1)
+    lo[0], hi[0], depth[0] = tree.bounds[0], tree.bounds[1], 0
+    frontier = np.array([0])
+    while frontier.size:
+        i = frontier[(info[frontier] & 3) != 3]
+        ci, k, s = info[i] >> 2, info[i] & 3, split[i]
+        for child, face in ((ci, hi), (ci + 1, lo)):
+            lo[child], hi[child], depth[child] = lo[i], hi[i], depth[i] + 1
+            face[child, k] = s
+        frontier = np.concatenate([ci, ci + 1])
+    return lo, hi, depth
+
+
 # ----------------------------------------------------------------------------- float helpers
 
 _LOW32 = np.uint64(0xFFFFFFFF)
