@@ -35,7 +35,9 @@ import warp as wp
 from .camera import CameraParams, camera_ray_dir
 from .errors import unknown
 from .photon_bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
-from .photons import FLIGHT, STORED, photon_segments, photon_state
+from .photons import FLIGHT, STORED, photon_state, xyz
+
+GATHER_FIELDS = ("pos", "dir", "power")  # what the gathers read of a photon
 from .scene import DIELECTRIC, DIFFUSE, MIRROR
 from .accel.kdtree import node_boxes
 from .traversal.common import LEAF, KdAccel, Side, geometric_normal, stack_int
@@ -179,11 +181,26 @@ def resolve_pixels(vp_acc: wp.array(dtype=wp.vec3), spp: int, width: int, out: w
     out[p] = s / float(spp)
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    const float4 v = __ldg(reinterpret_cast<const float4*>(a.data) + i);
+    return wp::vec4(v.x, v.y, v.z, v.w);
+#else
+    return a.data[i];
+#endif
+""")
+def load_vec4(a: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
+    """a[i] in one 16-byte load on the GPU (Warp's vec4 is only 4-byte aligned, so a plain
+    a[i] becomes four loads): the gather's inner loop reads a photon's position and path
+    length this way. The arrays are contiguous and 16-byte aligned (wp.empty)."""
+    ...
+
+
 @wp.func
-def photon_arrives(n: wp.vec3, max_seg: int, qdir: wp.vec3, qflags: int) -> bool:
-    """A photon within the radius contributes if it arrived on the visible point's side of
-    the surface and its path is short enough for this eye path."""
-    return wp.dot(qdir, n) < 0.0 and photon_segments(qflags) <= max_seg
+def photon_gathered(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, q: wp.vec4) -> bool:
+    """Position and path length (q = pos, segments): within r, and short enough for this eye path."""
+    dx = wp.vec3(q[0] - x[0], q[1] - x[1], q[2] - x[2])
+    return wp.dot(dx, dx) <= r2 and q[3] <= float(max_seg)
 
 
 # -- the index interface -------------------------------------------------------------------------
@@ -256,9 +273,10 @@ class PhotonIndex:
             self.counts = wp.zeros(self.num_keys + 2, dtype=wp.int32, device=self.device)
             self.offsets = wp.zeros(self.num_keys + 2, dtype=wp.int32, device=self.device)
 
-    def build(self, block, n: int, stored_total: wp.array):
+    def build(self, block, n: int, stored_total: wp.array, last: bool = False):
         """Index the first n photons of the block; adds the stored count to stored_total[0] on
-        the device (no host round trip). `tally()` reads (stored, alive) when the host needs it."""
+        the device (no host round trip). `tally()` reads (stored, alive) when the host needs it.
+        last: no bounce follows, so only the fields a gather reads are permuted."""
         self._count_buffers()
         self.write_keys(block, n)
         keys = block.sort_keys
@@ -268,7 +286,7 @@ class PhotonIndex:
         end_bit = max(1, int(self.num_keys + 1).bit_length())
         wp.utils.radix_sort_pairs(keys, block.sort_vals, n, 0, end_bit)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
-        block.permute(n)
+        block.permute(n, GATHER_FIELDS if last else None)
         wp.copy(block.cell, keys, 0, 0, n)
         wp.launch(add_stored, 1, inputs=[self.offsets, self.num_keys, stored_total], device=self.device)
         self.finish(block)
@@ -368,12 +386,12 @@ def cell_coord(lo: float, scale: float, dim: int, x: float) -> int:
 
 
 @wp.kernel
-def kd_cells_keys(cells: KdCells, pos: wp.array(dtype=wp.vec3), flags: wp.array(dtype=wp.int32),
+def kd_cells_keys(cells: KdCells, pos: wp.array(dtype=wp.vec4), flags: wp.array(dtype=wp.int32),
                   keys: wp.array(dtype=wp.int32)):
     i = wp.tid()
     st = photon_state(flags[i])
     if st == STORED:
-        p = pos[i]
+        p = xyz(pos[i])
         leaf = leaf_of(cells, p)
         lo = cells.leaf_lo[leaf]
         sc = cells.leaf_scale[leaf]
@@ -391,9 +409,9 @@ def kd_cells_keys(cells: KdCells, pos: wp.array(dtype=wp.vec3), flags: wp.array(
 @wp.kernel
 def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                     vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec3),
+                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                     ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
-                    ph_flags: wp.array(dtype=wp.int32), radius: float, inv_area: float):
+                    radius: float, inv_area: float):
     i = wp.tid()
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
@@ -442,10 +460,8 @@ def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.
                 # of the sorted list: two offsets per row instead of two per cell.
                 row = base + (cz * dm[1] + cy) * dm[0]
                 for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
-                    q = ph_pos[j]
-                    dx = q - x
-                    if wp.dot(dx, dx) <= r2:  # position first: most photons of the box are outside
-                        if photon_arrives(nv, max_seg, ph_dir[j], ph_flags[j]):
+                    if photon_gathered(x, nv, max_seg, r2, load_vec4(ph_pos, j)):  # most of the box is outside r
+                        if wp.dot(ph_dir[j], nv) < 0.0:  # arrived on the visible point's side
                             total += ph_power[j]
         if sp == 0:
             break
@@ -510,7 +526,7 @@ class KdCellsIndex(PhotonIndex):
     def gather(self, vp: VisiblePoints, block, radius: float):
         wp.launch(gather_kd_cells, vp.n, device=self.device,
                   inputs=[self.cells, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
-                          block.power, block.flags, float(radius), 1.0 / (math.pi * radius * radius)])
+                          block.power, float(radius), 1.0 / (math.pi * radius * radius)])
 
     def stats(self) -> dict:
         return dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
@@ -534,9 +550,9 @@ def state_keys(flags: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int32)):
 @wp.kernel
 def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                     vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec3),
+                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                     ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
-                    ph_flags: wp.array(dtype=wp.int32), radius: float, inv_area: float):
+                    radius: float, inv_area: float):
     i = wp.tid()
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
@@ -548,12 +564,16 @@ def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp
     query = wp.hash_grid_query(grid, x, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        q = ph_pos[j]
-        dx = q - x
-        if wp.dot(dx, dx) <= r2:
-            if photon_arrives(nv, max_seg, ph_dir[j], ph_flags[j]):
+        if photon_gathered(x, nv, max_seg, r2, load_vec4(ph_pos, j)):
+            if wp.dot(ph_dir[j], nv) < 0.0:
                 total += ph_power[j]
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
+
+
+@wp.kernel
+def positions_of(pos: wp.array(dtype=wp.vec4), out: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    out[i] = xyz(pos[i])
 
 
 @register
@@ -578,14 +598,16 @@ class HashGridIndex(PhotonIndex):
         n_stored = self.tally()[0]  # wp.HashGrid.build takes its point count on the host
         self.n_stored = n_stored
         if n_stored:
-            self.grid.build(block.pos[:n_stored], self.radius * self.cell_factor)
+            pts = block.scratch[wp.vec3]  # free after the permutation
+            wp.launch(positions_of, n_stored, inputs=[block.pos, pts], device=self.device)
+            self.grid.build(pts[:n_stored], self.radius * self.cell_factor)
 
     def gather(self, vp: VisiblePoints, block, radius: float):
         if not self.n_stored:
             return
         wp.launch(gather_hashgrid, vp.n, device=self.device,
                   inputs=[self.grid.id, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
-                          block.power, block.flags, float(radius), 1.0 / (math.pi * radius * radius)])
+                          block.power, float(radius), 1.0 / (math.pi * radius * radius)])
 
     def stats(self) -> dict:
         return dict(grid_dim=self.GRID_DIM)

@@ -79,7 +79,7 @@ class PhotonParams:
     alpha: float = 2.0 / 3.0        # progressive: fraction of photons kept per pass
     photon_index: str = "kd-cells"  # kd-cells (the paper's) | hashgrid (wp.HashGrid)
     cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
-    cut_factor: float = 4.0         # kd-cells: subtrees within cut_factor cells become one grid leaf (0: the tree's leaves, the paper)
+    cut_factor: float = 16.0        # kd-cells: subtrees within cut_factor cells become one grid leaf (0: the tree's leaves, the paper)
     photon_groups: str = "coherent"  # coherent: groups of 32 share a sample (paper section 3) | independent
     cone_angle: float = 0.05        # coherent groups: spread of a group's directions, radians
     rr_depth: int = 3               # Russian roulette from this many photon segments on
@@ -305,15 +305,19 @@ class _PassRunner:
                 with self._stage("trace_s"):
                     wp.launch(self.k_trace, n, device=dev, inputs=[
                         accel, sf, self.side, block.pos, block.dir, block.prim, block.flags])
+                last = seg + 1 > max_seg
                 with self._stage("index_s"):
-                    index.build(block, n, self.stored)
+                    index.build(block, n, self.stored, last)
                 with self._stage("gather_s"):
                     index.gather(vp, block, radius)
-                if seg + 1 > max_seg:
+                if last:
                     break
-                n_alive = index.tally()[1]  # the one host round trip of a generation, when another follows
-                if n_alive == 0:
-                    break
+                if seg + 2 > max_seg:
+                    n_alive = n  # the next generation is the last: no host round trip; its dead photons idle
+                else:
+                    n_alive = index.tally()[1]  # the host round trip of a generation: shrink to the survivors
+                    if n_alive == 0:
+                        break
                 with self._stage("trace_s"):
                     wp.launch(bounce_photons, n_alive, device=dev, inputs=[
                         accel, sf, _mix(seed, _BOUNCE, seg), _mix(seed, _BOUNCE_GROUP, seg), coherent,

@@ -1,16 +1,17 @@
 """Photon emission and tracing (paper sections 3 and 5), all on the device.
 
-Photon record, structure of arrays, PHOTON_BYTES = 52 bytes per photon (the paper: 56):
-    pos    vec3   12  position (the hit point; while in flight, the next ray's origin)
+Photon record, structure of arrays, PHOTON_BYTES = 56 bytes per photon (the paper's 56):
+    pos    vec4   16  position (the hit point; while in flight, the next ray's origin) and, in w,
+                      the path segments from the light: a gather reads both with one 16-byte load
     dir    vec3   12  direction of travel (the incoming direction at the hit)
     power  vec3   12  flux carried, W, in the same units as Mitsuba (RGB)
     cell   int32   4  photon-index cell (engine/gather.py), the sort key
     prim   int32   4  triangle hit (surface info: material, normal)
     flags  int32   4  bits 0-15: path segments from the light (saturating); bits 16-17: state
     id     int32   4  photon number within its pass: its random stream and its emission group
-The working set of a block adds SCRATCH_BYTES = 32 per photon (one vec3 and one int32 buffer
-that the index permutes into, the radix sort's double-length key and value arrays), so a
-block of n photons needs n * WORK_BYTES = 84 n bytes.
+The working set of a block adds SCRATCH_BYTES = 48 per photon (one vec4, one vec3 and one
+int32 buffer that the index permutes into, the radix sort's double-length key and value
+arrays), so a block of n photons needs n * WORK_BYTES = 104 n bytes.
 
 Generations (paper section 5): a block is emitted, traced to its first hit, indexed and
 gathered; the survivors are then bounced in place (same slots, same memory), traced,
@@ -54,10 +55,10 @@ from .photon_bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresne
 from .scene import DIELECTRIC, DIFFUSE, MIRROR
 from .traversal.common import KdAccel, Side, geometric_normal
 
-PHOTON_FIELDS = (("pos", wp.vec3), ("dir", wp.vec3), ("power", wp.vec3), ("cell", wp.int32),
+PHOTON_FIELDS = (("pos", wp.vec4), ("dir", wp.vec3), ("power", wp.vec3), ("cell", wp.int32),
                  ("prim", wp.int32), ("flags", wp.int32), ("id", wp.int32))
-PHOTON_BYTES = 52
-SCRATCH_BYTES = 12 + 4 + 2 * 4 + 2 * 4
+PHOTON_BYTES = 56
+SCRATCH_BYTES = 16 + 12 + 4 + 2 * 4 + 2 * 4
 WORK_BYTES = PHOTON_BYTES + SCRATCH_BYTES
 GROUP_SIZE = 32
 GROUP = wp.constant(GROUP_SIZE)
@@ -148,27 +149,21 @@ class PhotonBlock:
         self.device = device
         for name, dtype in PHOTON_FIELDS:
             setattr(self, name, wp.empty(self.capacity, dtype=dtype, device=device))
-        self.scratch_v = wp.empty(self.capacity, dtype=wp.vec3, device=device)
-        self.scratch_i = wp.empty(self.capacity, dtype=wp.int32, device=device)
+        self.scratch = {dt: wp.empty(self.capacity, dtype=dt, device=device) for dt in (wp.vec4, wp.vec3, wp.int32)}
         self.sort_keys = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
         self.sort_vals = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
 
-    def permute(self, n: int):
+    def permute(self, n: int, names=None):
         """Reorder the first n records by sort_vals[:n] (new slot j <- old slot sort_vals[j]):
-        one copy per array into the scratch buffer, then the two swap roles."""
+        one copy per array into the scratch buffer, then the two swap roles. names: only
+        these fields (the others are left in the old order: stale until the next emission)."""
         order = self.sort_vals
         for name, dtype in PHOTON_FIELDS:
-            if name == "cell":
+            if name == "cell" or (names is not None and name not in names):
                 continue  # the sorted keys are the cells: copied by the index
-            src = getattr(self, name)
-            if dtype is wp.vec3:
-                dst = self.scratch_v
-                wp.launch(permute_vec3, n, inputs=[order, src, dst], device=self.device)
-                self.scratch_v = src
-            else:
-                dst = self.scratch_i
-                wp.launch(permute_int, n, inputs=[order, src, dst], device=self.device)
-                self.scratch_i = src
+            src, dst = getattr(self, name), self.scratch[dtype]
+            wp.launch(PERMUTE[dtype], n, inputs=[order, src, dst], device=self.device)
+            self.scratch[dtype] = src
             setattr(self, name, dst)
 
     def numpy(self, n: int) -> dict:
@@ -186,6 +181,25 @@ def permute_vec3(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec3), 
 def permute_int(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
     j = wp.tid()
     dst[j] = src[order[j]]
+
+
+@wp.kernel
+def permute_vec4(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec4), dst: wp.array(dtype=wp.vec4)):
+    j = wp.tid()
+    dst[j] = src[order[j]]
+
+
+PERMUTE = {wp.vec4: permute_vec4, wp.vec3: permute_vec3, wp.int32: permute_int}
+
+
+@wp.func
+def xyz(p: wp.vec4) -> wp.vec3:
+    return wp.vec3(p[0], p[1], p[2])
+
+
+@wp.func
+def with_segments(p: wp.vec3, segments: int) -> wp.vec4:
+    return wp.vec4(p[0], p[1], p[2], float(wp.min(segments, SEG_MASK)))
 
 
 # -- emission -------------------------------------------------------------------------------
@@ -208,7 +222,7 @@ def square_sample(coherent: int, u0: float, v0: float, cone: float, xi1: float, 
 @wp.kernel
 def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, seed: int, group_seed: int,
                  coherent: int, cone: float, inv_count: float,
-                 pos: wp.array(dtype=wp.vec3), dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3),
+                 pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3),
                  prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
     i = wp.tid()
     pid = id0 + i
@@ -241,7 +255,7 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         q = sample_triangle(p0, p1, p2, wp.randf(rng), wp.randf(rng))
         o = q + n * sf.eps
         d = wp.normalize(onb_from(n, cosine_hemisphere(uv[0], uv[1])))
-    pos[i] = o
+    pos[i] = with_segments(o, 0)
     dir[i] = d
     power[i] = lights.power_over_pdf[e] * inv_count
     prim[i] = -1
@@ -253,14 +267,14 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
 @functools.cache
 def trace_kernel(walk):
     @wp.kernel(module="unique")
-    def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec3),
+    def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec4),
                       dir: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
                       flags: wp.array(dtype=wp.int32)):
         i = wp.tid()
         f = flags[i]
         if photon_state(f) == DEAD:
             return
-        o = pos[i]
+        o = xyz(pos[i])
         d = dir[i]
         seg = photon_segments(f) + 1
         t, hit = walk(accel, side, 0, o, d, 0.0, 3.0e38)
@@ -278,7 +292,7 @@ def trace_kernel(walk):
                     state = STORED
                 else:
                     state = FLIGHT
-            pos[i] = o + d * t
+            pos[i] = with_segments(o + d * t, seg)
             prim[i] = hit
         flags[i] = make_flags(seg, state)
     return trace_photons
@@ -286,7 +300,7 @@ def trace_kernel(walk):
 
 @wp.kernel
 def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
-                   rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec3), dir: wp.array(dtype=wp.vec3),
+                   rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3),
                    power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
                    flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
     """Scatter every live photon once at its hit (in place); the next trace follows it."""
@@ -342,7 +356,7 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
             pw = pw / q
     if wp.max(pw[0], wp.max(pw[1], pw[2])) <= 0.0:
         state = DEAD
-    pos[i] = offset_origin(pos[i], n, wo, sf.eps)
+    pos[i] = with_segments(offset_origin(xyz(pos[i]), n, wo, sf.eps), seg)
     dir[i] = wo
     power[i] = pw
     flags[i] = make_flags(seg, state)

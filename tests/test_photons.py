@@ -193,9 +193,10 @@ def test_emitted_power_is_the_lights_power(tracers):
 
 
 def test_photon_record_size():
-    sizes = {np.dtype(np.float32).itemsize * (3 if "vec3" in str(t) else 1) for _, t in PHOTON_FIELDS}
-    assert PHOTON_BYTES == 52 <= 56 and sizes == {4, 12}
-    assert WORK_BYTES == PHOTON_BYTES + 32
+    """The record is the paper's 56 bytes: the sum of the SoA fields' sizes."""
+    import warp as wp
+    assert PHOTON_BYTES == sum(wp.types.type_size_in_bytes(t) for _, t in PHOTON_FIELDS) == 56
+    assert WORK_BYTES == PHOTON_BYTES + 48
 
 
 def test_parse_count():

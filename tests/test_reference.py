@@ -3,7 +3,10 @@ regeneration of the committed CI references."""
 import argparse
 import json
 import os
+import shlex
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +20,7 @@ from harness.imageio import read_exr
 from reference import store
 from reference.store import MissingReferenceError, Settings, StaleReferenceError, load_reference
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY = ["cornell-box", "--width", "16", "--height", "16", "--spp", "4"]
 TINY_NAME = "path_d8_16x16_spp4_s0"
 
@@ -261,9 +265,16 @@ def check_regenerates(scene, name, tmp_path):
     s, (img, var, meta) = committed(scene, name)
     if not variant_works(meta["variant"]):
         pytest.skip(f"reference rendered on {meta['variant']}, which does not work here")
-    paths, new = refverb.make_reference(scene, integrator=s.integrator, max_depth=s.max_depth, width=s.width,
-                                        height=s.height, spp=s.spp, seed=s.seed, variant=meta["variant"],
-                                        chunk_spp=meta["chunk_spp"], root=tmp_path, progress=False)
+    # The recorded command, in a fresh process, as a user would run it (and with no Mitsuba or
+    # Dr.Jit state left by other tests).
+    cmd = shlex.split(meta["command"])
+    assert cmd[:3] == ["python", "-m", "harness"], meta["command"]
+    r = subprocess.run([sys.executable, *cmd[1:], "--root", str(tmp_path), "--no-progress"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    exr = store.reference_path(scene, s, root=tmp_path)
+    paths = {"image": exr, "variance": store.variance_path(exr)}
+    new = json.loads(store.sidecar_path(exr).read_text())
     same = np.array_equal(read_exr(paths["image"]), img) and np.array_equal(read_exr(paths["variance"]), var)
     if not same and (new["host"]["cpu"], new["mitsuba_version"]) != (meta["host"]["cpu"], meta["mitsuba_version"]):
         pytest.skip(f"not comparable bit for bit: rendered on {meta['host']['cpu']} / Mitsuba "
