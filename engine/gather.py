@@ -44,7 +44,7 @@ from .traversal.common import LEAF, KdAccel, Side, geometric_normal, stack_int
 
 # kd-cells grid limits: cells per leaf axis, and in total (the index costs 8 bytes a cell).
 CELLS_PER_AXIS_MAX = 1024
-MAX_CELLS = 1 << 22
+MAX_CELLS = 1 << 23
 EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
 
 
@@ -323,7 +323,7 @@ def index_leaves(tree, cut_size: float):
     (Conference: ~1 mm against a 4 cm radius), and a gather would visit thousands of them;
     merging each small subtree into one grid keeps the tree (its upper levels locate photons
     and queries) and visits a few. Returns (node_info with every grid leaf marked as a leaf
-    of its grid-leaf id, lo (G,3), hi (G,3), empty (G,) bool)."""
+    of its grid-leaf id, lo (G,3), hi (G,3))."""
     info = tree.node_info
     lo, hi, _ = node_boxes(tree)
     is_leaf = (info & 3) == LEAF
@@ -338,21 +338,19 @@ def index_leaves(tree, cut_size: float):
     nodes = np.sort(np.concatenate(picked))
     out = info.copy()
     out[nodes] = (np.arange(len(nodes), dtype=np.int32) << 2) | LEAF
-    counts = np.diff(tree.leaf_begin)
-    leaf = np.where(is_leaf[nodes], info[nodes] >> 2, 0)
-    empty = is_leaf[nodes] & (counts[leaf] == 0)  # a merged subtree holds triangles
-    return out, lo[nodes], hi[nodes], empty
+    return out, lo[nodes], hi[nodes]
 
 
-def cell_layout(lo, hi, empty, cell: float, max_cells: int = MAX_CELLS, axis_max: int = CELLS_PER_AXIS_MAX):
+def cell_layout(lo, hi, cell: float, max_cells: int = MAX_CELLS, axis_max: int = CELLS_PER_AXIS_MAX):
     """Cells per axis of every grid leaf: ceil(extent / cell) clamped to [1, axis_max], with the
-    cell size grown from `cell` until the total fits max_cells; empty leaves get one cell (no
-    photon can land in them). Returns (dims (G,3) int32, base (G,) int32, total, cell size)."""
+    cell size grown from `cell` until the total fits max_cells. Leaves without triangles get
+    their grid too: a photon on a split plane descends to the side above it, which can be an
+    empty leaf (with one cell there, that cell held every photon of a face: hundreds tested
+    per gather). Returns (dims (G,3) int32, base (G,) int32, total, cell size)."""
     ext = np.maximum(hi.astype(np.float64) - lo, 0.0)
     cell = float(cell)
     while True:
         dims = np.clip(np.ceil(ext / cell), 1, axis_max).astype(np.int64)
-        dims[empty] = 1
         cnt = dims.prod(1)
         total = int(cnt.sum())
         if total <= max_cells:
@@ -498,8 +496,8 @@ class KdCellsIndex(PhotonIndex):
             return
         if lr not in self._layouts:
             cell0 = lr * self.cell_factor
-            info, lo, hi, empty = index_leaves(self.tree, self.cut_factor * cell0)
-            dims, lbase, total, cell = cell_layout(lo, hi, empty, cell0)
+            info, lo, hi = index_leaves(self.tree, self.cut_factor * cell0)
+            dims, lbase, total, cell = cell_layout(lo, hi, cell0)
             lo = lo.astype(np.float64)
             ext = hi.astype(np.float64) - lo
             scale = np.where(ext > 0, dims / np.where(ext > 0, ext, 1.0), 0.0)

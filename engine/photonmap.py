@@ -251,7 +251,7 @@ class _PassRunner:
 
     def compile(self) -> float:
         t0 = time.perf_counter()
-        for k in (self.k_trace, self.k_eye, emit_photons, resolve_pixels):
+        for k in (self.k_trace, self.k_eye, emit_photons, resolve_pixels, accumulate_image):
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
 

@@ -287,3 +287,21 @@ def test_odd_resolution_renders_every_pixel():
     scene = load_scene("cornell-box", 13, 7)
     img, _ = pm(Tracer(scene, "local-stack", "cpu"), photons=20_000, radius=0.1, spp=4, seed=1)
     assert img.shape == (7, 13, 3) and (img.sum(-1) > 0).mean() > 0.9
+
+
+def test_every_grid_leaf_is_cut_into_cells():
+    """Leaves without triangles get a full grid too: photons on a split plane descend to the
+    side above it, which may be such a leaf (a single cell there once held a whole face)."""
+    from engine.gather import cell_layout, index_leaves
+    t = Tracer(load_scene("cornell-chair", 16, 16), "local-stack", "cpu")
+    tree = t.tree
+    assert (np.diff(tree.leaf_begin) == 0).any()  # the chair's tree has empty leaves
+    info, lo, hi = index_leaves(tree, 0.0)
+    assert len(lo) == len(tree.leaf_bounds)
+    dims, base, total, cell = cell_layout(lo, hi, 0.02)
+    want = np.clip(np.ceil((hi.astype(np.float64) - lo) / cell), 1, None)
+    assert (dims == want).all() and total == int(want.prod(1).sum())
+    _, st = pm(t, photons=50_000, radius=0.02, max_depth=3, seed=2, cut_factor=0.0)
+    runner = next(iter(t.__dict__["_photon_runners"].values()))
+    counts = runner.index.cells.cell_count.numpy()[:runner.index.cells.num_cells]
+    assert counts.max() < 0.01 * counts.sum()  # no cell holds a face's photons
