@@ -33,7 +33,11 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     from harness.metrics import mean_ratio, relmse
     from reference.mitsuba import load_mitsuba, render
 
+    import warp as wp
+
+    from harness.bench import git_commit
     device = resolve_device(device)
+    device_name, commit = wp.get_device(device).name, git_commit()
     variant = best_variant(prefer_cuda=device.startswith("cuda"))
     integ = {"type": "path", "max_depth": max_depth}
     ms = load_mitsuba(scene, variant, width, height, integrator=integ)
@@ -47,7 +51,8 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
     def add(method, setting, secs, img):
         rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=relmse(img, ref),
-                         mean_ratio=mean_ratio(img, ref), device=device, variant=variant,
+                         mean_ratio=mean_ratio(img, ref), device=device, device_name=device_name,
+                         git_commit=commit, variant=variant,
                          width=width, height=height, max_depth=max_depth))
         if progress:
             print(f"{scene:14s} {method:24s} {setting:>10}  {secs * 1e3:10.2f} ms  relMSE {rows[-1]['relMSE']:.5f}")
@@ -107,7 +112,9 @@ def write_readme(out_dir: Path):
     for csv in sorted(Path(out_dir).glob("*.csv")):
         df = pd.read_csv(csv)
         sc = df.scene.iloc[0]
-        lines += [f"## {sc} ({df.device.iloc[0]}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]})", "",
+        dev = df.device_name.iloc[0] if "device_name" in df else df.device.iloc[0]
+        commit = f", commit {df.git_commit.iloc[0]}" if "git_commit" in df else ""
+        lines += [f"## {sc} ({dev}{commit}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]})", "",
                   "| method | setting | ms | relMSE | mean ratio |", "|---|---|---|---|---|"]
         for _, r in df.iterrows():
             lines.append(f"| {r.method} | {r.setting} | {r.seconds * 1e3:.2f} | {r.relMSE:.5f} | {r.mean_ratio:.4f} |")
@@ -124,9 +131,18 @@ def write_readme(out_dir: Path):
         else:
             best = min(ratios, key=lambda x: x[2])
             verdict = "met" if best[2] <= 0.5 else "not met"
+            good = sorted(t for _, t, v in ratios if v <= 0.5)
+            bad = sorted(t for _, t, v in ratios if v > 0.5)
+            where = ""
+            if good:
+                where = (f" It holds at the points of {good[0] * 1e3:.0f} to {good[-1] * 1e3:.0f} ms"
+                         + (f"; from {min(t for t in bad if t > good[-1]) * 1e3:.0f} ms on the path tracer's error "
+                            f"falls faster (1/N against the progressive estimate's slower rate) and the ratio "
+                            f"exceeds 0.5" if any(t > good[-1] for t in bad) else "") + ".")
             lines += ["", f"Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
                       + ", ".join(f"{k} passes {v:.2f}" for k, _, v in ratios)
-                      + f". Target (at most 0.5): **{verdict}** (best {best[2]:.2f} at {best[1] * 1e3:.0f} ms)."]
+                      + f". Target (at most 0.5): **{verdict}** (best {best[2]:.2f} at {best[1] * 1e3:.0f} ms)."
+                      + where]
         lines += ["", f"![{sc}]({sc}.png)", ""]
     write_atomic_text(Path(out_dir) / "README.md", "\n".join(lines) + "\n")
 
@@ -140,8 +156,9 @@ def plot(df, path: Path):
         for _, r in g.iterrows():
             ax.annotate(str(r.setting), (r.seconds, r.relMSE), fontsize=6, xytext=(3, 3), textcoords="offset points")
     sc = df.scene.iloc[0]
+    dev = df.device_name.iloc[0] if "device_name" in df else df.device.iloc[0]
     ax.set(xlabel="seconds (same GPU)", ylabel="relMSE vs Mitsuba reference",
-           title=f"{sc}: error against time ({df.device.iloc[0]}, {df.width.iloc[0]}x{df.height.iloc[0]})")
+           title=f"{sc}: error against time ({dev}, {df.width.iloc[0]}x{df.height.iloc[0]})")
     ax.grid(True, which="both", lw=0.3)
     ax.legend(fontsize=8)
     from harness.imageio import atomic_output

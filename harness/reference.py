@@ -64,14 +64,9 @@ def photonbench_version() -> str:
 
 
 def _git_commit() -> str | None:
-    try:
-        r = subprocess.run(["git", "-C", str(store.PROJECT), "rev-parse", "HEAD"],
-                           capture_output=True, text=True, timeout=10)
-        if r.returncode == 0 and r.stdout.strip():
-            return r.stdout.strip()
-        return None
-    except (OSError, subprocess.TimeoutExpired):
-        return None
+    from harness.bench import git_commit  # PHOTONBENCH_GIT_COMMIT on a copy that is no checkout
+    c = git_commit()
+    return None if c == "unknown" else c
 
 
 def _cpu_name() -> str:
