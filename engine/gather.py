@@ -89,86 +89,172 @@ class VisiblePoints:
         self.acc = wp.empty(n, dtype=wp.vec3, device=device)       # emission + gathered radiance
 
 
+@wp.struct
+class EyePath:
+    """An eye sample's path through specular chains (engine/gather.py's visible points)."""
+    o: wp.vec3
+    d: wp.vec3
+    w: wp.vec3         # path weight
+    emitted: wp.vec3   # emission seen on the way
+    e: int             # segments of the path so far, the next one included
+    rng: wp.uint32
+    done: int          # 1: ended; pos, nrm, fw, max_seg hold its visible point (max_seg 0: none)
+    pos: wp.vec3
+    nrm: wp.vec3
+    fw: wp.vec3        # path weight * albedo / pi
+    max_seg: int
+
+
+@wp.func
+def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> EyePath:
+    """Sample i: its pixel slot's camera ray (box filter, jittered strata when spp is a square)."""
+    s = EyePath()
+    s.w = wp.vec3(1.0)
+    s.e = 1
+    pix = i // spp
+    xy = tile_pixel(pix, cam.width)
+    x = xy[0]
+    y = xy[1]
+    if x >= cam.width or y >= cam.height:  # padding of the last tiles
+        s.done = 1
+        return s
+    rng = wp.rand_init(seed, i)
+    jx = wp.randf(rng)
+    jy = wp.randf(rng)
+    if strata > 0:  # jittered strata: an edge or a small emitter is covered with far less noise
+        k = i - pix * spp
+        jx = (float(k % strata) + jx) / float(strata)
+        jy = (float(k // strata) + jy) / float(strata)
+    s.rng = rng
+    s.o = cam.origin
+    s.d = camera_ray_dir(cam, (float(x) + jx) / float(cam.width), (float(y) + jy) / float(cam.height))
+    return s
+
+
+@wp.func
+def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
+    """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
+    side, end at a diffuse surface (its visible point, if the depth allows a photon) or
+    continue through a mirror or glass (Fresnel choice) as the next segment."""
+    out = s
+    if prim < 0:
+        out.done = 1
+        return out
+    d = s.d
+    n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    cos_i = -wp.dot(n, d)
+    front = cos_i > 0.0
+    if front:
+        out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
+    mat = sf.tri_material[prim]
+    kind = sf.mat_kind[mat]
+    hp = s.o + d * t
+    if kind != DIELECTRIC and not front and sf.mat_twosided[mat] == 0:
+        out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
+        return out
+    ns = n
+    if not front:
+        ns = -n
+    if kind == DIFFUSE:
+        if s.e < max_depth:
+            out.pos = hp
+            out.nrm = ns
+            out.fw = wp.cw_mul(s.w, sf.mat_albedo[mat]) / wp.pi
+            out.max_seg = max_depth - s.e
+        out.done = 1
+        return out
+    if s.e >= max_depth:
+        out.done = 1
+        return out
+    if kind == MIRROR:
+        out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
+                                         fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+        d = reflect(d, ns)
+    else:
+        fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+        rng = s.rng
+        if wp.randf(rng) < fr[0]:
+            d = reflect(d, n)
+        else:
+            d = wp.normalize(refract(-d, n, fr[1], fr[3]))
+            out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
+        out.rng = rng
+    out.d = d
+    out.o = offset_origin(hp, n, d, sf.eps)
+    out.e = s.e + 1
+    return out
+
+
+@wp.func
+def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                        vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                        vp_acc: wp.array(dtype=wp.vec3)):
+    vp_pos[i] = s.pos
+    vp_nrm[i] = s.nrm
+    vp_weight[i] = s.fw
+    vp_max_seg[i] = s.max_seg
+    vp_acc[i] = s.emitted
+
+
 @functools.cache
 def eye_kernel(walk):
+    """The uber layout: a sample's whole specular chain in one kernel."""
     @wp.kernel(module="unique")
     def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, strata: int, seed: int,
                   max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                   vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                   vp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        pix = i // spp
-        xy = tile_pixel(pix, cam.width)
-        x = xy[0]
-        y = xy[1]
-        if x >= cam.width or y >= cam.height:  # padding of the last tiles
-            vp_max_seg[i] = 0
-            vp_acc[i] = wp.vec3(0.0)
-            return
-        rng = wp.rand_init(seed, i)
-        jx = wp.randf(rng)
-        jy = wp.randf(rng)
-        if strata > 0:  # jittered strata: an edge or a small emitter is covered with far less noise
-            s = i - pix * spp
-            jx = (float(s % strata) + jx) / float(strata)
-            jy = (float(s // strata) + jy) / float(strata)
-        sx = (float(x) + jx) / float(cam.width)
-        sy = (float(y) + jy) / float(cam.height)
-        o = cam.origin
-        d = camera_ray_dir(cam, sx, sy)
-        w = wp.vec3(1.0)
-        emitted = wp.vec3(0.0)
-        max_seg = int(0)
-        p = wp.vec3(0.0)
-        nv = wp.vec3(0.0)
-        fw = wp.vec3(0.0)
-        e = int(1)  # segments of the eye path so far, this one included
+        s = eye_start(cam, i, spp, strata, seed)
         for _bounce in range(EYE_MAX_SEGMENTS):
-            t, prim = walk(accel, side, i, o, d, 0.0, 3.0e38)
+            if s.done != 0:
+                break
+            t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
-            if prim < 0:
-                break
-            n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
-            cos_i = -wp.dot(n, d)
-            front = cos_i > 0.0
-            if front:
-                emitted += wp.cw_mul(w, sf.tri_emission[prim])  # area lights emit on their front side
-            mat = sf.tri_material[prim]
-            kind = sf.mat_kind[mat]
-            hp = o + d * t
-            if kind != DIELECTRIC and not front and sf.mat_twosided[mat] == 0:
-                break  # one-sided BSDF seen from the back: black, as in Mitsuba
-            ns = n
-            if not front:
-                ns = -n
-            if kind == DIFFUSE:
-                if e < max_depth:
-                    p = hp
-                    nv = ns
-                    fw = wp.cw_mul(w, sf.mat_albedo[mat]) / wp.pi
-                    max_seg = max_depth - e
-                break
-            if e >= max_depth:
-                break
-            if kind == MIRROR:
-                w = wp.cw_mul(w, wp.cw_mul(sf.mat_albedo[mat],
-                                           fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
-                d = reflect(d, ns)
-            else:
-                fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
-                if wp.randf(rng) < fr[0]:
-                    d = reflect(d, n)
-                else:
-                    d = wp.normalize(refract(-d, n, fr[1], fr[3]))
-                    w = w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
-            o = offset_origin(hp, n, d, sf.eps)
-            e += 1
-        vp_pos[i] = p
-        vp_nrm[i] = nv
-        vp_weight[i] = fw
-        vp_max_seg[i] = max_seg
-        vp_acc[i] = emitted
+            s = eye_hit(accel, sf, s, t, prim, max_depth)
+        write_visible_point(s, i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
     return trace_eye
+
+
+@wp.kernel
+def eye_begin(cam: CameraParams, spp: int, strata: int, seed: int, paths: wp.array(dtype=EyePath),
+              o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: start every path; its first segment as a ray."""
+    i = wp.tid()
+    s = eye_start(cam, i, spp, strata, seed)
+    paths[i] = s
+    o[i] = s.o
+    d[i] = s.d
+    t_max[i] = 3.0e38
+    if s.done != 0:
+        t_max[i] = 0.0
+
+
+@wp.kernel
+def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths: wp.array(dtype=EyePath),
+                t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), o: wp.array(dtype=wp.vec3),
+                d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32), active: wp.array(dtype=wp.int32)):
+    """Split and multipass layouts: eye_hit on what the layout's trace returned; the next rays."""
+    i = wp.tid()
+    s = paths[i]
+    if s.done != 0:
+        return
+    wp.atomic_add(side.rays, 0, wp.int64(1))
+    s = eye_hit(accel, sf, s, t[i], prim[i], max_depth)
+    paths[i] = s
+    o[i] = s.o
+    d[i] = s.d
+    if s.done != 0:
+        t_max[i] = 0.0
+    else:
+        wp.atomic_add(active, 0, 1)
+
+
+@wp.kernel
+def eye_end(paths: wp.array(dtype=EyePath), vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+            vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
 
 
 @wp.kernel

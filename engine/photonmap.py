@@ -26,10 +26,11 @@ import numpy as np
 import warp as wp
 
 from .errors import PhotonbenchError, unknown
-from .gather import INDEXES, VisiblePoints, eye_kernel, get_index, resolve_pixels, tiled_pixels
+from .gather import (EYE_MAX_SEGMENTS, INDEXES, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel,
+                     get_index, resolve_pixels, tiled_pixels)
 from .photon_bsdf import upload_surfaces
-from .photons import (GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, bounce_photons, emit_photons,
-                      total_power, trace_kernel, upload_lights)
+from .photons import (GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, apply_photon_hits, bounce_photons,
+                      emit_photons, photon_rays, total_power, trace_kernel, upload_lights)
 from .timing import StageTimer
 from .traversal.common import make_side
 
@@ -81,6 +82,7 @@ class PhotonParams:
     cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
     cut_factor: float = 16.0        # kd-cells: subtrees within cut_factor cells become one grid leaf (0: the tree's leaves, the paper)
     photon_groups: str = "coherent"  # coherent: groups of 32 share a sample (paper section 3) | independent
+    layout: str = "uber"            # kernel layout of the photon and eye rays (engine/layouts)
     cone_angle: float = 0.05        # coherent groups: spread of a group's directions, radians
     rr_depth: int = 3               # Russian roulette from this many photon segments on
     seed: int = 0
@@ -122,6 +124,9 @@ class PhotonParams:
             bad(f"alpha must be in (0, 1) (got {self.alpha:g})")
         if self.photon_index not in INDEXES:
             raise unknown("photon index", self.photon_index, INDEXES)
+        from .layouts import names as layout_names
+        if self.layout not in layout_names():
+            raise unknown("layout", self.layout, layout_names())
         if self.photon_groups not in PHOTON_GROUPS:
             raise unknown("photon grouping", self.photon_groups, PHOTON_GROUPS)
         self.cell_factor = float(self.cell_factor)
@@ -207,7 +212,8 @@ def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int
     are made once per (index, spp, block size, depth), not per frame (section 4: the index is
     "built once for given geometry"); counters and timers restart every frame."""
     cache = tracer.__dict__.setdefault("_photon_runners", {})
-    key = (params.photon_index, params.cell_factor, params.cut_factor, params.spp, block_photons, max_depth)
+    key = (params.photon_index, params.cell_factor, params.cut_factor, params.spp, block_photons, max_depth,
+           params.layout)
     r = cache.get(key)
     if r is None:
         r = cache[key] = _PassRunner(tracer, params, max_depth, block_photons)
@@ -234,6 +240,22 @@ class _PassRunner:
         walk = tracer.strategy.walk("closest", False)
         self.k_trace = trace_kernel(walk)
         self.k_eye = eye_kernel(walk)
+        # Split and multipass: photon and eye segments become rays that the layout traces
+        # (its own kernels), between kernels that set them up and apply the hits.
+        self.layout = None
+        if params.layout != "uber":
+            from .layouts import get_layout
+            if params.layout not in tracer.strategy.layouts:
+                raise PhotonbenchError(f"photon mapping: strategy {tracer.strategy.name} does not run in the "
+                                       f"{params.layout} layout (it runs in: {', '.join(tracer.strategy.layouts)})")
+            self.layout = get_layout(params.layout)
+            n_rays = max(block_photons, tiled_pixels(cam.width, cam.height) * params.spp)
+            self.ray_o = wp.empty(n_rays, dtype=wp.vec3, device=dev)
+            self.ray_d = wp.empty(n_rays, dtype=wp.vec3, device=dev)
+            self.ray_tmax = wp.empty(n_rays, dtype=wp.float32, device=dev)
+            self.eye_paths = wp.empty(tiled_pixels(cam.width, cam.height) * params.spp, dtype=EyePath, device=dev)
+            self.eye_active = wp.zeros(1, dtype=wp.int32, device=dev)
+            self.no_timer = StageTimer(dev, enabled=False)
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
@@ -273,6 +295,28 @@ class _PassRunner:
         wp.launch(mean_image, self.pixels, device=self.device, inputs=[self.acc, float(passes), self.img])
         return self.img
 
+    def _eye_in_layout(self, seed: int):
+        vp, dev, n = self.vp, self.device, self.vp.n
+        o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
+        wp.launch(eye_begin, n, device=dev, inputs=[self.cam, self.params.spp, self.strata, seed, self.eye_paths,
+                                                    o, d, tm])
+        for _ in range(EYE_MAX_SEGMENTS):
+            t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
+            self.eye_active.zero_()
+            wp.launch(eye_advance, n, device=dev, inputs=[self.tracer.accel, self.sf, self.side, self.max_depth,
+                                                          self.eye_paths, t, prim, o, d, tm, self.eye_active])
+            if int(self.eye_active.numpy()[0]) == 0:
+                break
+        wp.launch(eye_end, n, device=dev, inputs=[self.eye_paths, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
+
+    def _photons_in_layout(self, n: int):
+        b, dev = self.block, self.device
+        o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
+        wp.launch(photon_rays, n, device=dev, inputs=[b.pos, b.dir, b.flags, o, d, tm])
+        t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
+        wp.launch(apply_photon_hits, n, device=dev, inputs=[self.tracer.accel, self.sf, self.side, o, d, t, prim,
+                                                            b.pos, b.prim, b.flags])
+
     def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> wp.array:
         """Render pass k into self.img (on the device)."""
         p = self.params
@@ -284,9 +328,12 @@ class _PassRunner:
         # Every launch names its device: wp.ScopedDevice sets a process-wide default, and the
         # passes of several devices run in threads.
         with self._stage("eye_s"):
-            wp.launch(self.k_eye, vp.n, device=dev, inputs=[
-                accel, sf, self.cam, self.side, p.spp, self.strata, _mix(seed, _EYE), self.max_depth, vp.pos,
-                vp.nrm, vp.weight, vp.max_seg, vp.acc])
+            if self.layout is None:
+                wp.launch(self.k_eye, vp.n, device=dev, inputs=[
+                    accel, sf, self.cam, self.side, p.spp, self.strata, _mix(seed, _EYE), self.max_depth, vp.pos,
+                    vp.nrm, vp.weight, vp.max_seg, vp.acc])
+            else:
+                self._eye_in_layout(_mix(seed, _EYE))
         with self._stage("index_s"):
             index.set_radius(radius, radius_base)
         rr_power = self.rr_power_total / n_photons
@@ -303,8 +350,11 @@ class _PassRunner:
             while True:  # one generation: trace a segment, index, gather, bounce the survivors
                 self.counts["generations"] += 1
                 with self._stage("trace_s"):
-                    wp.launch(self.k_trace, n, device=dev, inputs=[
-                        accel, sf, self.side, block.pos, block.dir, block.prim, block.flags])
+                    if self.layout is None:
+                        wp.launch(self.k_trace, n, device=dev, inputs=[
+                            accel, sf, self.side, block.pos, block.dir, block.prim, block.flags])
+                    else:
+                        self._photons_in_layout(n)
                 last = seg + 1 > max_seg
                 with self._stage("index_s"):
                     index.build(block, n, self.stored, last)

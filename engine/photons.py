@@ -264,8 +264,34 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
 
 
 # -- tracing: one segment per photon in flight ---------------------------------------------------
+@wp.func
+def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
+               pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32),
+               i: int):
+    """Photon i (state f, not dead) after its segment o + t d hit triangle `hit` (< 0: missed):
+    stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise."""
+    seg = photon_segments(f) + 1
+    state = DEAD
+    if hit >= 0:
+        n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+        front = wp.dot(n, d) < 0.0
+        mat = sf.tri_material[hit]
+        kind = sf.mat_kind[mat]
+        if kind == DIELECTRIC:
+            state = FLIGHT
+        elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
+            if kind == DIFFUSE:
+                state = STORED
+            else:
+                state = FLIGHT
+        pos[i] = with_segments(o + d * t, seg)
+        prim[i] = hit
+    flags[i] = make_flags(seg, state)
+
+
 @functools.cache
 def trace_kernel(walk):
+    """The uber layout: walk and photon_hit in one kernel."""
     @wp.kernel(module="unique")
     def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec4),
                       dir: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
@@ -276,26 +302,35 @@ def trace_kernel(walk):
             return
         o = xyz(pos[i])
         d = dir[i]
-        seg = photon_segments(f) + 1
         t, hit = walk(accel, side, 0, o, d, 0.0, 3.0e38)
         wp.atomic_add(side.rays, 0, wp.int64(1))
-        state = DEAD
-        if hit >= 0:
-            n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
-            front = wp.dot(n, d) < 0.0
-            mat = sf.tri_material[hit]
-            kind = sf.mat_kind[mat]
-            if kind == DIELECTRIC:
-                state = FLIGHT
-            elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
-                if kind == DIFFUSE:
-                    state = STORED
-                else:
-                    state = FLIGHT
-            pos[i] = with_segments(o + d * t, seg)
-            prim[i] = hit
-        flags[i] = make_flags(seg, state)
+        photon_hit(accel, sf, o, d, t, hit, f, pos, prim, flags, i)
     return trace_photons
+
+
+@wp.kernel
+def photon_rays(pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), flags: wp.array(dtype=wp.int32),
+                o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: the photons' next segments as rays (dead ones empty)."""
+    i = wp.tid()
+    o[i] = xyz(pos[i])
+    d[i] = dir[i]
+    t_max[i] = 3.0e38
+    if photon_state(flags[i]) == DEAD:
+        t_max[i] = 0.0
+
+
+@wp.kernel
+def apply_photon_hits(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtype=wp.vec3),
+                      d: wp.array(dtype=wp.vec3), t: wp.array(dtype=wp.float32), hit: wp.array(dtype=wp.int32),
+                      pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
+    """Split and multipass layouts: photon_hit on what the layout's trace returned."""
+    i = wp.tid()
+    f = flags[i]
+    if photon_state(f) == DEAD:
+        return
+    wp.atomic_add(side.rays, 0, wp.int64(1))
+    photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, prim, flags, i)
 
 
 @wp.kernel

@@ -140,12 +140,8 @@ def cmd_render(args) -> int:
         stages["render"] = st["render_s"]
         what, rays, secs = f"{spp} spp, direct light", st["rays"], st["render_s"]
     else:
-        from engine.errors import PhotonbenchError
         from engine.photonmap import params_from_args, photon_tracers, render_photonmap
-        if layout != "uber":
-            raise PhotonbenchError(f"render traces photons and eye rays in the uber layout; the {layout} layout "
-                                   f"is available to `trace` and `bench`")
-        pm = params_from_args(args)
+        pm = params_from_args(args).replace(layout=layout)
         tracers = photon_tracers(scene, algo, args.device, strategy_params=params)
         stages.update({k.replace("_s", ""): v for k, v in tracers[0].timings.items()})
         img, st = render_photonmap(tracers, pm, progress=not args.quiet)

@@ -225,15 +225,13 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     """
     from engine.photonmap import PhotonParams, parse_count, render_photonmap
     from engine.tracer import resolve_device
-    if layout != "uber":
-        raise PhotonbenchError("photon tracing runs in the uber layout")
     device = resolve_device(device)
     tr = _tracer((scene, int(width), int(height)), strategy, (), device)
     per_pass = parse_count(photons)
     extra = {k: v for k, v in (("cell_factor", cell_factor), ("cut_factor", cut_factor)) if v is not None}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),
                                            photon_index=photon_index, photon_groups=photon_groups, spp=int(spp),
-                                           max_depth=max_depth, **extra))
+                                           max_depth=max_depth, layout=layout, **extra))
     for _ in range(warmup):
         render_photonmap(tr, params, progress=False)
     runs = []

@@ -518,7 +518,7 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
                         "readback_ms (copying it to the host) is beside it, not in it. "
                         "speed-up = the paper's time over ours.", ""]
     stages = [c for c in PHOTON_STAGES if any(not _missing(r.get(c)) for r in ok)]
-    varying = [c for c in ("photon_index", "cell_factor", "cut_factor")
+    varying = [c for c in ("strategy", "layout", "photon_index", "cell_factor", "cut_factor")
                if len({str(r.get(c)) for r in ok if not _missing(r.get(c))}) > 1]
     extra = varying + [c for c in ("photons_stored", "radius") if any(not _missing(r.get(c)) for r in ok)]
     after = [c for c in ("readback_ms",) if any(not _missing(r.get(c)) for r in ok)]

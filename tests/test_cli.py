@@ -40,6 +40,15 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
     assert img.shape == (16, 16, 3) and img.mean() > 0
 
 
+def test_render_in_the_split_layout(tmp_path, capsys):
+    out = tmp_path / "img.exr"
+    assert run_cli("render", "cornell-box", "--strategy", "short-stack/split", "--photons", "20K", "--device", "cpu",
+                   "--width", 16, "--height", 16, "--out", out) == 0
+    assert "short-stack/split" in capsys.readouterr().out
+    from harness.imageio import read_exr
+    assert read_exr(out).mean() > 0
+
+
 BAD = [
     (["trace", "no-such-scene", "--out", "{o}.npz"], "not a built-in scene"),
     (["trace", "{d}/missing.xml", "--out", "{o}.npz"], "not found"),

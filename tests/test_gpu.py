@@ -86,3 +86,17 @@ def test_photon_map_gpu_bit_for_bit():
     assert a.max() > 0
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a, c)
+
+
+@pytest.mark.parametrize("layout", ["split", "multipass"])
+def test_photon_map_gpu_layouts_agree(layout):
+    """Photon and eye rays through the split and multipass layouts on the GPU: the uber
+    layout's image (exactly on the CPU; here up to FMA contraction in other kernels)."""
+    from engine.photonmap import render_photonmap
+    from harness.metrics import mean_ratio
+    scene = load_scene("cornell-glass", 32, 32)
+    p = dict(photons=200_000, seed=2, radius=0.05, spp=4, max_depth=6)
+    ref, _ = render_photonmap(Tracer(scene, "local-stack", GPU), p, progress=False)
+    img, _ = render_photonmap(Tracer(scene, "local-stack", GPU), dict(p, layout=layout), progress=False)
+    assert abs(mean_ratio(img, ref) - 1) < 1e-3
+    assert np.mean(np.isclose(img, ref, rtol=1e-3, atol=1e-6)) > 0.99

@@ -305,3 +305,24 @@ def test_every_grid_leaf_is_cut_into_cells():
     runner = next(iter(t.__dict__["_photon_runners"].values()))
     counts = runner.index.cells.cell_count.numpy()[:runner.index.cells.num_cells]
     assert counts.max() < 0.01 * counts.sum()  # no cell holds a face's photons
+
+
+@pytest.mark.parametrize("algo, layout", [("local-stack", "split"), ("local-stack", "multipass"),
+                                          ("kd-restart", "split"), ("short-stack", "multipass")])
+def test_every_layout_renders_the_same_image(algo, layout):
+    """Photon and eye rays traced by the split and multipass layouts (rays handed to the
+    layout's kernels between set-up and hit kernels): the same image as the uber kernels,
+    bit for bit, on a scene with glass (specular eye chains and photons in flight)."""
+    scene = load_scene("cornell-glass", 16, 16)
+    p = dict(photons=20_000, passes=2, seed=6, spp=4, radius=0.08, max_depth=6)
+    ref, sr = pm(Tracer(scene, algo, "cpu"), **p)
+    img, st = pm(Tracer(scene, algo, "cpu"), layout=layout, **p)
+    assert ref.max() > 0
+    np.testing.assert_array_equal(img, ref)
+    assert st["rays"] == sr["rays"] and st["photons_stored"] == sr["photons_stored"]
+
+
+def test_warp_bvh_photons_only_in_uber():
+    scene = load_scene("cornell-box", 8, 8)
+    with pytest.raises(PhotonbenchError, match="does not run in the split layout"):
+        pm(Tracer(scene, "warp-bvh", "cpu"), photons=1000, layout="split")
