@@ -452,7 +452,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
 
     try:
         devices = [r.device for r in runners]
-        if len(runners) > 1 and len(set(devices)) == len(devices):
+        if _one_thread_per_device(devices):
             # One host thread per device: Warp calls release the GIL, so the devices overlap.
             errs: list[BaseException] = []
             threads = []
@@ -521,6 +521,11 @@ def mean_image(acc: wp.array(dtype=wp.vec3d), passes: wp.float64, img: wp.array(
     i = wp.tid()
     m = acc[i] / passes
     img[i] = wp.vec3(wp.float32(m[0]), wp.float32(m[1]), wp.float32(m[2]))
+
+
+def _one_thread_per_device(devices: list[str]) -> bool:
+    """Several distinct devices: each gets a host thread (tests force it on one device)."""
+    return len(devices) > 1 and len(set(devices)) == len(devices)
 
 
 def _capture(fn, i, errs):

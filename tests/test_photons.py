@@ -147,6 +147,19 @@ def test_blocks_equal_one_block(tracers):
     np.testing.assert_allclose(many, one, rtol=1e-4, atol=1e-6)
 
 
+def test_threaded_devices_equal_single(tracers, monkeypatch):
+    """The several-GPU path (a host thread per device, passes round robin, host sum in pass
+    order), forced on two CPU tracers: the single-device image, bit for bit."""
+    import engine.photonmap as pmod
+    monkeypatch.setattr(pmod, "_one_thread_per_device", lambda devices: True)
+    scene = tracers["cornell-box"].scene
+    single, _ = pm(tracers["cornell-box"], photons=15_000, passes=4, seed=9)
+    pair, st = pm([Tracer(scene, "local-stack", "cpu"), Tracer(scene, "local-stack", "cpu")], photons=15_000,
+                  passes=4, seed=9)
+    assert st["devices"] == ["cpu", "cpu"]
+    assert np.array_equal(single, pair)
+
+
 def test_multi_device_list_equals_single(tracers):
     """Passes dealt round robin over several tracers, summed on the host in pass order."""
     scene = tracers["cornell-box"].scene
