@@ -61,6 +61,7 @@ Library use::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import importlib.metadata
 import itertools
@@ -146,6 +147,7 @@ KINDS: dict[str, dict[str, Param]] = {
         "seed": Param(_I, minimum=0),
         "cell_factor": Param(_F, minimum=0.25, help="photon-index cell edge / gather radius"),
         "cut_factor": Param(_F, minimum=0.0, help="kd-cells: merge subtrees within this many cells (0: tree leaves)"),
+        "image": Param(_B, help="true: keep the frame as EXR + PNG in images/ beside the results (the report shows it)"),
         **{k: v for k, v in _COMMON.items()},
     },
     "kernels": {
@@ -800,6 +802,29 @@ def _resolve_measures(exp: Experiment, measures: dict | None) -> dict:
     return measures
 
 
+def _with_image_path(p, out: Path) -> dict:
+    """The point's parameters; `image = true` becomes the path images/<point>.exr beside the
+    results (the row records it relative to the project, see _relative_images)."""
+    params = dict(p.params)
+    if params.get("image") is not True:
+        params.pop("image", None)
+        return params
+    slug = re.sub(r"[^A-Za-z0-9.]+", "-", "_".join(str(v) for k, v in p.params.items()
+                                                 if k not in ("device", "repeats", "warmup", "image", "seed")))
+    params["image"] = str((out.parent / "images" / f"{slug.strip('_')[:150]}.exr").resolve())
+    return params
+
+
+def _relative_images(measured: dict | None) -> dict | None:
+    """Image paths inside the project are recorded relative to it: the table stays valid on
+    another machine (the GPU one writes them, the report is made here)."""
+    for k, v in (measured or {}).items():
+        if "image" in k and isinstance(v, str) and os.path.isabs(v):
+            with contextlib.suppress(ValueError):
+                measured[k] = str(Path(v).resolve().relative_to(ROOT))
+    return measured
+
+
 def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLike | None = None,
                    resume: bool = False, overwrite: bool = False, device: str | None = None,
                    repeats: int | None = None, measures: dict[str, Callable[..., dict]] | None = None,
@@ -859,7 +884,7 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
             t0 = time.perf_counter()
             measured, error = None, None
             try:
-                measured = fn(**p.params)
+                measured = _relative_images(fn(**_with_image_path(p, out)))
             except KeyboardInterrupt:
                 raise
             except Exception as e:  # one failing point is recorded and the run goes on

@@ -248,8 +248,8 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
     if image:
         from harness.imageio import write_image
-        exr, png = write_image(image, img)
-        row["image"] = str(png)
+        exr, png = write_image(image, img, half=True)  # for viewing: half floats keep reports small
+        row["frame_image"] = str(png)
     return row
 
 

@@ -643,6 +643,8 @@ def _images(rows: list[dict], out_dir: Path) -> list[str]:
             if "image" not in k or not isinstance(v, str):
                 continue
             p = Path(v)
+            if not p.is_absolute():  # recorded relative to the project (harness/bench.py)
+                p = Path(__file__).resolve().parents[1] / p
             if p.suffix.lower() == ".exr":
                 p = p.with_suffix(".png")
             if p.suffix.lower() not in (".png", ".jpg", ".jpeg") or not p.is_file():
@@ -651,7 +653,9 @@ def _images(rows: list[dict], out_dir: Path) -> list[str]:
                 rel = os.path.relpath(p.resolve(), out_dir.resolve())
             except ValueError:
                 rel = str(p.resolve())
-            lines += [f"**{config_label(r)}**, {r.get('scene', '')} ({k}):", "", f"![{k}]({rel})", ""]
+            what = (f", {_fmt(r.get('photons'))} photons x {_fmt(r.get('passes'))} passes, {r.get('photon_groups')}"
+                    if not _missing(r.get("photons")) else "")
+            lines += [f"**{config_label(r)}**, {r.get('scene', '')}{what}:", "", f"![{k}]({rel})", ""]
     return lines
 
 

@@ -44,7 +44,8 @@ def fake_mitsuba_rays(scene, width, height, ray_type, device="best", repeats=1, 
 
 
 def fake_photons(scene, width, height, photons, passes, strategy=None, layout=None, photon_index=None,
-                 photon_groups=None, device="best", repeats=1, seed=0, cell_factor=None, cut_factor=None):
+                 photon_groups=None, device="best", repeats=1, seed=0, cell_factor=None, cut_factor=None,
+                 image=None):
     emit = photons * passes * 1e-5
     d = {"emit_ms": emit, "trace_ms": 2 * emit, "index_ms": emit, "gather_ms": 3 * emit,
          "triangles": _triangles(scene), "photons_stored": 2 * photons * passes, "radius": 0.01,

@@ -20,4 +20,12 @@ def test_experiment_runs_for_real(name, tmp_path):
     assert len(df) > 0
     assert "error" not in df or df["error"].isna().all(), df["error"].dropna().tolist()
     assert main(["report", name, "--results", str(csv), "--tiny", "--out-dir", str(tmp_path / "report")]) == 0
-    assert "## Results" in (tmp_path / "report" / "README.md").read_text()
+    text = (tmp_path / "report" / "README.md").read_text()
+    assert "## Results" in text
+    if name == "photons":  # `image = true` points keep their frame beside the results; the report shows it
+        pngs = sorted((tmp_path / "images").glob("*.png"))
+        assert pngs and all(p.with_suffix(".exr").is_file() for p in pngs)
+        assert "![frame_image](../images/" in text
+        from harness.bench import ROOT, _relative_images
+        inside = {"frame_image": str(ROOT / "reports" / "x" / "images" / "a.png"), "fps": 1.0}
+        assert _relative_images(inside)["frame_image"] == os.path.join("reports", "x", "images", "a.png")
