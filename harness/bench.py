@@ -180,7 +180,7 @@ _MEASURED_META = ("triangles", "device_name", "gpu_memory_gb", "warp_version", "
 _TOP = {"experiment", "fixed", "grid", "tiny", "report", "paper"}
 _EXPERIMENT_KEYS = {"name": True, "kind": True, "description": True, "reference": True, "notes": False}
 REPORT_STYLES = ("table", "stages", "scaling", "photons", "kernels")
-_REPORT_KEYS = {"style": _S, "metric": _S, "columns": _S, "baseline": _D, "title": _S}
+_REPORT_KEYS = {"style": _S, "metric": _S, "columns": _S, "baseline": _D, "title": _S, "images": (list,)}
 _PAPER_KEYS = {"device": _S, "source": _S, "notes": _S, "results": (list,)}
 _PAPER_RESULT_TEXT = ("work", "label", "structure", "note", "device")
 
@@ -545,6 +545,10 @@ def _parse(data: dict, src: _Source) -> Experiment:
     for k, v in report.get("baseline", {}).items():
         if not _scalar(v):
             raise src.error(rw, "baseline", f"{k}: expected a scalar, got {_show(v)}")
+    for i, im in enumerate(report.get("images", [])):  # [[report.images]]: file (beside the README), caption
+        iw = _Where("report.images", i, True)
+        if not isinstance(im, dict) or set(im) - {"file", "caption"} or not isinstance(im.get("file"), str):
+            raise src.error(iw, "file", f"expected a table with file (a path) and caption, got {_show(im)}")
 
     # [paper]
     paper = data.get("paper", {})

@@ -725,6 +725,11 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
                    str(r.get("error"))] for r in failed])
 
     imgs = _images(ok, out_dir)
+    for im in exp.report.get("images", []):  # [[report.images]]: made by a command the caption names
+        p = out_dir / im["file"]
+        png = p.with_suffix(".png") if p.suffix.lower() == ".exr" else p
+        if png.is_file():
+            imgs += [f"**{im.get('caption', im['file'])}**", "", f"![{png.stem}]({png.relative_to(out_dir)})", ""]
     if imgs:
         L += ["## Images", ""] + imgs
 

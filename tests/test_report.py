@@ -6,6 +6,7 @@ import re
 import numpy as np
 import pytest
 
+from engine.errors import PhotonbenchError
 from harness import fits, report
 from harness.bench import load_experiment, run_experiment
 from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_rays, write_toml
@@ -169,6 +170,21 @@ def test_report_links_images(tmp_path):
     run_experiment(exp, out=out, measures={"rays": with_image}, progress=False)
     text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
     assert "## Images" in text and "](../imgs/frame.png)" in text
+
+
+def test_report_shows_configured_images(tmp_path):
+    """[[report.images]]: images made by a command (beside the README) with their captions."""
+    from harness.imageio import write_image
+    write_image(tmp_path / "rep" / "images" / "shot.exr", np.full((4, 4, 3), 0.5, np.float32))
+    toml = MINIMAL + '\n[[report.images]]\nfile = "images/shot.exr"\ncaption = "A frame, 16M photons"\n'
+    exp = load_experiment(write_toml(tmp_path, toml))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures={"rays": fake_rays}, progress=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    assert "**A frame, 16M photons**" in text and "](images/shot.png)" in text
+    bad = MINIMAL + '\n[[report.images]]\ncaption = "no file"\n'
+    with pytest.raises(PhotonbenchError, match="report.images"):
+        load_experiment(write_toml(tmp_path, bad))
 
 
 def test_report_cli_and_errors(tmp_path, capsys):
