@@ -20,12 +20,42 @@ def test_experiment_runs_for_real(name, tmp_path):
     assert len(df) > 0
     assert "error" not in df or df["error"].isna().all(), df["error"].dropna().tolist()
     assert main(["report", name, "--results", str(csv), "--tiny", "--out-dir", str(tmp_path / "report")]) == 0
-    text = (tmp_path / "report" / "README.md").read_text()
-    assert "## Results" in text
-    if name == "photons":  # `image = true` points keep their frame beside the results; the report shows it
-        pngs = sorted((tmp_path / "images").glob("*.png"))
-        assert pngs and all(p.with_suffix(".exr").is_file() for p in pngs)
-        assert "![frame_image](../images/" in text
-        from harness.bench import ROOT, _relative_images
-        inside = {"frame_image": str(ROOT / "reports" / "x" / "images" / "a.png"), "fps": 1.0}
-        assert _relative_images(inside)["frame_image"] == os.path.join("reports", "x", "images", "a.png")
+    assert "## Results" in (tmp_path / "report" / "README.md").read_text()
+
+
+IMAGES = """
+[experiment]
+name = "frames"
+kind = "photons"
+description = "a photons point that keeps its frame"
+reference = "none"
+
+[fixed]
+scene = "cornell-box"
+width = 16
+height = 16
+photons = 2048
+passes = 1
+device = "cpu"
+repeats = 1
+image = true
+
+[report]
+style = "photons"
+"""
+
+
+def test_image_points_keep_their_frames(tmp_path):
+    """`image = true`: the frame is kept as EXR + PNG in images/ beside the results and the
+    report shows it; paths inside the project are recorded relative to it."""
+    from harness.bench import ROOT, _relative_images
+    toml = tmp_path / "frames.toml"
+    toml.write_text(IMAGES)
+    csv = tmp_path / "results.csv"
+    assert main(["bench", str(toml), "--out", str(csv)]) == 0
+    assert main(["report", str(toml), "--results", str(csv), "--out-dir", str(tmp_path / "report")]) == 0
+    pngs = sorted((tmp_path / "images").glob("*.png"))
+    assert len(pngs) == 1 and pngs[0].with_suffix(".exr").is_file()
+    assert "![frame_image](../images/" in (tmp_path / "report" / "README.md").read_text()
+    inside = {"frame_image": str(ROOT / "reports" / "x" / "images" / "a.png"), "fps": 1.0}
+    assert _relative_images(inside)["frame_image"] == os.path.join("reports", "x", "images", "a.png")
