@@ -9,7 +9,11 @@ with a fixed radius, or with the radius of progressive photon mapping (Knaus & Z
 i = 1, 2, ... the pass number, so the average's bias and variance both vanish.
 Several tracers on different devices share the passes round robin (paper section 5: a Tesla
 cluster "simply"); per-pass images are summed on the host in pass order, so the result
-equals the single-device one.
+equals the single-device one (one device sums on the device, in the same order and float64).
+Photon and eye rays use the tracer's traversal algorithm in the chosen kernel layout: the
+uber layout walks inside the photon and eye kernels; split and multipass get the segments as
+rays, trace them with their own kernels and hand the hits back (the same image, bit for bit,
+on the CPU).
 """
 from __future__ import annotations
 
