@@ -207,16 +207,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry point (``python -m harness.compare``), same behaviour as the CLI verb."""
-    parser = argparse.ArgumentParser(prog="python -m harness.compare")
-    sub = parser.add_subparsers(dest="verb", required=True)
-    add_parser(sub)
-    args = parser.parse_args(["compare", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    """Standalone entry point (``python -m harness.compare``): the CLI verb, with its error handling."""
+    from harness.cli import main as cli_main
+    return cli_main(["compare", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
