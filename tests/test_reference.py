@@ -265,8 +265,7 @@ def check_regenerates(scene, name, tmp_path):
     s, (img, var, meta) = committed(scene, name)
     if not variant_works(meta["variant"]):
         pytest.skip(f"reference rendered on {meta['variant']}, which does not work here")
-    # The recorded command, in a fresh process, as a user would run it (and with no Mitsuba or
-    # Dr.Jit state left by other tests).
+    # The recorded command, in a fresh process, as a user would run it.
     cmd = shlex.split(meta["command"])
     assert cmd[:3] == ["python", "-m", "harness"], meta["command"]
     r = subprocess.run([sys.executable, *cmd[1:], "--root", str(tmp_path), "--no-progress"], cwd=ROOT,
@@ -275,11 +274,14 @@ def check_regenerates(scene, name, tmp_path):
     exr = store.reference_path(scene, s, root=tmp_path)
     paths = {"image": exr, "variance": store.variance_path(exr)}
     new = json.loads(store.sidecar_path(exr).read_text())
-    same = np.array_equal(read_exr(paths["image"]), img) and np.array_equal(read_exr(paths["variance"]), var)
+    new_img, new_var = read_exr(paths["image"]), read_exr(paths["variance"])
+    same = np.array_equal(new_img, img) and np.array_equal(new_var, var)
     if not same and (new["host"]["cpu"], new["mitsuba_version"]) != (meta["host"]["cpu"], meta["mitsuba_version"]):
         pytest.skip(f"not comparable bit for bit: rendered on {meta['host']['cpu']} / Mitsuba "
                     f"{meta['mitsuba_version']}, this is {new['host']['cpu']} / Mitsuba {new['mitsuba_version']}")
-    assert same, f"{scene}/{name} did not regenerate bit for bit: {meta['command']}"
+    assert same, (f"{scene}/{name} did not regenerate bit for bit: {meta['command']}; "  # what differs, for a rare failure
+                  f"{int((new_img != img).any(-1).sum())} pixels differ (max {float(np.abs(new_img - img).max()):.3g}), "
+                  f"variance in {int((new_var != var).any(-1).sum())}")
     assert new["files"] == meta["files"]  # the EXR bytes too
 
 
