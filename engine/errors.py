@@ -13,6 +13,19 @@ class UnknownNameError(PhotonbenchError):
     """An unknown strategy, layout, device, scene or metric name."""
 
 
+def check_params(cls, given: dict | None, what: str = "") -> dict:
+    """A copy of `given`, the parameters of dataclass `cls`: unknown keys are an error that
+    lists the known ones, never silently ignored."""
+    from dataclasses import fields
+    d = dict(given or {})
+    known = [f.name for f in fields(cls)]
+    extra = sorted(set(d) - set(known))
+    if extra:
+        raise PhotonbenchError(f"{what + ': ' if what else ''}unknown parameter(s) {', '.join(extra)} "
+                               f"(known: {', '.join(known) or 'none'})")
+    return d
+
+
 def unknown(kind: str, name: str, known) -> UnknownNameError:
     """pbrt-v4 style: '"foo": strategy unknown.' plus the list of known names."""
     return UnknownNameError(f'"{name}": {kind} unknown (known: {", ".join(sorted(known))})')

@@ -24,12 +24,12 @@ import re
 import sys
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from .errors import PhotonbenchError, unknown
+from .errors import PhotonbenchError, check_params, unknown
 from .gather import (EYE_MAX_SEGMENTS, INDEXES, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel,
                      get_index, resolve_pixels, tiled_pixels)
 from .photon_bsdf import upload_surfaces
@@ -154,13 +154,7 @@ class PhotonParams:
 
     @classmethod
     def from_params(cls, d: dict | None) -> "PhotonParams":
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise PhotonbenchError(f"unknown photon-mapping parameter(s) {', '.join(extra)} "
-                                   f"(known: {', '.join(sorted(known))})")
-        return cls(**d)
+        return cls(**check_params(cls, d, "photon mapping"))
 
     def replace(self, **kw) -> "PhotonParams":
         return dataclasses.replace(self, **kw)

@@ -49,9 +49,11 @@ import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
+from ..errors import check_params
 
 __all__ = ["KdParams", "KdTree", "build_kdtree"]
 
@@ -119,12 +121,7 @@ class KdParams:
     @classmethod
     def from_params(cls, d: dict | None) -> "KdParams":
         """Build from a (config-file) dict; unknown keys are an error, not silently ignored."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown kd-tree parameter(s) {unknown}; valid: {sorted(known)}")
-        return cls(**d)
+        return cls(**check_params(cls, d, "kd-tree"))
 
     def resolved_threads(self) -> int:
         if self.threads > 0:

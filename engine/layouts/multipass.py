@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from ..errors import check_params
 from ..traversal.common import (KdAccel, LEAF, STACK_SIZE, Side, fetch_node, make_side, plane_children, ray_box,
                                 safe_inv, watertight_setup)
 from ..traversal.kd_restart import restart_descend
@@ -32,10 +33,8 @@ class MultipassParams:
 
     @classmethod
     def from_params(cls, d: dict) -> "MultipassParams":
-        d = dict(d)
+        d = check_params(cls, d)
         p = cls(int(d.pop("check_every", cls.check_every)))
-        if d:
-            raise ValueError(f"unknown parameter(s) {', '.join(d)} (known: check_every)")
         if p.check_every < 1:
             raise ValueError("check_every must be >= 1")
         return p

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from ..errors import check_params
 from ..traversal.common import KdAccel, Side, make_side, watertight_setup
 from ..traversal.leaf import HANDLERS
 from .common import FrameResult, camera_rays, shade_primary, shade_shadow
@@ -34,11 +35,9 @@ class SplitParams:
 
     @classmethod
     def from_params(cls, d: dict) -> "SplitParams":
-        d = dict(d)
+        d = check_params(cls, d)
         p = cls(int(d.pop("leaf_cap", cls.leaf_cap)), int(d.pop("memory_budget", cls.memory_budget)),
                 int(d.pop("leaf_parts", cls.leaf_parts)))
-        if d:
-            raise ValueError(f"unknown parameter(s) {', '.join(d)} (known: leaf_cap, memory_budget, leaf_parts)")
         if p.leaf_cap < 1:
             raise ValueError("leaf_cap must be >= 1")
         if not 1 <= p.leaf_parts <= p.leaf_cap:

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ..errors import check_params
+
 # Per-ray counters (instrumentation; compiled out when off).
 STAT_NAMES = ("nodes", "leaves", "triangles", "restarts", "overflows", "max_depth")
 S_NODES, S_LEAVES, S_TRIS, S_RESTARTS, S_OVERFLOWS, S_MAXDEPTH = range(6)
@@ -172,8 +174,7 @@ class NoParams:
 
     @classmethod
     def from_params(cls, d: dict):
-        if d:
-            raise ValueError(f"takes no parameters (got {', '.join(d)})")
+        check_params(cls, d)
         return cls()
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from ..errors import check_params
 from .common import KdAccel, LEAF, Side, fetch_node, plane_children, ray_span, watertight_setup, write_counters
 from .kd_restart import restart_descend
 from .registry import TraversalStrategy, register
@@ -24,10 +25,8 @@ class ShortStackParams:
 
     @classmethod
     def from_params(cls, d: dict) -> "ShortStackParams":
-        d = dict(d)
+        d = check_params(cls, d)
         depth = int(d.pop("depth", cls.depth))
-        if d:
-            raise ValueError(f"unknown parameter(s) {', '.join(d)} (known: depth)")
         if not 1 <= depth <= MAX_DEPTH:
             raise ValueError(f"depth must be in 1..{MAX_DEPTH} (got {depth})")
         return cls(depth)

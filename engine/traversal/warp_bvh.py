@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ..errors import check_params
 from .common import KdAccel, Side
 from .registry import TraversalStrategy, register
 
@@ -26,11 +27,9 @@ class WarpBvhParams:
 
     @classmethod
     def from_params(cls, d: dict) -> "WarpBvhParams":
-        d = dict(d)
+        d = check_params(cls, d)
         builder = str(d.pop("builder", cls.builder))
         leaf = int(d.pop("leaf_size", cls.leaf_size))
-        if d:
-            raise ValueError(f"unknown parameter(s) {', '.join(d)} (known: builder, leaf_size)")
         if builder not in BUILDERS:
             raise ValueError(f"builder must be one of {', '.join(BUILDERS)} (got {builder})")
         if leaf < 0:
