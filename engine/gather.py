@@ -283,10 +283,17 @@ def load_vec4(a: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
 
 
 @wp.func
-def photon_gathered(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, q: wp.vec4) -> bool:
-    """Position and path length (q = pos, segments): within r, and short enough for this eye path."""
+def gathered_power(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, ph_pos: wp.array(dtype=wp.vec4),
+                   ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
+    """Photon j's power if it counts for the visible point (x, n): within r, its path short
+    enough for this eye path (both from one load of pos, segments), arrived on n's side.
+    Direction and power are read only for photons inside the radius (most of a box is not)."""
+    q = load_vec4(ph_pos, j)
     dx = wp.vec3(q[0] - x[0], q[1] - x[1], q[2] - x[2])
-    return wp.dot(dx, dx) <= r2 and q[3] <= float(max_seg)
+    if wp.dot(dx, dx) <= r2 and q[3] <= float(max_seg):
+        if wp.dot(ph_dir[j], n) < 0.0:
+            return ph_power[j]
+    return wp.vec3(0.0)
 
 
 # -- the index interface -------------------------------------------------------------------------
@@ -544,9 +551,7 @@ def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.
                 # of the sorted list: two offsets per row instead of two per cell.
                 row = base + (cz * dm[1] + cy) * dm[0]
                 for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
-                    if photon_gathered(x, nv, max_seg, r2, load_vec4(ph_pos, j)):  # most of the box is outside r
-                        if wp.dot(ph_dir[j], nv) < 0.0:  # arrived on the visible point's side
-                            total += ph_power[j]
+                    total += gathered_power(x, nv, max_seg, r2, ph_pos, ph_dir, ph_power, j)
         if sp == 0:
             break
         sp -= 1
@@ -648,9 +653,7 @@ def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp
     query = wp.hash_grid_query(grid, x, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if photon_gathered(x, nv, max_seg, r2, load_vec4(ph_pos, j)):
-            if wp.dot(ph_dir[j], nv) < 0.0:
-                total += ph_power[j]
+        total += gathered_power(x, nv, max_seg, r2, ph_pos, ph_dir, ph_power, j)
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
