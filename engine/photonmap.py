@@ -437,13 +437,13 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         r = runners[ri]
         for k in range(ri, params.passes, len(runners)):
             img = r.run_pass(k, counts[k], radii[k], r0)
-            if single:
-                if params.passes > 1:
-                    r.add_to_sum(k == 0)
-            else:  # several devices: the host sums the passes in pass order
+            host = None
+            if not single:  # several devices: the host sums the passes in pass order
                 host = img.numpy().reshape(shape).copy()  # on the CPU numpy() is a view of the reused buffer
+            elif params.passes > 1:
+                r.add_to_sum(k == 0)
             with lock:
-                if not single:
+                if host is not None:
                     images[k] = host
                 if bar is not None:
                     bar.update(1)

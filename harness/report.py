@@ -50,7 +50,7 @@ import numpy as np
 
 from engine.errors import PhotonbenchError
 from harness import fits as _fits
-from harness.bench import KINDS, REPORTS_DIR, Experiment, default_results_path, load_experiment, read_results
+from harness.bench import KINDS, REPORTS_DIR, ROOT, Experiment, default_results_path, load_experiment, read_results
 from harness.imageio import write_atomic_bytes, write_atomic_text
 
 __all__ = ["make_report", "default_report_dir", "config_label", "kernel_stage", "paper_matches", "add_parser",
@@ -644,7 +644,7 @@ def _images(rows: list[dict], out_dir: Path) -> list[str]:
                 continue
             p = Path(v)
             if not p.is_absolute():  # recorded relative to the project (harness/bench.py)
-                p = Path(__file__).resolve().parents[1] / p
+                p = ROOT / p
             if p.suffix.lower() == ".exr":
                 p = p.with_suffix(".png")
             if p.suffix.lower() not in (".png", ".jpg", ".jpeg") or not p.is_file():
