@@ -108,8 +108,17 @@ def _commit_files(staged: list[tuple[Path, Path]]):
 def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None = None,
                    width: int | None = None, height: int | None = None, spp: int = 1024,
                    seed: int = 0, variant: str | None = None, chunk_spp: int | None = None,
-                   root=None, progress: bool | None = None) -> tuple[dict, dict]:
-    """Render and write one reference; returns ({"image"|"variance"|"preview"|"sidecar": Path}, meta)."""
+                   root=None, progress: bool | None = None, threads: int = 1) -> tuple[dict, dict]:
+    """Render and write one reference; returns ({"image"|"variance"|"preview"|"sidecar": Path}, meta).
+
+    `threads`: Dr.Jit's LLVM worker threads (0 = one per core). The default 1 makes the
+    pixels a function of the settings alone: with several threads the work is cut into
+    blocks whose size follows the thread count, a pixel's samples can straddle two blocks,
+    and their film scatter-adds then land in whatever order the threads run, so the float
+    sums differ in the last bits between runs and between machines with other core counts.
+    """
+    if threads < 0:
+        raise PhotonbenchError(f"--threads must be >= 0 (got {threads})")
     from harness.imageio import write_exr, write_png
     from reference.mitsuba import load_mitsuba, render_chunked
     from tqdm import tqdm
@@ -129,6 +138,8 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
 
     import drjit as dr
     import mitsuba as mi
+    if variant.startswith("llvm"):
+        dr.set_thread_count(threads or os.cpu_count() or 1)
     t0 = time.perf_counter()
     mscene = load_mitsuba(spec, variant, settings.width, settings.height, settings.integrator_dict())
     load_s = time.perf_counter() - t0
@@ -174,6 +185,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "variance": ("per pixel-channel variance of the stored mean, unbiased between-chunk "
                          "estimate sum_k (c_k - m)^2 / (K (K - 1)); K = 2 gives (a - b)^2 / 4"),
             "variant": variant,
+            "threads": threads if variant.startswith("llvm") else None,
             "mitsuba_version": mi.__version__,
             "drjit_version": dr.__version__,
             "photonbench_version": photonbench_version(),
@@ -189,7 +201,8 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                       "variance": {"name": paths["variance"].name,
                                    "sha256": store.file_sha256(tmp["variance"])}},
             "command": store.regenerate_command(spec, settings, root=root, variant=variant,
-                                                chunk_spp=chunk_spp),
+                                                chunk_spp=chunk_spp,
+                                                threads=threads if variant.startswith("llvm") else 1),
         }
         from harness.imageio import write_atomic_text
         write_atomic_text(tmp["sidecar"], json.dumps(meta, indent=1) + "\n")
@@ -215,7 +228,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "that mean, from SPP/CHUNK_SPP >= 2 independent chunks; chunk k uses seed "
             "SEED*1000003+k), <settings>.png and <settings>.json, e.g. "
             "reference/cornell-box/path_d8_64x64_spp1024_s0.exr. Regenerating with the same "
-            "settings, --chunk-spp and variant gives bit-identical pixels."),
+            "settings, --chunk-spp and variant gives bit-identical pixels (on llvm_ad_rgb with the "
+            "default --threads 1)."),
     )
     p.add_argument("scene", help="built-in scene name (see `scenes`), a Mitsuba .xml file, or a .py "
                                  "file exposing `scene` (a dict)")
@@ -235,6 +249,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant, e.g. cuda_ad_rgb, llvm_ad_rgb, scalar_rgb (default: the "
                         "best one that works here)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="Dr.Jit LLVM worker threads (default 1: bit-for-bit repeatable; 0 = one per "
+                        "core, faster, but the last bits of the pixels then vary from run to run)")
     p.add_argument("--root", default=None, metavar="DIR",
                    help=f"folder that holds <scene>/ (default: {store.ROOT})")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -248,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     paths, meta = make_reference(args.scene, integrator=args.integrator, max_depth=args.max_depth,
                                  width=args.width, height=args.height, spp=args.spp, seed=args.seed,
                                  variant=args.variant, chunk_spp=args.chunk_spp, root=args.root,
-                                 progress=args.progress)
+                                 progress=args.progress, threads=args.threads)
     sizes = ", ".join(f"{p.name} ({p.stat().st_size / 1024:.1f} KiB)" for p in paths.values())
     print(f"{meta['scene']}: {meta['settings']} on {meta['variant']} (Mitsuba {meta['mitsuba_version']}), "
           f"{meta['chunks']} chunks of {meta['chunk_spp']} spp, rendered in {meta['render_seconds']:.1f} s, "

@@ -170,7 +170,7 @@ def _display_path(p: Path) -> str:
 
 
 def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None = None,
-                       chunk_spp: int | None = None) -> str:
+                       chunk_spp: int | None = None, threads: int = 1) -> str:
     """The exact command line that (re)renders this reference."""
     parts = ["python", "-m", "harness", "reference", spec, "--integrator", s.integrator]
     if s.integrator == "path":
@@ -181,6 +181,8 @@ def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None
         parts += ["--chunk-spp", str(chunk_spp)]
     if variant is not None:
         parts += ["--variant", variant]
+    if threads != 1:
+        parts += ["--threads", str(threads)]
     if root is not None and Path(root).resolve() != ROOT:
         parts += ["--root", _display_path(Path(root))]
     return " ".join(shlex.quote(p) for p in parts)

@@ -9,7 +9,7 @@ versus the host summing them).
 import numpy as np
 import pytest
 
-from agreement import hit_agreement
+from harness.agreement import hit_agreement
 from engine.layouts import valid_pairs
 from engine.scene import load_scene
 from engine.tracer import Tracer

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from engine.errors import PhotonbenchError
-from engine.mitsuba_util import variant_works
+from engine.mitsuba_util import LLVM_HINT, variant_works
 from engine.scene import load_scene
 from harness import reference as refverb
 from harness.imageio import read_exr
@@ -264,7 +264,7 @@ def test_committed_reference_is_current(scene, name):
 def check_regenerates(scene, name, tmp_path):
     s, (img, var, meta) = committed(scene, name)
     if not variant_works(meta["variant"]):
-        pytest.skip(f"reference rendered on {meta['variant']}, which does not work here")
+        pytest.skip(f"reference rendered on {meta['variant']}, which does not work here: {LLVM_HINT}")
     # The recorded command, in a fresh process, as a user would run it.
     cmd = shlex.split(meta["command"])
     assert cmd[:3] == ["python", "-m", "harness"], meta["command"]

@@ -1,10 +1,15 @@
-"""Helpers for hit agreement tests: compare two hit sets, excusing rays through cracks.
+"""Hit agreement with Mitsuba: compare two hit sets, excusing rays through cracks (the tests
+and the bench's validation of the Mitsuba peer rows use it).
 
 The Mitsuba Cornell box walls leave ~1 ulp cracks at the corners that Mitsuba's
 intersector hits and a watertight test can miss; a hit/miss disagreement is excused when
 the hit point lies within a few ulps of a triangle edge (the ray grazes a crack).
 """
 import numpy as np
+
+
+# Disagreeing rays examined for cracks at most (each costs one pass over the triangles).
+MAX_EXAMINED = 4096
 
 
 def _dist_to_edges(p, scene):
@@ -27,7 +32,7 @@ def hit_agreement(scene, o, d, t_ours, t_ref, rel=1e-4):
     dis = np.flatnonzero(h_o != h_r)
     scale = float(np.abs(scene.bounds).max())
     excused = 0
-    if len(dis):
+    if 0 < len(dis) <= MAX_EXAMINED:
         t_hit = np.where(h_o[dis], t_ours[dis], t_ref[dis]).astype(np.float64)
         p = o[dis].astype(np.float64) + d[dis].astype(np.float64) * t_hit[:, None]
         excused = int((_dist_to_edges(p, scene) < 1e-5 * scale).sum())
