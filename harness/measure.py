@@ -78,15 +78,104 @@ def compare_hits(t, prim, t_ref, prim_ref) -> dict:
             "misses_vs_reference": int((fin_r & ~fin).sum())}
 
 
+# Traversal-only ray types: the frame's rays as arrays in device memory, traced by the
+# layout's own trace kernels with no shading and no normal: `closest` = the camera rays (one
+# per pixel centre), `any` = the frame's shadow rays (origins, directions and t_max exactly as
+# the frame kernels spawn them from the reference strategy's hits). The same arrays go to
+# warp-bvh (mesh_query_ray in a kernel of the same shape) and to Mitsuba.
+TRAVERSAL_RAY_TYPES = ("closest", "any")
+# Mitsuba intersects with its own (non-watertight) test: its hits agree when t is within
+# T_REL_MITSUBA; a hit/miss difference whose hit point lies on a triangle edge (a ray through
+# a ~1-ulp crack of mitsuba.cornell_box()'s corners, or exactly through a shared edge) is
+# excused and counted in `cracks_excused` (harness.agreement); a row validates when at most
+# MITSUBA_MISMATCH_FRACTION of its rays disagree otherwise.
+T_REL_MITSUBA = 1e-4
+MITSUBA_MISMATCH_FRACTION = 1e-4
+
+
+RAY_ORDERS = ("rows", "tiles")
+TILE = (8, 4)  # one warp of 32 rays per 8x4 pixel tile
+
+
+def ray_permutation(width: int, height: int, order: str) -> np.ndarray:
+    """Pixel index of the k-th ray: row-major ("rows") or tile by tile ("tiles": 8x4 pixel
+    tiles in row-major order, row-major inside, so a warp's rays are neighbours in 2D)."""
+    if order not in RAY_ORDERS:
+        raise PhotonbenchError(f'ray order "{order}" unknown (known: {", ".join(RAY_ORDERS)})')
+    idx = np.arange(width * height).reshape(height, width)
+    if order == "rows" or width % TILE[0] or height % TILE[1]:
+        return idx.ravel()
+    tw, th = TILE
+    return idx.reshape(height // th, th, width // tw, tw).transpose(0, 2, 1, 3).ravel()
+
+
+@functools.cache
+def _frame_rays(scene_key, device: str, kd: tuple = (), order: str = "rows") -> dict:
+    """{'closest': (o, d, t_max), 'any': (o, d, t_max)} as numpy float32 arrays, and the
+    reference strategy's answers {'closest': (t, prim), 'any': (t, prim)} on them. The
+    camera rays come in `order` (ray_permutation); the shadow rays follow their hits."""
+    import warp as wp
+
+    from engine.layouts import get_layout
+    from engine.layouts.common import camera_rays, make_shading, shade_primary
+    from engine.timing import StageTimer
+    tr = _tracer(scene_key, REFERENCE[0], (), device, kd)
+    cam = tr.scene.camera
+    n = cam.width * cam.height
+    lay = get_layout(REFERENCE[1])
+    off = StageTimer(device, enabled=False)
+    with wp.ScopedDevice(device):
+        o, d, tm = (wp.empty(n, dtype=t) for t in (wp.vec3, wp.vec3, wp.float32))
+        wp.launch(camera_rays, n, inputs=[cam.warp_params(), o, d, tm])
+        perm = ray_permutation(cam.width, cam.height, order)
+        o, d, tm = (wp.array(a.numpy()[perm], dtype=a.dtype) for a in (o, d, tm))
+        t, prim = lay.trace(tr, o, d, tm, "closest", off)
+        so, sd, st = wp.zeros(n, dtype=wp.vec3), wp.zeros(n, dtype=wp.vec3), wp.zeros(n, dtype=wp.float32)
+        colour, count = wp.empty(n, dtype=wp.vec3), wp.zeros(1, dtype=wp.int32)
+        wp.launch(shade_primary, n, inputs=[tr.accel, make_shading(tr.scene, device), cam.warp_params(), d, t, prim,
+                                            1, colour, so, sd, st, count])
+        keep = st.numpy() > 0.0
+        shadow = tuple(np.ascontiguousarray(a.numpy()[keep]) for a in (so, sd, st))
+        ts, ps = lay.trace(tr, *(wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32) for a in shadow), "any", off)
+        rays = {"closest": tuple(a.numpy() for a in (o, d, tm)), "any": shadow}
+        ref = {"closest": (t.numpy(), prim.numpy()), "any": (ts.numpy(), ps.numpy())}
+    return {"rays": rays, "ref": ref}
+
+
+def _no_shadow_rays(scene: str) -> str:
+    return f'ray type "any" traces the frame\'s shadow rays, and {scene} has no point light (none are cast)'
+
+
+def compare_any(prim, prim_ref) -> dict:
+    """Any-hit rays: the occluded / free answer must agree."""
+    bad = (np.asarray(prim) >= 0) != (np.asarray(prim_ref) >= 0)
+    return {"mismatches": int(bad.sum()), "ties": 0, "misses_vs_reference": int((bad & (np.asarray(prim_ref) >= 0)).sum())}
+
+
+def _timing(times: list[float], rays: int) -> dict:
+    med = statistics.median(times)
+    return dict(median_ms=med, min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
+                p90_ms=float(np.percentile(times, 90)), fps=1e3 / med, mrays_per_s=rays / med / 1e3,
+                repeats_measured=len(times))
+
+
+def _refuse_unvalidated(strategy, layout, tr, mismatches: int, shadow: int, rays: int):
+    if tr.strategy.uses_kdtree and mismatches + shadow > MISMATCH_FRACTION * rays:
+        raise PhotonbenchError(f"{strategy}/{layout} disagrees with {REFERENCE[0]}/{REFERENCE[1]} on "
+                               f"{mismatches} primary and {shadow} shaded rays: not timed")
+
+
 def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: str = "local-stack",
                  layout: str = "uber", ray_type: str = "primary", device: str = "best", repeats: int = 10,
                  warmup: int = 3, strategy_params: dict | None = None, layout_params: dict | None = None,
-                 leaf_parts: int = 1, kd_params: dict | None = None, **_ignored) -> dict:
+                 leaf_parts: int = 1, kd_params: dict | None = None, ray_order: str = "tiles",
+                 **_ignored) -> dict:
+    """One (strategy, layout) on one frame's rays; `ray_order` orders the traversal-only rays."""
     from engine.layouts import RAY_TYPES, get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    if ray_type not in RAY_TYPES:
-        raise PhotonbenchError(f'ray type "{ray_type}" unknown (known: {", ".join(RAY_TYPES)})')
+    if ray_type not in RAY_TYPES + TRAVERSAL_RAY_TYPES:
+        raise PhotonbenchError(f'ray type "{ray_type}" unknown (known: {", ".join(RAY_TYPES + TRAVERSAL_RAY_TYPES)})')
     device = resolve_device(device)
     key = (scene, int(width), int(height))
     kd = tuple(sorted((kd_params or {}).items()))
@@ -98,36 +187,53 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
     if layout not in tr.strategy.layouts:
         raise PhotonbenchError(f"{strategy} does not run in the {layout} layout")
     sc = tr.scene
+    row = {"triangles": sc.num_triangles, "kd_nodes": int(len(tr.tree.node_info)),
+           "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))), **environment(device)}
 
+    if ray_type in TRAVERSAL_RAY_TYPES:
+        import warp as wp
+        fr_rays = _frame_rays(key, device, kd, ray_order)
+        o, d, tm = (wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device)
+                    for a in fr_rays["rays"][ray_type])
+        t_ref, p_ref = fr_rays["ref"][ray_type]
+        nrays = len(t_ref)
+        if nrays == 0:
+            raise PhotonbenchError(_no_shadow_rays(scene))
+
+        def run(timer):
+            return lay.trace(tr, o, d, tm, ray_type, timer)
+        t, p = run(StageTimer(device, enabled=False))
+        cmp = (compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if ray_type == "closest"
+               else compare_any(p.numpy(), p_ref))
+        cmp["shadow_mismatches"] = 0
+    else:
+        ref = _reference_frame(key, ray_type, device, kd)
+
+        def run(timer):
+            return lay.frame(tr, ray_type, timer)
+        fr = run(StageTimer(device, enabled=False))
+        nrays = fr.rays
+        cmp = compare_hits(fr.t.ravel(), fr.prim.ravel(), ref.t.ravel(), ref.prim.ravel())
+        cmp["shadow_mismatches"] = int((np.any(fr.colour != ref.colour, axis=-1) &
+                                        (np.abs(fr.colour - ref.colour).max(-1) >
+                                         1e-4 * np.abs(ref.colour).max(-1) + 1e-12)).sum())
     # Validate against the reference strategy on the same rays before timing anything.
-    ref = _reference_frame(key, ray_type, device, kd)
-    fr = lay.frame(tr, ray_type, StageTimer(device, enabled=False))
-    cmp = compare_hits(fr.t.ravel(), fr.prim.ravel(), ref.t.ravel(), ref.prim.ravel())
-    shadow_diff = int((np.any(fr.colour != ref.colour, axis=-1) & (np.abs(fr.colour - ref.colour).max(-1) >
-                       1e-4 * np.abs(ref.colour).max(-1) + 1e-12)).sum())
-    cmp["shadow_mismatches"] = shadow_diff
-    validated = cmp["mismatches"] == 0 and shadow_diff == 0
-    row = {"triangles": sc.num_triangles, "rays": fr.rays, **cmp, "validated": validated,
-           "kd_nodes": int(len(tr.tree.node_info)), "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))),
-           **environment(device)}
-    allowed = MISMATCH_FRACTION * fr.rays
-    if not validated and tr.strategy.uses_kdtree and cmp["mismatches"] + shadow_diff > allowed:
-        raise PhotonbenchError(f"{strategy}/{layout} disagrees with {REFERENCE[0]}/{REFERENCE[1]} on "
-                               f"{cmp['mismatches']} primary and {shadow_diff} shaded rays: not timed")
+    validated = cmp["mismatches"] == 0 and cmp["shadow_mismatches"] == 0
+    row.update(rays=nrays, **cmp, validated=validated,
+               validation=f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL:g} relative)")
+    _refuse_unvalidated(strategy, layout, tr, cmp["mismatches"], cmp["shadow_mismatches"], nrays)
 
     for _ in range(warmup):
-        lay.frame(tr, ray_type, StageTimer(device, enabled=False))
+        run(StageTimer(device, enabled=False))
     times, stages = [], []
     for _ in range(repeats):
         timer = StageTimer(device)
         t0 = time.perf_counter()
-        lay.frame(tr, ray_type, timer)
+        run(timer)
         ms = timer.ms()
         stages.append(ms)
         times.append(sum(ms.values()) if ms else (time.perf_counter() - t0) * 1e3)
-    med = statistics.median(times)
-    row.update(median_ms=med, min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
-               p90_ms=float(np.percentile(times, 90)), fps=1e3 / med, mrays_per_s=fr.rays / med / 1e3)
+    row.update(_timing(times, nrays))
     for s in ("traversal", "intersection", "shading"):
         vals = [st.get(s) for st in stages if s in st]
         row[f"{s}_ms"] = statistics.median(vals) if vals else float("nan")
@@ -142,43 +248,75 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
 
 
 def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_type: str = "primary",
-                         device: str = "best", repeats: int = 10, warmup: int = 3, **_ignored) -> dict:
-    """Mitsuba's ray_intersect_preliminary (OptiX on cuda_ad_rgb) on the same primary rays (and
-    shadow rays to the first point light from the hits) as a peer."""
+                         device: str = "best", repeats: int = 10, warmup: int = 3, ray_order: str = "tiles",
+                         **_ignored) -> dict:
+    """Mitsuba's ray_intersect_preliminary (OptiX on cuda_ad_rgb) and ray_test on exactly our
+    rays: the camera rays and, for primary+shadow / any, the frame's shadow rays (same
+    origins, directions, t_max and count). Validated against the reference strategy's hits."""
+    from engine.mitsuba_util import LLVM_HINT, best_variant
+    from engine.tracer import resolve_device
+    variant = best_variant(prefer_cuda=True)
+    if variant.startswith("scalar"):
+        raise PhotonbenchError(f"Mitsuba peer rows need a vectorised variant (cuda_ad_rgb or llvm_ad_rgb), "
+                               f"only scalar_rgb works here: {LLVM_HINT}")
     import drjit as dr
 
-    from engine.mitsuba_util import best_variant
     from reference.mitsuba import load_mitsuba
-    variant = best_variant(prefer_cuda=True)
+    ours = resolve_device("cuda:0" if variant.startswith("cuda") else "cpu")
+    key = (scene, int(width), int(height))
+    sc = _scene(*key)
+    # For primary / primary+shadow the camera rays go in pixel order, as the frame kernels cast them.
+    fr = _frame_rays(key, ours, (), ray_order if ray_type in TRAVERSAL_RAY_TYPES else "rows")  # before load_mitsuba: scene conversion sets the scalar variant
     ms = load_mitsuba(scene, variant, width, height)
     import mitsuba as mi
-    sc = _scene(scene, int(width), int(height))
-    o, d = sc.camera.pixel_centre_rays()
-    ref = _reference_frame((scene, int(width), int(height)), "primary", "cuda:0" if variant.startswith("cuda") else "cpu")
-    ray = mi.Ray3f(mi.Point3f(*[np.ascontiguousarray(o[:, k]) for k in range(3)]),
-                   mi.Vector3f(*[np.ascontiguousarray(d[:, k]) for k in range(3)]))
-    shadow = None
-    if ray_type == "primary+shadow" and len(sc.point_pos):
-        hit = np.isfinite(ref.t.ravel())
-        p = o[hit] + d[hit] * ref.t.ravel()[hit, None]
-        to_l = sc.point_pos[0] - p
-        dist = np.linalg.norm(to_l, axis=1)
-        sd = (to_l / dist[:, None]).astype(np.float32)
-        so = (p + sd * 1e-4).astype(np.float32)
-        shadow = mi.Ray3f(mi.Point3f(*[np.ascontiguousarray(so[:, k]) for k in range(3)]),
-                          mi.Vector3f(*[np.ascontiguousarray(sd[:, k]) for k in range(3)]),
-                          mi.Float(np.ascontiguousarray(dist * 0.9999, np.float32)))
-    dr.eval(ray)
-    if shadow is not None:
-        dr.eval(shadow)
+
+    def mi_rays(o, d, tm):
+        r = mi.Ray3f(mi.Point3f(*[np.ascontiguousarray(o[:, k]) for k in range(3)]),
+                     mi.Vector3f(*[np.ascontiguousarray(d[:, k]) for k in range(3)]))
+        # Set maxt by name: Ray3f(o, d, x) takes x as the time, leaving maxt infinite.
+        r.maxt = mi.Float(np.ascontiguousarray(np.minimum(tm, 3.0e38), np.float32))
+        return r
+    has_shadow = len(fr["rays"]["any"][0]) > 0
+    if ray_type == "any" and not has_shadow:
+        raise PhotonbenchError(_no_shadow_rays(scene))
+    primary = mi_rays(*fr["rays"]["closest"]) if ray_type != "any" else None
+    shadow = mi_rays(*fr["rays"]["any"]) if ray_type in ("primary+shadow", "any") and has_shadow else None
+    for r in (primary, shadow):
+        if r is not None:
+            dr.eval(r)
 
     def frame():
-        pi = ms.ray_intersect_preliminary(ray)
-        dr.eval(pi.t)
+        out = []
+        if primary is not None:
+            pi = ms.ray_intersect_preliminary(primary)
+            dr.eval(pi.t)
+            out.append(pi.t)
         if shadow is not None:
             occ = ms.ray_test(shadow)
             dr.eval(occ)
+            out.append(occ)
         dr.sync_thread()
+        return out
+    got = frame()
+    cmp = {"mismatches": 0, "shadow_mismatches": 0, "ties": 0, "misses_vs_reference": 0}
+    if primary is not None:
+        from harness.agreement import hit_agreement
+        t = np.array(got[0], np.float32)
+        t[~np.isfinite(t) | (t >= 3.0e38)] = np.inf
+        t_ref, p_ref = fr["ref"]["closest"]
+        o, d, _ = fr["rays"]["closest"]
+        a = hit_agreement(sc, o, d, t_ref, t, rel=T_REL_MITSUBA)
+        n = len(t)
+        cmp["mismatches"] = int(round((1.0 - a["hitmiss"]) * n + (1.0 - a["t_within"]) * a["hits"]))
+        cmp["cracks_excused"] = a["excused"]
+        cmp["misses_vs_reference"] = int((np.isfinite(t_ref) & ~np.isfinite(t)).sum())
+    if shadow is not None:
+        occ = np.array(got[-1], bool)
+        key_col = "shadow_mismatches" if primary is not None else "mismatches"
+        cmp[key_col] = int((occ != (fr["ref"]["any"][1] >= 0)).sum())
+    shadow_count = 0 if shadow is None else len(fr["rays"]["any"][0])
+    rays = (0 if primary is None else len(fr["rays"]["closest"][0])) + shadow_count
+    validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= MITSUBA_MISMATCH_FRACTION * rays
     for _ in range(warmup):
         frame()
     times = []
@@ -186,13 +324,12 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
         t0 = time.perf_counter()
         frame()
         times.append((time.perf_counter() - t0) * 1e3)
-    med = statistics.median(times)
-    rays = len(o) + (shadow_count := (0 if shadow is None else int(dr.width(shadow.o))))
-    env = environment("cuda:0" if variant.startswith("cuda") else "cpu")
     return {"triangles": sc.num_triangles, "rays": rays, "shadow_rays": shadow_count, "variant": variant,
-            "median_ms": med, "min_ms": min(times), "p10_ms": float(np.percentile(times, 10)),
-            "p90_ms": float(np.percentile(times, 90)), "fps": 1e3 / med, "mrays_per_s": rays / med / 1e3,
-            "validated": True, **env}
+            **cmp, "validated": bool(validated),
+            "validation": (f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL_MITSUBA:g} "
+                           f"relative, rays through edge cracks excused; at most {MITSUBA_MISMATCH_FRACTION:g} "
+                           f"of the rays may differ)"),
+            **_timing(times, rays), **environment(ours)}
 
 
 def measure_kernels(strategy: str = "local-stack", layout: str = "uber", device: str = "best",

@@ -216,3 +216,27 @@ def test_kd_restart_point_contact(adv, o, d):
     t_ref, p_ref = trace(tracers[("local-stack", "uber")], "uber", o, d, np.full(1, 3e38, np.float32), "closest")
     t, p = trace(tracers[("kd-restart", "uber")], "uber", o, d, np.full(1, 3e38, np.float32), "closest")
     assert p_ref[0] >= 0 and p[0] == p_ref[0]
+
+
+# Rays whose origin lies exactly on a split plane: the restart descent (kd-restart, and
+# short-stack after an underflow) sent them into the cell behind the origin and missed the
+# first hit (found by the ropes work and by the traversal-only `any` rays).
+PLANE_ORIGIN_RAYS = [([0.53125, 2.0, 0.0], [-0.3516572, 0.6619430, 0.6619430], 36),
+                     ([1.9282864, 1.5000951, 2.0000002], [0.9462739, -0.1123729, -0.3032130], 70)]
+
+
+@pytest.mark.parametrize("o, d, prim", PLANE_ORIGIN_RAYS)
+def test_restart_descent_from_a_plane(adv, o, d, prim):
+    _, tracers = adv
+    o = np.array([o], np.float32)
+    d = np.array([d], np.float32)
+    d /= np.linalg.norm(d)
+    for (algo, layout), tr in tracers.items():
+        if algo == "warp-bvh":
+            continue
+        for kind in ("closest", "any"):
+            t, p = trace(tr, layout, o, d,
+                         np.array([np.inf], np.float32), kind)
+            assert p[0] >= 0, (algo, layout, kind)
+            if kind == "closest":
+                assert p[0] == prim, (algo, layout)

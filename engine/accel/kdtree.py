@@ -58,6 +58,7 @@ from ..errors import check_params
 __all__ = ["KdParams", "KdTree", "build_kdtree"]
 
 LEAF = 3                      # low two bits of node_info for a leaf
+NODE_ORDERS = ("bfs", "dfs")
 MAX_STACK_DEPTH = 32          # traversal kernels keep a 32-entry stack
 _FORMAT_VERSION = 3           # bump when the .npz layout or the builder's output changes: load()
                               # then refuses old files, and callers' caches rebuild them
@@ -86,6 +87,7 @@ class KdParams:
     min_leaf_size: int = 1           # nodes with <= this many references become leaves without an SAH test;
                                      # 1 stops W&H's lambda from carving empty space around lone triangles
     perfect_splits: bool = True      # clip straddling triangles to the child box (False: only cut the box)
+    node_order: str = "bfs"          # memory order of the nodes: breadth-first, or "dfs" (depth_first_order)
     # worker threads for the axis sweeps and clipping, 0 = one per CPU.  The tree does not
     # depend on it, so it stays out of repr / == (callers key tree caches on repr(params)).
     threads: int = field(default=0, repr=False, compare=False)
@@ -113,6 +115,8 @@ class KdParams:
                              f"got {self.max_depth}")
         if not 0.0 <= self.min_cell < 0.5:
             raise ValueError(f"KdParams.min_cell must be in [0, 0.5), got {self.min_cell}")
+        if self.node_order not in NODE_ORDERS:
+            raise ValueError(f"KdParams.node_order must be one of {', '.join(NODE_ORDERS)}, got {self.node_order!r}")
         if self.min_leaf_size < 0:
             raise ValueError(f"KdParams.min_leaf_size must be >= 0, got {self.min_leaf_size}")
         if self.threads < 0:
@@ -195,6 +199,48 @@ def node_boxes(tree: KdTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             face[child, k] = s
         frontier = np.concatenate([ci, ci + 1])
     return lo, hi, depth
+
+
+def depth_first_order(tree: KdTree) -> KdTree:
+    """The same tree with its nodes in depth-first order of sibling pairs.
+
+    Breadth-first order puts each level in its own stretch of memory, so a ray's walk from
+    the root touches a new cache line at every level. Here the pair of children of a node is
+    followed at once by the subtree of the first child, then that of the second (children
+    stay adjacent, c and c + 1, so the format and every traversal are unchanged): a 128-byte
+    line of 8-byte nodes then holds the next two or three levels below a pair, the subtree
+    clustering of GPU kd-tree layouts. Leaf ids, leaf lists and boxes do not change.
+    """
+    info = tree.node_info.astype(np.int64)
+    M = len(info)
+    inner = (info & 3) != LEAF
+    child = info >> 2
+    # Nodes level by level (children always follow their parent level).
+    levels, frontier = [], np.array([0])
+    while frontier.size:
+        levels.append(frontier)
+        f = frontier[inner[frontier]]
+        frontier = np.concatenate([child[f], child[f] + 1]) if f.size else np.zeros(0, np.int64)
+    size = np.ones(M, np.int64)                      # nodes in each subtree, bottom-up
+    for lv in reversed(levels):
+        f = lv[inner[lv]]
+        size[f] = 1 + size[child[f]] + size[child[f] + 1]
+    pos = np.zeros(M, np.int64)                      # new index of every node
+    pair = np.zeros(M, np.int64)                     # new index of an inner node's first child
+    pair[0] = 1
+    for lv in levels:
+        f = lv[inner[lv]]
+        a, b = child[f], child[f] + 1
+        pos[a], pos[b] = pair[f], pair[f] + 1
+        pair[a] = pair[f] + 2                        # a's children follow the pair at once
+        pair[b] = pair[f] + 2 + size[a] - 1          # b's after a's whole subtree
+    new_info = np.empty(M, np.int32)
+    new_split = np.empty(M, np.float32)
+    new_info[pos] = np.where(inner, (pair << 2) | (info & 3), info).astype(np.int32)
+    new_split[pos] = tree.node_split
+    stats = dict(tree.stats, node_order="dfs")
+    return KdTree(node_split=new_split, node_info=new_info, leaf_begin=tree.leaf_begin,
+                  leaf_tris=tree.leaf_tris, leaf_bounds=tree.leaf_bounds, bounds=tree.bounds, stats=stats)
 
 
 # ----------------------------------------------------------------------------- float helpers
@@ -725,10 +771,11 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         "triangles": int(N),
         "params": {k: v for k, v in asdict(p).items() if k != "threads"},   # what the tree depends on
     }
-    return KdTree(node_split=np.concatenate(splits).astype(np.float32),
+    tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
                   node_info=np.concatenate(infos).astype(np.int32),
                   leaf_begin=leaf_begin,
                   leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
                   leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
                   bounds=root.astype(np.float32),
                   stats=stats)
+    return depth_first_order(tree) if p.node_order == "dfs" else tree

@@ -7,7 +7,9 @@ the stack (or restarts from the root) or retires the ray; the host relaunches th
 until no ray is active. The three kd algorithms are one family here: the stack has
 `stack_depth` entries (32 for local-stack: never overflows; the short-stack depth; 0 for
 kd-restart), a push onto a full stack drops the deepest entry, and an empty stack after a
-drop means restart at the current leaf's t_far.
+drop means restart at the current leaf's t_far. `ropes` (Popov et al. 2007) has its own
+pair: kd_down descends from the rope's target and takes t_far and the exit face from the
+leaf's box, kd_up follows the exit face's rope or retires the ray; no stack.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from ..traversal.common import (KdAccel, LEAF, STACK_SIZE, Side, fetch_node, mak
                                 safe_inv, watertight_setup)
 from ..traversal.kd_restart import restart_descend
 from ..traversal.leaf import HANDLERS
+from ..traversal.ropes import rope_step
 from .registry import Layout, register
 from .split import finish_rays, staged_frame
 
@@ -51,6 +54,7 @@ class RayState:
     best_prim: wp.array(dtype=wp.int32)
     count: wp.array(dtype=wp.int32)     # entries on the stack
     dropped: wp.array(dtype=wp.int32)   # a push fell off: an empty stack means restart
+    face: wp.array(dtype=wp.int32)      # ropes: the current leaf's exit face (count: leaves visited)
     st_node: wp.array2d(dtype=wp.int32)
     st_near: wp.array2d(dtype=wp.float32)
     st_far: wp.array2d(dtype=wp.float32)
@@ -60,7 +64,7 @@ def alloc_state(n: int, depth: int, dev) -> RayState:
     s = RayState()
     for name, dt in (("phase", wp.int32), ("node", wp.int32), ("t_near", wp.float32), ("t_far", wp.float32),
                      ("t_end", wp.float32), ("best_t", wp.float32), ("best_prim", wp.int32),
-                     ("count", wp.int32), ("dropped", wp.int32)):
+                     ("count", wp.int32), ("dropped", wp.int32), ("face", wp.int32)):
         setattr(s, name, wp.empty(n, dtype=dt, device=dev))
     k = max(depth, 1)
     s.st_node = wp.empty((n, k), dtype=wp.int32, device=dev)
@@ -187,6 +191,45 @@ def kd_up(s: RayState, active: wp.array(dtype=wp.int32)):
         wp.atomic_add(active, 0, 1)
 
 
+@wp.kernel
+def ropes_down(accel: KdAccel, s: RayState, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3)):
+    """Ropes: from s.node (the root or a rope's target) to the leaf holding the segment at
+    t_near; its t_far and exit face come from the leaf's box."""
+    i = wp.tid()
+    if s.phase[i] != DOWN:
+        return
+    dd = d[i]
+    inv_d = wp.vec3(safe_inv(dd[0]), safe_inv(dd[1]), safe_inv(dd[2]))
+    node, leaf, t_far, face, steps = rope_step(accel, s.node[i], o[i], dd, inv_d, s.t_near[i], s.t_end[i])
+    s.node[i] = node
+    s.t_far[i] = t_far
+    s.face[i] = face
+    s.phase[i] = INTERSECT
+
+
+@wp.kernel
+def ropes_up(accel: KdAccel, s: RayState, active: wp.array(dtype=wp.int32)):
+    """Ropes: follow the exit face's rope, or retire the ray (its segment ends in this leaf
+    or before it, the scene box, or more leaves than the tree has: a step cap that only a
+    bug can reach). count holds the leaves visited."""
+    i = wp.tid()
+    if s.phase[i] != UP:
+        return
+    face = s.face[i]
+    visits = s.count[i] + 1
+    s.count[i] = visits
+    phase = int(DONE)
+    if face >= 0 and s.t_far[i] <= s.best_t[i] and visits < accel.leaf_begin.shape[0]:
+        nxt = accel.ropes[6 * (accel.node_info[s.node[i]] >> 2) + face]
+        if nxt >= 0:
+            s.node[i] = nxt
+            s.t_near[i] = s.t_far[i]
+            phase = DOWN
+    s.phase[i] = phase
+    if phase == DOWN:
+        wp.atomic_add(active, 0, 1)
+
+
 class Multipass(Layout):
     name = "multipass"
     Params = MultipassParams
@@ -194,10 +237,19 @@ class Multipass(Layout):
     @staticmethod
     def depth(tracer) -> int:
         s = tracer.strategy
-        return {"local-stack": STACK_SIZE, "kd-restart": 0}.get(s.name, getattr(s.params, "depth", STACK_SIZE))
+        return {"local-stack": STACK_SIZE, "kd-restart": 0, "ropes": 0}.get(s.name,
+                                                                        getattr(s.params, "depth", STACK_SIZE))
+
+    @staticmethod
+    def walk_kernels(tracer):
+        """(kd_down, kd_up, kd_up's first inputs) of the tracer's algorithm."""
+        if tracer.strategy.name == "ropes":
+            return ropes_down, ropes_up, [tracer.accel]
+        return down_kernel(Multipass.depth(tracer)), kd_up, []
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
-        ks = [mp_init, down_kernel(self.depth(tracer)), intersect_kernel(False), kd_up]
+        down, up, _ = self.walk_kernels(tracer)
+        ks = [mp_init, down, intersect_kernel(False), up]
         if ray_type == "primary+shadow":
             ks.append(intersect_kernel(True))
         return ks
@@ -208,7 +260,7 @@ class Multipass(Layout):
         depth = self.depth(tracer)
         s = alloc_state(n, depth, dev)
         active = wp.zeros(1, dtype=wp.int32, device=dev)
-        kd = down_kernel(depth)
+        kd, up, up_inputs = self.walk_kernels(tracer)
         ki = intersect_kernel(kind == "any")
         side = make_side(1, False, 0, dev)
         wp.launch(mp_init, n, inputs=[tracer.accel, s, o, d, t_max], device=dev)
@@ -221,7 +273,7 @@ class Multipass(Layout):
             with timer.stage("intersection"):
                 wp.launch(ki, n, inputs=[tracer.accel, side, s, o, d], device=dev)
             with timer.stage("traversal"):
-                wp.launch(kd_up, n, inputs=[s, active], device=dev)
+                wp.launch(up, n, inputs=[*up_inputs, s, active], device=dev)
             it += 1
             if it % self.params.check_every == 0 and int(active.numpy()[0]) == 0:
                 break

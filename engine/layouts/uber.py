@@ -12,18 +12,39 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..camera import CameraParams
-from ..traversal.common import KdAccel, NoParams, Side, make_side
+from ..errors import check_params
+from ..traversal.common import KdAccel, Side, make_side
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
 from .registry import Layout, register
 
 
-class UberParams(NoParams):
-    pass
+@dataclass(frozen=True)
+class UberParams:
+    """Launch configuration. The paper holds registers and occupancy to matter most for the
+    uber kernel; on a given GPU that is a hypothesis to measure: `block_dim` threads per block
+    and `max_registers` (CUDA __maxnreg__; 0 = the compiler's choice) trade registers
+    (spills to local memory) against resident warps."""
+    block_dim: int = 256
+    max_registers: int = 0
+
+    @classmethod
+    def from_params(cls, d: dict) -> "UberParams":
+        d = check_params(cls, d)
+        p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)))
+        if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
+            raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
+        if p.max_registers and not 16 <= p.max_registers <= 255:
+            raise ValueError(f"max_registers must be 0 or in 16..255 (got {p.max_registers})")
+        return p
+
+
+def _kernel_options(max_registers: int) -> dict:
+    return {"cuda_max_registers": max_registers} if max_registers else {}
 
 
 @functools.cache
-def rays_kernel(walk):
-    @wp.kernel(module="unique")
+def rays_kernel(walk, max_registers: int = 0):
+    @wp.kernel(module="unique", **_kernel_options(max_registers))
     def trace_rays(accel: KdAccel, side: Side, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                    t_max: wp.array(dtype=wp.float32), t_out: wp.array(dtype=wp.float32),
                    prim_out: wp.array(dtype=wp.int32)):
@@ -37,8 +58,8 @@ def rays_kernel(walk):
 
 
 @functools.cache
-def frame_kernel(closest, any_hit, shadow: bool):
-    @wp.kernel(module="unique")
+def frame_kernel(closest, any_hit, shadow: bool, max_registers: int = 0):
+    @wp.kernel(module="unique", **_kernel_options(max_registers))
     def uber_frame(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
                    prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
                    shadow_count: wp.array(dtype=wp.int32)):
@@ -69,7 +90,8 @@ class Uber(Layout):
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
         s = tracer.strategy
-        return [frame_kernel(s.walk("closest", stats), s.walk("any", stats), ray_type == "primary+shadow")]
+        return [frame_kernel(s.walk("closest", stats), s.walk("any", stats), ray_type == "primary+shadow",
+                             self.params.max_registers)]
 
     def trace(self, tracer, o, d, t_max, kind: str, timer, stats: bool = False, side=None):
         n = o.shape[0]
@@ -78,8 +100,8 @@ class Uber(Layout):
         t = wp.empty(n, dtype=wp.float32, device=dev)
         prim = wp.empty(n, dtype=wp.int32, device=dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats)), n,
-                      inputs=[tracer.accel, side, o, d, t_max, t, prim], device=dev)
+            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats), self.params.max_registers), n,
+                      inputs=[tracer.accel, side, o, d, t_max, t, prim], device=dev, block_dim=self.params.block_dim)
         return t, prim
 
     def frame(self, tracer, ray_type: str, timer, stats: bool = False, buffers=None) -> FrameResult:
@@ -92,7 +114,7 @@ class Uber(Layout):
         with timer.stage("frame"):
             wp.launch(self.kernels(tracer, ray_type, stats)[0], n,
                       inputs=[tracer.accel, b.side, b.shading, cam.warp_params(), b.t, b.prim, b.colour,
-                              b.shadow_count], device=dev)
+                              b.shadow_count], device=dev, block_dim=self.params.block_dim)
         return b.result(n)
 
 

@@ -39,6 +39,8 @@ class KdAccel:
     lo: wp.vec3
     hi: wp.vec3
     mesh: wp.uint64  # wp.Mesh id, for the warp-bvh baseline (0 otherwise)
+    ropes: wp.array(dtype=wp.int32)        # ropes only (engine/traversal/ropes.py): 6 per leaf, else 1 dummy
+    leaf_box: wp.array(dtype=wp.vec3)      # ropes only: (lo, hi) per leaf, else 1 dummy
 
 
 @wp.struct
@@ -119,6 +121,8 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.lo = wp.vec3(*tree.bounds[0].astype(float))
     a.hi = wp.vec3(*tree.bounds[1].astype(float))
     a.mesh = wp.uint64(0)
+    a.ropes = wp.full(1, -1, dtype=wp.int32, device=device)  # filled by the ropes strategy's prepare_tree
+    a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)
     return a
 
 

@@ -28,7 +28,11 @@ def restart_descend(accel: KdAccel, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_mi
     while (info & 3) != LEAF:
         steps += 1
         t_split, first, second = plane_children(info, split, o, d, inv_d)
-        if t_split >= t_exit or t_split < 0.0:
+        # A plane at or behind the origin (t_split <= 0) is never crossed: stay on the origin's
+        # side, which plane_children picks by the direction when the origin lies in the plane
+        # (as every other walk does; `< 0` sent shadow rays that start on a split plane into
+        # the cell behind them).
+        if t_split >= t_exit or t_split <= 0.0:
             node = first
         elif t_split <= t_min:
             node = second

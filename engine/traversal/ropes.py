@@ -1,0 +1,151 @@
+"""`ropes`: stackless kd-tree traversal with ropes and per-leaf boxes (Popov, Günther, Seidel &
+Slusallek 2007, "Stackless KD-Tree Traversal for High Performance GPU Ray Tracing").
+
+Each leaf stores its box and, per face, a rope to the node on the other side of it
+(engine/accel/ropes.py). The ray leaves a leaf through the face where its box slab ends
+first, follows that face's rope and descends from the rope's target to the next leaf: no
+stack and no restart from the root. The descent compares t values, never the coordinates
+of the point o + t d, so every plane is resolved by the same float expression
+(plane - o) * inv_d as in the other walks, with local-stack's tie rules. A ray through an
+edge or corner leaves by one of the tied faces and makes zero-length steps through the
+neighbours, which local-stack visits too. A rope's target lies across the face, and the
+plane between the two leaves splits their lowest common ancestor with the ray's origin on
+the side it leaves, so every step goes on in front-to-back order: no leaf twice, no cycle.
+"""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .common import (KdAccel, LEAF, NoParams, Side, fetch_node, pick, plane_children, ray_span, split_distance,
+                     watertight_setup, write_counters)
+from .registry import TraversalStrategy, register
+
+
+class RopesParams(NoParams):
+    pass
+
+
+@wp.func
+def rope_descend(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
+    """From `node` (the root or a rope's target) to the leaf holding the segment that starts
+    at t_min; -> (node, t_exit, steps). restart_descend from a given node, with local-stack's
+    tie rules: a plane at t_min leads into the side before it (a zero-length cell, which
+    local-stack visits too: it may list a triangle hit a rounding error before t_min), and a
+    plane through the origin (t = +-0) into the side the ray heads for."""
+    t_exit = t_max
+    steps = int(0)
+    info, split = fetch_node(accel, node)
+    while (info & 3) != LEAF:
+        steps += 1
+        t_split, first, second = plane_children(info, split, o, d, inv_d)
+        if t_split > t_exit or t_split <= 0.0:
+            node = first
+        elif t_split < t_min:
+            node = second
+        else:
+            node = first
+            t_exit = t_split
+        info, split = fetch_node(accel, node)
+    return node, t_exit, steps
+
+
+@wp.func
+def leaf_exit(accel: KdAccel, leaf: int, o: wp.vec3, inv_d: wp.vec3):
+    """-> (t, face): where the ray leaves the leaf's box, through the slab side it heads for
+    (face 2a + 1 for +a); NaN (a ray lying in the plane) never counts. Ties (an edge or a
+    corner): x, then y, then z, but a face inside the scene before one on the scene box, so
+    that a ray leaving the scene through an edge still steps through the zero-length cells
+    at its end, as local-stack visits them."""
+    lo = accel.leaf_box[2 * leaf]
+    hi = accel.leaf_box[2 * leaf + 1]
+    t = float(wp.inf)
+    face = int(-1)
+    outer = bool(True)
+    for a in range(3):
+        inv = pick(inv_d, a)
+        up = inv > 0.0
+        plane = wp.where(up, pick(hi, a), pick(lo, a))
+        ta = split_distance(plane, pick(o, a), inv)
+        on_box = plane == wp.where(up, pick(accel.hi, a), pick(accel.lo, a))
+        if ta < t or (ta == t and outer and not on_box):
+            t = ta
+            face = 2 * a + wp.where(up, 1, 0)
+            outer = on_box
+    return t, face
+
+
+@wp.func
+def rope_step(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_near: float, t_end: float):
+    """One leaf of the walk, from `node` at t_near: -> (node, leaf, t_far, face, steps); face is the
+    exit face whose rope leads on, or -1 where the segment ends inside the leaf. A face at
+    exactly t_end still leads on (into zero-length cells, as local-stack visits them)."""
+    node, t_exit, steps = rope_descend(accel, node, o, d, inv_d, t_near, t_end)
+    leaf = accel.node_info[node] >> 2
+    t_box, face = leaf_exit(accel, leaf, o, inv_d)
+    if t_box > t_end:
+        face = -1
+    return node, leaf, wp.max(t_near, wp.min(t_box, t_exit)), face, steps
+
+
+def make_walk(handle, stats: bool):
+    @wp.func
+    def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
+        best_t = t_max
+        best_prim = int(-1)
+        inv_d, t_near, t_end = ray_span(accel, o, d, t_min, t_max)
+        if t_near > t_end:
+            return best_t, best_prim
+        wray = watertight_setup(o, d)
+        node = int(0)
+        n_nodes = int(0)
+        n_leaves = int(0)
+        n_tris = int(0)
+        capped = int(1)
+        # Each rope step moves on in front-to-back order, so a ray meets each leaf at most
+        # once: more steps than leaves can only be a bug, and must not hang the kernel.
+        for _step in range(accel.leaf_begin.shape[0]):
+            node, leaf, t_far, face, steps = rope_step(accel, node, o, d, inv_d, t_near, t_end)
+            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+            if wp.static(stats):
+                n_nodes += steps
+                n_leaves += 1
+                n_tris += tested
+            if done or face < 0 or t_far > best_t:
+                capped = 0
+                break
+            node = accel.ropes[6 * leaf + face]
+            if node < 0:  # the scene box
+                capped = 0
+                break
+            t_near = t_far
+        if wp.static(stats):
+            # overflows: rays cut off by the step cap (always 0 unless the ropes are wrong)
+            write_counters(side, ray, n_nodes, n_leaves, n_tris, 0, capped, 0)
+        return best_t, best_prim
+
+    return walk
+
+
+def upload_ropes(tree, accel: KdAccel, device) -> KdAccel:
+    """Fill KdAccel.ropes (6 per leaf) and KdAccel.leaf_box (lo, hi per leaf)."""
+    from ..accel.ropes import build_ropes
+    ropes = build_ropes(tree)
+    boxes = np.ascontiguousarray(tree.leaf_bounds, np.float32).reshape(-1, 3)
+    accel.ropes = wp.array(ropes.reshape(-1), dtype=wp.int32, device=device)
+    accel.leaf_box = wp.array(boxes, dtype=wp.vec3, device=device)
+    return accel
+
+
+class Ropes(TraversalStrategy):
+    name = "ropes"
+    Params = RopesParams
+
+    def make_walk(self, handle, stats: bool):
+        return make_walk(handle, stats)
+
+    def prepare_tree(self, tree, accel: KdAccel, device):
+        return upload_ropes(tree, accel, device)
+
+
+register(Ropes)

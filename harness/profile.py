@@ -1,0 +1,76 @@
+"""Traversal kernels for Nsight Compute: trace a scene's frame rays with the given strategies.
+
+    ncu --kernel-name regex:trace_rays --launch-skip 2 --launch-count 1 --section ... \
+        python -m harness.profile conference short-stack local-stack warp-bvh
+
+Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.measure's
+`closest` camera rays, then the `any` shadow rays) `--launches` times each, so that ncu can
+skip the first (cold) launches; kernel names are Warp's (`trace_rays_<hash>`). Without ncu it
+prints one timing line per strategy and ray type (CUDA events, median of the launches).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+
+
+def parse_spec(spec: str) -> tuple[str, str, dict, dict, dict]:
+    """ALGO[/LAYOUT][:key=value,...]; keys `layout.K` and `kd.K` go to the layout and the
+    kd-tree build -> (algo, layout, strategy params, layout params, kd params)."""
+    name, _, params = spec.partition(":")
+    algo, _, layout = name.partition("/")
+    out = {"": {}, "layout": {}, "kd": {}}
+    for item in filter(None, params.split(",")):
+        k, _, v = item.partition("=")
+        group, _, k = k.rpartition(".")
+        try:
+            val = float(v) if "." in v else int(v)
+        except ValueError:
+            val = v
+        out[group][k] = val
+    return algo, layout or "uber", out[""], out["layout"], out["kd"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m harness.profile", description=__doc__.split("\n")[0])
+    ap.add_argument("scene")
+    ap.add_argument("strategies", nargs="+", help="ALGO[/LAYOUT][:key=value,...]")
+    ap.add_argument("--width", type=int, default=1024)
+    ap.add_argument("--height", type=int, default=1024)
+    ap.add_argument("--device", default="best")
+    ap.add_argument("--launches", type=int, default=5)
+    ap.add_argument("--ray-types", default="closest,any")
+    ap.add_argument("--ray-order", default="tiles", choices=("rows", "tiles"))
+    args = ap.parse_args(argv)
+
+    import warp as wp
+
+    from engine.layouts import get_layout
+    from engine.timing import StageTimer
+    from engine.tracer import resolve_device
+    from harness.measure import _frame_rays, _tracer
+    device = resolve_device(args.device)
+    key = (args.scene, args.width, args.height)
+    for spec in args.strategies:
+        algo, layout, params, lp, kd = parse_spec(spec)
+        kd = tuple(sorted(kd.items()))
+        rays = _frame_rays(key, device, kd, args.ray_order)
+        tr = _tracer(key, algo, tuple(sorted(params.items())), device, kd)
+        lay = get_layout(layout, lp)
+        for kind in args.ray_types.split(","):
+            o, d, tm = (wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device)
+                        for a in rays["rays"][kind])
+            times = []
+            for _ in range(args.launches):
+                timer = StageTimer(device)
+                lay.trace(tr, o, d, tm, kind, timer)
+                times.append(sum(timer.ms().values()))
+            med = statistics.median(times)
+            print(f"{spec:40s} {kind:8s} {len(tm):9d} rays  {med:8.3f} ms  {len(tm) / med / 1e3:9.1f} Mrays/s",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

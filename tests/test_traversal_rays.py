@@ -1,0 +1,133 @@
+"""Traversal-only ray types (`closest` / `any`), the Mitsuba peer on identical rays, the
+ray orders and the depth-first node order (issue: traversal at the state of the art)."""
+import numpy as np
+import pytest
+
+from engine.accel.kdtree import KdParams, build_kdtree, depth_first_order, node_boxes
+from engine.errors import PhotonbenchError
+from engine.mitsuba_util import LLVM_HINT, best_variant
+from engine.scene import load_scene
+from engine.tracer import Tracer
+from harness import measure
+
+SCENE = ("cornell-box-point", 24, 24)
+VECTOR = best_variant(prefer_cuda=False) != "scalar_rgb"
+needs_vector = pytest.mark.skipif(not VECTOR, reason=f"no vectorised Mitsuba variant here: {LLVM_HINT}")
+
+
+@pytest.mark.parametrize("order", measure.RAY_ORDERS)
+def test_ray_permutation_is_a_permutation(order):
+    p = measure.ray_permutation(32, 16, order)
+    assert sorted(p) == list(range(32 * 16))
+    if order == "tiles":  # the first warp is the top-left 8x4 tile
+        assert sorted(p[:32]) == sorted(y * 32 + x for y in range(4) for x in range(8))
+    with pytest.raises(PhotonbenchError):
+        measure.ray_permutation(8, 8, "spiral")
+
+
+def test_frame_rays_are_the_frames_rays():
+    """closest = one camera ray per pixel; any = exactly the shadow rays the frame kernels cast
+    (one per lit hit, t_max short of the light)."""
+    fr = measure._frame_rays(SCENE, "cpu")
+    o, d, tm = fr["rays"]["closest"]
+    assert o.shape == d.shape == (24 * 24, 3) and np.isinf(tm).sum() == 0
+    so, sd, st = fr["rays"]["any"]
+    frame = measure._reference_frame(SCENE, "primary+shadow", "cpu")
+    assert len(st) == frame.rays - 24 * 24 > 0
+    np.testing.assert_allclose(np.linalg.norm(sd, axis=1), 1.0, rtol=1e-5)
+    assert (st > 0).all()
+    # the reference's any-hit answers are the frame's shadowing: a lit pixel is black iff occluded
+    t, prim = fr["ref"]["any"]
+    assert 0 < (prim >= 0).sum() < len(prim)
+
+
+@pytest.mark.parametrize("strategy, layout", [("short-stack", "uber"), ("local-stack", "split"),
+                                              ("kd-restart", "multipass"), ("warp-bvh", "uber")])
+@pytest.mark.parametrize("ray_type", measure.TRAVERSAL_RAY_TYPES)
+def test_traversal_ray_types_validate_and_time(strategy, layout, ray_type):
+    row = measure.measure_rays(*SCENE, strategy=strategy, layout=layout, ray_type=ray_type, device="cpu",
+                               repeats=2, warmup=0)
+    fr = measure._frame_rays(SCENE, "cpu", (), "tiles")
+    assert row["rays"] == len(fr["rays"][ray_type][0])
+    assert row["mismatches"] == 0 and row["validated"]
+    assert row["median_ms"] > 0 and row["mrays_per_s"] > 0
+    assert "same rays" in row["validation"]
+
+
+def test_any_needs_shadow_rays():
+    with pytest.raises(PhotonbenchError, match="no point light"):
+        measure.measure_rays("cornell-box", 16, 16, ray_type="any", device="cpu", repeats=1, warmup=0)
+
+
+def test_wrong_hits_fail_validation(monkeypatch):
+    """A strategy whose hits are wrong is refused, with the count, before anything is timed."""
+    real = measure.compare_hits
+    monkeypatch.setattr(measure, "compare_hits", lambda t, p, tr, pr: real(t * 1.01, p, tr, pr))
+    with pytest.raises(PhotonbenchError, match=r"disagrees with local-stack/uber on 5[0-9][0-9] primary"):
+        measure.measure_rays(*SCENE, strategy="short-stack", ray_type="closest", device="cpu", repeats=1, warmup=0)
+
+
+@needs_vector
+@pytest.mark.parametrize("ray_type", ["closest", "any", "primary+shadow"])
+def test_mitsuba_peer_on_identical_rays(ray_type):
+    row = measure.measure_mitsuba_rays(*SCENE, ray_type=ray_type, device="cpu", repeats=1, warmup=0)
+    fr = measure._frame_rays(SCENE, "cpu", (), "tiles" if ray_type != "primary+shadow" else "rows")
+    n_primary, n_shadow = len(fr["rays"]["closest"][0]), len(fr["rays"]["any"][0])
+    want = {"closest": n_primary, "any": n_shadow, "primary+shadow": n_primary + n_shadow}[ray_type]
+    assert row["rays"] == want and row["shadow_rays"] == (0 if ray_type == "closest" else n_shadow)
+    assert row["validated"], row
+    assert row["mismatches"] + row["shadow_mismatches"] == 0
+
+
+@needs_vector
+def test_mitsuba_peer_validation_can_fail(monkeypatch):
+    """Shadow rays with the wrong t_max (the old bug: Ray3f's third argument is the time) are
+    caught: Mitsuba then reports occluders beyond the light."""
+    real = measure._frame_rays.__wrapped__
+
+    def longer(*a):
+        out = real(*a)
+        so, sd, st = out["rays"]["any"]
+        out["rays"]["any"] = (so, sd, st * 10.0)
+        return out
+    monkeypatch.setattr(measure, "_frame_rays", longer)
+    row = measure.measure_mitsuba_rays(*SCENE, ray_type="any", device="cpu", repeats=1, warmup=0)
+    assert not row["validated"] and row["mismatches"] > 0
+
+
+def test_mitsuba_peer_refuses_scalar(monkeypatch):
+    import engine.mitsuba_util as mu
+    monkeypatch.setattr(mu, "best_variant", lambda prefer_cuda=True: "scalar_rgb")
+    with pytest.raises(PhotonbenchError, match="libllvm19"):
+        measure.measure_mitsuba_rays(*SCENE, ray_type="closest", device="cpu", repeats=1, warmup=0)
+
+
+def test_depth_first_order_is_the_same_tree():
+    sc = load_scene("chairs-4", 16, 16)
+    bfs = build_kdtree(sc.v0, sc.v1, sc.v2)
+    dfs = depth_first_order(bfs)
+    assert len(dfs.node_info) == len(bfs.node_info)
+    (lo, hi, dep), (lo2, hi2, dep2) = node_boxes(bfs), node_boxes(dfs)
+    leaf, leaf2 = (bfs.node_info & 3) == 3, (dfs.node_info & 3) == 3
+    a, b = np.argsort(bfs.node_info[leaf] >> 2), np.argsort(dfs.node_info[leaf2] >> 2)
+    np.testing.assert_array_equal(lo[leaf][a], lo2[leaf2][b])
+    np.testing.assert_array_equal(hi[leaf][a], hi2[leaf2][b])
+    np.testing.assert_array_equal(dep[leaf][a], dep2[leaf2][b])
+    # children pairs adjacent and after their parent; the first child's subtree follows its pair
+    inner = np.flatnonzero(leaf2 == 0)
+    assert ((dfs.node_info[inner] >> 2) > inner).all()
+    assert dfs.node_info[0] >> 2 == 1 and (dfs.node_info[1] & 3 == 3 or dfs.node_info[1] >> 2 == 3)
+
+
+@pytest.mark.parametrize("strategy", ["local-stack", "short-stack", "kd-restart", "ropes"])
+def test_depth_first_order_traces_the_same(strategy):
+    sc = load_scene("chairs-4", 24, 24)
+    a = Tracer(sc, strategy, "cpu").trace_primary()
+    b = Tracer(sc, strategy, "cpu", kd_params=KdParams(node_order="dfs")).trace_primary()
+    np.testing.assert_array_equal(a["prim"], b["prim"])
+    np.testing.assert_array_equal(a["t"], b["t"])
+
+
+def test_kd_params_reject_unknown_node_order():
+    with pytest.raises(ValueError, match="node_order"):
+        KdParams(node_order="random")
