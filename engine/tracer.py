@@ -72,9 +72,13 @@ def kdtree_for(scene, kd_params=None, progress: bool = False):
     """The scene's kd-tree, from the on-disk cache (keyed by geometry hash + params) or built."""
     import hashlib
 
-    from .accel.kdtree import KdParams, KdTree, build_kdtree
+    import dataclasses
+
+    from .accel.kdtree import KdParams, KdTree, build_kdtree, depth_first_order
     from .scene import cache_dir
     params = kd_params or KdParams()
+    if params.node_order != "bfs":  # the same tree in another memory order: reorder the cached one
+        return depth_first_order(kdtree_for(scene, dataclasses.replace(params, node_order="bfs"), progress))
     key = hashlib.sha256(f"{scene.geometry_hash()}|{params!r}".encode()).hexdigest()[:20]
     path = cache_dir() / f"kdtree-{key}.npz"
     if path.exists():

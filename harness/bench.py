@@ -12,6 +12,7 @@ An experiment reproduces one table or figure of the paper (/work/shared/PAPER.md
     [fixed]                         # parameters shared by every row (scalars)
     scene = "conference"
     width = 1024
+    trials = 3                      # optional: measure every point 3 times, interleaved
 
     [[grid]]                        # one or more blocks; each key a non-empty list, the rows
     ray_type = ["primary"]          # of a block are the cartesian product of its lists; the
@@ -44,13 +45,20 @@ Every error is one line naming the file, the line and the key.
 
 Each grid point calls ``harness.measure.MEASURES[kind](**params)`` (or the ``measures``
 passed to :func:`run_experiment`) and becomes one row (``kernels`` measures: one row per
-kernel). Every row carries the metadata of :data:`META_COLUMNS`, the parameters and the
-measured numbers (nested dicts flattened as ``counters.nodes``). After every row the table
-is rewritten atomically at ``reports/<name>/results.csv`` (``reports/<name>/tiny/results.csv``
-with ``--tiny``; or ``--out``), so an interrupted run keeps every finished row, and
-``--resume`` skips the points already there (matched on ``point_key``: the kind and the
-parameters except ``repeats`` / ``warmup``; rows that failed are run again). A measure that
-raises records ``error`` (one line) and the run goes on; KeyboardInterrupt stops it.
+kernel). ``trials = N`` in [fixed] (default 1; [tiny] or ``--trials`` may override it; not a
+parameter of the measures) measures every point N times, interleaved: round 1 runs every
+point once, round 2 again, ...; each row carries its ``trial`` (0..N-1), so the report can
+show the spread between independent runs of one configuration. Every row carries the
+metadata of :data:`META_COLUMNS` (device, versions, the git commit, the date), the
+parameters and the measured numbers (nested dicts flattened as ``counters.nodes``). The
+commit is ``PHOTONBENCH_GIT_COMMIT`` or git's HEAD; where neither gives one the run is refused
+(a row never says "unknown"). After every row the table is rewritten atomically at
+``reports/<name>/results.csv`` (``reports/<name>/tiny/results.csv`` with ``--tiny``; or
+``--out``), so an interrupted run keeps every finished row, and ``--resume`` skips the
+(point, trial) pairs already there (points matched on ``point_key``: the kind and the
+parameters except ``repeats`` / ``warmup``; a table without ``trial`` is trial 0; rows that
+failed are run again). A measure that raises records ``error`` (one line) and the run goes
+on; KeyboardInterrupt stops it.
 
 Library use::
 
@@ -117,7 +125,7 @@ _IMAGE = {
     "height": Param(_I, required=True, minimum=1),
 }
 LAYOUTS = ("uber", "split", "multipass")  # checked against engine.layouts when it imports
-RAY_TYPES = ("primary", "primary+shadow")
+RAY_TYPES = ("primary", "primary+shadow", "closest", "any")  # closest / any: traversal only (harness.measure)
 
 KINDS: dict[str, dict[str, Param]] = {
     "rays": {
@@ -129,11 +137,13 @@ KINDS: dict[str, dict[str, Param]] = {
         "layout_params": Param(_D, help="the layout's parameters"),
         "kd_params": Param(_D, help="kd-tree build parameters (engine.accel.kdtree.KdParams)"),
         "leaf_parts": Param(_I, minimum=1, help="split layout: cut the leaf list into n parts"),
+        "ray_order": Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles"),
         **_COMMON,
     },
     "mitsuba-rays": {
         **_IMAGE,
         "ray_type": Param(_S, required=True, choices=RAY_TYPES),
+        "ray_order": Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles"),
         **_COMMON,
     },
     "photons": {
@@ -162,11 +172,13 @@ KINDS: dict[str, dict[str, Param]] = {
 # Parameters that change how precisely a point is timed, not what is measured: not part of
 # the key that --resume matches on.
 TIMING_ONLY = ("repeats", "warmup")
+# Settings of the run itself, in [fixed] (or [tiny]) beside the parameters; not passed to measures.
+RUN_KEYS = {"trials": Param(_I, minimum=1, help="independent measurements of every point, interleaved")}
 
 META_COLUMNS = [
     "experiment", "kind", "scene", "triangles", "resolution", "strategy", "layout", "ray_type",
     "photons", "passes", "device_name", "gpu_memory_gb", "warp_version", "mitsuba_version",
-    "driver_version", "git_commit", "date", "wall_s", "error", "point_key",
+    "driver_version", "git_commit", "date", "wall_s", "error", "point_key", "trial",
 ]
 # Read back as text (a driver "550.00" or a commit "1234567" must not turn into numbers).
 TEXT_COLUMNS = ("experiment", "kind", "scene", "resolution", "strategy", "layout", "ray_type", "device_name",
@@ -316,6 +328,14 @@ class Experiment:
     report: dict[str, Any]
     paper: dict[str, Any]
     source: _Source = field(repr=False)
+    run_settings: dict[str, Any] = field(default_factory=dict)   # RUN_KEYS from [fixed]
+    tiny_settings: dict[str, Any] = field(default_factory=dict)  # RUN_KEYS from [tiny]
+
+    def trials(self, tiny: bool = False) -> int:
+        """How many times every point is measured ([fixed] trials, [tiny] trials for --tiny; 1)."""
+        if tiny and "trials" in self.tiny_settings:
+            return int(self.tiny_settings["trials"])
+        return int(self.run_settings.get("trials", 1))
 
     @property
     def kinds(self) -> list[str]:
@@ -490,6 +510,8 @@ def _parse(data: dict, src: _Source) -> Experiment:
         for k, v in rb.items():
             if k == "kind":
                 continue
+            if k in RUN_KEYS:
+                raise src.error(bw, k, f"{k} is a setting of the whole run, not a grid axis: put it in [fixed]")
             if k not in spec:
                 raise src.error(bw, k, f"unknown parameter for kind {kind} (known: {', '.join(spec)})")
             if not isinstance(v, list):
@@ -504,7 +526,12 @@ def _parse(data: dict, src: _Source) -> Experiment:
     known_any = {k for kd in kinds for k in KINDS[kd]}
 
     # [fixed] and [tiny]
-    fixed = data.get("fixed", {})
+    fixed = dict(data.get("fixed", {}))
+    run_opts, tiny_run = {}, {}
+    for k, v in list(fixed.items()):
+        if k in RUN_KEYS:
+            _check_run_key(src, _Where("fixed"), k, v)
+            run_opts[k] = fixed.pop(k)
     for k, v in fixed.items():
         fw = _Where("fixed")
         if k not in known_any:
@@ -514,8 +541,12 @@ def _parse(data: dict, src: _Source) -> Experiment:
         for kd in kinds:
             if k in KINDS[kd]:
                 _check_param(src, fw, kd, k, v)
-    tiny = data.get("tiny", {})
+    tiny = dict(data.get("tiny", {}))
     tw = _Where("tiny")
+    for k, v in list(tiny.items()):
+        if k in RUN_KEYS:
+            _check_run_key(src, tw, k, v)
+            tiny_run[k] = tiny.pop(k)
     for k, v in tiny.items():
         if k not in known_any:
             raise src.error(tw, k, f"unknown parameter for kind(s) {', '.join(kinds)} (known: {', '.join(sorted(known_any))})")
@@ -575,12 +606,23 @@ def _parse(data: dict, src: _Source) -> Experiment:
 
     exp = Experiment(name=e["name"], kind=e["kind"], description=e["description"],
                      reference=e["reference"], notes=e.get("notes", ""), path=src.path,
-                     fixed=fixed, blocks=blocks, tiny=tiny, report=report, paper=paper, source=src)
+                     fixed=fixed, blocks=blocks, tiny=tiny, report=report, paper=paper, source=src,
+                     run_settings=run_opts, tiny_settings=tiny_run)
     # Expand both the full and the tiny grid now, so a bad combination fails at load time.
     for tiny_mode in (False, True):
         for p in exp.points(tiny=tiny_mode):
             _check_point(src, exp, p)
     return exp
+
+
+def _check_run_key(src: _Source, where: _Where, key: str, value):
+    spec = RUN_KEYS[key]
+    if isinstance(value, list):
+        raise src.error(where, key, f"expected {_type_name(spec.types)} (one value for the whole run), got a list")
+    if not _type_ok(value, spec.types):
+        raise src.error(where, key, f"expected {_type_name(spec.types)}, got {_show(value)}")
+    if spec.minimum is not None and value < spec.minimum:
+        raise src.error(where, key, f"must be >= {spec.minimum:g}, got {_show(value)}")
 
 
 def _check_param(src: _Source, where: _Where, kind: str, key: str, value):
@@ -676,30 +718,51 @@ def default_results_path(exp: Experiment, tiny: bool = False) -> Path:
     return (d / "tiny" if tiny else d) / "results.csv"
 
 
-def git_commit() -> str:
-    """HEAD of the checkout, or PHOTONBENCH_GIT_COMMIT where the code runs from a copy that is
-    not a checkout (the GPU machine: harness/gpu_bench.sh documents passing it along)."""
-    env = os.environ.get("PHOTONBENCH_GIT_COMMIT")
-    if env:
+def git_commit(required: bool = True) -> str | None:
+    """The commit of the code that runs: PHOTONBENCH_GIT_COMMIT where it is set (the GPU machine
+    runs a copy that is not a checkout: harness/gpu_bench.sh documents passing it along), else
+    git's HEAD of the project. Where neither tells one, raises (a row never says "unknown"), or
+    with ``required=False`` returns None."""
+    env = os.environ.get("PHOTONBENCH_GIT_COMMIT", "").strip()
+    if env and env.lower() != "unknown":
         return env
     try:
         r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                            text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
+        r = None
+    if r is not None and r.returncode == 0 and r.stdout.strip():
+        return r.stdout.strip()
+    if not required:
+        return None
+    raise PhotonbenchError("cannot tell the git commit of this code (no git checkout here): set "
+                           "PHOTONBENCH_GIT_COMMIT to the commit it was copied from, e.g. "
+                           "PHOTONBENCH_GIT_COMMIT=$(git rev-parse --short HEAD)")
 
 
 def _version(dist: str) -> str:
     try:
         return importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
-        return "unknown"
+        return "not installed"
+
+
+def _driver_version() -> str:
+    """The CUDA driver's version as Warp sees it (the fallback where a measure reports none)."""
+    try:
+        import warp as wp
+        if wp.get_cuda_device_count() == 0:
+            return "none (no CUDA device)"
+        return ".".join(map(str, wp.get_cuda_driver_version()))
+    except Exception:  # Warp missing or too old to tell: the measure may still report it
+        return "not reported"
 
 
 def _environment() -> dict:
+    """Provenance every row carries (a measure's own values win): the commit (or a refusal),
+    the library versions and the driver."""
     return {"git_commit": git_commit(), "warp_version": _version("warp-lang"),
-            "mitsuba_version": _version("mitsuba"), "driver_version": "unknown"}
+            "mitsuba_version": _version("mitsuba"), "driver_version": _driver_version()}
 
 
 def _cell(v):
@@ -730,7 +793,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _rows_for(exp: Experiment, p: Point, measured: dict | None, error: str | None,
-              env: dict, wall_s: float) -> list[dict]:
+              env: dict, wall_s: float, trial: int = 0) -> list[dict]:
     prm = p.params
     base: dict[str, Any] = {c: None for c in META_COLUMNS}
     base.update({
@@ -739,7 +802,7 @@ def _rows_for(exp: Experiment, p: Point, measured: dict | None, error: str | Non
         "passes": prm.get("passes"), "device_name": prm.get("device"),
         "resolution": f"{prm['width']}x{prm['height']}" if "width" in prm and "height" in prm else None,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "wall_s": round(wall_s, 6), "error": error, "point_key": p.key, **env,
+        "wall_s": round(wall_s, 6), "error": error, "point_key": p.key, "trial": int(trial), **env,
     })
     for k, v in prm.items():
         base[k] = _cell(v)
@@ -757,6 +820,8 @@ def _rows_for(exp: Experiment, p: Point, measured: dict | None, error: str | Non
             if k in _MEASURED_META:
                 if v is not None and v != "" and not (isinstance(v, float) and math.isnan(v)):
                     row[k] = v
+            elif k == "trial":
+                row["trial_measured"] = v
             elif k in prm or k in META_COLUMNS:
                 if _cell(prm.get(k, row.get(k))) != v:
                     row[f"{k}_measured"] = v
@@ -832,11 +897,12 @@ def _relative_images(measured: dict | None) -> dict | None:
 def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLike | None = None,
                    resume: bool = False, overwrite: bool = False, device: str | None = None,
                    repeats: int | None = None, measures: dict[str, Callable[..., dict]] | None = None,
-                   progress: bool = True, log: Callable[[str], None] | None = None):
-    """Run every grid point not yet done; returns the whole results table (DataFrame).
+                   progress: bool = True, log: Callable[[str], None] | None = None, trials: int | None = None):
+    """Run every (grid point, trial) not yet done; returns the whole results table (DataFrame).
 
-    The CSV is rewritten atomically after every point. Without ``resume`` an existing
-    results file is an error unless ``overwrite``.
+    Trials are interleaved: every point's trial 0, then every point's trial 1, ... The CSV is
+    rewritten atomically after every point. Without ``resume`` an existing results file is an
+    error unless ``overwrite``. ``trials`` overrides the experiment's.
     """
     import pandas as pd
     from tqdm import tqdm
@@ -846,8 +912,12 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         raise PhotonbenchError(f"--out {out}: expected a .csv file")
     if repeats is not None and repeats < 1:
         raise PhotonbenchError(f"--repeats must be >= 1 (got {repeats})")
+    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 1):
+        raise PhotonbenchError(f"--trials must be an integer >= 1 (got {trials})")
+    n_trials = trials if trials is not None else exp.trials(tiny)
     points = exp.points(tiny=tiny, device=device, repeats=repeats)
     measures = _resolve_measures(exp, measures)
+    env = _environment()  # refuses (one line) before anything runs when no commit can be told
 
     existing = None
     if out.exists():
@@ -860,18 +930,23 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
                 raise PhotonbenchError(f"{out} holds results of experiment(s) {', '.join(sorted(others))}, not {exp.name}")
         elif not overwrite:
             raise PhotonbenchError(f"{out} exists: pass --resume to finish it or --overwrite to start again")
-    done: set[str] = set()
+    done: set[tuple[str, int]] = set()
     if existing is not None:
+        if "trial" not in existing.columns:  # a table from before trials: every row is trial 0
+            existing["trial"] = 0
+        existing["trial"] = pd.to_numeric(existing["trial"], errors="coerce").fillna(0).astype(int)
         ok = existing["error"].isna() if "error" in existing.columns else pd.Series(True, index=existing.index)
-        done = set(existing.loc[ok, "point_key"].astype(str))
-        todo_keys = {p.key for p in points}
-        # failed rows of points that will run again are replaced by the new attempt
-        existing = existing[ok | ~existing["point_key"].astype(str).isin(todo_keys)].reset_index(drop=True)
-    todo = [p for p in points if p.key not in done]
+        pairs = list(zip(existing["point_key"].astype(str), existing["trial"]))
+        done = {pt for pt, good in zip(pairs, ok) if good}
+        todo_pairs = {(p.key, t) for t in range(n_trials) for p in points}
+        # failed rows of (point, trial) pairs that will run again are replaced by the new attempt
+        existing = existing[[good or pt not in todo_pairs for pt, good in zip(pairs, ok)]].reset_index(drop=True)
+    todo = [(t, p) for t in range(n_trials) for p in points if (p.key, t) not in done]
     if log:
-        log(f"{exp.name}: {len(points)} points, {len(points) - len(todo)} already done, {len(todo)} to run -> {out}")
+        total = len(points) * n_trials
+        log(f"{exp.name}: {len(points)} points x {n_trials} trial(s), {total - len(todo)} already done, "
+            f"{len(todo)} to run -> {out}")
 
-    env = _environment()
     new_rows: list[dict] = []
 
     def table():
@@ -882,8 +957,8 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
 
     bar = tqdm(todo, desc=exp.name, unit="pt", disable=None if progress else True, file=sys.stderr)
     try:
-        for p in bar:
-            bar.set_postfix_str(p.label()[:60], refresh=False)
+        for trial, p in bar:
+            bar.set_postfix_str((f"trial {trial} " if n_trials > 1 else "") + p.label()[:60], refresh=False)
             fn = measures[p.kind]
             t0 = time.perf_counter()
             measured, error = None, None
@@ -893,9 +968,9 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
                 raise
             except Exception as e:  # one failing point is recorded and the run goes on
                 error = _one_line(e)
-            rows = _rows_for(exp, p, measured, error, env, time.perf_counter() - t0)
+            rows = _rows_for(exp, p, measured, error, env, time.perf_counter() - t0, trial)
             for r in rows:
-                if r.get("driver_version") not in (None, "unknown"):
+                if r.get("driver_version") not in (None, "", "unknown"):
                     env["driver_version"] = r["driver_version"]
             new_rows.extend(rows)
             write_atomic_text(out, table().to_csv(index=False))
@@ -925,6 +1000,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="CSV", default=None, help="results file (default reports/<name>/results.csv)")
     p.add_argument("--device", default=None, help="override the device of every row (cpu, cuda:0, best)")
     p.add_argument("--repeats", type=int, default=None, help="override the timed repetitions of every row")
+    p.add_argument("--trials", type=int, default=None,
+                   help="override the experiment's trials (every point measured N times, interleaved)")
     p.add_argument("--list", action="store_true", help="print the grid points and exit (nothing is measured)")
     p.set_defaults(func=run)
     return p
@@ -939,11 +1016,12 @@ def run(args: argparse.Namespace) -> int:
         raise PhotonbenchError("--resume and --overwrite exclude each other")
     exp = load_experiment(args.experiment)
     if args.list:
+        n = args.trials if args.trials is not None else exp.trials(args.tiny)
         for p in exp.points(tiny=args.tiny, device=args.device, repeats=args.repeats):
-            print(p.label())
+            print(p.label() + (f" x {n} trials" if n > 1 else ""))
         return 0
     table = run_experiment(exp, tiny=args.tiny, out=args.out, resume=args.resume, overwrite=args.overwrite,
-                           device=args.device, repeats=args.repeats,
+                           device=args.device, repeats=args.repeats, trials=args.trials,
                            log=lambda s: print(s, file=sys.stderr))
     out = Path(args.out) if args.out else default_results_path(exp, args.tiny)
     errors = int(table["error"].notna().sum()) if "error" in table.columns else 0

@@ -3,13 +3,18 @@
 For a scene, (a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing
 photon counts, with a fixed radius and progressively (Knaus & Zwicker 2011), each timed
 after a warm-up render on the same device. The reference is an independent high-spp
-Mitsuba render (its own seed). Writes reports/equal-time/<scene>.csv (atomically) and a
-log-log plot of relMSE against seconds, and prints the table.
+Mitsuba render (its own seed). Writes reports/equal-time/<scene>.csv (atomically; every row
+carries the device name, Warp / Mitsuba / driver versions, the git commit and the date; without a
+commit the study refuses to run) and a log-log plot of relMSE against seconds, and prints the
+table. README.md there says where the target holds, and warns when the rows' commit differs from
+the working tree's engine/ (harness.report.provenance).
 
     python -m harness equal-time cornell-glass [--device cuda:0] [--width 256 --height 256]
 """
 from __future__ import annotations
 
+import datetime as _dt
+import textwrap
 import time
 from pathlib import Path
 
@@ -36,8 +41,10 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     import warp as wp
 
     from harness.bench import git_commit
+    commit = git_commit()  # refuses (one line) before anything runs when no commit can be told
     device = resolve_device(device)
-    device_name, commit = wp.get_device(device).name, git_commit()
+    device_name = wp.get_device(device).name
+    env = environment(device)
     variant = best_variant(prefer_cuda=device.startswith("cuda"))
     integ = {"type": "path", "max_depth": max_depth}
     ms = load_mitsuba(scene, variant, width, height, integrator=integ)
@@ -52,8 +59,8 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     def add(method, setting, secs, img):
         rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=relmse(img, ref),
                          mean_ratio=mean_ratio(img, ref), device=device, device_name=device_name,
-                         git_commit=commit, variant=variant,
-                         width=width, height=height, max_depth=max_depth))
+                         git_commit=commit, **env, variant=variant, width=width, height=height, max_depth=max_depth,
+                         date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
         if progress:
             print(f"{scene:14s} {method:24s} {setting:>10}  {secs * 1e3:10.2f} ms  relMSE {rows[-1]['relMSE']:.5f}")
 
@@ -89,6 +96,71 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
 
 PROGRESSIVE = "photon map (progressive)"
+TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
+PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
+
+
+def environment(device: str) -> dict:
+    """Versions of the libraries and the driver for every row (the bench rows carry the same)."""
+    import importlib.metadata as md
+
+    import warp as wp
+
+    def version(dist):
+        try:
+            return md.version(dist)
+        except md.PackageNotFoundError:
+            return "not installed"
+    driver = "none (CPU)"
+    if wp.get_device(device).is_cuda:
+        try:
+            driver = ".".join(map(str, wp.get_cuda_driver_version()))
+        except Exception:
+            driver = "not reported"
+    return {"warp_version": version("warp-lang"), "mitsuba_version": version("mitsuba"), "driver_version": driver}
+
+
+def ratios(df) -> list[tuple[str, float, float]]:
+    """(progressive series x passes, seconds, relMSE of the progressive photon map over the path
+    tracer's at the same time) for every progressive point within the time range of the path
+    tracer's points (its error interpolated log-log between them)."""
+    import numpy as np
+    path = df[df.method == "mitsuba path"].sort_values("seconds")
+    prog = df[df.method.str.startswith(PROGRESSIVE)]
+    out = []
+    if len(path) < 1:
+        return out
+    for _, r in prog.iterrows():
+        if path.seconds.min() <= r.seconds <= path.seconds.max():
+            pe = np.exp(np.interp(np.log(r.seconds), np.log(path.seconds), np.log(path.relMSE)))
+            out.append((f"{r.method.removeprefix(PROGRESSIVE).strip()} x {r.setting}", float(r.seconds),
+                        float(r.relMSE / pe)))
+    return out
+
+
+def _ms_list(ts) -> str:
+    return ", ".join(f"{t * 1e3:.0f}" for t in sorted(ts)) + " ms"
+
+
+def verdict(rs: list[tuple[str, float, float]], target: str = "Target") -> str:
+    """What the ratios say, by budget: where the target (at most 0.5) holds, where the photon
+    mapper is ahead but misses it (0.5-1), where the path tracer is ahead (above 1)."""
+    if not rs:
+        return (f"{target} (at most {TARGET}): not determined: no progressive point lies within the time range of "
+                "the path-tracer points.")
+    best = min(rs, key=lambda x: x[2])
+    good = [t for _, t, v in rs if v <= TARGET]
+    ahead = [t for _, t, v in rs if TARGET < v < 1.0]
+    behind = [t for _, t, v in rs if v >= 1.0]
+    parts = [f"{target} (at most {TARGET}): **{'met' if good else 'not met'}** (best {best[2]:.2f} at "
+             f"{best[1] * 1e3:.0f} ms)."]
+    if good:
+        parts.append(f"At most {TARGET} at {_ms_list(good)}.")
+    if ahead:
+        parts.append(f"Between {TARGET} and 1 (the photon mapper ahead, the target missed) at {_ms_list(ahead)}.")
+    if behind:
+        parts.append(f"1 or above (the path tracer ahead) at {_ms_list(behind)}.")
+    return " ".join(parts)
 
 
 def _count(n: int) -> str:
@@ -97,8 +169,8 @@ def _count(n: int) -> str:
 
 def write_readme(out_dir: Path):
     """reports/equal-time/README.md from every <scene>.csv there: the table, the plots, and
-    the issue's target (progressive PM at most half the path tracer's relMSE at equal time)."""
-    import numpy as np
+    the issue's target (progressive PM at most half the path tracer's relMSE at equal time), and
+    a warning block where the rows' commit differs from the working tree's engine/."""
     import pandas as pd
 
     from harness.imageio import write_atomic_text
@@ -109,40 +181,30 @@ def write_readme(out_dir: Path):
              "1 eye sample per pixel per pass). "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
              "`python -m harness equal-time cornell-box cornell-glass --device cuda:0 --ref-spp 4096`.", ""]
-    for csv in sorted(Path(out_dir).glob("*.csv")):
-        df = pd.read_csv(csv)
+    frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
+              sorted(Path(out_dir).glob("*.csv"))]
+    from harness.report import provenance, provenance_lines
+    prov = provenance([r for _, df in frames for r in df.to_dict("records")])
+    if prov_lines := provenance_lines(prov, "these results"):
+        lines[1:1] = ["", *prov_lines[:-1]]
+    for csv, df in frames:
         sc = df.scene.iloc[0]
         dev = df.device_name.iloc[0] if "device_name" in df else df.device.iloc[0]
-        commit = f", commit {df.git_commit.iloc[0]}" if "git_commit" in df else ""
-        lines += [f"## {sc} ({dev}{commit}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]})", "",
-                  "| method | setting | ms | relMSE | mean ratio |", "|---|---|---|---|---|"]
+        commit = f", commit {df.git_commit.iloc[0]}" if "git_commit" in df else ", commit not recorded"
+        lines += [f"## {sc} ({dev}{commit}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]})", ""]
+        recorded = {c: ", ".join(str(v) for v in df[c].dropna().unique()) for c in PROVENANCE[1:] if c in df}
+        missing = [c for c in PROVENANCE if c not in df or df[c].isna().all()]
+        info = [f"{c.replace('_', ' ')}: {v}" for c, v in recorded.items() if v]
+        if missing:
+            info.append(f"not recorded in {csv.name}: {', '.join(missing)}")
+        lines += ["; ".join(info) + ".", ""]
+        lines += ["| method | setting | ms | relMSE | mean ratio |", "|---|---|---|---|---|"]
         for _, r in df.iterrows():
             lines.append(f"| {r.method} | {r.setting} | {r.seconds * 1e3:.2f} | {r.relMSE:.5f} | {r.mean_ratio:.4f} |")
-        path = df[df.method == "mitsuba path"].sort_values("seconds")
-        prog = df[df.method.str.startswith(PROGRESSIVE)]
-        ratios = []
-        for _, r in prog.iterrows():  # the path tracer's error at the same time (log-log interpolation)
-            if path.seconds.min() <= r.seconds <= path.seconds.max():
-                pe = np.exp(np.interp(np.log(r.seconds), np.log(path.seconds), np.log(path.relMSE)))
-                ratios.append((f"{r.method.removeprefix(PROGRESSIVE).strip()} x {r.setting}", r.seconds, r.relMSE / pe))
-        if not ratios:
-            lines += ["", "Target (at most 0.5): not determined: no progressive point lies within the time "
-                      "range of the path-tracer points."]
-        else:
-            best = min(ratios, key=lambda x: x[2])
-            verdict = "met" if best[2] <= 0.5 else "not met"
-            good = sorted(t for _, t, v in ratios if v <= 0.5)
-            bad = sorted(t for _, t, v in ratios if v > 0.5)
-            where = ""
-            if good:
-                where = (f" It holds at the points of {good[0] * 1e3:.0f} to {good[-1] * 1e3:.0f} ms"
-                         + (f"; from {min(t for t in bad if t > good[-1]) * 1e3:.0f} ms on the path tracer's error "
-                            f"falls faster (1/N against the progressive estimate's slower rate) and the ratio "
-                            f"exceeds 0.5" if any(t > good[-1] for t in bad) else "") + ".")
-            lines += ["", f"Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
-                      + ", ".join(f"{k} passes {v:.2f}" for k, _, v in ratios)
-                      + f". Target (at most 0.5): **{verdict}** (best {best[2]:.2f} at {best[1] * 1e3:.0f} ms)."
-                      + where]
+        rs = ratios(df)
+        lines += ["", "Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
+                  + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in rs) + ". " if rs else "")
+                  + verdict(rs)]
         lines += ["", f"![{sc}]({sc}.png)", ""]
     write_atomic_text(Path(out_dir) / "README.md", "\n".join(lines) + "\n")
 
@@ -157,10 +219,11 @@ def plot(df, path: Path):
             ax.annotate(str(r.setting), (r.seconds, r.relMSE), fontsize=6, xytext=(3, 3), textcoords="offset points")
     sc = df.scene.iloc[0]
     dev = df.device_name.iloc[0] if "device_name" in df else df.device.iloc[0]
-    ax.set(xlabel="seconds (same GPU)", ylabel="relMSE vs Mitsuba reference",
-           title=f"{sc}: error against time ({dev}, {df.width.iloc[0]}x{df.height.iloc[0]})")
+    ax.set(xlabel="seconds (same GPU)", ylabel="relMSE vs Mitsuba reference")
+    ax.set_title(textwrap.fill(f"{sc}: error against time ({dev}, {df.width.iloc[0]}x{df.height.iloc[0]})", 48),
+                 fontsize=9)
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     from harness.imageio import atomic_output
     with atomic_output(path) as f:
         fig.savefig(f, format="png", dpi=130)
@@ -175,14 +238,19 @@ def add_parser(subparsers):
     p.add_argument("--ref-spp", type=int, default=8192, help="spp of the Mitsuba reference")
     p.add_argument("--out-dir", default=None, help="default reports/equal-time")
     p.add_argument("--tiny", action="store_true", help="tiny sizes (CPU smoke run)")
-    p.add_argument("--report-only", action="store_true", help="rewrite README.md from the CSVs already there")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite README.md and the plots from the CSVs already there (SCENE is ignored)")
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
-    if args.report_only:
-        write_readme(Path(args.out_dir or ROOT / "reports" / "equal-time"))
+    if args.report_only:  # the plots and README.md again, from the CSVs already there
+        import pandas as pd
+        out = Path(args.out_dir or ROOT / "reports" / "equal-time")
+        for csv in sorted(out.glob("*.csv")):
+            plot(pd.read_csv(csv, dtype={"git_commit": str}), csv.with_suffix(".png"))
+        write_readme(out)
         return 0
     for sc in args.scene:
         if args.tiny:

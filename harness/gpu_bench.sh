@@ -5,12 +5,12 @@
 set -u
 export PYTHONUNBUFFERED=1
 export PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache}
-export PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$PWD/.scenes}
+export PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
 for e in "$@"; do
   echo "== $e $(date +%T)"
   python3 -m harness bench "$e" --resume 2>&1 | grep -v "it/s\]" | tail -n 8
-  python3 -m harness report "$e" 2>&1 | tail -n 2
-  tar czf "${OUT:-.}/results.tar.gz" --exclude='*/tiny' reports  # after each: a timeout keeps what is done
+  # after each: a timeout keeps what is done (reports are written here, from the CSVs)
+  tar czf "${OUT:-.}/results.tar.gz" $(ls reports/*/results.csv reports/*/images/* 2>/dev/null)
 done
 ls -la "${OUT:-.}"

@@ -65,8 +65,7 @@ def photonbench_version() -> str:
 
 def _git_commit() -> str | None:
     from harness.bench import git_commit  # PHOTONBENCH_GIT_COMMIT on a copy that is no checkout
-    c = git_commit()
-    return None if c == "unknown" else c
+    return git_commit(required=False)
 
 
 def _cpu_name() -> str:

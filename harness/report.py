@@ -4,6 +4,9 @@ Reads ``reports/<name>/results.csv`` (written by ``photonbench bench``; ``--tiny
 ``reports/<name>/tiny/results.csv``; or ``--results CSV``) and the experiment's TOML (for its
 ``[paper]`` numbers and ``[report]`` settings), and writes into ``reports/<name>/`` (or
 ``--out-dir``) a ``README.md`` and PNG plots (matplotlib, no display needed).
+``report --readme`` rewrites the results section of the top-level README.md (between
+``<!-- results:begin -->`` and ``<!-- results:end -->``) from every ``reports/*/results.csv``
+and ``reports/equal-time/*.csv`` (see :func:`readme_results`).
 
 Report styles (``[report] style``; the default follows the kind):
 
@@ -12,24 +15,47 @@ Report styles (``[report] style``; the default follows the kind):
   ``ray_type``), the paper's value and ``ours/paper`` in their own columns; with
   ``baseline = {...}`` also the slowdown against the row that matches the baseline (and the
   paper's ``slowdown`` where it gives one); a table of every paper/peer number with our best
-  configuration and the ratio; a details table (timing spread, counters, validation); a
-  grouped bar plot ``<metric>.png``.
+  configuration and the ratio; the best kd-tree configuration against Warp's BVH; a details
+  table (timing spread, counters, every validation column); a grouped bar plot
+  ``<metric>.png`` (log axis where the paper's numbers are far below ours).
 * ``stages``: traversal / intersection / rest (shading) as a share of their sum, beside the
   paper's ``traversal_pct`` / ``intersection_pct`` / ``rest_pct``; ``stages.png``.
 * ``scaling``: FPS against triangles for each configuration, fits ``a / log N`` and
   ``a / log^2 N`` (anchored at the first point as in figure 7, and least squares) with R^2
-  (harness.fits), the paper's points and its anchored curves; ``scaling.png`` (log x).
+  (harness.fits) over the validated points, the paper's points and its curves;
+  ``scaling.png`` (log x; one panel per fit method, each curve over its own data range).
 * ``photons``: emit / trace / index / gather / total per scene, photon count and passes,
   FPS and seconds beside the paper's (``fps`` or ``seconds``) and the speed-up;
-  ``photons.png`` (stacked stage bars, one panel per scene).
-* ``kernels``: registers, local memory and occupancy of every kernel, the paper's numbers
-  matched on ``stage``; ``registers.png``.
+  ``<experiment>.png`` (stage bars per row with the measured frame time as its own bar).
+* ``kernels``: registers, local memory and occupancy of every distinct kernel variant, the
+  paper's numbers matched on ``stage``; ``registers.png``.
+
+Rules every style follows:
+
+* Validation. A row is *validated* when its ``validated`` is true and it carries the evidence
+  of a check (a ``*mismatches``, ``ties``, ``misses_vs_reference`` or ``validation*``
+  column); ``validated`` false is *failed* (shown ``(value) ✗``); ``validated`` true without
+  any evidence, on a kind that should be checked (rays, mitsuba-rays, photons), is *not
+  validated* (``(value) ?``): the measure compared nothing. Kernel rows have nothing to check.
+* Ratios (:func:`ratio`, the one place they are made): a ratio is printed as a plain number
+  only between validated rows (the paper's numbers count as given). Otherwise it goes into a
+  separate column headed ``..., unvalidated``, as ``(0.96) ✗ warp-bvh failed validation``.
+* Noise (:func:`within_noise`, the one overlap test): with ``trials = N`` every configuration
+  shows the median over its trials and the min–max of the per-trial medians, e.g.
+  ``1,433 (1,410–1,450)``; a ratio between two configurations whose ranges overlap is
+  printed ``≈ 0.96 (within noise)``: it is not a difference. Old tables without ``trial`` are
+  one trial, whose spread is unknown (the report says so).
+* Provenance: the README lists the commit(s) of the rows; where a commit's engine/ differs
+  from the working tree (``git diff --name-only COMMIT -- engine/``, plus untracked files
+  there), or git does not know it, a warning block at the top lists the files, and the
+  command prints a one-line warning (``--strict``: refuses, exit 2). With several commits
+  the per-row tables get a ``commit`` column.
 
 Every report also lists the environment (GPU, memory, Warp / Mitsuba / driver versions, git
-commit, dates), rows whose hits disagree with the reference (``validated`` false: their
-numbers are shown in parentheses with a cross and get no ratio), the rows that failed with
-their ``error``, the paper's numbers as given, and any images the results reference (columns
-whose name contains ``image``, holding .png paths or .exr paths with a .png beside).
+commit, dates), the rows that failed or lack validation with every validation column, the
+rows that failed with their ``error``, the paper's numbers as given, and any images the
+results reference (columns whose name contains ``image``, holding .png paths or .exr paths
+with a .png beside).
 
 A paper result (``[[paper.results]]``) applies to our rows that agree with it on every key
 that is a parameter name (``scene``, ``ray_type``, ``photons``, ``layout``, ...) or ``stage``
@@ -43,18 +69,24 @@ import io
 import json
 import math
 import os
+import re
+import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from engine.errors import PhotonbenchError
 from harness import fits as _fits
-from harness.bench import KINDS, REPORTS_DIR, ROOT, Experiment, default_results_path, load_experiment, read_results
+from harness.bench import (KINDS, REPORTS_DIR, ROOT, Experiment, default_results_path, list_experiments,
+                           load_experiment, read_results)
 from harness.imageio import write_atomic_bytes, write_atomic_text
 
 __all__ = ["make_report", "default_report_dir", "config_label", "kernel_stage", "paper_matches", "add_parser",
-           "run", "main"]
+           "run", "main", "Q", "Ratio", "ratio", "within_noise", "validation_state", "validation_columns",
+           "aggregate_trials", "engine_changes", "provenance", "provenance_lines", "readme_results",
+           "update_readme", "RESULTS_BEGIN", "RESULTS_END"]
 
 THIS_PAPER = "this paper"
 MATCH_KEYS = {k for spec in KINDS.values() for k in spec} | {"stage", "kernel"}
@@ -62,13 +94,17 @@ TEXT_KEYS = ("work", "label", "structure", "note", "device", "approx")
 HIGHER_IS_BETTER = ("fps", "mrays_per_s")
 STAGES = (("traversal", "traversal_ms"), ("intersection", "intersection_ms"), ("rest", "shading_ms"))
 PHOTON_STAGES = ("eye_ms", "emit_ms", "trace_ms", "index_ms", "gather_ms")
-DETAIL_COLUMNS = ("triangles", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "nodes", "leaves",
-                  "triangles_tested", "restarts", "overflows", "max_depth", "mismatches", "shadow_mismatches")
+DETAIL_COLUMNS = ("triangles", "rays", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "nodes", "leaves",
+                  "triangles_tested", "restarts", "overflows", "max_depth")
 # Counts: shown as integers even where a missing value made the CSV column float.
-INT_COLUMNS = ("triangles", "rays", "photons", "passes", "photons_stored", "leaf_parts", "mismatches", "shadow_mismatches",
-               "overflows", "max_depth", "registers", "local_bytes", "shared_bytes", "repeats", "warmup",
-               "width", "height", "seed")
-ENV_COLUMNS = ("device_name", "gpu_memory_gb", "warp_version", "mitsuba_version", "driver_version", "git_commit")
+INT_COLUMNS = ("triangles", "rays", "shadow_rays", "photons", "passes", "photons_stored", "leaf_parts", "mismatches",
+               "shadow_mismatches", "ties", "misses_vs_reference", "overflows", "registers", "local_bytes",
+               "shared_bytes", "repeats", "warmup", "width", "height", "seed", "trial", "kd_nodes")
+ENV_COLUMNS = ("device_name", "gpu_memory_gb", "warp_version", "mitsuba_version", "driver_version")
+# Kinds whose rows must carry the evidence of a check to count as validated.
+CHECKED_KINDS = ("rays", "mitsuba-rays", "photons")
+VALIDATION_NAMED = ("ties", "misses_vs_reference")
+NO_COMMIT = ("", "unknown", "nan", "none")
 
 
 def default_report_dir(exp: Experiment, tiny: bool = False) -> Path:
@@ -92,6 +128,10 @@ def _num(v) -> float:
         return float(v)
     except (TypeError, ValueError):
         return math.nan
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
 def _same(a, b) -> bool:
@@ -131,23 +171,187 @@ def _fmt(v) -> str:
     return f"{f:.3g}"
 
 
-def _ratio(a, b) -> str:
-    a, b = _num(a), _num(b)
-    if math.isnan(a) or math.isnan(b) or b == 0:
-        return "–"
-    return f"{a / b:.2f}"
+def _fmt_range(lo: float, hi: float, unit: str = "") -> str:
+    def f(x):
+        return _fmt(int(x)) if _is_number(x) and float(x).is_integer() and abs(x) >= 1 else _fmt(x)
+    a, b = f(lo), f(hi)
+    return f"{a}{unit}" if a == b else f"{a}–{b}{unit}"
 
 
-def _md(headers: list[str], rows: list[list]) -> list[str]:
+def _spread(row, col):
+    sp = (row.get("_spread") or {}).get(col)
+    return sp if sp and not _missing(row.get(col)) else None
+
+
+def _fmt_spread(row, col) -> str:
+    """The value; with several trials, the min–max of the per-trial values after it."""
+    s = _fmt(row.get(col))
+    sp = _spread(row, col)
+    return f"{s} ({_fmt_range(*sp)})" if sp else s
+
+
+# -- validation ---------------------------------------------------------------------------
+def validation_columns(columns) -> list[str]:
+    """The columns that say what a validation compared and found: every ``*mismatches``,
+    ``ties``, ``misses_vs_reference`` and every ``validation*`` column, in table order."""
+    return [c for c in columns if isinstance(c, str)
+            and (c.endswith("mismatches") or c in VALIDATION_NAMED or c.startswith("validation"))]
+
+
+def validation_state(row) -> str:
+    """``"ok"`` (validated, or nothing to validate), ``"failed"`` (``validated`` false) or
+    ``"unchecked"`` (a kind that must be checked, but the row carries no evidence of a check)."""
+    v = row.get("validated")
+    if not _missing(v) and str(v).strip().lower() in ("false", "0", "no", "0.0"):
+        return "failed"
+    if row.get("kind") not in CHECKED_KINDS:
+        return "ok"
+    ev = row.get("_evidence")
+    if ev is None:
+        ev = not _missing(v) and any(not _missing(row.get(c)) for c in validation_columns(row))
+    return "ok" if ev else "unchecked"
+
+
+def _valid(row) -> bool:
+    return validation_state(row) == "ok"
+
+
+_STATE_MARK = {"ok": "", "failed": "✗", "unchecked": "?"}
+_STATE_WORDS = {"failed": "failed validation", "unchecked": "not validated"}
+
+
+def _shown(row, col) -> str:
+    """A measured value (with its spread over trials); a failed row's in parentheses with a
+    cross, a row without validation's with a question mark."""
+    s = _fmt_spread(row, col)
+    st = validation_state(row)
+    return s if st == "ok" or _missing(row.get(col)) else f"({s}) {_STATE_MARK[st]}"
+
+
+# -- quantities, ratios and noise: the one rule -----------------------------------------
+@dataclass(frozen=True)
+class Q:
+    """A number to compare: its value (a median over trials), the min–max of its per-trial
+    values (NaN: not known), its validation state and what to call it in a label."""
+    value: float
+    lo: float = math.nan
+    hi: float = math.nan
+    state: str = "ok"
+    name: str = "row"
+
+    @property
+    def has_spread(self) -> bool:
+        return not (math.isnan(self.lo) or math.isnan(self.hi))
+
+
+def q_of(row, col: str, name: str = "row") -> Q:
+    """A row's value of ``col`` as a :class:`Q` (spread and validation from the row)."""
+    sp = _spread(row, col) or (math.nan, math.nan)
+    return Q(_num(row.get(col)), float(sp[0]), float(sp[1]), validation_state(row), name)
+
+
+def q_paper(value, name: str = "paper") -> Q:
+    """A published number: taken as given (no validation, no spread)."""
+    return Q(_num(value), state="ok", name=name)
+
+
+def q_inverse(q: Q, scale: float = 1.0, name: str | None = None) -> Q:
+    """scale / q (e.g. FPS from a frame time), with the spread carried over."""
+    inv = (lambda x: scale / x if x and not math.isnan(x) else math.nan)
+    return Q(inv(q.value), inv(q.hi), inv(q.lo), q.state, q.name if name is None else name)
+
+
+def within_noise(a: Q, b: Q) -> bool | None:
+    """The overlap test: True when the min–max ranges of two measured quantities overlap (their
+    ratio is not a difference), False when they are apart, None when either range is unknown."""
+    if not (a.has_spread and b.has_spread):
+        return None
+    return a.lo <= b.hi and b.lo <= a.hi
+
+
+@dataclass(frozen=True)
+class Ratio:
+    """num / den under the report's rules: ``plain()`` is the number only where both sides are
+    validated (``≈ x (within noise)`` where their ranges overlap); ``flagged()`` is the number
+    with the reason where a side is not, for a separate, labelled column."""
+    value: float
+    problem: str = ""          # "" or e.g. "warp-bvh failed validation"
+    noise: bool | None = None  # within_noise of the two sides
+
+    @property
+    def ok(self) -> bool:
+        return not self.problem
+
+    def number(self) -> str:
+        if math.isnan(self.value):
+            return "–"
+        s = f"{self.value:.2f}"
+        return f"≈ {s} (within noise)" if self.noise else s
+
+    def plain(self) -> str:
+        return self.number() if self.ok else "–"
+
+    def flagged(self) -> str:
+        if self.ok or math.isnan(self.value):
+            return ""
+        mark = "✗" if "failed" in self.problem else "?"
+        return f"({self.number()}) {mark} {self.problem}"
+
+    def text(self) -> str:
+        """For prose: the plain ratio, or the flagged one with its reason."""
+        return self.plain() if self.ok else (self.flagged() or "–")
+
+
+def ratio(num: Q, den: Q) -> Ratio:
+    """The one place a ratio between two numbers of a report is made (see the module doc)."""
+    a, b = num.value, den.value
+    v = a / b if not (math.isnan(a) or math.isnan(b)) and b != 0 else math.nan
+    problems = [f"{q.name} {_STATE_WORDS[q.state]}" for q in (num, den) if q.state != "ok"]
+    return Ratio(v, "; ".join(problems), within_noise(num, den))
+
+
+def _expand_ratios(headers: list, rows: list[list]) -> tuple[list, list[list], bool]:
+    """Every column holding Ratio cells shows their plain value; where some cell of it is
+    flagged, a column ``<header>, unvalidated`` beside it holds the flagged values."""
+    ncol = len(headers)
+    has = [any(j < len(r) and isinstance(r[j], Ratio) for r in rows) for j in range(ncol)]
+    if not any(has):
+        return headers, rows, False
+    flagged = [has[j] and any(j < len(r) and isinstance(r[j], Ratio) and r[j].flagged() for r in rows)
+               for j in range(ncol)]
+    new_h = []
+    for j, h in enumerate(headers):
+        new_h.append(h)
+        if flagged[j]:
+            new_h.append(f"{h}, unvalidated")
+    new_rows = []
+    for r in rows:
+        out = []
+        for j in range(ncol):
+            x = r[j] if j < len(r) else ""
+            out.append(x.plain() if isinstance(x, Ratio) else x)
+            if flagged[j]:
+                out.append(x.flagged() if isinstance(x, Ratio) else "")
+        new_rows.append(out)
+    return new_h, new_rows, any(flagged)
+
+
+def _md(headers: list, rows: list[list]) -> list[str]:
+    headers, rows, flagged = _expand_ratios(list(headers), [list(r) for r in rows])
+
     def cell(x):
         s = x if isinstance(x, str) else _fmt(x)
         return s.replace("|", "\\|").replace("\n", " ")
     out = ["| " + " | ".join(cell(h) for h in headers) + " |",
            "|" + "|".join("---" for _ in headers) + "|"]
     out += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
+    if flagged:
+        out += ["", "*…, unvalidated: a ratio where a side failed validation (✗) or was not validated (?); "
+                "given for reference only, not a result.*"]
     return out + [""]
 
 
+# -- rows ---------------------------------------------------------------------------------
 def _params_of(row, key="strategy_params") -> dict:
     v = row.get(key)
     if _missing(v) or v in ("", "{}"):
@@ -161,19 +365,20 @@ def _params_of(row, key="strategy_params") -> dict:
         return {}
 
 
-def config_label(row, omit: str | None = None) -> str:
+def config_label(row, omit: str | None = None, params: bool = True) -> str:
     """``strategy[params] / layout`` (+ ``, n leaf parts``); the Mitsuba peer by name.
-    ``omit="layout"`` leaves the layout out (when it is a column of the table)."""
+    ``omit="layout"`` leaves the layout out (when it is a column of the table); ``params=False``
+    leaves out the strategy's parameters."""
     if row.get("kind") == "mitsuba-rays":
         dev = str(row.get("device_name") or row.get("device") or "")
         return "Mitsuba 3 (OptiX)" if "cuda" in dev.lower() or "nvidia" in dev.lower() or "h100" in dev.lower() \
             else "Mitsuba 3 (ray_intersect_preliminary)"
     s = str(row.get("strategy")) if not _missing(row.get("strategy")) else str(row.get("kind", "?"))
     sp = _params_of(row)
-    if sp:
+    if sp and params:
         s += "[" + ", ".join(f"{k}={v}" for k, v in sp.items()) + "]"
     kp = _params_of(row, "kd_params")
-    if kp:
+    if kp and params:
         s += " kd[" + ", ".join(f"{k}={v}" for k, v in kp.items()) + "]"
     if not _missing(row.get("layout")) and omit != "layout":
         s += f" / {row['layout']}"
@@ -181,19 +386,6 @@ def config_label(row, omit: str | None = None) -> str:
     if not math.isnan(lp) and lp != 1:
         s += f", {int(lp)} leaf parts"
     return s
-
-
-def _valid(row) -> bool:
-    v = row.get("validated")
-    if _missing(v):
-        return True
-    return str(v).strip().lower() not in ("false", "0", "no")
-
-
-def _shown(row, col) -> str:
-    """A measured value; an invalid row's value in parentheses with a cross."""
-    v = row.get(col)
-    return _fmt(v) if _valid(row) else f"({_fmt(v)}) ✗"
 
 
 def paper_matches(prow: dict, row) -> bool:
@@ -217,14 +409,129 @@ def _paper_shown(p: dict | None, metric: str) -> str:
     return f"~{s}" if p.get("approx") else s
 
 
+def _int_columns(r: dict) -> dict:
+    for k in INT_COLUMNS:
+        f = _num(r.get(k))
+        if not math.isnan(f) and f.is_integer():
+            r[k] = int(f)
+    return r
+
+
 def _records(df) -> list[dict]:
-    rows = df.to_dict("records")
+    return [_int_columns(r) for r in df.to_dict("records")]
+
+
+def _commit(r) -> str:
+    c = r.get("git_commit")
+    return "unknown" if _missing(c) or str(c).strip().lower() in NO_COMMIT else str(c).strip()
+
+
+def _trial(r) -> int:
+    t = _num(r.get("trial"))
+    return 0 if math.isnan(t) else int(t)
+
+
+def _dedupe(df):
+    """The last row of each point and trial (a resumed or repeated run may leave several);
+    kernel rows are kept (a point has one row per kernel; _distinct_kernels merges them)."""
+    if "point_key" not in df.columns or df.empty:
+        return df
+    if any(k in df.columns for k in ("kernel", "name")):
+        return df
+    keys = ["point_key"] + (["trial"] if "trial" in df.columns else [])
+    return df.drop_duplicates(subset=keys, keep="last")
+
+
+def aggregate_trials(rows: list[dict]) -> list[dict]:
+    """One row per configuration (point_key) from its trials: numbers are the median over the
+    trials with the min–max of the per-trial values in ``_spread``; validation columns keep
+    the worst trial; a configuration is validated only if every trial is. Rows without a
+    point_key stand alone. ``_trials`` is the number of trials, ``_commits`` their commits."""
+    groups: dict = {}
+    for i, r in enumerate(rows):
+        pk = r.get("point_key")
+        key = ("row", i) if _missing(pk) else ("pt", str(pk))
+        groups.setdefault(key, []).append(r)
+    out = []
+    for g in groups.values():
+        g = sorted(g, key=_trial)
+        states = [validation_state(r) for r in g]
+        commits = list(dict.fromkeys(_commit(r) for r in g))
+        a = dict(g[-1])
+        a["_trials"], a["_spread"], a["_commits"] = len(g), {}, commits
+        if len(g) > 1:
+            vcols = set(validation_columns(a))
+            cols = [c for c in dict.fromkeys(k for r in g for k in r) if not c.startswith("_") and c != "trial"]
+            for c in cols:
+                vals = [r.get(c) for r in g]
+                if not any(_is_number(v) for v in vals):
+                    continue
+                fin = [float(v) for v in vals if _is_number(v) and not math.isnan(float(v))]
+                if not fin:
+                    continue
+                if c in vcols:
+                    a[c] = max(fin)
+                    continue
+                a[c] = float(np.median(fin))
+                if min(fin) < max(fin):
+                    a["_spread"][c] = (min(fin), max(fin))
+            a["git_commit"] = ", ".join(commits)
+        if "failed" in states:
+            a["validated"] = False
+        a["_evidence"] = all(s != "unchecked" for s in states)
+        out.append(_int_columns(a))
+    return out
+
+
+def _kernel_name(r) -> str:
+    for k in ("kernel", "name"):
+        if not _missing(r.get(k)):
+            return str(r[k])
+    return "?"
+
+
+KERNEL_VALUES = ("registers", "local_bytes", "shared_bytes", "occupancy")
+
+
+def _distinct_kernels(rows: list[dict]) -> list[dict]:
+    """Every distinct (configuration, kernel, registers / local / shared / occupancy) row once:
+    two variants of one kernel name (e.g. 62 and 56 registers) are both kept; rows that are
+    identical merge, ``instances`` counting them (within one point and trial)."""
+    seen: dict = {}
+    counts: dict = {}
     for r in rows:
-        for k in INT_COLUMNS:
-            f = _num(r.get(k))
-            if not math.isnan(f) and f.is_integer():
-                r[k] = int(f)
-    return rows
+        cfg = str(r.get("point_key")) if not _missing(r.get("point_key")) else \
+            "|".join(str(r.get(k)) for k in ("strategy", "layout", "scene", "ray_type"))
+        vals = tuple(None if _missing(r.get(k)) else (_num(r.get(k)) if _is_number(r.get(k)) else str(r.get(k)))
+                     for k in KERNEL_VALUES)
+        key = (cfg, _kernel_name(r), vals)
+        if key not in seen:
+            seen[key] = {**r, "_trials": 1, "_spread": {}, "_commits": [_commit(r)]}
+        counts[(key, _trial(r))] = counts.get((key, _trial(r)), 0) + 1
+    out = []
+    for key, r in seen.items():
+        r["instances"] = max(n for (k, _), n in counts.items() if k == key)
+        out.append(r)
+    return out
+
+
+def _prepare(df) -> tuple[list[dict], list[dict], list[dict]]:
+    """(raw rows, failed rows, configurations): the rows of the table, those with an error, and
+    the successful ones merged over trials (kernel rows: distinct variants)."""
+    rows = _records(_dedupe(df))
+    failed = [r for r in rows if not _missing(r.get("error"))]
+    good = [r for r in rows if _missing(r.get("error"))]
+    kern = [r for r in good if not _missing(r.get("kernel")) or not _missing(r.get("name"))]
+    other = [r for r in good if _missing(r.get("kernel")) and _missing(r.get("name"))]
+    return rows, failed, aggregate_trials(other) + _distinct_kernels(kern)
+
+
+def _several_commits(ok: list[dict]) -> bool:
+    return len({c for r in ok for c in r.get("_commits", [_commit(r)])}) > 1
+
+
+def _commit_cell(r) -> str:
+    return ", ".join(r.get("_commits", [_commit(r)]))
 
 
 def _savefig(fig, path: Path) -> Path:
@@ -238,6 +545,20 @@ def _figure(w, h):
     return Figure(figsize=(w, h), layout="constrained")
 
 
+def _invalid_legend(states) -> list:
+    """Legend entries for the hatching of rows that failed or lack validation."""
+    from matplotlib.patches import Patch
+    out = []
+    if "failed" in states:
+        out.append(Patch(facecolor="0.9", edgecolor="0.2", hatch="xxx", label="✗ failed validation"))
+    if "unchecked" in states:
+        out.append(Patch(facecolor="0.9", edgecolor="0.2", hatch="...", label="? not validated"))
+    return out
+
+
+_HATCH = {"failed": "xxx", "unchecked": "...", "ok": None}
+
+
 # -- styles -------------------------------------------------------------------------------
 def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
     metric = exp.report.get("metric", "fps")
@@ -245,17 +566,12 @@ def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
     baseline = exp.report.get("baseline")
     higher = metric in HIGHER_IS_BETTER
     pvals = list(dict.fromkeys(r.get(pivot) for r in ok)) if pivot else [None]
+
     def label(r):
         return config_label(r, omit=pivot)
     configs = list(dict.fromkeys(label(r) for r in ok))
     cell = {(label(r), r.get(pivot) if pivot else None): r for r in ok}
     lines: list[str] = []
-
-    def base_row(pv):
-        for r in ok:
-            if (pivot is None or _same(r.get(pivot), pv)) and all(_same(r.get(k), v) for k, v in baseline.items()):
-                return r
-        return None
 
     has_paper = any(metric in p for p in exp.paper_results)
     has_paper_sd = any("slowdown" in p for p in exp.paper_results)
@@ -276,19 +592,16 @@ def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
             pval, prow = _paper_value(exp, r, metric)
             line.append(_shown(r, metric))
             if has_paper:
-                line += [_paper_shown(prow, metric), _ratio(r.get(metric), pval) if _valid(r) else "–"]
+                line += [_paper_shown(prow, metric), ratio(q_of(r, metric), q_paper(pval)) if prow else "–"]
             if baseline:
-                b = base_row(pv)
-                sd = "–"
-                if b is not None and _valid(r):
-                    sd = _ratio(b.get(metric), r.get(metric)) if higher else _ratio(r.get(metric), b.get(metric))
-                line.append(sd)
+                b = _base_row(ok, baseline, pivot, pv)
+                line.append("–" if b is None else _slowdown(r, b, metric, higher))
                 if has_paper_sd:
                     line.append(_paper_shown(_paper_value(exp, r, "slowdown")[1], "slowdown"))
         rows.append(line)
     if baseline:
         lines.append("Slowdown: time of the row over time of the baseline row ("
-                     + ", ".join(f"{k} = {v}" for k, v in baseline.items()) + ").")
+                     + ", ".join(f"{k} = {v}" for k, v in baseline.items()) + "); below 1: faster than it.")
         lines.append("")
     lines += _md(headers, rows)
 
@@ -299,88 +612,168 @@ def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
         lines += ["### The paper's numbers and its peers, with our best configuration", "",
                   "Our best: the fastest validated configuration of our own engine (Mitsuba excluded).", ""]
         keys = [k for k in dict.fromkeys(k for p in prows for k in p) if k in MATCH_KEYS]
-        hdr = ["work", "structure", *keys, f"{metric} (theirs)", "our best configuration", f"{metric} (ours)", "ours/theirs", "note"]
+        hdr = ["work", "structure", *keys, f"{metric} (theirs)", "our best configuration", f"{metric} (ours)",
+               "ours/theirs", "note"]
         body = []
         for p in prows:
             cand = [r for r in ours if paper_matches(p, r) and _valid(r) and not math.isnan(_num(r.get(metric)))]
             best = (max if higher else min)(cand, key=lambda r: _num(r.get(metric))) if cand else None
-            ratio = "–"
+            rt: Ratio | str = "–"
             if best is not None:
-                ratio = _ratio(best.get(metric), p[metric]) if higher else _ratio(p[metric], best.get(metric))
+                rt = ratio(q_of(best, metric), q_paper(p[metric])) if higher else \
+                    ratio(q_paper(p[metric]), q_of(best, metric))
             body.append([p["work"], p.get("structure", ""), *[p.get(k, "") for k in keys],
                          _paper_shown(p, metric), config_label(best) if best else "–",
-                         best.get(metric) if best else "–", ratio, p.get("note", p.get("label", ""))])
+                         _shown(best, metric) if best else "–", rt, p.get("note", p.get("label", ""))])
         lines += _md(hdr, body)
         if not higher:
             lines += [f"ours/theirs for {metric}: their time over ours (above 1: we are faster).", ""]
 
-    # the kd-tree family against Warp's own BVH (SAH builder), the issue's target ratio
-    kd = [r for r in ours if r.get("strategy") != "warp-bvh" and _valid(r)]
-    bvh = [r for r in ours if r.get("strategy") == "warp-bvh" and _params_of(r).get("builder", "sah") == "sah"]
-    if kd and bvh:
-        body = []
-        for pv in pvals:
-            k = [r for r in kd if pivot is None or _same(r.get(pivot), pv)]
-            b = [r for r in bvh if pivot is None or _same(r.get(pivot), pv)]
-            if not k or not b:
-                continue
-            best = (max if higher else min)(k, key=lambda r: _num(r.get(metric)))
-            ratio = _ratio(best.get(metric), b[0].get(metric)) if higher else _ratio(b[0].get(metric), best.get(metric))
-            body.append([pv if pivot else "", config_label(best), best.get(metric), b[0].get(metric), ratio])
-        if body:
-            lines += ["### Best kd-tree configuration against Warp's BVH (SAH builder), same run", "",
-                      *_md([pivot or "", "best kd-tree configuration", f"{metric} (kd-tree)",
-                            f"{metric} (warp-bvh, sah)", "kd-tree / warp-bvh"], body)]
+    # the kd-tree family against Warp's own BVH (SAH builder), the strategies issue's target
+    body = kd_vs_bvh(ok, metric, pivot, pvals)
+    if body:
+        lines += ["### Best kd-tree configuration against Warp's BVH (SAH builder), same run", "",
+                  "Best: the fastest validated kd-tree configuration. A Warp BVH row that failed validation "
+                  "gives no plain ratio.", "",
+                  *_md([pivot or "", "best kd-tree configuration", f"{metric} (kd-tree)",
+                        f"{metric} (warp-bvh, sah)", "kd-tree / warp-bvh"],
+                       [[pv if pivot else "", config_label(k), _shown(k, metric), _shown(b, metric), rt]
+                        for pv, k, b, rt in body])]
 
     # details
-    cols = [c for c in DETAIL_COLUMNS if any(not _missing(r.get(c)) for r in ok)]
-    if cols:
-        lines += ["### Details", ""]
-        hdr = ["configuration"] + ([pivot] if pivot else []) + cols + ["validated"]
-        body = [[config_label(r)] + ([r.get(pivot)] if pivot else []) + [r.get(c) for c in cols]
-                + ["yes" if _valid(r) else "✗ no"] for r in ok]
-        lines += _md(hdr, body)
+    lines += _details(ok, pivot)
 
-    # plot: grouped horizontal bars, the paper's value as a dashed line
     pngs = []
     if configs:
-        fig = _figure(8, 1.2 + 0.32 * len(configs) * max(1, len(pvals)) ** 0.6)
-        ax = fig.subplots()
-        h = 0.8 / len(pvals)
-        colors = [f"C{i}" for i in range(len(pvals))]
-        for j, pv in enumerate(pvals):
-            ys, vals, hatch = [], [], []
-            for i, c in enumerate(configs):
-                r = cell.get((c, pv))
-                ys.append(i + (j - (len(pvals) - 1) / 2) * h)
-                vals.append(_num(r.get(metric)) if r is not None else math.nan)
-                hatch.append(r is not None and not _valid(r))
-            bars = ax.barh(ys, np.nan_to_num(vals), height=h, color=colors[j],
-                           label=f"{pivot} = {pv}" if pivot else metric)
-            for b, bad in zip(bars, hatch):
-                if bad:
-                    b.set_hatch("xx")
-            pv_rows = [r for r in ok if pivot is None or _same(r.get(pivot), pv)]
-            paper_vals = {p[metric] for r in pv_rows for p in exp.paper_results
-                          if p.get("work") == THIS_PAPER and metric in p and paper_matches(p, r)}
-            for v in paper_vals:
-                ax.axvline(_num(v), color=colors[j], ls="--", lw=1)
-        ax.set_yticks(range(len(configs)), configs, fontsize=8)
-        ax.invert_yaxis()
-        ax.set_xlabel(metric + ("  (dashed: the paper's)" if any(metric in p for p in exp.paper_results) else ""))
-        ax.set_title(f"{exp.name}: {metric}", fontsize=10)
-        if pivot:
-            fig.legend(fontsize=8, loc="outside upper center", ncols=len(pvals))
-        pngs.append(_savefig(fig, out_dir / f"{metric}.png"))
+        pngs.append(_plot_table(exp, ok, out_dir, metric, pivot, pvals, configs, cell, label))
         lines += [f"![{metric}]({metric}.png)", ""]
     return lines, pngs
 
 
+def _base_row(ok, baseline: dict, pivot, pv):
+    for r in ok:
+        if (pivot is None or _same(r.get(pivot), pv)) and all(_same(r.get(k), v) for k, v in baseline.items()):
+            return r
+    return None
+
+
+def _slowdown(r, b, metric: str, higher: bool):
+    """Time of row r over time of the baseline row b (a Ratio; the baseline itself: a string)."""
+    if r is b:
+        return "1.00 (baseline)"
+    if higher:
+        return ratio(q_of(b, metric, "baseline"), q_of(r, metric, "row"))
+    return ratio(q_of(r, metric, "row"), q_of(b, metric, "baseline"))
+
+
+def kd_vs_bvh(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
+    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row, Ratio)] for each pivot
+    value that has both (the Ratio says if the BVH row failed validation)."""
+    higher = metric in HIGHER_IS_BETTER
+    ours = [r for r in ok if r.get("kind") == "rays"]
+    kd = [r for r in ours if r.get("strategy") != "warp-bvh" and _valid(r) and not math.isnan(_num(r.get(metric)))]
+    bvh = [r for r in ours if r.get("strategy") == "warp-bvh" and _params_of(r).get("builder", "sah") == "sah"]
+    if pvals is None:
+        pvals = list(dict.fromkeys(r.get(pivot) for r in ours)) if pivot else [None]
+    out = []
+    for pv in pvals:
+        k = [r for r in kd if pivot is None or _same(r.get(pivot), pv)]
+        b = [r for r in bvh if pivot is None or _same(r.get(pivot), pv)]
+        if not k or not b:
+            continue
+        best = (max if higher else min)(k, key=lambda r: _num(r.get(metric)))
+        rt = ratio(q_of(best, metric, "kd-tree"), q_of(b[0], metric, "warp-bvh")) if higher else \
+            ratio(q_of(b[0], metric, "warp-bvh"), q_of(best, metric, "kd-tree"))
+        out.append((pv, best, b[0], rt))
+    return out
+
+
+def _state_cell(r) -> str:
+    st = validation_state(r)
+    return {"ok": "yes", "failed": "✗ no", "unchecked": "? not checked"}[st]
+
+
+def _details(ok: list[dict], pivot: str | None) -> list[str]:
+    vcols = validation_columns(dict.fromkeys(k for r in ok for k in r))
+    cols = [c for c in DETAIL_COLUMNS if any(not _missing(r.get(c)) for r in ok)]
+    cols += [c for c in vcols if any(not _missing(r.get(c)) for r in ok)]
+    trials = any(r.get("_trials", 1) > 1 for r in ok)
+    commits = _several_commits(ok)
+    hdr = ["configuration", *([pivot] if pivot else []), *cols, "validated", *(["trials"] if trials else []),
+           *(["commit"] if commits else [])]
+    body = []
+    for r in ok:
+        body.append([config_label(r), *([r.get(pivot)] if pivot else []),
+                     *[_fmt_spread(r, c) for c in cols], _state_cell(r),
+                     *([r.get("_trials", 1)] if trials else []), *([_commit_cell(r)] if commits else [])])
+    return ["### Details", ""] + _md(hdr, body)
+
+
+def _plot_table(exp, ok, out_dir, metric, pivot, pvals, configs, cell, label) -> Path:
+    from matplotlib.lines import Line2D
+    fig = _figure(9, 1.6 + 0.32 * len(configs) * max(1, len(pvals)))
+    ax = fig.subplots()
+    h = 0.8 / max(1, len(pvals))
+    colors = [f"C{i}" for i in range(len(pvals))]
+    states, handles, paper_all, ours_all = set(), [], [], []
+    for j, pv in enumerate(pvals):
+        ys, vals, errs, hatch = [], [], [[], []], []
+        for i, c in enumerate(configs):
+            r = cell.get((c, pv))
+            ys.append(i + (j - (len(pvals) - 1) / 2) * h)
+            v = _num(r.get(metric)) if r is not None else math.nan
+            vals.append(v)
+            sp = _spread(r, metric) if r is not None else None
+            errs[0].append(v - sp[0] if sp else 0.0)
+            errs[1].append(sp[1] - v if sp else 0.0)
+            st = validation_state(r) if r is not None else "ok"
+            hatch.append(st)
+            states.add(st)
+        ours_all += [v for v in vals if not math.isnan(v)]
+        has_err = any(e > 0 for e in errs[0] + errs[1])
+        bars = ax.barh(ys, np.nan_to_num(vals), height=h, color=colors[j],
+                       xerr=np.array(errs) if has_err else None, error_kw={"lw": 0.8, "capsize": 2},
+                       label=f"{pivot} = {pv}" if pivot else metric)
+        handles.append(bars)
+        for b, st in zip(bars, hatch):
+            if _HATCH[st]:
+                b.set_hatch(_HATCH[st])
+                b.set_edgecolor("0.15")
+        pv_rows = [r for r in ok if pivot is None or _same(r.get(pivot), pv)]
+        paper_vals = sorted({_num(p[metric]) for r in pv_rows for p in exp.paper_results
+                             if p.get("work") == THIS_PAPER and metric in p and paper_matches(p, r)})
+        for v in paper_vals:
+            paper_all.append(v)
+            ax.axvline(v, color=colors[j], ls="--", lw=1.3)
+            ax.annotate(f"paper {_fmt(v)}" + (f" ({pv})" if pivot else ""), xy=(v, 1.0),
+                        xycoords=("data", "axes fraction"), xytext=(3, -3), textcoords="offset points",
+                        rotation=90, va="top", ha="left", fontsize=7, color=colors[j],
+                        bbox={"fc": "white", "ec": "none", "alpha": 0.85, "pad": 1})
+    log = bool(paper_all and ours_all and max(ours_all) / max(min(paper_all), 1e-30) > 20)
+    if log:
+        ax.set_xscale("log")
+        ax.set_xlim(left=min(paper_all + ours_all) / 2)
+    ax.set_yticks(range(len(configs)), configs, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel(metric + (" (log scale)" if log else ""))
+    ax.set_title(f"{exp.name}: {metric}", fontsize=10)
+    ax.grid(True, axis="x", which="both", alpha=0.3)
+    if paper_all:
+        handles.append(Line2D([], [], color="0.3", ls="--", label="the paper's number"))
+    handles += _invalid_legend(states)
+    if any(_spread(r, metric) for r in ok):
+        handles.append(Line2D([], [], color="k", lw=0.8, marker="|", label="min–max over trials"))
+    fig.legend(handles=handles, fontsize=8, loc="outside upper center", ncols=min(4, len(handles)))
+    return _savefig(fig, out_dir / f"{metric}.png")
+
+
 def _style_stages(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
     lines: list[str] = ["Share of traversal, intersection and the rest (shading) in their sum.", ""]
+    commits = _several_commits(ok)
     hdr = ["scene", "triangles", "configuration", "ray type"]
     for name, _ in STAGES:
         hdr += [f"{name} ms", f"{name} %", "paper %", "ours/paper"]
+    hdr += ["validated"] + (["commit"] if commits else [])
     body, bars, labels = [], [], []
     for r in ok:
         ms = [_num(r.get(c)) for _, c in STAGES]
@@ -388,15 +781,17 @@ def _style_stages(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[
         line = [r.get("scene"), r.get("triangles"), config_label(r), r.get("ray_type")]
         if math.isnan(total) or total <= 0:
             line += ["–"] * (4 * len(STAGES))
-            body.append(line)
-            continue
-        pct = [100 * m / total for m in ms]
-        for (name, _), m, p in zip(STAGES, ms, pct):
-            pv, prow = _paper_value(exp, r, f"{name}_pct")
-            line += [m, p, _paper_shown(prow, f"{name}_pct"), _ratio(p, pv)]
-        body.append(line)
-        bars.append(pct)
-        labels.append(f"{r.get('scene')} · {r.get('ray_type')} (ours)")
+        else:
+            pct = [100 * m / total for m in ms]
+            for (name, c), p in zip(STAGES, pct):
+                pv, prow = _paper_value(exp, r, f"{name}_pct")
+                line += [_fmt_spread(r, c), _shown({**r, "_spread": {}, "p": p}, "p"),
+                         _paper_shown(prow, f"{name}_pct"),
+                         ratio(Q(p, state=validation_state(r)), q_paper(pv)) if prow else "–"]
+            bars.append(pct)
+            labels.append(f"{r.get('scene')} · {r.get('ray_type')} (ours)"
+                          + ("" if _valid(r) else f" {_STATE_MARK[validation_state(r)]}"))
+        body.append(line + [_state_cell(r)] + ([_commit_cell(r)] if commits else []))
     lines += _md(hdr, body)
     if any(math.isnan(_num(r.get("traversal_ms"))) for r in ok):
         lines += ["–: this layout cannot time the stages apart.", ""]
@@ -426,15 +821,21 @@ def _style_stages(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[
     return lines, pngs
 
 
-def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
-    metric = exp.report.get("metric", "fps")
-    lines: list[str] = []
+def scaling_series(ok: list[dict], metric: str = "fps") -> dict[str, list[dict]]:
+    """Rows with a triangle count and the metric, by configuration, in order of size."""
     series: dict[str, list[dict]] = {}
     for r in ok:
-        if _valid(r) and not math.isnan(_num(r.get("triangles"))) and not math.isnan(_num(r.get(metric))):
+        if not math.isnan(_num(r.get("triangles"))) and not math.isnan(_num(r.get(metric))):
             series.setdefault(config_label(r), []).append(r)
     for s in series.values():
         s.sort(key=lambda r: _num(r["triangles"]))
+    return series
+
+
+def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
+    metric = exp.report.get("metric", "fps")
+    lines: list[str] = []
+    series = scaling_series(ok, metric)
     scenes = sorted({(r.get("scene"), _num(r.get("triangles"))) for r in ok if not _missing(r.get("scene"))},
                     key=lambda t: (math.isnan(t[1]), t[1]))
     paper_pts = [p for p in exp.paper_results if p.get("work") == THIS_PAPER and metric in p]
@@ -448,13 +849,13 @@ def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
         line = [scene, tri, _paper_shown(prow, metric)]
         for c, rs in series.items():
             r = next((x for x in rs if _same(x.get("scene"), scene)), None)
-            v = r.get(metric) if r else None
-            line += [v if r else "–", _ratio(v, prow[metric]) if (r and prow) else "–"]
+            line += [_shown(r, metric) if r else "–",
+                     ratio(q_of(r, metric), q_paper(prow[metric])) if (r and prow) else "–"]
         body.append(line)
     lines += [f"{metric} against scene size (paper values read off figure 7 are marked ~).", ""]
     lines += _md(hdr, body)
 
-    # fits
+    # fits, over the validated points only
     fit_rows, curves = [], {}
     paper_xy = []
     for p in paper_pts:
@@ -464,18 +865,21 @@ def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
         if not math.isnan(tri):
             paper_xy.append((tri, _num(p[metric])))
     paper_xy.sort()
-    named = list(series.items())
-    sets = [(c, [_num(r["triangles"]) for r in rs], [_num(r[metric]) for r in rs]) for c, rs in named]
+    sets = []
+    for c, rs in series.items():
+        good = [r for r in rs if _valid(r)]
+        sets.append((c, [_num(r["triangles"]) for r in good], [_num(r[metric]) for r in good], len(rs) - len(good)))
     if paper_xy:
-        sets.append(("paper (figure 7, read off)", [x for x, _ in paper_xy], [y for _, y in paper_xy]))
-    for c, n, y in sets:
+        sets.append(("paper (figure 7, read off)", [x for x, _ in paper_xy], [y for _, y in paper_xy], 0))
+    for c, n, y, dropped in sets:
+        note = f"{dropped} unvalidated point(s) left out" if dropped else ""
         try:
             fs = _fits.fit_all(n, y)
         except ValueError as e:
-            fit_rows.append([c, len(n)] + ["–"] * 8 + [str(e)])
+            fit_rows.append([c, len(n)] + ["–"] * 8 + ["; ".join(x for x in (note, str(e)) if x)])
             continue
         curves[c] = fs
-        fit_rows.append([c, len(n)] + [x for f in fs for x in (f.a, f.r2)] + [""])
+        fit_rows.append([c, len(n)] + [x for f in fs for x in (f.a, f.r2)] + [note])
     if fit_rows:
         hdr = ["configuration", "points"]
         for p in _fits.POWERS:
@@ -484,33 +888,63 @@ def _style_scaling(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
                 hdr += [f"a, {curve} {m}", f"R², {curve} {m}"]
         lines += ["### Fits FPS(N) = a / ln(N)^p", "",
                   "anchored: a = FPS₁ · ln(N₁)^p from the smallest scene (the paper's figure 7); "
-                  "lsq: a by least squares. R² is undefined (–) with fewer than two distinct values.", ""]
+                  "lsq: a by least squares. Only validated points are fitted. "
+                  "R² is undefined (–) with fewer than two distinct values.", ""]
         lines += _md(hdr + ["note"], fit_rows)
 
     pngs = []
     if series or paper_xy:
-        fig = _figure(8, 5)
-        ax = fig.subplots()
-        all_n = [x for _, n, _ in sets for x in n]
-        grid = np.geomspace(min(all_n), max(all_n), 100) if all_n and min(all_n) > 1 else None
-        for i, (c, n, y) in enumerate(sets):
-            is_paper = c.startswith("paper")
-            col = "k" if is_paper else f"C{i}"
-            ax.plot(n, y, "x" if is_paper else "o", color=col, label=c, ms=7 if is_paper else 5)
-            if c in curves and grid is not None:
-                fa = {(f.power, f.method): f for f in curves[c]}
-                ax.plot(grid, fa[(1, "anchored")].predict(grid), "-", color=col, lw=1, alpha=0.8)
-                ax.plot(grid, fa[(2, "anchored")].predict(grid), "--", color=col, lw=1, alpha=0.8)
-        ax.set_xscale("log")
-        ax.set_xlabel("triangles")
-        ax.set_ylabel(metric)
-        ax.set_title(f"{exp.name}: {metric} vs triangles (solid a/log N, dashed a/log² N, anchored at the first point)",
-                     fontsize=9)
-        fig.legend(fontsize=7, loc="outside right upper")
-        ax.grid(True, which="both", alpha=0.3)
-        pngs.append(_savefig(fig, out_dir / "scaling.png"))
+        pngs.append(_plot_scaling(exp, metric, series, sets, curves, out_dir))
         lines += ["![scaling](scaling.png)", ""]
     return lines, pngs
+
+
+def _plot_scaling(exp, metric, series, sets, curves, out_dir: Path) -> Path:
+    from matplotlib.lines import Line2D
+    fig = _figure(11, 5)
+    axes = fig.subplots(1, 2, sharey=True)
+    titles = {"anchored": "fits anchored at the first point (figure 7)", "lsq": "least-squares fits"}
+    states = set()
+    for ax, method in zip(axes, _fits.METHODS):
+        for i, (c, n, y, _) in enumerate(sets):
+            is_paper = c.startswith("paper")
+            col = "k" if is_paper else f"C{i}"
+            ax.plot(n, y, "*" if is_paper else "o", color=col, label=c, ms=9 if is_paper else 5)
+            if not is_paper:  # points that failed or lack validation: hollow, not fitted
+                bad = [r for r in series.get(c, []) if not _valid(r)]
+                states |= {validation_state(r) for r in bad}
+                if bad:
+                    ax.plot([_num(r["triangles"]) for r in bad], [_num(r[metric]) for r in bad], "o", mfc="none",
+                            mec=col, ms=7, mew=1.2)
+            if c in curves and len(n) > 1 and min(n) < max(n):
+                grid = np.geomspace(min(n), max(n), 60)   # over the data's own range only
+                fa = {(f.power, f.method): f for f in curves[c]}
+                ax.plot(grid, fa[(1, method)].predict(grid), "-", color=col, lw=1, alpha=0.85)
+                ax.plot(grid, fa[(2, method)].predict(grid), "--", color=col, lw=1, alpha=0.85)
+        ax.set_xscale("log")
+        ax.set_xlabel("triangles")
+        ax.set_title(titles[method], fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    ys = [v for _, _, y, _ in sets for v in y if v > 0]
+    if ys and max(ys) / min(ys) > 20:  # the paper's numbers far below ours: log axis, so both show
+        axes[0].set_yscale("log")
+    axes[0].set_ylabel(metric + (" (log scale)" if axes[0].get_yscale() == "log" else ""))
+    handles, _ = axes[0].get_legend_handles_labels()
+    handles = handles[:len(sets)]
+    handles += [Line2D([], [], color="0.3", ls="-", label="a / log N"),
+                Line2D([], [], color="0.3", ls="--", label="a / log² N")]
+    if states:
+        handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="0.3", ms=7,
+                              label="failed / not validated (not fitted)"))
+    fig.suptitle(f"{exp.name}: {metric} against triangles", fontsize=10)
+    fig.legend(handles=handles, fontsize=7, loc="outside right upper")
+    return _savefig(fig, out_dir / "scaling.png")
+
+
+def _photon_frame(r) -> tuple[Q, Q]:
+    """(frame time in ms, FPS) of a photons row as quantities (spread over trials)."""
+    t = q_of(r, "total_ms")
+    return t, q_inverse(t, 1000.0)
 
 
 def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
@@ -522,54 +956,95 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
                if len({str(r.get(c)) for r in ok if not _missing(r.get(c))}) > 1]
     extra = varying + [c for c in ("photons_stored", "radius") if any(not _missing(r.get(c)) for r in ok)]
     after = [c for c in ("readback_ms",) if any(not _missing(r.get(c)) for r in ok)]
+    commits = _several_commits(ok)
     hdr = ["scene", "photons", "passes", "photon groups", *extra, *stages, "total_ms", "FPS", "s", *after,
-           "paper", "speed-up", "paper's scene"]
+           "paper", "speed-up", "paper's scene", "validated", *(["commit"] if commits else [])]
     body = []
     for r in ok:
-        total = _num(r.get("total_ms"))
-        fps = 1000.0 / total if total > 0 else math.nan
+        total, fps = _photon_frame(r)
         pf, prf = _paper_value(exp, r, "fps")
         ps, prs = _paper_value(exp, r, "seconds")
         if prf is not None:
-            paper, speed, label = f"{_paper_shown(prf, 'fps')} FPS", _ratio(fps, pf), prf.get("label", "")
+            paper, speed, label = f"{_paper_shown(prf, 'fps')} FPS", ratio(fps, q_paper(pf)), prf.get("label", "")
         elif prs is not None:
-            paper, speed, label = f"{_paper_shown(prs, 'seconds')} s", _ratio(ps, total / 1000.0), prs.get("label", "")
+            secs = Q(total.value / 1000.0, total.lo / 1000.0, total.hi / 1000.0, total.state)
+            paper, speed, label = f"{_paper_shown(prs, 'seconds')} s", ratio(q_paper(ps), secs), prs.get("label", "")
         else:
             paper, speed, label = "–", "–", ""
+        fr = {**r, "FPS": fps.value, "_spread": {**r.get("_spread", {}),
+                                                 **({"FPS": (fps.lo, fps.hi)} if fps.has_spread else {})}}
         body.append([r.get("scene"), r.get("photons"), r.get("passes"), r.get("photon_groups"),
-                     *[r.get(c) for c in extra], *[r.get(c) for c in stages], total, fps, total / 1000.0,
-                     *[r.get(c) for c in after], paper, speed if _valid(r) else "–", label])
+                     *[r.get(c) for c in extra], *[_fmt_spread(r, c) for c in stages], _shown(r, "total_ms"),
+                     _shown(fr, "FPS"), total.value / 1000.0, *[_fmt_spread(r, c) for c in after], paper, speed,
+                     label, _state_cell(r), *([_commit_cell(r)] if commits else [])])
     lines += _md(hdr, body)
     pngs = []
     scenes = list(dict.fromkeys(r.get("scene") for r in ok))
     if ok and stages:
-        fig = _figure(9, 1.0 + sum(0.3 * sum(1 for r in ok if r.get("scene") == s) + 0.6 for s in scenes))
-        axes = fig.subplots(len(scenes), 1, squeeze=False)[:, 0]
-        for ax, s in zip(axes, scenes):
-            rs = [r for r in ok if r.get("scene") == s]
-            left = np.zeros(len(rs))
-            for i, c in enumerate(stages):
-                v = np.nan_to_num(np.array([_num(r.get(c)) for r in rs]))
-                ax.barh(range(len(rs)), v, left=left, color=f"C{i}", label=c.removesuffix("_ms"))
-                left += v
-            ax.set_yticks(range(len(rs)), [f"{_fmt(r.get('photons'))} × {_fmt(r.get('passes'))} pass, "
-                                           f"{r.get('photon_groups', '')}"
-                                           + "".join(f", {c} {_fmt(r.get(c))}" for c in varying) for r in rs],
-                          fontsize=7)
-            ax.invert_yaxis()
-            ax.set_title(str(s), fontsize=9)
-            ax.set_xlabel("ms", fontsize=8)
-        fig.legend(*axes[0].get_legend_handles_labels(), fontsize=7, loc="outside upper center", ncols=len(stages))
-        pngs.append(_savefig(fig, out_dir / "photons.png"))
-        lines += ["![photons](photons.png)", ""]
+        pngs.append(_plot_photons(exp, ok, out_dir, scenes, stages, varying))
+        lines += [f"![{exp.name}]({exp.name}.png)", ""]
     return lines, pngs
 
 
-def _kernel_name(r) -> str:
-    for k in ("kernel", "name"):
-        if not _missing(r.get(k)):
-            return str(r[k])
-    return "?"
+def _plot_photons(exp, ok, out_dir, scenes, stages, varying) -> Path:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    n_rows = [sum(1 for r in ok if r.get("scene") == s) for s in scenes]
+    label_cols = [c for c in ("photons", "passes", "photon_groups")
+                  if len({str(r.get(c)) for r in ok if not _missing(r.get(c))}) > 1] + varying
+    fig = _figure(9.5, 1.4 + sum(0.5 * n + 0.7 for n in n_rows))
+    axes = fig.subplots(len(scenes), 1, squeeze=False)[:, 0]
+    states = set()
+    for ax, s in zip(axes, scenes):
+        rs = [r for r in ok if r.get("scene") == s]
+        y = np.arange(len(rs), dtype=float)
+        left = np.zeros(len(rs))
+        for i, c in enumerate(stages):  # stage times (CUDA events), stacked
+            v = np.nan_to_num(np.array([_num(r.get(c)) for r in rs]))
+            ax.barh(y - 0.2, v, left=left, height=0.38, color=f"C{i}")
+            left += v
+        tot = np.array([_num(r.get("total_ms")) for r in rs])
+        lo = np.array([(_spread(r, "total_ms") or (t, t))[0] for r, t in zip(rs, tot)])
+        hi = np.array([(_spread(r, "total_ms") or (t, t))[1] for r, t in zip(rs, tot)])
+        err = np.array([np.nan_to_num(tot - lo), np.nan_to_num(hi - tot)])
+        bars = ax.barh(y + 0.2, np.nan_to_num(tot), height=0.38, color="0.55",
+                       xerr=err if err.any() else None, error_kw={"lw": 0.8, "capsize": 2})
+        for b, r in zip(bars, rs):
+            st = validation_state(r)
+            states.add(st)
+            if _HATCH[st]:
+                b.set_hatch(_HATCH[st])
+                b.set_edgecolor("0.15")
+        ax.set_yticks(y, [_photon_label(r, label_cols) for r in rs], fontsize=7)
+        ax.invert_yaxis()
+        ax.set_title(str(s), fontsize=9)
+        ax.set_xlabel("ms", fontsize=8)
+        ax.grid(True, axis="x", alpha=0.3)
+    handles = [Patch(color=f"C{i}", label=c.removesuffix("_ms")) for i, c in enumerate(stages)]
+    handles.append(Patch(color="0.55", label="frame (measured total_ms)"))
+    handles += _invalid_legend(states)
+    if any(_spread(r, "total_ms") for r in ok):
+        handles.append(Line2D([], [], color="k", lw=0.8, marker="|", label="min–max over trials"))
+    fig.suptitle(f"{exp.name}: stage times (upper bar, CUDA events per stage) and the measured frame\n"
+                 "(lower bar, wall clock until the image is in GPU memory); the stages need not add up to it",
+                 fontsize=9)
+    fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncols=min(8, len(handles)))
+    return _savefig(fig, out_dir / f"{exp.name}.png")
+
+
+def _photon_label(r, cols) -> str:
+    parts = []
+    for c in cols:
+        v = r.get(c)
+        if c == "photons":
+            parts.append(f"{_count_text(v)} photons")
+        elif c == "passes":
+            parts.append(f"{_fmt(v)} pass{'es' if _num(v) != 1 else ''}")
+        elif c in ("photon_groups", "photon_index", "layout", "strategy"):
+            parts.append(str(v))
+        else:
+            parts.append(f"{c.replace('_factor', '')} {_fmt(v)}")
+    return ", ".join(parts) or config_label(r)
 
 
 def kernel_stage(r) -> str:
@@ -593,19 +1068,32 @@ def kernel_stage(r) -> str:
 
 def _style_kernels(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
     ok = [{**r, "stage": kernel_stage(r)} for r in ok]
-    cols = [c for c in ("registers", "local_bytes", "shared_bytes", "occupancy") if any(not _missing(r.get(c)) for r in ok)]
-    hdr = ["strategy", "layout", "kernel", "stage", *cols, "paper registers", "ours/paper", "paper occupancy"]
+    cols = [c for c in KERNEL_VALUES if any(not _missing(r.get(c)) for r in ok)]
+    inst = any(r.get("instances", 1) > 1 for r in ok)
+    commits = _several_commits(ok)
+    hdr = ["strategy", "layout", "kernel", "stage", *cols, *(["instances"] if inst else []), "paper registers",
+           "ours/paper", "paper occupancy", *(["commit"] if commits else [])]
     body = []
     for r in ok:
         preg, prr = _paper_value(exp, r, "registers")
         _, pro = _paper_value(exp, r, "occupancy")
         body.append([r.get("strategy"), r.get("layout"), _kernel_name(r), r["stage"],
-                     *[r.get(c) for c in cols], _paper_shown(prr, "registers"), _ratio(r.get("registers"), preg),
-                     _paper_shown(pro, "occupancy")])
-    lines = _md(hdr, body)
+                     *[r.get(c) for c in cols], *([r.get("instances", 1)] if inst else []),
+                     _paper_shown(prr, "registers"), ratio(q_of(r, "registers"), q_paper(preg)) if prr else "–",
+                     _paper_shown(pro, "occupancy"), *([_commit_cell(r)] if commits else [])])
+    lines = []
+    if inst:
+        lines += ["instances: identical rows (same kernel, registers, local and shared memory) of one "
+                  "configuration, merged; variants of a kernel name that differ are listed apart.", ""]
+    lines += _md(hdr, body)
     pngs = []
-    regs = [(f"{r.get('strategy')} / {r.get('layout')}: {_kernel_name(r)}", _num(r.get("registers")),
-             str(r.get("stage", ""))) for r in ok]
+    names: dict[str, int] = {}
+    regs = []
+    for r in ok:
+        base = f"{r.get('strategy')} / {r.get('layout')}: {_kernel_name(r)}"
+        names[base] = names.get(base, 0) + 1
+        regs.append((base + (f" (variant {names[base]})" if names[base] > 1 else ""), _num(r.get("registers")),
+                     str(r.get("stage", ""))))
     if regs:
         stages = list(dict.fromkeys(s for _, _, s in regs))
         fig = _figure(8, 1.2 + 0.25 * len(regs))
@@ -627,15 +1115,79 @@ STYLES = {"table": _style_table, "stages": _style_stages, "scaling": _style_scal
           "photons": _style_photons, "kernels": _style_kernels}
 
 
+# -- provenance -----------------------------------------------------------------------------
+def _git(args: list[str], root: Path) -> subprocess.CompletedProcess | None:
+    try:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def engine_changes(commit: str, root: str | os.PathLike | None = None) -> tuple[list[str] | None, str]:
+    """(engine/ files that differ between ``commit`` and the working tree of ``root``, ""), or
+    (None, why it cannot be told: no commit recorded, git unavailable, commit unknown to git).
+    Untracked files under engine/ count as changes."""
+    root = Path(root) if root is not None else ROOT
+    if _missing(commit) or str(commit).strip().lower() in NO_COMMIT:
+        return None, "no commit recorded"
+    commit = str(commit).strip()
+    r = _git(["rev-parse", "--verify", "--quiet", f"{commit}^{{commit}}"], root)
+    if r is None:
+        return None, "git is not available here"
+    if r.returncode != 0:
+        top = _git(["rev-parse", "--show-toplevel"], root)
+        if top is None or top.returncode != 0:
+            return None, f"{root} is not a git checkout"
+        return None, "commit unknown to git"
+    d = _git(["diff", "--name-only", commit, "--", "engine/"], root)
+    if d is None or d.returncode != 0:
+        return None, "git diff failed"
+    u = _git(["ls-files", "--others", "--exclude-standard", "--", "engine/"], root)
+    files = [f for f in d.stdout.splitlines() if f.strip()]
+    files += [f"{f} (untracked)" for f in (u.stdout.splitlines() if u and u.returncode == 0 else []) if f.strip()]
+    return sorted(dict.fromkeys(files)), ""
+
+
+def provenance(rows: list[dict], root: str | os.PathLike | None = None) -> list[dict]:
+    """Per commit of the rows: {commit, rows, files (engine/ changes) or None, problem, stale}."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[_commit(r)] = counts.get(_commit(r), 0) + 1
+    out = []
+    for c, n in counts.items():
+        files, problem = engine_changes(c, root)
+        out.append({"commit": c, "rows": n, "files": files, "problem": problem,
+                    "stale": bool(problem) or bool(files)})
+    return out
+
+
+def provenance_lines(prov: list[dict], what: str = "these results") -> list[str]:
+    """The warning block for the top of a README (empty when nothing is stale)."""
+    stale = [p for p in prov if p["stale"]]
+    if not stale:
+        return []
+    out = [f"> **⚠ Stale: {what} may not match the code.** engine/ in the working tree differs from the "
+           "commit the rows were measured at, or that commit cannot be checked; re-run the experiment "
+           "to make them current.", ">"]
+    for p in stale:
+        if p["problem"]:
+            out.append(f"> - commit {p['commit']} ({p['rows']} rows): {p['problem']}")
+        else:
+            out.append(f"> - commit {p['commit']} ({p['rows']} rows): {len(p['files'])} engine/ file(s) changed "
+                       f"since: {', '.join(p['files'])}")
+    return out + [""]
+
+
+def provenance_summary(prov: list[dict]) -> str:
+    parts = []
+    for p in prov:
+        if p["stale"]:
+            parts.append(f"{p['commit']}: {p['problem']}" if p["problem"]
+                         else f"{p['commit']}: {len(p['files'])} engine/ file(s) changed")
+    return "; ".join(parts)
+
+
 # -- the report -----------------------------------------------------------------------------
-def _dedupe(df):
-    """The last row of each point (and kernel): a resumed or repeated run may leave several."""
-    if "point_key" not in df.columns:
-        return df
-    keys = ["point_key"] + [k for k in ("kernel", "name") if k in df.columns]
-    return df.drop_duplicates(subset=keys, keep="last")
-
-
 def _images(rows: list[dict], out_dir: Path) -> list[str]:
     lines = []
     for r in rows:
@@ -659,9 +1211,67 @@ def _images(rows: list[dict], out_dir: Path) -> list[str]:
     return lines
 
 
+def _what(r) -> str:
+    """What a row measured beyond its configuration: the ray type, or photons x passes with
+    the photon groups and index settings."""
+    if not _missing(r.get("ray_type")):
+        return str(r["ray_type"])
+    if _missing(r.get("photons")):
+        return ""
+    extra = [str(r.get(k)) if k in ("photon_groups", "photon_index") else f"{k} {_fmt(r.get(k))}"
+             for k in ("photon_groups", "photon_index", "cell_factor", "cut_factor") if not _missing(r.get(k))]
+    return f"{_fmt(r.get('photons'))} × {_fmt(r.get('passes'))}" + "".join(f", {e}" for e in extra)
+
+
+def _validation_sections(ok: list[dict], columns) -> list[str]:
+    failed = [r for r in ok if validation_state(r) == "failed"]
+    unchecked = [r for r in ok if validation_state(r) == "unchecked"]
+    L: list[str] = []
+    vcols = validation_columns(columns)
+    if failed:
+        L += ["## Failed validation", "",
+              "These rows disagree with their reference (the validation columns say what was compared and "
+              "what differed); their numbers are shown in parentheses with ✗, and ratios with them only in "
+              "the columns marked unvalidated.", ""]
+        L += _md(["configuration", "scene", "ray type / photons", *vcols],
+                 [[config_label(r), r.get("scene"), _what(r), *[r.get(c) for c in vcols]] for r in failed])
+    if unchecked:
+        L += ["## Not validated", "",
+              "These rows say validated but carry no evidence of a check (no mismatch or validation column): "
+              "their measure compared nothing. Their numbers are shown in parentheses with ?, and ratios with "
+              "them only in the columns marked unvalidated.", ""]
+        L += _md(["configuration", "scene", "ray type / photons", "validated"],
+                 [[config_label(r), r.get("scene"), _what(r), r.get("validated")] for r in unchecked])
+    return L
+
+
+def _legend(ok: list[dict], style: str) -> list[str]:
+    L = []
+    n = max((r.get("_trials", 1) for r in ok), default=1)
+    if style != "kernels":
+        if n <= 1:
+            L.append("*Trials: one per configuration, so the spread between runs is unknown and no ratio "
+                     "between two configurations below is tested against noise (set `trials = N` in [fixed] "
+                     "for N interleaved trials).*")
+        else:
+            lo = min(r.get("_trials", 1) for r in ok)
+            L.append(f"*Trials: {_fmt_range(lo, n)} per configuration, interleaved. A value is the median over "
+                     "trials with the min–max of the per-trial values in parentheses; a ratio between two "
+                     "configurations whose ranges overlap is marked ≈ (within noise): it is not a difference.*")
+    states = {validation_state(r) for r in ok}
+    if states - {"ok"}:
+        L.append("*(value) ✗: the row failed validation; (value) ?: the row was not validated. Neither gets a "
+                 "plain ratio.*")
+    return [*L, ""] if L else []
+
+
 def make_report(exp: Experiment, results: str | os.PathLike | None = None,
-                out_dir: str | os.PathLike | None = None, tiny: bool = False) -> dict:
-    """Write ``README.md`` and the plots; returns ``{"readme": Path, "plots": [Path, ...]}``."""
+                out_dir: str | os.PathLike | None = None, tiny: bool = False, strict: bool = False,
+                root: str | os.PathLike | None = None) -> dict:
+    """Write ``README.md`` and the plots; returns ``{"readme": Path, "plots": [Path, ...],
+    "stale": str}`` (``stale``: "" or a one-line summary of the commits whose engine/ differs
+    from the working tree of ``root``, default the project). ``strict``: stale results are an
+    error (nothing is written)."""
     results = Path(results) if results is not None else default_results_path(exp, tiny)
     out_dir = Path(out_dir) if out_dir is not None else default_report_dir(exp, tiny)
     df = read_results(results)
@@ -669,21 +1279,29 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
         others = set(df["experiment"].dropna().astype(str)) - {exp.name}
         if others:
             raise PhotonbenchError(f"{results} holds results of experiment(s) {', '.join(sorted(others))}, not {exp.name}")
-    df = _dedupe(df)
+    rows, failed, ok = _prepare(df)
+    prov = provenance(rows, root)
+    stale = provenance_summary(prov)
+    if stale and strict:
+        raise PhotonbenchError(f"{exp.name}: stale results ({stale}); re-run the experiment, or report without --strict")
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = _records(df)
-    failed = [r for r in rows if not _missing(r.get("error"))]
-    ok = [r for r in rows if _missing(r.get("error"))]
-    invalid = [r for r in ok if not _valid(r)]
+    invalid = [r for r in ok if validation_state(r) == "failed"]
+    unchecked = [r for r in ok if validation_state(r) == "unchecked"]
+    trials = max((r.get("_trials", 1) for r in ok), default=1)
 
     try:
         res_rel = os.path.relpath(results.resolve(), out_dir.resolve())
     except ValueError:
         res_rel = str(results)
-    L = [f"# {exp.name}{' (tiny run)' if tiny else ''}", "", exp.description, "",
-         f"**Paper:** {exp.reference}.  ", f"**Kind:** {', '.join(exp.kinds)}; "
-         f"**rows:** {len(rows)} ({len(failed)} failed, {len(invalid)} failed validation); "
-         f"**results:** [{res_rel}]({res_rel}).", ""]
+    L = [f"# {exp.name}{' (tiny run)' if tiny else ''}", ""]
+    L += provenance_lines(prov, "these results")
+    L += [exp.description, "",
+          f"**Paper:** {exp.reference}.  ", f"**Kind:** {', '.join(exp.kinds)}; "
+          f"**rows:** {len(rows)} ({len(failed)} failed, {len(invalid)} failed validation"
+          + (f", {len(unchecked)} not validated" if unchecked else "") + ")"
+          + (f" in {len(ok)} configurations, up to {trials} trials each" if trials > 1 else
+             f", {len(ok)} distinct" if len(ok) < len(rows) - len(failed) else "")
+          + f"; **results:** [{res_rel}]({res_rel}).", ""]
     if tiny:
         L += ["*A --tiny run (small scenes, CPU, one repeat) checks that the experiment runs end to "
               "end; its timings and ratios to the paper mean nothing.*", ""]
@@ -695,6 +1313,9 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
         vals = [str(v) for v in dict.fromkeys(r.get(c) for r in rows) if not _missing(v)]
         if vals:
             env.append([c.replace("_", " "), ", ".join(vals)])
+    if rows:
+        env.append(["git commit", ", ".join(f"{p['commit']}" + (f" ({p['rows']} rows)" if len(prov) > 1 else "")
+                                            for p in prov)])
     dates = sorted(str(r["date"]) for r in rows if not _missing(r.get("date")))
     if dates:
         env.append(["date (UTC)", dates[0] if dates[0] == dates[-1] else f"{dates[0]} … {dates[-1]}"])
@@ -706,22 +1327,19 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
     L += ["## Results", ""]
     pngs: list[Path] = []
     if ok:
+        L += _legend(ok, exp.report_style)
         lines, pngs = STYLES[exp.report_style](exp, ok, out_dir)
         L += lines
     else:
         L += ["No successful rows yet.", ""]
 
-    if invalid:
-        L += ["## Failed validation", "",
-              "Hits of these rows disagree with the reference strategy; their numbers are shown "
-              "in parentheses with ✗ and get no ratio.", ""]
-        L += _md(["configuration", "scene", "ray type", "mismatches"],
-                 [[config_label(r), r.get("scene"), r.get("ray_type"), r.get("mismatches")] for r in invalid])
+    L += _validation_sections(ok, list(df.columns))
 
     if failed:
         L += ["## Errors", ""]
-        L += _md(["configuration", "scene", "ray type / photons", "error"],
-                 [[config_label(r), r.get("scene"), r.get("ray_type") if not _missing(r.get("ray_type")) else r.get("photons"),
+        L += _md(["configuration", "scene", "ray type / photons", *(["trial"] if "trial" in df.columns else []),
+                  "error"],
+                 [[config_label(r), r.get("scene"), _what(r), *([_trial(r)] if "trial" in df.columns else []),
                    str(r.get("error"))] for r in failed])
 
     imgs = _images(ok, out_dir)
@@ -744,27 +1362,459 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
             L += _md(cols, [[p.get(c, "") for c in cols] for p in exp.paper_results])
 
     readme = write_atomic_text(out_dir / "README.md", "\n".join(L).rstrip() + "\n")
-    return {"readme": readme, "plots": pngs}
+    return {"readme": readme, "plots": pngs, "stale": stale}
+
+
+# -- the top-level README's results section -------------------------------------------------
+RESULTS_BEGIN = "<!-- results:begin -->"
+RESULTS_END = "<!-- results:end -->"
+README = ROOT / "README.md"
+# Targets set by the project's issues (the CSVs cannot hold them).
+KD_VS_BVH_TARGET = 1.5          # issue 3: best kd-tree strategy >= 1.5x warp-bvh (SAH), same run
+PHOTON_TARGETS = (              # issue 4: whole-frame times on an H100, coherent groups, one pass
+    ({"scene": "cornell-box", "photons": 1 << 20, "passes": 1}, 3.3),
+    ({"scene": "conference", "photons": 1 << 21, "passes": 1}, 100.0),
+)
+HEADLINE_ORDER = ("table1", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling", "photons",
+                  "photon-cells")
+
+
+def _wrap(text: str, first: str = "- ", rest: str = "  ") -> list[str]:
+    import textwrap
+    return textwrap.wrap(text, width=100, initial_indent=first, subsequent_indent=rest,
+                         break_long_words=False, break_on_hyphens=False)
+
+
+def _commits_text(raw: list[dict]) -> str:
+    cs = list(dict.fromkeys(_commit(r) for r in raw))
+    known = [c for c in cs if c != "unknown"]
+    out = ("commit " if len(known) == 1 else "commits ") + ", ".join(known) if known else ""
+    if "unknown" in cs:
+        out = (out + "; " if out else "") + "commit not recorded"
+    return out
+
+
+def _devices_text(raw: list[dict]) -> str:
+    return ", ".join(str(d) for d in dict.fromkeys(r.get("device_name") for r in raw if not _missing(r.get("device_name"))))
+
+
+def _head(name: str, raw: list[dict], ok: list[dict], noise: bool = True) -> str:
+    n = max((r.get("_trials", 1) for r in ok), default=1)
+    bits = [b for b in (_devices_text(raw), _commits_text(raw)) if b]
+    if noise:
+        bits.append("one trial per configuration: no ratio is tested against noise" if n <= 1
+                    else f"{n} trials per configuration: ≈ marks a ratio within noise")
+    return f"**{name}** (`reports/{name}`; {'; '.join(bits)}):"
+
+
+def _range_x(rs: list[Ratio]) -> str:
+    """The span of validated ratios, with how many are within noise."""
+    vals = [r.value for r in rs if r.ok and not math.isnan(r.value)]
+    if not vals:
+        return "–"
+    a, b = f"{min(vals):.2f}", f"{max(vals):.2f}"
+    s = f"{a}x" if a == b else f"{a}–{b}x"
+    within = sum(1 for r in rs if r.ok and r.noise)
+    return s + (f" ({within} of {len(vals)} within noise)" if within else "")
+
+
+def _unvalidated_text(rows: list[dict], pivot: str | None) -> str:
+    groups: dict = {}
+    for r in rows:
+        st = validation_state(r)
+        if st != "ok":
+            groups.setdefault((config_label(r, omit=pivot if pivot == "layout" else None), st), []).append(
+                str(r.get(pivot)) if pivot and not _missing(r.get(pivot)) else "")
+    return "; ".join(f"{lab} ({', '.join(p for p in pvs if p)}{': ' if any(pvs) else ''}{_STATE_WORDS[st]})"
+                     for (lab, st), pvs in groups.items())
+
+
+def _h_table1(exp: Experiment, raw, ok) -> list[str]:
+    metric = "fps"
+    pivot = exp.report.get("columns", "ray_type")
+    pvals = list(dict.fromkeys(r.get(pivot) for r in ok))
+    scene = ", ".join(dict.fromkeys(str(r.get("scene")) for r in ok))
+    res = ", ".join(dict.fromkeys(str(r.get("resolution")) for r in ok if not _missing(r.get("resolution"))))
+    parts = [f"`{scene}` at {res}."]
+    per = []
+    for pv in pvals:
+        uber = sorted([r for r in ok if r.get("kind") == "rays" and r.get("strategy") != "warp-bvh" and _valid(r)
+                       and r.get("layout") == "uber" and _same(r.get(pivot), pv)], key=lambda r: -_num(r.get(metric)))
+        if uber:
+            per.append(f"{pv}: " + ", ".join(
+                f"{config_label(r)} {_fmt_spread(r, metric)} FPS ({_fmt_spread(r, 'mrays_per_s')} Mrays/s)"
+                for r in uber))
+    if per:
+        parts.append("Validated uber kernels, fastest first, " + "; ".join(per) + ".")
+    paper = [(p.get(pivot), p[metric]) for p in exp.paper_results if p.get("work") == THIS_PAPER and metric in p]
+    if paper:
+        parts.append(f"The paper ({exp.paper.get('device', 'its GPU').split(',')[0].split(' (')[0]}): "
+                     + ", ".join(f"{_fmt(v)} FPS ({pv})" for pv, v in paper) + ".")
+    bad = _unvalidated_text([r for r in ok if r.get("kind") in ("rays", "mitsuba-rays")], pivot)
+    if bad:
+        parts.append(f"Left out of these numbers: {bad}.")
+    kb = kd_vs_bvh(ok, metric, pivot, pvals)
+    if kb:
+        if all(rt.ok for *_, rt in kb):
+            parts.append("Best kd-tree / Warp's BVH (SAH): " + ", ".join(
+                f"{rt.plain()} ({pv}, {config_label(k)})" for pv, k, _, rt in kb) + ".")
+            met = all(rt.value >= KD_VS_BVH_TARGET and not rt.noise for *_, rt in kb)
+            parts.append(f"The target of at least {KD_VS_BVH_TARGET}x (issue 3): {'reached' if met else 'not reached'}.")
+        else:
+            why = "; ".join(f"{pv}: {rt.problem}" for pv, _, _, rt in kb if not rt.ok)
+            parts.append(f"Best kd-tree against Warp's BVH (SAH): no ratio is claimed ({why}); the target of at least "
+                         f"{KD_VS_BVH_TARGET}x (issue 3) cannot be judged from this run.")
+    # layouts against the uber kernel, same strategy and ray type, both validated
+    by: dict = {}
+    for r in ok:
+        if r.get("kind") == "rays" and r.get("strategy") != "warp-bvh":
+            by[(config_label(r, omit="layout"), str(r.get(pivot)), r.get("layout"))] = r
+    lay = []
+    for layout in ("split", "multipass"):
+        rs = [ratio(q_of(u, metric, "uber"), q_of(by[(c, pv, layout)], metric, layout))
+              for (c, pv, lo), u in by.items() if lo == "uber" and (c, pv, layout) in by]
+        good = [x for x in rs if x.ok]
+        if good:
+            lay.append(f"{layout} {_range_x(good)} ({len(good)} validated pairs"
+                       + (f"; {len(rs) - len(good)} left out, unvalidated" if len(rs) > len(good) else "") + ")")
+    if lay:
+        parts.append("Time of the paper's kernel layouts over the uber kernel's (same strategy and ray type): "
+                     + ", ".join(lay) + ".")
+    return _wrap(_head("table1", raw, ok) + " " + " ".join(parts))
+
+
+def _h_stages(exp: Experiment, raw, ok) -> list[str]:
+    good = [r for r in ok if _valid(r) and all(not math.isnan(_num(r.get(c))) for _, c in STAGES)]
+    if not good:
+        return _wrap(_head(exp.name, raw, ok, noise=False) + " no validated row with stage times.")
+    shares = []
+    for r in good:
+        ms = [_num(r.get(c)) for _, c in STAGES]
+        shares.append([100 * m / sum(ms) for m in ms])
+    cfg = ", ".join(dict.fromkeys(config_label(r) for r in good))
+    scenes = ", ".join(dict.fromkeys(str(r.get("scene")) for r in good))
+    rts = ", ".join(dict.fromkeys(str(r.get("ray_type")) for r in good))
+    split = ", ".join(f"{name} {min(s[i] for s in shares):.0f}–{max(s[i] for s in shares):.0f}%"
+                      for i, (name, _) in enumerate(STAGES))
+    paper = [p for p in exp.paper_results if p.get("work") == THIS_PAPER]
+    ptxt = "; ".join(f"{p.get('scene')} " + "/".join(_fmt(p[f'{n}_pct']) if f"{n}_pct" in p else "–" for n, _ in STAGES)
+                     + "%" for p in paper)
+    return _wrap(_head(exp.name, raw, ok, noise=False) + f" {cfg} on {scenes} ({rts}): {split} of "
+                 f"traversal + intersection + rest" + (f" (the paper: {ptxt})." if ptxt else "."))
+
+
+def _h_baseline(exp: Experiment, raw, ok) -> list[str]:
+    """Table experiments with a baseline: each configuration's time against it."""
+    metric = exp.report.get("metric", "fps")
+    pivot = exp.report.get("columns")
+    baseline = exp.report.get("baseline") or {}
+    higher = metric in HIGHER_IS_BETTER
+    pvals = list(dict.fromkeys(r.get(pivot) for r in ok)) if pivot else [None]
+    groups: dict = {}
+    for r in ok:
+        g = config_label(r, omit=pivot, params=False)
+        n_params = len(_params_of(r))
+        groups.setdefault(g, {"rows": [], "params": n_params > 0})["rows"].append(r)
+    parts = []
+    for g, d in groups.items():
+        per = []
+        for pv in pvals:
+            b = _base_row(ok, baseline, pivot, pv)
+            rs = [r for r in d["rows"] if (pivot is None or _same(r.get(pivot), pv))]
+            if b is None or not rs or any(r is b for r in rs):
+                continue
+            per.append(f"{_range_x([_slowdown(r, b, metric, higher) for r in rs])} ({pv})" if pivot else
+                       _range_x([_slowdown(r, b, metric, higher) for r in rs]))
+        if per:
+            n = len({json.dumps(_params_of(r), sort_keys=True) for r in d["rows"]})
+            parts.append(f"{g}{f' ({n} settings)' if n > 1 else ''} " + ", ".join(per))
+    paper = [p for p in exp.paper_results if p.get("work") == THIS_PAPER and "slowdown" in p and _num(p["slowdown"]) != 1]
+    ptxt = "; ".join(f"{_fmt(p['slowdown'])}x at " + ", ".join(f"{k} {v}" for k, v in p.items() if k in MATCH_KEYS)
+                     for p in paper)
+    bad = _unvalidated_text(ok, pivot)
+    base = ", ".join(f"{k} = {v}" for k, v in baseline.items())
+    return _wrap(_head(exp.name, raw, ok) + f" time against the baseline ({base}; below 1: faster), validated "
+                 "rows: " + "; ".join(parts) + "." + (f" The paper: {ptxt}." if ptxt else "")
+                 + (f" Left out: {bad}." if bad else ""))
+
+
+def _h_registers(exp: Experiment, raw, ok) -> list[str]:
+    ks = [{**r, "stage": kernel_stage(r)} for r in ok]
+    parts = []
+    for layout in dict.fromkeys(r.get("layout") for r in ks):
+        bits = []
+        for st in dict.fromkeys(r["stage"] for r in ks if r.get("layout") == layout):
+            rs = [r for r in ks if r.get("layout") == layout and r["stage"] == st and not math.isnan(_num(r.get("registers")))]
+            if not rs:
+                continue
+            regs = [_num(r["registers"]) for r in rs]
+            occ = [_num(r.get("occupancy")) for r in rs if not math.isnan(_num(r.get("occupancy")))]
+            bits.append(f"{st} {_fmt_range(min(regs), max(regs))}" + (f" (occupancy {_fmt_range(min(occ), max(occ))})"
+                                                                       if occ and st in ("uber", "traversal") else ""))
+        parts.append(f"{layout}: " + ", ".join(bits))
+    paper = [p for p in exp.paper_results if p.get("work") == THIS_PAPER and "registers" in p]
+    ptxt = ", ".join(f"{p.get('stage')} {_fmt(p['registers'])}" + (f" (occupancy {_fmt(p['occupancy'])})"
+                                                                  if "occupancy" in p else "") for p in paper)
+    return _wrap(_head(exp.name, raw, ok, noise=False) + " registers per thread of every kernel, over the strategies: "
+                 + "; ".join(parts) + "." + (f" The paper's: {ptxt}." if ptxt else ""))
+
+
+def _h_scaling(exp: Experiment, raw, ok) -> list[str]:
+    metric = exp.report.get("metric", "fps")
+    series = scaling_series(ok, metric)
+    parts, partial = [], []
+    for c, rs in series.items():
+        good = [r for r in rs if _valid(r)]
+        if len(good) < len(rs):
+            partial.append(f"{c} ({len(rs) - len(good)} of {len(rs)} points failed or lack validation)")
+        if len(good) < 2:
+            continue
+        fs = {(f.power, f.method): f for f in _fits.fit_all([_num(r["triangles"]) for r in good],
+                                                           [_num(r[metric]) for r in good])}
+        a, b = good[0], good[-1]
+        parts.append(f"{c} {_fmt_spread(a, metric)} → {_fmt_spread(b, metric)} {metric.upper() if metric == 'fps' else metric} "
+                     f"({a.get('scene')} → {b.get('scene')}{', validated points only' if len(good) < len(rs) else ''}; "
+                     f"R² of a/log N {_fmt(fs[(1, 'anchored')].r2)} anchored, {_fmt(fs[(1, 'lsq')].r2)} least squares)")
+    tri = sorted(_num(r.get("triangles")) for r in ok if not math.isnan(_num(r.get("triangles"))))
+    span = f" {_fmt(int(tri[0]))} to {_fmt(int(tri[-1]))} triangles:" if tri else ""
+    return _wrap(_head(exp.name, raw, ok, noise=False) + span + " " + "; ".join(parts) + "."
+                 + (f" Partly unvalidated: {'; '.join(partial)}." if partial else ""))
+
+
+def _no_validated(exp, raw, ok) -> list[str]:
+    n_f = sum(validation_state(r) == "failed" for r in ok)
+    n_u = sum(validation_state(r) == "unchecked" for r in ok)
+    return _wrap(_head(exp.name, raw, ok, noise=False) + f" no row of this run passed a validation that could fail "
+                 f"({n_u} not validated, {n_f} failed), so no number of it is given here; the report shows them "
+                 "marked.")
+
+
+def _pm_label(r) -> str:
+    return f"{r.get('scene')} {_count_text(r.get('photons'))} × {_fmt(r.get('passes'))}"
+
+
+def _count_text(n) -> str:
+    n = int(_num(n)) if not math.isnan(_num(n)) else 0
+    return f"{n >> 20}M" if n and n % (1 << 20) == 0 else f"{n >> 10}K" if n and n % 1024 == 0 else _fmt(n)
+
+
+def _h_photons(exp: Experiment, raw, ok) -> list[str]:
+    good = [r for r in ok if _valid(r) and not math.isnan(_num(r.get("total_ms")))]
+    if not good:
+        return _no_validated(exp, raw, ok)
+    parts = []
+    default = [r for r in good if r.get("layout") in (None, "uber") or _missing(r.get("layout"))]
+    for match, target in PHOTON_TARGETS:
+        rs = [r for r in default if all(_same(r.get(k), v) for k, v in match.items())
+              and str(r.get("photon_groups", "coherent")) == "coherent"]
+        if rs:
+            r = rs[0]
+            t = q_of(r, "total_ms")
+            hi = t.hi if t.has_spread else t.value
+            lo = t.lo if t.has_spread else t.value
+            verdict = "met" if hi <= target else "not met" if lo > target else "within noise of it"
+            parts.append(f"{_pm_label(r)} pass: {_fmt_spread(r, 'total_ms')} ms (target at most {target:g} ms, "
+                         f"issue 4: {verdict})")
+    vs = []
+    for r in default:
+        pf, prf = _paper_value(exp, r, "fps")
+        ps, prs = _paper_value(exp, r, "seconds")
+        t, fps = _photon_frame(r)
+        if prf is not None:
+            vs.append(f"{_pm_label(r)} {_fmt_spread(r, 'total_ms')} ms against {_fmt(pf)} FPS "
+                      f"({ratio(fps, q_paper(pf)).text()}x)")
+        elif prs is not None:
+            secs = Q(t.value / 1000, t.lo / 1000, t.hi / 1000, t.state)
+            vs.append(f"{_pm_label(r)} {_fmt_spread(r, 'total_ms')} ms against {_fmt(ps)} s "
+                      f"({ratio(q_paper(ps), secs).text()}x)")
+    if vs:
+        parts.append("uber layout against the paper: " + ", ".join(vs))
+    # coherent against independent photon groups, the photon trace time
+    by: dict = {}
+    for r in good:
+        key = tuple(str(r.get(k)) for k in ("scene", "photons", "passes", "layout", "photon_index", "cell_factor",
+                                            "cut_factor"))
+        by.setdefault(key, {})[str(r.get("photon_groups"))] = r
+    per_scene: dict = {}
+    for key, d in by.items():
+        if "coherent" in d and "independent" in d:
+            per_scene.setdefault(key[0], []).append(
+                ratio(q_of(d["independent"], "trace_ms", "independent"), q_of(d["coherent"], "trace_ms", "coherent")))
+    if per_scene:
+        parts.append("photon trace time of independent photons over coherent groups: "
+                     + ", ".join(f"{s} {_range_x(rs)}" for s, rs in per_scene.items()))
+    return _wrap(_head(exp.name, raw, ok) + " validated rows: " + "; ".join(parts) + ".")
+
+
+def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
+    good = [r for r in ok if _valid(r) and not math.isnan(_num(r.get("total_ms")))]
+    if not good:
+        return _no_validated(exp, raw, ok)
+    parts = []
+    for s in dict.fromkeys(r.get("scene") for r in good):
+        kd = [r for r in good if r.get("scene") == s and r.get("photon_index") == "kd-cells"]
+        hg = [r for r in good if r.get("scene") == s and r.get("photon_index") == "hashgrid"]
+        if kd and hg:
+            bk = min(kd, key=lambda r: _num(r["total_ms"]))
+            bh = min(hg, key=lambda r: _num(r["total_ms"]))
+            rt = ratio(q_of(bh, "total_ms", "hashgrid"), q_of(bk, "total_ms", "kd-cells"))
+            parts.append(f"{s} {_fmt_spread(bk, 'total_ms')} ms (kd-cells, cell {_fmt(bk.get('cell_factor'))}, cut "
+                         f"{_fmt(bk.get('cut_factor'))}) against {_fmt_spread(bh, 'total_ms')} ms (hashgrid, cell "
+                         f"{_fmt(bh.get('cell_factor'))}): {rt.text()}x")
+    return _wrap(_head(exp.name, raw, ok) + " fastest frame of each index, validated rows: " + "; ".join(parts) + ".")
+
+
+_HEADLINES = {"table1": _h_table1, "stages": _h_stages, "split-vs-multipass": _h_baseline,
+              "stack-depth": _h_baseline, "registers": _h_registers, "scaling": _h_scaling,
+              "photons": _h_photons, "photon-cells": _h_photon_cells}
+
+
+def _h_generic(exp: Experiment, raw, ok) -> list[str]:
+    good = sum(_valid(r) for r in ok)
+    return _wrap(_head(exp.name, raw, ok, noise=False) + f" {len(ok)} configurations ({good} validated); see the report.")
+
+
+def _h_equal_time(reports_dir: Path) -> list[str]:
+    import pandas as pd
+
+    from harness import equal_time
+    out = []
+    for csv in sorted((reports_dir / "equal-time").glob("*.csv")):
+        df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
+        if df.empty:
+            continue
+        raw = df.to_dict("records")
+        rs = equal_time.ratios(df)
+        sc = df.scene.iloc[0]
+        bits = [b for b in (_devices_text(raw), _commits_text(raw) if "git_commit" in df else "commit not recorded") if b]
+        text = (f"**equal-time, {sc}** (`reports/equal-time`; {'; '.join(bits)}; {df.width.iloc[0]}x{df.height.iloc[0]}, "
+                f"max_depth {df.max_depth.iloc[0]}; one run per point): relMSE of the progressive photon map over "
+                "the path tracer's at equal time: "
+                + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms" for _, t, v in sorted(rs, key=lambda x: x[1])) + ". "
+                + equal_time.verdict(rs, "The issue-5 target").replace("**", ""))
+        out += _wrap(text)
+    return out
+
+
+def _h_reference(reports_dir: Path) -> list[str]:
+    """Image comparisons against committed Mitsuba references (``*_vs_reference.json`` of a
+    report's images and the reference's JSON sidecar)."""
+    out = []
+    for js in sorted(reports_dir.glob("*/images/*_vs_reference.json")):
+        try:
+            m = json.loads(js.read_text())
+        except (OSError, ValueError):
+            continue
+        name = js.parent.parent.name
+        stem = js.name.removesuffix("_vs_reference.json")
+        caption, ref = "", None
+        try:  # the comparison image <stem>_vs_<reference settings>.png names the reference
+            exp = load_experiment(name)
+            for im in exp.report.get("images", []):
+                f = Path(im["file"]).name
+                if f.startswith(stem + "_vs_"):
+                    caption = im.get("caption", "")
+                    settings = f.removeprefix(stem + "_vs_").rsplit(".", 1)[0]
+                    sidecar = ROOT / "reference" / stem.split("-")[0] / f"{settings}.json"
+                    ref = json.loads(sidecar.read_text()) if sidecar.is_file() else None
+        except (PhotonbenchError, OSError, ValueError):
+            pass
+        rtxt = ""
+        if ref:
+            host = ref.get("host", {}).get("gpu") or ref.get("host", {}).get("cpu", "")
+            rtxt = (f"The {ref.get('scene')} {ref.get('width')}x{ref.get('height')} Mitsuba reference "
+                    f"({ref.get('integrator')}, max_depth {ref.get('max_depth')}, {_fmt(ref.get('spp'))} spp, "
+                    f"{ref.get('variant')}, {ref.get('render_seconds', 0):.0f} s on {host}, commit "
+                    f"{ref.get('git_commit', 'not recorded')}) is committed in `reference/{ref.get('scene')}/`. ")
+        what = caption.split(":")[0] if caption else stem
+        out += _wrap(f"**reference** (`reports/{name}/images`): {rtxt}{what}: mean-radiance ratio "
+                     f"{_fmt(m.get('mean_ratio'))}, relMSE {_fmt(m.get('relMSE'))}, HDR-FLIP {_fmt(m.get('FLIP'))}, "
+                     f"SSIM {_fmt(m.get('SSIM'))}.")
+    return out
+
+
+def readme_results(reports_dir: str | os.PathLike | None = None) -> str:
+    """The results section of the top-level README, from the committed results: headline
+    numbers only from validated rows, ratios and noise under the report's rules, the device and
+    commit of every experiment. Deterministic: the files alone decide it (not git)."""
+    reports_dir = Path(reports_dir) if reports_dir is not None else REPORTS_DIR
+    L = [*_wrap("Generated by `python -m harness report --readme` from `reports/*/results.csv`, "
+         "`reports/equal-time/*.csv` and the image metrics in `reports/*/images/` (a test checks that it "
+         "matches them). Numbers come only from rows that passed a validation that can fail; a ratio is a plain "
+         "number only between validated rows; with several trials a ratio whose ranges overlap is marked "
+         "≈ (within noise). Each `reports/<experiment>/README.md` has the full tables beside the paper's "
+         "numbers, the rows that failed or lack validation, the plots, the raw `results.csv` (device, versions, "
+         "commit and date in every row) and a warning at the top where its rows are stale against the working "
+         "tree's engine/.", first="", rest=""), ""]
+    names = [n for n in HEADLINE_ORDER if n in list_experiments()] + \
+        [n for n in list_experiments() if n not in HEADLINE_ORDER]
+    for name in names:
+        csv = reports_dir / name / "results.csv"
+        if not csv.is_file():
+            continue
+        exp = load_experiment(name)
+        raw, _, ok = _prepare(read_results(csv))
+        if not ok:
+            continue
+        L += _HEADLINES.get(name, _h_generic)(exp, raw, ok)
+    L += _h_equal_time(reports_dir)
+    L += _h_reference(reports_dir)
+    return "\n".join(L).rstrip() + "\n"
+
+
+def update_readme(readme: str | os.PathLike | None = None, reports_dir: str | os.PathLike | None = None) -> bool:
+    """Rewrite the text between the results markers of the README; True if it changed."""
+    readme = Path(readme) if readme is not None else README
+    text = readme.read_text(encoding="utf-8")
+    if text.count(RESULTS_BEGIN) != 1 or text.count(RESULTS_END) != 1 or text.index(RESULTS_BEGIN) > text.index(RESULTS_END):
+        raise PhotonbenchError(f"{readme}: needs one {RESULTS_BEGIN} line before one {RESULTS_END} line")
+    head, rest = text.split(RESULTS_BEGIN, 1)
+    _, tail = rest.split(RESULTS_END, 1)
+    new = f"{head}{RESULTS_BEGIN}\n{readme_results(reports_dir)}{RESULTS_END}{tail}"
+    if new == text:
+        return False
+    write_atomic_text(readme, new)
+    return True
+
+
+def readme_section(readme: str | os.PathLike | None = None) -> str:
+    """The text between the markers (for the test that it matches :func:`readme_results`)."""
+    text = Path(readme or README).read_text(encoding="utf-8")
+    return text.split(RESULTS_BEGIN, 1)[1].split(RESULTS_END, 1)[0].lstrip("\n")
 
 
 # -- CLI --------------------------------------------------------------------------------------
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register ``report EXPERIMENT [--results CSV] [--tiny] [--out-dir DIR]``."""
+    """Register ``report [EXPERIMENT] [--results CSV] [--tiny] [--out-dir DIR] [--strict] [--readme]``."""
     p = subparsers.add_parser(
         "report", help="tables (README.md) and plots of an experiment's results beside the paper's",
-        description="Write reports/<name>/README.md and PNG plots from the experiment's results.csv.")
-    p.add_argument("experiment", metavar="EXPERIMENT", help="a name in experiments/ or a .toml path")
+        description="Write reports/<name>/README.md and PNG plots from the experiment's results.csv; "
+                    "--readme rewrites the results section of the top-level README.md from reports/.")
+    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", help="a name in experiments/ or a .toml path")
     p.add_argument("--results", metavar="CSV", default=None, help="results file (default reports/<name>/results.csv)")
     p.add_argument("--tiny", action="store_true", help="the --tiny run: reports/<name>/tiny/")
     p.add_argument("--out-dir", metavar="DIR", default=None, help="where README.md and plots go (default reports/<name>/)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse results whose commit's engine/ differs from the working tree (default: mark them stale)")
+    p.add_argument("--readme", action="store_true",
+                   help="rewrite README.md between <!-- results:begin --> and <!-- results:end --> from reports/")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    exp = load_experiment(args.experiment)
-    out = make_report(exp, args.results, args.out_dir, tiny=args.tiny)
-    print(f"{exp.name}: {out['readme']}" + (f" + {len(out['plots'])} plot(s)" if out["plots"] else ""))
+    if not args.experiment and not args.readme:
+        raise PhotonbenchError("report: name an EXPERIMENT, or pass --readme")
+    if args.experiment:
+        exp = load_experiment(args.experiment)
+        out = make_report(exp, args.results, args.out_dir, tiny=args.tiny, strict=args.strict)
+        if out["stale"]:
+            print(f"warning: {exp.name}: stale results, engine/ differs from the rows' commit ({out['stale']}); "
+                  f"the README says so", file=sys.stderr)
+        print(f"{exp.name}: {out['readme']}" + (f" + {len(out['plots'])} plot(s)" if out["plots"] else ""))
+    if args.readme:
+        changed = update_readme()
+        print(f"{README}: results section {'rewritten' if changed else 'already up to date'}")
     return 0
 
 

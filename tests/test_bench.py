@@ -1,6 +1,7 @@
 """Bench runner: experiment files parse and run end to end (fake measures, no GPU), rows carry
-their metadata, an interrupted run keeps its rows and --resume finishes it, bad configs fail
-with the file, line and key."""
+their metadata (a commit, never "unknown"), trials are interleaved, an interrupted run keeps
+its rows and --resume finishes it per (point, trial), bad configs fail with the file, line and
+key."""
 import json
 import math
 import re
@@ -47,9 +48,11 @@ def fake_photons(scene, width, height, photons, passes, strategy=None, layout=No
                  photon_groups=None, device="best", repeats=1, seed=0, cell_factor=None, cut_factor=None,
                  image=None):
     emit = photons * passes * 1e-5
-    d = {"emit_ms": emit, "trace_ms": 2 * emit, "index_ms": emit, "gather_ms": 3 * emit,
+    d = {"emit_ms": emit, "trace_ms": 2 * emit * (1.1 if photon_groups == "independent" else 1.0),
+         "index_ms": emit, "gather_ms": 3 * emit,
          "triangles": _triangles(scene), "photons_stored": 2 * photons * passes, "radius": 0.01,
-         "device_name": "Fake GPU"}
+         "device_name": "Fake GPU", "validated": True, "validation": "image vs the CPU back end, same seeds",
+         "validation_relmse": 1e-4, "validation_tolerance": 1e-3}
     d["total_ms"] = d["emit_ms"] + d["trace_ms"] + d["index_ms"] + d["gather_ms"]
     d["fps"] = 1000.0 / d["total_ms"]
     return d
@@ -144,8 +147,8 @@ def test_table1_grid_matches_the_paper_table():
     bvh = [p for p in rays if p.params["strategy"] == "warp-bvh"]
     assert {p.params["layout"] for p in bvh} == {"uber"}
     assert {p.params["strategy_params"]["builder"] for p in bvh} == {"sah", "lbvh"}
-    assert {p.params["ray_type"] for p in pts} == {"primary", "primary+shadow"}
-    assert {p.params["ray_type"] for p in pts if p.kind == "mitsuba-rays"} == {"primary", "primary+shadow"}
+    assert {p.params["ray_type"] for p in pts} >= {"primary", "primary+shadow"}
+    assert {p.params["ray_type"] for p in pts if p.kind == "mitsuba-rays"} >= {"primary", "primary+shadow"}
     assert all(p.params["scene"] == "conference" and p.params["width"] == p.params["height"] == 1024 for p in pts)
     ours = {r["ray_type"]: r["fps"] for r in exp.paper_results if r["work"] == "this paper"}
     assert ours == {"primary": 12.0, "primary+shadow": 7.1}
@@ -183,8 +186,9 @@ def test_rows_carry_metadata_and_flattened_counters(tmp_path):
     assert row["device_name"] == "Fake GPU" and row["gpu_memory_gb"] == 80.0
     assert row["warp_version"] == "1.19.0" and row["driver_version"] == "550.00"
     assert isinstance(row["mitsuba_version"], str) and row["mitsuba_version"]
-    assert re.fullmatch(r"[0-9a-f]{4,40}|unknown", str(row["git_commit"]))
+    assert re.fullmatch(r"[0-9a-f]{4,40}", str(row["git_commit"]))
     assert row["date"].endswith("+00:00")
+    assert row["trial"] == 0
     assert row["counters.nodes_p90"] == 20
     assert json.loads(row["point_key"])["strategy"] == "local-stack"
 
@@ -387,3 +391,111 @@ def test_bad_names_and_combinations(tmp_path):
 def test_unknown_experiment_name_lists_the_known():
     with pytest.raises(PhotonbenchError, match="table1"):
         load_experiment("no-such-experiment")
+
+
+# -- trials: interleaved, resumable per (point, trial) ------------------------------------------
+def _recording(calls):
+    def measure(**kw):
+        calls.append((kw["strategy"], kw["layout"]))
+        return fake_rays(**kw)
+    return measure
+
+
+def test_trials_are_interleaved_and_carried_by_every_row(tmp_path):
+    exp = load_experiment(write_toml(tmp_path, MINIMAL.replace("repeats = 1", "repeats = 1\ntrials = 3")))
+    assert exp.trials() == 3 and "trials" not in exp.fixed
+    assert all("trials" not in p.params for p in exp.points())  # not a parameter of the measures
+    calls = []
+    table = run_experiment(exp, out=tmp_path / "r.csv", measures={"rays": _recording(calls)}, progress=False)
+    order = [(p.params["strategy"], p.params["layout"]) for p in exp.points()]
+    assert calls == order * 3  # round 1 runs every point once, then round 2, then round 3
+    assert len(table) == 18 and list(table["trial"]) == [t for t in range(3) for _ in order]
+    assert not table.duplicated(["point_key", "trial"]).any()
+    # the command line overrides the experiment
+    again = run_experiment(exp, out=tmp_path / "s.csv", trials=1, measures=FAKE_MEASURES, progress=False)
+    assert set(again["trial"]) == {0}
+    with pytest.raises(PhotonbenchError, match="trials"):
+        run_experiment(exp, out=tmp_path / "t.csv", trials=0, measures=FAKE_MEASURES, progress=False)
+
+
+def test_resume_works_per_point_and_trial(tmp_path):
+    exp = load_experiment(write_toml(tmp_path, MINIMAL.replace("repeats = 1", "repeats = 1\ntrials = 2")))
+    out = tmp_path / "r.csv"
+    calls = []
+
+    def interrupted(**kw):
+        if len(calls) == 8:  # stops in the second round
+            raise KeyboardInterrupt
+        return _recording(calls)(**kw)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(exp, out=out, measures={"rays": interrupted}, progress=False)
+    kept = pd.read_csv(out)
+    assert len(kept) == 8 and list(kept["trial"]) == [0] * 6 + [1] * 2
+    calls.clear()
+    table = run_experiment(exp, out=out, resume=True, measures={"rays": _recording(calls)}, progress=False)
+    order = [(p.params["strategy"], p.params["layout"]) for p in exp.points()]
+    assert calls == order[2:]  # only the (point, trial) pairs not yet done
+    assert len(table) == 12 and not table.duplicated(["point_key", "trial"]).any()
+    # more trials later: --resume runs only the new rounds
+    calls.clear()
+    table = run_experiment(exp, out=out, resume=True, trials=3, measures={"rays": _recording(calls)}, progress=False)
+    assert calls == order and sorted(set(table["trial"])) == [0, 1, 2]
+
+
+def test_resume_of_a_table_without_trials_counts_it_as_trial_0(tmp_path):
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
+    old = pd.read_csv(out).drop(columns=["trial"])  # as written before trials existed
+    old.to_csv(out, index=False)
+    calls = []
+    run_experiment(exp, out=out, resume=True, measures={"rays": _recording(calls)}, progress=False)
+    assert calls == []
+    table = run_experiment(exp, out=out, resume=True, trials=2, measures={"rays": _recording(calls)}, progress=False)
+    assert len(calls) == 6 and sorted(table["trial"].tolist()) == [0] * 6 + [1] * 6
+
+
+def test_trials_setting_is_checked(tmp_path):
+    for bad, what in (("trials = 0", ">= 1"), ('trials = "3"', "integer"), ("trials = [1, 2]", "one value"),
+                      ("trials = true", "integer")):
+        msg = _error(tmp_path, MINIMAL.replace("repeats = 1", f"repeats = 1\n{bad}"))
+        assert "[fixed] trials" in msg and what in msg, msg
+    msg = _error(tmp_path, MINIMAL + "trials = [2]\n")
+    assert "[grid] trials" in msg and "[fixed]" in msg
+    exp = load_experiment(write_toml(tmp_path, MINIMAL.replace("repeats = 1", "repeats = 1\ntrials = 4")
+                                     + "\n[tiny]\ntrials = 2\n"))
+    assert exp.trials() == 4 and exp.trials(tiny=True) == 2
+
+
+# -- provenance: every row has a commit, or the run is refused -----------------------------------
+def test_rows_take_the_commit_from_the_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "abc1234")
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    table = run_experiment(exp, out=tmp_path / "r.csv", measures=FAKE_MEASURES, progress=False)
+    assert set(table["git_commit"]) == {"abc1234"}
+    for c in ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date"):
+        assert table[c].notna().all() and (table[c].astype(str) != "unknown").all(), c
+
+
+def test_no_commit_means_no_run(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("PHOTONBENCH_GIT_COMMIT", raising=False)
+    monkeypatch.setattr(bench, "ROOT", tmp_path)  # a directory that is not a git checkout
+    with pytest.raises(PhotonbenchError, match="PHOTONBENCH_GIT_COMMIT"):
+        bench.git_commit()
+    assert bench.git_commit(required=False) is None
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    calls = []
+    with pytest.raises(PhotonbenchError, match="PHOTONBENCH_GIT_COMMIT"):
+        run_experiment(exp, out=out, measures={"rays": _recording(calls)}, progress=False)
+    assert calls == [] and not out.exists()
+    fake = types.ModuleType("harness.measure")
+    fake.MEASURES = dict(FAKE_MEASURES)
+    monkeypatch.setitem(sys.modules, "harness.measure", fake)
+    assert bench.main([str(tmp_path / "exp.toml"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "PHOTONBENCH_GIT_COMMIT" in err
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "unknown")  # not a commit either
+    with pytest.raises(PhotonbenchError):
+        bench.git_commit()

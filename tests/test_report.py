@@ -1,7 +1,10 @@
 """Fits of figure 7 and the report: every experiment's tiny run becomes a README with the
-paper's numbers beside ours and its plots; errors and failed validation are shown."""
+paper's numbers beside ours and its plots; errors and failed validation are shown; the rules of
+every report: a ratio only between validated rows, every validation column, the noise band of
+trials, stale results against engine/, and the top-level README's generated results section."""
 import math
 import re
+import subprocess
 
 import numpy as np
 import pytest
@@ -9,11 +12,11 @@ import pytest
 from engine.errors import PhotonbenchError
 from harness import fits, report
 from harness.bench import load_experiment, run_experiment
-from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_rays, write_toml
+from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_kernels, fake_rays, write_toml
 
 CHAIRS = 1464 * 4 ** np.arange(6)   # the paper's scene sizes
-PLOTS = {"table": "fps.png", "stages": "stages.png", "scaling": "scaling.png", "photons": "photons.png",
-         "kernels": "registers.png"}
+PLOTS = {"table": "fps.png", "stages": "stages.png", "scaling": "scaling.png", "photons": "{name}.png",
+         "kernels": "registers.png"}  # photons style: named after the experiment (photons.png, photon-cells.png)
 
 
 # -- fits -----------------------------------------------------------------------------------
@@ -78,7 +81,7 @@ def test_every_experiment_reports_end_to_end(name, tmp_path):
     exp = load_experiment(name)
     res, text = _run(exp, tmp_path)
     assert res["readme"] == tmp_path / "report" / "README.md"
-    png = tmp_path / "report" / PLOTS[exp.report_style]
+    png = tmp_path / "report" / PLOTS[exp.report_style].format(name=name)
     assert png in res["plots"] and png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"]({png.name})" in text
     assert exp.description in text and exp.reference in text
@@ -152,6 +155,7 @@ def test_report_shows_errors_and_failed_validation(tmp_path):
     text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
     assert "## Errors" in text and text.count("RuntimeError: multipass layout not built") == 2
     assert "## Failed validation" in text and "| kd-restart / split | cornell-box | primary | 17 |" in text
+    assert "| configuration | scene | ray type / photons | mismatches |" in text
     assert re.search(r"\| kd-restart / split \| \([0-9.]+\) ✗ \|", text)
     assert (tmp_path / "rep" / "fps.png").is_file()
 
@@ -212,3 +216,353 @@ def test_kernel_stage_from_the_engine_kernel_names():
     for (kernel, layout), stage in cases.items():
         assert report.kernel_stage({"kernel": kernel, "layout": layout}) == stage, kernel
     assert report.kernel_stage({"kernel": "whatever", "stage": "traversal"}) == "traversal"
+
+
+# -- the ratio rule: a ratio only between validated rows ---------------------------------------
+def test_ratio_is_plain_only_between_validated_sides():
+    good, bad = report.Q(100.0, name="kd-tree"), report.Q(80.0, state="failed", name="warp-bvh")
+    r = report.ratio(good, report.Q(50.0, name="baseline"))
+    assert r.ok and r.plain() == "2.00" and r.flagged() == ""
+    r = report.ratio(good, bad)
+    assert not r.ok and r.plain() == "–" and r.flagged() == "(1.25) ✗ warp-bvh failed validation"
+    r = report.ratio(report.Q(3.0, state="unchecked"), report.q_paper(1.5))
+    assert r.plain() == "–" and r.flagged() == "(2.00) ? row not validated"
+    assert report.ratio(good, report.Q(0.0)).plain() == "–"
+
+
+def _table_exp(tmp_path, grid, baseline=None, extra=""):
+    text = MINIMAL.replace('[grid]\nstrategy = ["local-stack", "kd-restart"]\nlayout = ["uber", "split", "multipass"]\n',
+                           grid)
+    text += '\n[report]\nstyle = "table"\nmetric = "fps"\n' + (f"baseline = {baseline}\n" if baseline else "") + extra
+    return load_experiment(write_toml(tmp_path, text))
+
+
+def _lines(text, start):
+    return [line for line in text.splitlines() if line.startswith(start)]
+
+
+def test_a_failing_baseline_gets_no_plain_ratio(tmp_path):
+    exp = _table_exp(tmp_path, '[grid]\nstrategy = ["local-stack", "kd-restart"]\nlayout = ["uber"]\n',
+                     baseline='{ strategy = "local-stack" }')
+
+    def base_fails(**kw):
+        out = fake_rays(**kw)
+        if kw["strategy"] == "local-stack":
+            out.update(validated=False, shadow_mismatches=2)
+        return out
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures={"rays": base_fails}, progress=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    head = _lines(text, "| configuration | fps | slowdown")[0]
+    assert "| slowdown | slowdown, unvalidated |" in head
+    row = _lines(text, "| kd-restart / uber |")[0]
+    assert "| – | (1.00) ✗ baseline failed validation |" in row
+    assert "| local-stack / uber | (" in text and ") ✗ | 1.00 (baseline) |" in text
+
+
+def test_kd_tree_against_a_failing_warp_bvh_is_labelled_not_plain(tmp_path):
+    def bvh_fails(**kw):
+        out = fake_rays(**kw)
+        if kw["strategy"] == "warp-bvh":
+            out.update(validated=False, mismatches=1, shadow_mismatches=12)
+        return out
+    exp = load_experiment("table1")
+    res, text = _run(exp, tmp_path, measures={**FAKE_MEASURES, "rays": bvh_fails})
+    sec = text.split("### Best kd-tree configuration against Warp's BVH")[1].split("###")[0]
+    assert "| kd-tree / warp-bvh | kd-tree / warp-bvh, unvalidated |" in sec
+    for row in _lines(sec, "| primary"):
+        assert re.search(r"\| – \| \([0-9.]+\) ✗ warp-bvh failed validation \|$", row), row
+    # with a validated BVH the same table gives the plain ratio
+    res, text = _run(exp, tmp_path / "ok")
+    sec = text.split("### Best kd-tree configuration against Warp's BVH")[1].split("###")[0]
+    assert "unvalidated" not in sec and re.search(r"\| primary \| .* \| [0-9]\.[0-9]{2} \|$", sec, re.M)
+
+
+def test_failed_validation_lists_every_validation_column(tmp_path):
+    def shadow_fails(**kw):
+        out = fake_rays(**kw)
+        out.update(ties=4, misses_vs_reference=0, shadow_mismatches=0, validation="hits vs local-stack / uber")
+        if kw["strategy"] == "kd-restart" and kw["layout"] == "uber":
+            out.update(validated=False, shadow_mismatches=3, validation_mean_ratio=0.98)
+        return out
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures={"rays": shadow_fails}, progress=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    sec = text.split("## Failed validation")[1].split("##")[0]
+    assert ("| configuration | scene | ray type / photons | mismatches | ties | misses_vs_reference | "
+            "shadow_mismatches | validation | validation_mean_ratio |") in sec
+    assert "| kd-restart / uber | cornell-box | primary | 0 | 4 | 0 | 3 | hits vs local-stack / uber | 0.98 |" in sec
+    assert "shadow_mismatches" in text.split("### Details")[1]
+
+
+def test_rows_without_evidence_of_a_check_are_not_validated(tmp_path):
+    def mitsuba_unchecked(scene, width, height, ray_type, **kw):
+        return {"triangles": 36, "rays": width * height, "median_ms": 2.0, "fps": 500.0, "validated": True,
+                "device_name": "Fake GPU"}
+    exp = load_experiment("table1")
+    res, text = _run(exp, tmp_path, measures={**FAKE_MEASURES, "mitsuba-rays": mitsuba_unchecked})
+    row = _lines(text, "| Mitsuba 3")[0]
+    assert "(500) ?" in row and "row not validated" in row
+    n_mitsuba = sum(p.kind == "mitsuba-rays" for p in exp.points(tiny=True))
+    assert "## Not validated" in text and f"{n_mitsuba} not validated" in text
+    assert report.validation_state({"kind": "kernels"}) == "ok"
+    assert report.validation_state({"kind": "rays", "validated": True, "mismatches": 0}) == "ok"
+    assert report.validation_state({"kind": "photons", "validated": True}) == "unchecked"
+    assert report.validation_state({"kind": "photons", "validated": True, "validation_relmse": 0.1}) == "ok"
+    assert report.validation_state({"kind": "photons", "validated": False, "validation_relmse": 0.1}) == "failed"
+
+
+def test_scaling_shows_failing_rows_with_a_cross(tmp_path):
+    def bvh_fails(**kw):
+        out = fake_rays(**kw)
+        if kw["strategy"] == "warp-bvh" and kw["scene"] == "chairs-4":
+            out.update(validated=False, mismatches=1)
+        return out
+    exp = load_experiment("scaling")
+    res, text = _run(exp, tmp_path, measures={**FAKE_MEASURES, "rays": bvh_fails})
+    row = _lines(text, "| chairs-4 |")[0]
+    assert re.search(r"\| \([0-9.,]+\) ✗ \|", row)
+    fit = _lines(text, "| warp-bvh / uber | 1 |")
+    assert fit and "1 unvalidated point(s) left out" in fit[0]
+
+
+def test_kernel_variants_are_all_kept(tmp_path):
+    def variants(strategy, layout, device="best", **kw):
+        out = fake_kernels(strategy, layout, device)
+        if layout != "uber":
+            out["kernels"] += [{"kernel": "intersect", "stage": "intersection", "registers": 62, "local_bytes": 0,
+                                "occupancy": 0.5},
+                               {"kernel": "shade", "stage": "shading", "registers": 36, "local_bytes": 0,
+                                "occupancy": 0.5}]  # identical to one already there: merged
+        return out
+    exp = load_experiment("registers")
+    res, text = _run(exp, tmp_path, measures={**FAKE_MEASURES, "kernels": variants})
+    rows = _lines(text, "| local-stack | split |")
+    assert len(rows) == 4  # traverse, intersect (30 registers), intersect (62), shade (x2)
+    assert any("| intersect | intersection | 30 |" in r for r in rows)
+    assert any("| intersect | intersection | 62 |" in r for r in rows)
+    assert any("| shade | shading | 36 |" in r and "| 2 |" in r for r in rows)
+
+
+# -- noise: trials, spreads, the overlap test ---------------------------------------------------
+def test_overlap_test():
+    a = report.Q(100.0, 95.0, 105.0)
+    assert report.within_noise(a, report.Q(104.0, 103.0, 110.0)) is True
+    assert report.within_noise(a, report.Q(120.0, 110.0, 130.0)) is False
+    assert report.within_noise(a, report.Q(104.0)) is None  # one trial: unknown
+    assert report.ratio(a, report.Q(104.0, 103.0, 110.0)).plain() == "≈ 0.96 (within noise)"
+    assert report.ratio(a, report.Q(120.0, 110.0, 130.0)).plain() == "0.83"
+    assert report.ratio(a, report.q_paper(50.0)).plain() == "2.00"  # the paper has no spread
+
+
+def _noisy(values):
+    """A rays measure whose fps for (strategy, trial) comes from values."""
+    seen = {}
+
+    def measure(**kw):
+        k = kw["strategy"]
+        seen[k] = seen.get(k, -1) + 1
+        out = fake_rays(**kw)
+        fps = values[k][seen[k]]
+        out.update(fps=fps, median_ms=1000.0 / fps)
+        return out
+    return measure
+
+
+def test_trials_show_median_and_spread_and_overlap_is_not_a_difference(tmp_path):
+    exp = _table_exp(tmp_path, '[grid]\nstrategy = ["local-stack", "kd-restart", "short-stack"]\nlayout = ["uber"]\n',
+                     baseline='{ strategy = "local-stack" }')
+    out = tmp_path / "r.csv"
+    values = {"local-stack": [1000.0, 1100.0, 1050.0], "kd-restart": [1080.0, 1120.0, 1090.0],
+              "short-stack": [1500.0, 1550.0, 1520.0]}
+    run_experiment(exp, out=out, trials=3, measures={"rays": _noisy(values)}, progress=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    assert "up to 3 trials each" in text and "Trials: 3 per configuration" in text
+    assert _lines(text, "| local-stack / uber | 1,050 (1,000–1,100) |")
+    kd = _lines(text, "| kd-restart / uber |")[0]
+    assert "1,090 (1,080–1,120)" in kd and "≈ 0.96 (within noise)" in kd
+    ss = _lines(text, "| short-stack / uber |")[0]
+    assert "1,520 (1,500–1,550)" in ss and "| 0.69 |" in ss and "within noise" not in ss
+    assert "| trials |" in text.split("### Details")[1]
+
+
+def test_one_trial_reports_say_noise_is_unknown(tmp_path):
+    _, text = _run(load_experiment("stack-depth"), tmp_path)
+    assert "Trials: one per configuration" in text and "no ratio between two configurations" in text
+
+
+def test_old_tables_without_trial_still_report(tmp_path):
+    import pandas as pd
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
+    pd.read_csv(out).drop(columns=["trial"]).to_csv(out, index=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    assert "Trials: one per configuration" in text and "| local-stack / uber |" in text
+
+
+# -- provenance: stale results ----------------------------------------------------------------
+def _git(cwd, *args):
+    return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=cwd, check=True,
+                          capture_output=True, text=True).stdout.strip()
+
+
+@pytest.fixture
+def repo(tmp_path):
+    """A git repository with engine/a.py committed; returns (root, commit)."""
+    root = tmp_path / "proj"
+    (root / "engine").mkdir(parents=True)
+    (root / "engine" / "a.py").write_text("x = 1\n")
+    (root / "README.md").write_text("hi\n")
+    _git(root, "init", "-q")
+    _git(root, "add", ".")
+    _git(root, "commit", "-q", "-m", "one")
+    return root, _git(root, "rev-parse", "--short", "HEAD")
+
+
+def test_engine_changes_against_the_working_tree(repo, tmp_path):
+    root, commit = repo
+    assert report.engine_changes(commit, root) == ([], "")
+    (root / "README.md").write_text("changed, but not engine/\n")
+    assert report.engine_changes(commit, root) == ([], "")
+    (root / "engine" / "a.py").write_text("x = 2\n")
+    (root / "engine" / "b.py").write_text("new\n")
+    assert report.engine_changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)"], "")
+    assert report.engine_changes("deadbeef", root) == (None, "commit unknown to git")
+    assert report.engine_changes("unknown", root) == (None, "no commit recorded")
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    files, why = report.engine_changes(commit, plain)
+    assert files is None and "not a git checkout" in why
+
+
+def test_stale_results_are_marked_and_strict_refuses(repo, tmp_path, monkeypatch):
+    root, commit = repo
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", commit)
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
+    res = report.make_report(exp, out, tmp_path / "fresh", root=root)
+    assert res["stale"] == "" and "Stale" not in res["readme"].read_text()
+    (root / "engine" / "a.py").write_text("x = 2\n")
+    res = report.make_report(exp, out, tmp_path / "stale", root=root)
+    text = res["readme"].read_text()
+    assert "1 engine/ file(s) changed" in res["stale"]
+    head = text.split("## Environment")[0]
+    assert "⚠ Stale" in head and f"commit {commit} (6 rows): 1 engine/ file(s) changed since: engine/a.py" in head
+    with pytest.raises(PhotonbenchError, match="stale"):
+        report.make_report(exp, out, tmp_path / "strict", root=root, strict=True)
+    assert not (tmp_path / "strict" / "README.md").exists()
+
+
+def test_report_cli_warns_on_stale_results_and_strict_exits_2(tmp_path, monkeypatch, capsys):
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
+    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: (["engine/tracer.py"], ""))
+    args = [str(tmp_path / "exp.toml"), "--results", str(out), "--out-dir", str(tmp_path / "rep")]
+    assert report.main(args) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("warning: mini: stale results") and "1 engine/ file(s)" in err
+    assert report.main(args + ["--strict"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: mini: stale results")
+
+
+def test_several_commits_say_which_rows_came_from_which(tmp_path, monkeypatch):
+    exp = load_experiment(write_toml(tmp_path, MINIMAL))
+    out = tmp_path / "r.csv"
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "1111111")
+    run_experiment(exp, out=out, measures={"rays": lambda **kw: fake_rays(**kw) if kw["strategy"] == "local-stack"
+                                            else (_ for _ in ()).throw(RuntimeError("later"))}, progress=False)
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "2222222")
+    run_experiment(exp, out=out, resume=True, measures=FAKE_MEASURES, progress=False)
+    text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
+    assert "1111111 (3 rows), 2222222 (3 rows)" in text
+    det = text.split("### Details")[1]
+    assert "| commit |" in det and _lines(det, "| local-stack / uber |")[0].endswith("| 1111111 |")
+    assert _lines(det, "| kd-restart / uber |")[0].endswith("| 2222222 |")
+
+
+# -- plots ------------------------------------------------------------------------------------
+def test_plots_are_written_with_their_names(tmp_path):
+    for name, png in (("photons", "photons.png"), ("photon-cells", "photon-cells.png"), ("table1", "fps.png"),
+                      ("scaling", "scaling.png"), ("registers", "registers.png"), ("stages", "stages.png")):
+        res, text = _run(load_experiment(name), tmp_path / name)
+        p = tmp_path / name / "report" / png
+        assert p.is_file() and p.stat().st_size > 1000 and f"]({png})" in text, name
+    assert not (tmp_path / "photon-cells" / "report" / "photons.png").exists()
+
+
+def test_equal_time_readme_has_provenance_and_a_correct_verdict(tmp_path, monkeypatch):
+    import pandas as pd
+
+    from harness import equal_time
+    rows = [dict(scene="box", method="mitsuba path", setting=s, seconds=t, relMSE=e, mean_ratio=1.0, device="cuda:0",
+                 device_name="Fake GPU", git_commit="abc1234", width=8, height=8, max_depth=8)
+            for s, t, e in ((1, 0.01, 1.0), (16, 0.1, 0.1), (256, 1.0, 0.01))]
+    rows += [dict(rows[0], method=f"{equal_time.PROGRESSIVE} 1M/pass", setting=k, seconds=t, relMSE=e)
+             for k, t, e in ((1, 0.01, 0.3), (4, 0.1, 0.08), (16, 1.0, 0.02))]
+    pd.DataFrame(rows).to_csv(tmp_path / "box.csv", index=False)
+    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: ([], ""))
+    equal_time.write_readme(tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "not recorded in box.csv: warp_version, mitsuba_version, driver_version, date" in text
+    assert "At most 0.5 at 10 ms." in text and "Between 0.5 and 1 (the photon mapper ahead" in text
+    assert "1 or above (the path tracer ahead) at 1000 ms." in text
+    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: (["engine/gather.py"], ""))
+    equal_time.write_readme(tmp_path)
+    assert "⚠ Stale" in (tmp_path / "README.md").read_text().split("## box")[0]
+
+
+# -- the top-level README's results section -----------------------------------------------------
+def test_committed_readme_results_match_the_committed_reports():
+    """README.md's results section is what `report --readme` makes of the committed CSVs: rerun
+    `python -m harness report --readme` after new results."""
+    assert report.readme_section() == report.readme_results()
+
+
+def _fake_reports(tmp_path, measures):
+    reports = tmp_path / "reports"
+    for name in ("table1", "photons"):
+        exp = load_experiment(name)
+        run_experiment(exp, out=reports / name / "results.csv", measures=measures, progress=False)
+    return reports
+
+
+def test_readme_results_follow_the_rules(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "abc1234")
+
+    def bvh_fails(**kw):
+        out = fake_rays(**kw)
+        if kw["strategy"] == "warp-bvh":
+            out.update(validated=False, mismatches=1)
+        return out
+    text = report.readme_results(_fake_reports(tmp_path / "a", {**FAKE_MEASURES, "rays": bvh_fails}))
+    assert "**table1** (`reports/table1`; Fake GPU; commit abc1234; " in text
+    flat = " ".join(text.split())
+    assert "no ratio is claimed (primary: warp-bvh failed validation" in flat
+    assert "cannot be judged" in flat
+    assert re.search(r"warp-bvh\[builder=sah\] / uber \(primary, primary\+shadow[a-z, ]*: failed validation\)", flat)
+    assert "**photons**" in flat and "target at most 3.3 ms" in flat
+    assert "photon trace time of independent photons over coherent groups: cornell-box 1.10x" in flat
+    text = report.readme_results(_fake_reports(tmp_path / "b", FAKE_MEASURES))
+    flat = " ".join(text.split())
+    assert re.search(r"Best kd-tree / Warp's BVH \(SAH\): [0-9]\.[0-9]{2} \(primary", flat)
+    assert "The target of at least 1.5x (issue 3): not reached" in flat
+
+
+def test_update_readme_rewrites_only_between_the_markers(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "abc1234")
+    reports = _fake_reports(tmp_path, FAKE_MEASURES)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{report.RESULTS_BEGIN}\nold claims\n{report.RESULTS_END}\nafter\n")
+    assert report.update_readme(readme, reports) is True
+    text = readme.read_text()
+    assert text.startswith("# x\n\nbefore\n") and text.endswith(f"{report.RESULTS_END}\nafter\n")
+    assert "old claims" not in text and report.readme_section(readme) == report.readme_results(reports)
+    assert report.update_readme(readme, reports) is False
+    readme.write_text("no markers\n")
+    with pytest.raises(PhotonbenchError, match="results:begin"):
+        report.update_readme(readme, reports)

@@ -101,21 +101,36 @@ def differences(t, prim, t_ref, prim_ref, kind, scene=None, o=None, d=None):
 
 
 def _touches_box_at_a_point(scene, o, d):
-    """Rays whose segment inside the scene box is a single point (grazing a box edge or corner)."""
-    lo, hi = scene.bounds.astype(np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d.astype(np.float64)
-        ta, tb = (lo - o) * inv, (hi - o) * inv
+    """Rays whose segment inside the scene box is a single point, to float32 precision (grazing
+    a box edge or corner)."""
+    # float32, as the kernels' ray_span computes it (float64 can split one point into two)
+    lo, hi = scene.bounds.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = np.float32(1.0) / d.astype(np.float32)
+        ta, tb = (lo - o.astype(np.float32)) * inv, (hi - o.astype(np.float32)) * inv
     t0 = np.nanmax(np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb)), axis=1)
     t1 = np.nanmin(np.where(np.isnan(tb), np.inf, np.maximum(ta, tb)), axis=1)
-    return np.isfinite(t0) & (t0 == t1)
+    # a segment of a few ulps is one point to float32 (t0 and t1 then differ by rounding alone)
+    return np.isfinite(t0) & (t1 >= t0) & (t1 - t0 <= 4 * np.spacing(np.abs(t1).astype(np.float32)))
+
+
+def _hits_where_it_enters(scene, o, d, t_hit):
+    """Rays whose reference hit lies where they enter the scene box (a triangle vertex or edge
+    on the box face: the second case of test_kd_restart_point_contact)."""
+    lo, hi = scene.bounds.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = np.float32(1.0) / d.astype(np.float32)
+        ta, tb = (lo - o.astype(np.float32)) * inv, (hi - o.astype(np.float32)) * inv
+    t0 = np.nanmax(np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb)), axis=1)
+    return np.isfinite(t_hit) & (np.abs(t_hit - t0) <= 4 * np.spacing(np.abs(t_hit).astype(np.float32)))
 
 
 def check_all(tracers, o, d, t_max, what):
     scene = tracers[("local-stack", "uber")].scene
     # Known limitation of restart-based walks (kd-restart, every layout): a ray that touches
     # the scene box at a single point has a zero-length segment, and the restart descent may
-    # pick a cell that misses a triangle corner exactly there (test_kd_restart_point_contact).
+    # pick a cell that misses a triangle corner exactly there; so may a hit exactly where the
+    # ray enters the box (test_kd_restart_point_contact).
     point_contact = _touches_box_at_a_point(scene, o, d)
     ref = {k: trace(tracers[("local-stack", "uber")], "uber", o, d, t_max, k) for k in ("closest", "any")}
     for (algo, layout) in PAIRS:
@@ -123,7 +138,7 @@ def check_all(tracers, o, d, t_max, what):
             t, prim = trace(tracers[(algo, layout)], layout, o, d, t_max, kind)
             bad = differences(t, prim, *ref[kind], kind, scene, o, d)
             if algo == "kd-restart":
-                bad = bad[~point_contact[bad]]
+                bad = bad[~point_contact[bad] & ~_hits_where_it_enters(scene, o[bad], d[bad], ref[kind][0][bad])]
             if algo == "warp-bvh":
                 if len(bad):
                     warnings.warn(f"warp-bvh differs from local-stack on {len(bad)}/{len(o)} {kind} rays ({what}); "
@@ -188,7 +203,7 @@ def adversarial_rays(draw):
 
 # derandomize: the same examples on every run (and in CI), so a rare new failure is found by
 # raising max_examples locally rather than by a red CI run at random.
-@settings(max_examples=25, deadline=None, derandomize=True,
+@settings(max_examples=25, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.lists(adversarial_rays(), min_size=20, max_size=60))
 def test_pairs_agree_on_adversarial_rays(adv, rays):

@@ -131,3 +131,14 @@ def test_depth_first_order_traces_the_same(strategy):
 def test_kd_params_reject_unknown_node_order():
     with pytest.raises(ValueError, match="node_order"):
         KdParams(node_order="random")
+
+
+@needs_vector
+def test_photon_rows_are_validated_and_can_fail():
+    """A photon frame is checked against Mitsuba's path tracer (mean radiance); a frame with
+    twice the energy fails."""
+    row = measure.measure_photons("cornell-box", 32, 32, 4096, 1, device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and abs(row["validation_mean_ratio"] - 1) <= row["validation_tolerance"]
+    ref, _ = measure._path_reference("cornell-box", 32, 32, 3)
+    bad = measure.validate_photon_image(2.0 * ref, "cornell-box", 32, 32, 3, 4096)
+    assert not bad["validated"] and bad["validation_mean_ratio"] == pytest.approx(2.0, rel=1e-6)
