@@ -3,7 +3,12 @@
 The stack is a shift register of `depth` entries indexed only by compile-time constants,
 so it can live in registers (a run-time index would force local memory). A push onto a
 full stack drops the oldest (deepest-pending) entry; popping an empty stack after a drop
-restarts from the root at t_min = the current leaf's t_far, as kd-restart does.
+restarts at t_min = the current leaf's t_far. With `push_down` (Horn et al.'s push-down and
+short stack; the default), the restart goes through the ordinary descent, which pushes far
+children again, from the deepest node known to hold the whole rest of the ray (the last
+node the ray entered with an empty stack, crossing no plane); without it, the restart is
+kd-restart's own descent from the root, which pushes nothing, so every later leaf costs a
+walk from the root.
 """
 from __future__ import annotations
 
@@ -21,18 +26,22 @@ MAX_DEPTH = 16
 
 @dataclass(frozen=True)
 class ShortStackParams:
-    depth: int = 3  # Horn et al. found 3 to 8 entries enough
+    depth: int = 3          # Horn et al. found 3 to 8 entries enough
+    push_down: bool = True  # restart from the push-down node through the pushing descent
 
     @classmethod
     def from_params(cls, d: dict) -> "ShortStackParams":
         d = check_params(cls, d)
         depth = int(d.pop("depth", cls.depth))
+        push = d.pop("push_down", cls.push_down)
         if not 1 <= depth <= MAX_DEPTH:
             raise ValueError(f"depth must be in 1..{MAX_DEPTH} (got {depth})")
-        return cls(depth)
+        if push not in (True, False, 0, 1):
+            raise ValueError(f"push_down must be true or false (got {push!r})")
+        return cls(depth, bool(push))
 
 
-def make_walk(handle, stats: bool, depth: int):
+def make_walk(handle, stats: bool, depth: int, push_down: bool = True):
     vec_i = wp.types.vector(length=depth, dtype=wp.int32)
     vec_f = wp.types.vector(length=depth, dtype=wp.float32)
     K = depth
@@ -52,6 +61,8 @@ def make_walk(handle, stats: bool, depth: int):
         count = int(0)
         node = int(0)
         t_far = t_end
+        root = int(0)             # push-down: the restart node
+        restarting = bool(False)  # descending again after an underflow
         n_nodes = int(0)
         n_leaves = int(0)
         n_tris = int(0)
@@ -66,8 +77,15 @@ def make_walk(handle, stats: bool, depth: int):
                 t_split, first, second = plane_children(info, split, o, d, inv_d)
                 if t_split > t_far or t_split <= 0.0:
                     node = first
-                elif t_split < t_near:
+                    if wp.static(push_down):
+                        if count == 0 and t_far >= t_end:
+                            root = node
+                elif t_split < t_near or (restarting and t_split == t_near):
+                    # (a restart at a plane goes on beyond it, as kd-restart's descent does)
                     node = second
+                    if wp.static(push_down):
+                        if count == 0 and t_far >= t_end:
+                            root = node
                 else:
                     # Push: shift down (the deepest entry falls off when full).
                     for k in range(wp.static(K - 1)):
@@ -89,6 +107,7 @@ def make_walk(handle, stats: bool, depth: int):
                     t_far = t_split
                 info, split = fetch_node(accel, node)
             leaf = info >> 2
+            restarting = False
             best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
             if wp.static(stats):
                 n_leaves += 1
@@ -107,13 +126,18 @@ def make_walk(handle, stats: bool, depth: int):
                 if t_near > t_far:
                     break
             else:
-                # Underflow: restart from the root at the end of this leaf.
+                # Underflow: restart at the end of this leaf.
                 t_near = t_far
                 if wp.static(stats):
                     n_restarts += 1
-                node, t_far, steps = restart_descend(accel, o, d, inv_d, t_near, t_end)
-                if wp.static(stats):
-                    n_nodes += steps
+                if wp.static(push_down):
+                    node = root
+                    t_far = t_end
+                    restarting = True
+                else:
+                    node, t_far, steps = restart_descend(accel, o, d, inv_d, t_near, t_end)
+                    if wp.static(stats):
+                        n_nodes += steps
         if wp.static(stats):
             write_counters(side, ray, n_nodes, n_leaves, n_tris, n_restarts, n_overflows, max_count)
         return best_t, best_prim
@@ -126,7 +150,7 @@ class ShortStack(TraversalStrategy):
     Params = ShortStackParams
 
     def make_walk(self, handle, stats: bool):
-        return make_walk(handle, stats, self.params.depth)
+        return make_walk(handle, stats, self.params.depth, self.params.push_down)
 
 
 register(ShortStack)
