@@ -1370,7 +1370,7 @@ RESULTS_BEGIN = "<!-- results:begin -->"
 RESULTS_END = "<!-- results:end -->"
 README = ROOT / "README.md"
 # Targets set by the project's issues (the CSVs cannot hold them).
-KD_VS_BVH_TARGET = 1.5          # issue 3: best kd-tree strategy >= 1.5x warp-bvh (SAH), same run
+KD_VS_BVH_TARGET = 1.5          # issue 12: best kd-tree strategy >= 1.5x warp-bvh (SAH), same run
 PHOTON_TARGETS = (              # issue 4: whole-frame times on an H100, coherent groups, one pass
     ({"scene": "cornell-box", "photons": 1 << 20, "passes": 1}, 3.3),
     ({"scene": "conference", "photons": 1 << 21, "passes": 1}, 100.0),
@@ -1459,11 +1459,11 @@ def _h_table1(exp: Experiment, raw, ok) -> list[str]:
             parts.append("Best kd-tree / Warp's BVH (SAH): " + ", ".join(
                 f"{rt.plain()} ({pv}, {config_label(k)})" for pv, k, _, rt in kb) + ".")
             met = all(rt.value >= KD_VS_BVH_TARGET and not rt.noise for *_, rt in kb)
-            parts.append(f"The target of at least {KD_VS_BVH_TARGET}x (issue 3): {'reached' if met else 'not reached'}.")
+            parts.append(f"The target of at least {KD_VS_BVH_TARGET}x (issue 12): {'reached' if met else 'not reached'}.")
         else:
             why = "; ".join(f"{pv}: {rt.problem}" for pv, _, _, rt in kb if not rt.ok)
             parts.append(f"Best kd-tree against Warp's BVH (SAH): no ratio is claimed ({why}); the target of at least "
-                         f"{KD_VS_BVH_TARGET}x (issue 3) cannot be judged from this run.")
+                         f"{KD_VS_BVH_TARGET}x (issue 12) cannot be judged from this run.")
     # layouts against the uber kernel, same strategy and ray type, both validated
     by: dict = {}
     for r in ok:

@@ -11,9 +11,13 @@ from harness.cli import main
 SLOW = pytest.mark.skipif(not os.environ.get("PHOTONBENCH_SLOW"), reason="~1 min each; set PHOTONBENCH_SLOW=1")
 
 
-@pytest.mark.parametrize("name", ["table1", "stages", "photons", "photon-cells", "split-vs-multipass", "registers",
+@pytest.mark.parametrize("name", ["table1", "traversal", "stages", "photons", "photon-cells", "split-vs-multipass", "registers",
                                   pytest.param("scaling", marks=SLOW), pytest.param("stack-depth", marks=SLOW)])
 def test_experiment_runs_for_real(name, tmp_path):
+    from engine.mitsuba_util import LLVM_HINT, best_variant
+    from harness.bench import load_experiment
+    if "mitsuba-rays" in load_experiment(name).kinds and best_variant(prefer_cuda=False) == "scalar_rgb":
+        pytest.skip(f"{name} has Mitsuba peer rows, which need a vectorised Mitsuba variant: {LLVM_HINT}")
     csv = tmp_path / "results.csv"
     assert main(["bench", name, "--tiny", "--out", str(csv)]) == 0
     df = pd.read_csv(csv)

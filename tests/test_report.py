@@ -550,7 +550,7 @@ def test_readme_results_follow_the_rules(tmp_path, monkeypatch):
     text = report.readme_results(_fake_reports(tmp_path / "b", FAKE_MEASURES))
     flat = " ".join(text.split())
     assert re.search(r"Best kd-tree / Warp's BVH \(SAH\): [0-9]\.[0-9]{2} \(primary", flat)
-    assert "The target of at least 1.5x (issue 3): not reached" in flat
+    assert "The target of at least 1.5x (issue 12): not reached" in flat
 
 
 def test_update_readme_rewrites_only_between_the_markers(tmp_path, monkeypatch):
