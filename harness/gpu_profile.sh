@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # On the GPU machine (after the setup scripts): time the traversal-only kernels of each
 # STRATEGY spec (harness/profile.py syntax) and profile the first NCU specs (default 3) with
-# Nsight Compute's full set; writes $OUT/timings.txt and $OUT/ncu-<n>.txt.
+# Nsight Compute (stall reasons, memory, occupancy sections; NCU_ARGS=--set full for all); writes $OUT/timings.txt and $OUT/ncu-<n>.txt.
 #   Usage: NCU=3 bash harness/gpu_profile.sh SPEC...
 set -u
 export PYTHONUNBUFFERED=1
@@ -15,7 +15,7 @@ i=0
 for s in "$@"; do
   i=$((i + 1))
   [ "$i" -gt "${NCU:-3}" ] && break
-  ncu --kernel-name regex:trace_rays --launch-skip 1 --launch-count 1 --set full \
+  ncu --kernel-name regex:trace_rays --launch-skip 1 --launch-count 1 ${NCU_ARGS:---section SpeedOfLight --section WarpStateStats --section MemoryWorkloadAnalysis --section Occupancy --section LaunchStats --section SchedulerStats --section ComputeWorkloadAnalysis --section MemoryWorkloadAnalysis_Tables} \
     python3 -m harness.profile "$scene" "$s" --launches 2 --ray-types "${RAY_TYPES:-closest}" > "$out/ncu-$i.txt" 2>&1
   echo "$i $s: $(grep -E ' Duration|Registers Per Thread|Achieved Occupancy|L1/TEX Hit Rate|L2 Hit Rate' "$out/ncu-$i.txt" | tr -s ' ' | tr '\n' ';')"
 done
