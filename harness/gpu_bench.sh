@@ -11,12 +11,16 @@ export PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache}
 export PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
 res=$HOME/results
 out=$(cd "${OUT:-.}" && pwd)
+pack() { (cd "$res" && tar czf "$out/.results.tar.gz" */results.csv $(ls -d */images 2>/dev/null) 2>/dev/null \
+          && mv "$out/.results.tar.gz" "$out/results.tar.gz"); }
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
 for e in "$@"; do
   echo "== $e $(date +%T)"
   mkdir -p "$res/$e"
-  python3 -m harness bench "$e" --resume --out "$res/$e/results.csv" 2>&1 | grep -v "it/s\]" | tail -n 8
-  # after each: a timeout keeps what is done
-  (cd "$res" && tar czf "$out/results.tar.gz" */results.csv $(ls -d */images 2>/dev/null))
+  python3 -m harness bench "$e" --resume --out "$res/$e/results.csv" 2>&1 | grep -v "it/s\]" | tail -n 8 &
+  bench=$!
+  # pack every 15 s while it runs: a timeout keeps what is done
+  while kill -0 $bench 2>/dev/null; do sleep 15; pack; done
+  wait $bench; pack
 done
 ls -la "$out"
