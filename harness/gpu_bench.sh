@@ -17,7 +17,7 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
 for e in "$@"; do
   echo "== $e $(date +%T)"
   mkdir -p "$res/$e"
-  python3 -m harness bench "$e" --resume --out "$res/$e/results.csv" 2>&1 | grep -v "it/s\]" | tail -n 8 &
+  python3 -m harness bench "$e" --resume ${BENCH_ARGS:-} --out "$res/$e/results.csv" 2>&1 | grep -v "it/s\]" | tail -n 8 &
   bench=$!
   # pack every 15 s while it runs: a timeout keeps what is done
   while kill -0 $bench 2>/dev/null; do sleep 15; pack; done
