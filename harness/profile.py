@@ -4,9 +4,10 @@
         python -m harness.profile conference short-stack local-stack warp-bvh
 
 Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.measure's
-`closest` camera rays, then the `any` shadow rays) `--launches` times each, so that ncu can
-skip the first (cold) launches; kernel names are Warp's (`trace_rays_<hash>`). Without ncu it
-prints one timing line per strategy and ray type (CUDA events, median of the launches).
+`closest` camera rays, then the `any` shadow rays) once to count its mismatches against
+local-stack/uber, then `--launches` times, so that ncu can skip the first (cold) launches;
+kernel names are Warp's (`trace_rays_<hash>`). It prints one line per strategy and ray type
+(CUDA events, median of the launches, and the mismatches).
 """
 from __future__ import annotations
 
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    from harness.measure import _frame_rays, _tracer
+    from harness.measure import _frame_rays, _tracer, compare_any, compare_hits
     device = resolve_device(args.device)
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
@@ -61,14 +62,17 @@ def main(argv: list[str] | None = None) -> int:
         for kind in args.ray_types.split(","):
             o, d, tm = (wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device)
                         for a in rays["rays"][kind])
+            t, p = lay.trace(tr, o, d, tm, kind, StageTimer(device, enabled=False))
+            t_ref, p_ref = rays["ref"][kind]
+            cmp = compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if kind == "closest" else compare_any(p.numpy(), p_ref)
             times = []
             for _ in range(args.launches):
                 timer = StageTimer(device)
                 lay.trace(tr, o, d, tm, kind, timer)
                 times.append(sum(timer.ms().values()))
             med = statistics.median(times)
-            print(f"{spec:40s} {kind:8s} {len(tm):9d} rays  {med:8.3f} ms  {len(tm) / med / 1e3:9.1f} Mrays/s",
-                  flush=True)
+            print(f"{spec:40s} {kind:8s} {len(tm):9d} rays  {med:8.3f} ms  {len(tm) / med / 1e3:9.1f} Mrays/s  "
+                  f"{cmp['mismatches']} mismatches vs local-stack/uber", flush=True)
     return 0
 
 
