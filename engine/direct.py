@@ -2,8 +2,9 @@
 
 Matches Mitsuba's `direct` integrator with a box pixel filter: `spp` uniform samples per
 pixel, emission seen directly, and at diffuse hits one shadow ray per point light plus
-`light_samples` area-light samples (triangles chosen by area, uniform on the triangle).
-Specular surfaces (mirror, glass) are left black here; the photon mapper follows them.
+`light_samples` area-light samples (triangles chosen by area, uniform on the triangle)
+and, under a constant environment, `light_samples` cosine-weighted shadow rays to it; the
+diffuse albedo may be a bitmap texture (engine/textures.py). Specular surfaces (mirror, glass) are left black here; the photon mapper follows them.
 """
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraParams, camera_ray_dir
+from .photon_bsdf import cosine_hemisphere, onb_from
 from .scene import DIFFUSE
+from .textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
 
 
@@ -33,6 +36,9 @@ class SceneShading:
     num_emit: int
     emit_area: float
     eps: float                            # shadow-ray offset, relative to the scene size
+    tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
+    env: wp.vec3                          # constant environment radiance
+    has_env: int
 
 
 def upload_shading(scene, device) -> SceneShading:
@@ -57,6 +63,9 @@ def upload_shading(scene, device) -> SceneShading:
     s.emit_cdf = wp.array(cdf, dtype=wp.float32, device=device)
     s.num_emit = len(emit)
     s.eps = float(1e-5 * max(1.0, float(np.abs(scene.bounds).max())))
+    s.tex = upload_textures(scene, device)
+    s.has_env = int(scene.env_radiance is not None and float(np.max(scene.env_radiance)) > 0)
+    s.env = wp.vec3(*(scene.env_radiance if s.has_env else np.zeros(3)).tolist())
     return s
 
 
@@ -98,6 +107,7 @@ def _direct_kernel(closest, any_hit):
             t, prim = closest(accel, side, i, cam.origin, d, 0.0, 3.0e38)
             rays += 1
             if prim < 0:
+                acc += sh.env  # the constant environment seen directly
                 continue
             n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
             front = wp.dot(n, d) < 0.0
@@ -112,7 +122,8 @@ def _direct_kernel(closest, any_hit):
                 n = -n
             p = cam.origin + d * t
             po = p + n * sh.eps
-            f = sh.mat_albedo[mat] / wp.pi
+            f = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
+                               accel.v2[prim], p) / wp.pi
             # Point lights: one shadow ray each.
             for l in range(sh.num_points):
                 to_l = sh.point_pos[l] - po
@@ -149,6 +160,14 @@ def _direct_kernel(closest, any_hit):
                 if ps < 0:
                     w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
                     acc += wp.cw_mul(f, sh.tri_emission[e]) * w
+            # Constant environment: cosine-weighted directions, f cos / pdf = albedo.
+            if sh.has_env != 0:
+                for k in range(light_samples):
+                    wi = wp.normalize(onb_from(n, cosine_hemisphere(wp.randf(rng), wp.randf(rng))))
+                    ts, ps = any_hit(accel, side, i, po, wi, 0.0, 3.0e38)
+                    rays += 1
+                    if ps < 0:
+                        acc += wp.cw_mul(f, sh.env) * (wp.pi / float(light_samples))
         out[i] = acc / float(spp)
         wp.atomic_add(ray_count, 0, wp.int64(rays))
     return render_direct

@@ -35,6 +35,7 @@ import warp as wp
 from .camera import CameraParams, camera_ray_dir
 from .errors import unknown
 from .photon_bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
+from .textures import diffuse_albedo
 from .photons import FLIGHT, STORED, photon_state, xyz
 
 GATHER_FIELDS = ("pos", "dir", "power")  # what the gathers read of a photon
@@ -138,6 +139,7 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
     continue through a mirror or glass (Fresnel choice) as the next segment."""
     out = s
     if prim < 0:
+        out.emitted = s.emitted + wp.cw_mul(s.w, sf.env)  # escaped: the constant environment
         out.done = 1
         return out
     d = s.d
@@ -159,7 +161,9 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
         if s.e < max_depth:
             out.pos = hp
             out.nrm = ns
-            out.fw = wp.cw_mul(s.w, sf.mat_albedo[mat]) / wp.pi
+            alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
+                                 accel.v2[prim], hp)
+            out.fw = wp.cw_mul(s.w, alb) / wp.pi
             out.max_seg = max_depth - s.e
         out.done = 1
         return out

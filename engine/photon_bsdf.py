@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from .textures import Textures, upload_textures
+
 
 @wp.struct
 class Surfaces:
@@ -24,6 +26,8 @@ class Surfaces:
     mat_k: wp.array(dtype=wp.vec3)        # conductor extinction
     mat_twosided: wp.array(dtype=wp.int32)
     eps: float                            # ray-origin offset along the normal (scene-relative)
+    tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
+    env: wp.vec3                          # constant environment radiance (0: none)
 
 
 def upload_surfaces(scene, device) -> Surfaces:
@@ -37,6 +41,8 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.mat_k = wp.array(m.k, dtype=wp.vec3, device=device)
     s.mat_twosided = wp.array(m.twosided.astype(np.int32), dtype=wp.int32, device=device)
     s.eps = float(1e-5 * max(1.0, float(np.abs(scene.bounds).max())))
+    s.tex = upload_textures(scene, device)
+    s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
     return s
 
 

@@ -379,12 +379,15 @@ class _PassRunner:
 
 
 def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = None,
-                     progress: bool = True) -> tuple[np.ndarray, dict]:
+                     progress: bool = True, run_passes=None) -> tuple[np.ndarray, dict]:
     """Photon-map the tracer's scene: (linear RGB (H, W, 3) float32, stats).
 
     `tracer_or_tracers`: a Tracer, or a list of Tracers of the same scene (one per device;
     passes are dealt round robin). stats: per-stage seconds (eye, emit, trace, index, gather;
     summed over devices), photons emitted / stored, radius per pass, blocks, and so on.
+    `run_passes`: passes rendered elsewhere (harness/cluster.py): called once the passes are
+    planned, as run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress,
+    t_start) -> (img, stats); the tracers then only lend their scene.
     """
     from .tracer import check_resolution
     t_start = time.perf_counter()
@@ -420,6 +423,8 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
             print(msg, file=sys.stderr)
     radii = params.radii(r0)
     block_photons = min(params.block_photons(), -(-max(counts) // GROUP_SIZE) * GROUP_SIZE)
+    if run_passes is not None:
+        return run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress, t_start)
 
     runners = [_runner_for(t, params, depth_eff, block_photons) for t in tracers]
     compile_s = sum(r.compile() for r in runners)  # serially: module loading is not thread safe

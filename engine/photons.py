@@ -53,6 +53,7 @@ from .errors import PhotonbenchError
 from .photon_bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin,
                           onb_from, reflect, refract, uniform_sphere)
 from .scene import DIELECTRIC, DIFFUSE, MIRROR
+from .textures import diffuse_albedo
 from .traversal.common import KdAccel, Side, geometric_normal
 
 PHOTON_FIELDS = (("pos", wp.vec4), ("dir", wp.vec3), ("power", wp.vec3), ("cell", wp.int32),
@@ -94,12 +95,31 @@ class PhotonLights:
     power_over_pdf: wp.array(dtype=wp.vec3)  # Phi_e / p_e (divided by the photon count at emission)
     point_pos: wp.array(dtype=wp.vec3)
     count: int
+    env_centre: wp.vec3                    # constant environment: the scene's bounding sphere
+    env_radius: float
+
+
+ENV_CODE = wp.constant(-(1 << 30))         # light code of the constant environment
+
+
+def env_sphere(scene) -> tuple[np.ndarray, float]:
+    """Centre and radius of the sphere that bounds the scene (photons from the environment
+    enter through a disk of this radius facing the sphere)."""
+    lo, hi = scene.bounds.astype(np.float64)
+    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2 * 1.001 + 1e-6
 
 
 def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
-    """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights and
-    pi * A * L for area-light triangles (a Lambertian emitter, front side only)."""
+    """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights,
+    pi * A * L for area-light triangles (a Lambertian emitter, front side only) and, for a
+    constant environment L, the flux through the bounding sphere's cross-section from all
+    directions, 4 pi * pi R^2 * L (ENV_CODE)."""
     codes, power = [], []
+    env = getattr(scene, "env_radiance", None)
+    if env is not None and float(np.max(env)) > 0:
+        _, r = env_sphere(scene)
+        codes.append(int(ENV_CODE))
+        power.append(4 * np.pi * np.pi * r * r * np.asarray(env, np.float64))
     for k, inten in enumerate(scene.point_intensity):
         codes.append(-1 - k)
         power.append(4.0 * np.pi * inten.astype(np.float64))
@@ -137,6 +157,9 @@ def upload_lights(scene, device) -> PhotonLights:
     pp = scene.point_pos if len(scene.point_pos) else np.zeros((1, 3), np.float32)
     lights.point_pos = wp.array(np.ascontiguousarray(pp, np.float32), dtype=wp.vec3, device=device)
     lights.count = len(codes)
+    c, r = env_sphere(scene)
+    lights.env_centre = wp.vec3(*c.tolist())
+    lights.env_radius = float(r)
     return lights
 
 
@@ -244,7 +267,14 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
     uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
     o = wp.vec3(0.0)
     d = wp.vec3(0.0)
-    if code < 0:
+    if code == ENV_CODE:
+        # Environment: a uniform direction, a uniform point on the disk of the bounding
+        # sphere's radius that faces it, behind the scene.
+        d = -uniform_sphere(uv[0], uv[1])
+        r = lights.env_radius * wp.sqrt(wp.randf(rng))
+        phi = 2.0 * wp.pi * wp.randf(rng)
+        o = lights.env_centre - d * lights.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
+    elif code < 0:
         o = lights.point_pos[-1 - code]
         d = uniform_sphere(uv[0], uv[1])
     else:
@@ -367,7 +397,9 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
             v0 = wp.randf(g)
         uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
         wo = wp.normalize(onb_from(ns, cosine_hemisphere(uv[0], uv[1])))
-        pw = wp.cw_mul(pw, sf.mat_albedo[mat])  # f cos / pdf = albedo
+        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit],
+                             xyz(pos[i]))
+        pw = wp.cw_mul(pw, alb)  # f cos / pdf = albedo
     elif kind == MIRROR:
         ns = n
         if cos_i < 0.0:

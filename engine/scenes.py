@@ -53,15 +53,18 @@ def find_external(name: str) -> Path:
 
 
 # -- small mesh generators ----------------------------------------------------------------
-def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray):
-    """Binary little-endian PLY (float xyz, int32 faces), written atomically."""
+def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None):
+    """Binary little-endian PLY (float xyz [u v], int32 faces), written atomically."""
     from .cache import atomic_write_bytes
     v = np.ascontiguousarray(vertices, "<f4")
+    if uv is not None:
+        v = np.ascontiguousarray(np.concatenate([v, np.asarray(uv, "<f4").reshape(-1, 2)], 1))
     f = np.empty((len(faces), 13), np.uint8)
     f[:, 0] = 3
     f[:, 1:] = np.ascontiguousarray(faces, "<i4").view(np.uint8).reshape(-1, 12)
     head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\n"
             "property float x\nproperty float y\nproperty float z\n"
+            + ("property float u\nproperty float v\n" if uv is not None else "") +
             f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
     atomic_write_bytes(path, head.encode() + v.tobytes() + f.tobytes())
 
@@ -314,9 +317,10 @@ def available() -> list[tuple[str, str]]:
     for n in BUILTIN:
         if n in EXTERNAL:
             try:
-                out.append((n, f"external: {find_external(n)}"))
+                out.append((n, f"external, needs {EXTERNAL[n][0]}: found {find_external(n)}"))
             except SceneError:
-                out.append((n, f"external: MISSING {EXTERNAL[n][0]} (see PHOTONBENCH_SCENE_PATH)"))
+                out.append((n, f"external, needs {EXTERNAL[n][0]}: MISSING (not on the scene search "
+                               f"path; see PHOTONBENCH_SCENE_PATH)"))
         else:
             out.append((n, "built-in"))
     out.append(("chairs-N", f"built-in: N chairs of {CHAIR_TRIANGLES} triangles on a grid (e.g. chairs-4, chairs-1024)"))
@@ -341,8 +345,8 @@ def scene_dict(spec: str) -> dict:
     return chairs(int(m.group(1))) if m else BUILTIN[spec]()
 
 
-def make(spec: str):
+def make(spec: str, tessellation: float | None = None):
     from .mitsuba_util import set_variant
     from .scene import scene_from_dict
     set_variant("scalar_rgb")
-    return scene_from_dict(scene_dict(spec), spec, f"built-in scene '{spec}'")
+    return scene_from_dict(scene_dict(spec), spec, f"built-in scene '{spec}'", tessellation)

@@ -897,12 +897,14 @@ def _relative_images(measured: dict | None) -> dict | None:
 def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLike | None = None,
                    resume: bool = False, overwrite: bool = False, device: str | None = None,
                    repeats: int | None = None, measures: dict[str, Callable[..., dict]] | None = None,
-                   progress: bool = True, log: Callable[[str], None] | None = None, trials: int | None = None):
+                   progress: bool = True, log: Callable[[str], None] | None = None, trials: int | None = None,
+                   cluster: str | None = None):
     """Run every (grid point, trial) not yet done; returns the whole results table (DataFrame).
 
     Trials are interleaved: every point's trial 0, then every point's trial 1, ... The CSV is
     rewritten atomically after every point. Without ``resume`` an existing results file is an
-    error unless ``overwrite``. ``trials`` overrides the experiment's.
+    error unless ``overwrite``. ``trials`` overrides the experiment's. ``cluster``: a Ray address
+    (harness.cluster): the points run there as tasks and their rows are written as they finish.
     """
     import pandas as pd
     from tqdm import tqdm
@@ -916,6 +918,7 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         raise PhotonbenchError(f"--trials must be an integer >= 1 (got {trials})")
     n_trials = trials if trials is not None else exp.trials(tiny)
     points = exp.points(tiny=tiny, device=device, repeats=repeats)
+    measures_given = measures is not None
     measures = _resolve_measures(exp, measures)
     env = _environment()  # refuses (one line) before anything runs when no commit can be told
 
@@ -942,10 +945,11 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         # failed rows of (point, trial) pairs that will run again are replaced by the new attempt
         existing = existing[[good or pt not in todo_pairs for pt, good in zip(pairs, ok)]].reset_index(drop=True)
     todo = [(t, p) for t in range(n_trials) for p in points if (p.key, t) not in done]
-    if log:
-        total = len(points) * n_trials
-        log(f"{exp.name}: {len(points)} points x {n_trials} trial(s), {total - len(todo)} already done, "
-            f"{len(todo)} to run -> {out}")
+    total = len(points) * n_trials
+    summary = (f"{exp.name}: {len(points)} points x {n_trials} trial(s), {total - len(todo)} already done, "
+               f"{len(todo)} to run -> {out}")
+    if log and cluster is None:  # on a cluster: once it has passed its checks
+        log(summary)
 
     new_rows: list[dict] = []
 
@@ -954,6 +958,10 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         if existing is None or existing.empty:
             return new
         return pd.concat([existing, new], ignore_index=True) if not new.empty else existing
+
+    if cluster is not None:
+        return _run_on_cluster(exp, cluster, todo, measures if measures_given else None, out, env, new_rows,
+                               table, progress, lambda: log and log(summary))
 
     bar = tqdm(todo, desc=exp.name, unit="pt", disable=None if progress else True, file=sys.stderr)
     try:
@@ -982,6 +990,32 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     return result
 
 
+def _run_on_cluster(exp: Experiment, address: str, todo: list, measures: dict | None, out: Path, env: dict,
+                    new_rows: list, table: Callable, progress: bool, announce: Callable):
+    """run_experiment's points as Ray tasks (harness.cluster); every row carries the environment
+    of the worker that measured it. Nothing is written before the cluster has passed its checks."""
+    from tqdm import tqdm
+
+    from harness import cluster
+    devices = sorted({str(p.params.get("device")) for _, p in todo if str(p.params.get("device", "")).startswith("cuda")})
+    with cluster.connect(address, need_gpu=bool(devices), device=", ".join(devices)):
+        announce()
+        jobs = [((trial, p), p.kind, _with_image_path(p, out)) for trial, p in todo]
+        bar = tqdm(total=len(jobs), desc=exp.name, unit="pt", disable=None if progress else True, file=sys.stderr)
+        try:
+            for (trial, p), res in cluster.run_points(jobs, measures, bar):
+                wenv = res["env"] or {**env, "git_commit": None}
+                rows = _rows_for(exp, p, _relative_images(res["measured"]), res["error"], wenv, res["wall_s"], trial)
+                new_rows.extend(rows)
+                write_atomic_text(out, table().to_csv(index=False))
+        finally:
+            bar.close()
+    result = table()
+    if not out.exists():
+        write_atomic_text(out, result.to_csv(index=False))
+    return result
+
+
 # -- CLI ---------------------------------------------------------------------------------
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``bench EXPERIMENT [--tiny] [--resume] [--overwrite] [--out CSV] [--device D]
@@ -1003,6 +1037,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=None,
                    help="override the experiment's trials (every point measured N times, interleaved)")
     p.add_argument("--list", action="store_true", help="print the grid points and exit (nothing is measured)")
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="run the points as Ray tasks: local (a Ray instance on this host), auto, ray://HOST:PORT "
+                        "or HOST:PORT (see README, 'Running on a Ray cluster')")
     p.set_defaults(func=run)
     return p
 
@@ -1022,7 +1059,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     table = run_experiment(exp, tiny=args.tiny, out=args.out, resume=args.resume, overwrite=args.overwrite,
                            device=args.device, repeats=args.repeats, trials=args.trials,
-                           log=lambda s: print(s, file=sys.stderr))
+                           log=lambda s: print(s, file=sys.stderr), cluster=args.cluster)
     out = Path(args.out) if args.out else default_results_path(exp, args.tiny)
     errors = int(table["error"].notna().sum()) if "error" in table.columns else 0
     print(f"{exp.name}: {len(table)} rows ({errors} with errors) -> {out}")

@@ -20,6 +20,14 @@ def _add_scene_args(p, resolution=True):
     if resolution:
         p.add_argument("--width", type=int, default=None, help="film width (default: the scene's)")
         p.add_argument("--height", type=int, default=None, help="film height (default: the scene's)")
+    add_tessellation_arg(p)
+
+
+def add_tessellation_arg(p):
+    p.add_argument("--tessellation", type=float, default=None, metavar="REL",
+                   help="analytic shapes (sphere, disk, cylinder) become triangles at most REL times "
+                        "the scene's bounding-box diagonal from the true surface (default: "
+                        "$PHOTONBENCH_TESSELLATION, else 1e-3)")
 
 
 def _add_strategy_args(p):
@@ -61,7 +69,8 @@ def _check_out(path: str, suffixes: tuple[str, ...]) -> Path:
 def _load(args):
     from engine.scene import load_scene
     from engine.tracer import check_resolution
-    s = load_scene(args.scene, getattr(args, "width", None), getattr(args, "height", None))
+    s = load_scene(args.scene, getattr(args, "width", None), getattr(args, "height", None),
+                   tessellation=getattr(args, "tessellation", None))
     check_resolution(s.camera.width, s.camera.height)
     return s
 
@@ -130,6 +139,9 @@ def cmd_render(args) -> int:
     scene = _load(args)
     stages = {"load scene": time.perf_counter() - t0}
     algo, layout, params = _strategy(args)
+    if args.direct and args.cluster:
+        from engine.errors import PhotonbenchError
+        raise PhotonbenchError("--cluster runs photon passes; --direct renders on this host only")
     if args.direct:
         from engine.direct import render_direct
         tracer = Tracer(scene, algo, args.device, params)
@@ -142,9 +154,13 @@ def cmd_render(args) -> int:
     else:
         from engine.photonmap import params_from_args, photon_tracers, render_photonmap
         pm = params_from_args(args).replace(layout=layout)
-        tracers = photon_tracers(scene, algo, args.device, strategy_params=params)
-        stages.update({k.replace("_s", ""): v for k, v in tracers[0].timings.items()})
-        img, st = render_photonmap(tracers, pm, progress=not args.quiet)
+        if args.cluster:  # passes on a Ray cluster (harness/cluster.py); no tracer on this host
+            img, st = _render_on_cluster(args, scene, algo, params, pm)
+            tracers = [_Where(", ".join(st["devices"]))]
+        else:
+            tracers = photon_tracers(scene, algo, args.device, strategy_params=params)
+            stages.update({k.replace("_s", ""): v for k, v in tracers[0].timings.items()})
+            img, st = render_photonmap(tracers, pm, progress=not args.quiet)
         for k in ("compile", "emit", "trace", "index", "eye", "gather"):
             if f"{k}_s" in st:
                 stages[k] = st[f"{k}_s"]
@@ -162,6 +178,20 @@ def cmd_render(args) -> int:
           f"{what}, strategy {algo}/{layout} on {', '.join(sorted({tracer.device} | {t.device for t in ([] if args.direct else tracers)}))} -> {exr}, {png}")
     _print_stages(stages, rays, secs)
     return 0
+
+
+class _Where:
+    """Where a cluster render ran, for the summary line (in place of a local tracer)."""
+
+    def __init__(self, device: str):
+        self.device = device
+
+
+def _render_on_cluster(args, scene, algo, params, pm):
+    from harness import cluster
+    device = "best" if args.device == "all" else args.device
+    with cluster.connect(args.cluster, need_gpu=device.startswith("cuda"), device=device):
+        return cluster.render(scene, algo, device, params, pm, progress=not args.quiet)
 
 
 def cmd_strategies(args) -> int:
@@ -211,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--direct", action="store_true", help="direct light only (point + sampled area lights), no photons")
     p.add_argument("--light-samples", type=int, default=1, help="--direct: area-light samples per hit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="photon passes on a Ray cluster: local (a Ray instance on this host), auto, "
+                        "ray://HOST:PORT or HOST:PORT (see README, 'Running on a Ray cluster')")
     from engine.photonmap import add_photon_args
     add_photon_args(p)
     p.set_defaults(func=cmd_render)

@@ -107,7 +107,8 @@ def _commit_files(staged: list[tuple[Path, Path]]):
 def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None = None,
                    width: int | None = None, height: int | None = None, spp: int = 1024,
                    seed: int = 0, variant: str | None = None, chunk_spp: int | None = None,
-                   root=None, progress: bool | None = None, threads: int = 1) -> tuple[dict, dict]:
+                   root=None, progress: bool | None = None, threads: int = 1,
+                   as_converted: bool = False, tessellation: float | None = None) -> tuple[dict, dict]:
     """Render and write one reference; returns ({"image"|"variance"|"preview"|"sidecar": Path}, meta).
 
     `threads`: Dr.Jit's LLVM worker threads (0 = one per core). The default 1 makes the
@@ -115,6 +116,12 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     blocks whose size follows the thread count, a pixel's samples can straddle two blocks,
     and their film scatter-adds then land in whatever order the threads run, so the float
     sums differ in the last bits between runs and between machines with other core counts.
+
+    `as_converted`: Mitsuba renders the scene as the engine sees it (the converted triangles,
+    materials and lights, analytic shapes tessellated to `tessellation`; see
+    reference.mitsuba.converted_dict) rather than the scene as written. Such a reference is
+    written to ``<root>/<scene>+converted/`` (same file names), so that it never replaces the
+    as-written one; the sidecar's "scene_as" says which ("written" or "converted").
     """
     if threads < 0:
         raise PhotonbenchError(f"--threads must be >= 0 (got {threads})")
@@ -123,8 +130,11 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     from tqdm import tqdm
 
     t_start = time.perf_counter()
+    from engine.scene import load_scene
+    scene = load_scene(spec, width, height, tessellation=tessellation)
     settings, scene_hash = store.resolve_settings(spec, integrator=integrator, max_depth=max_depth,
-                                                  width=width, height=height, spp=spp, seed=seed)
+                                                  width=width, height=height, spp=spp, seed=seed,
+                                                  scene=scene)
     if chunk_spp is None:
         chunk_spp = default_chunk_spp(settings.spp, settings.width, settings.height)
     elif chunk_spp < 1 or settings.spp % chunk_spp or settings.spp // chunk_spp < 2:
@@ -134,15 +144,18 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     check_resolution(settings.width, settings.height)
     variant = _choose_variant(variant)
     exr = store.reference_path(spec, settings, root=root)
+    if as_converted:
+        exr = exr.parent.with_name(exr.parent.name + CONVERTED_SUFFIX) / exr.name
 
     import drjit as dr
     import mitsuba as mi
     if variant.startswith("llvm"):
         dr.set_thread_count(threads or os.cpu_count() or 1)
     t0 = time.perf_counter()
-    mscene = load_mitsuba(spec, variant, settings.width, settings.height, settings.integrator_dict())
+    mscene = load_mitsuba(spec, variant, settings.width, settings.height, settings.integrator_dict(),
+                          as_converted=as_converted, tessellation=tessellation)
     load_s = time.perf_counter() - t0
-    name = f"{store.scene_dir_name(spec)}/{settings.string()}"
+    name = f"{exr.parent.name}/{settings.string()}"
     show = sys.stderr.isatty() if progress is None else progress
     with tqdm(total=settings.spp, unit="spp", desc=name, disable=not show, file=sys.stderr,
               dynamic_ncols=True, leave=True) as bar:
@@ -169,6 +182,8 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "scene": store.scene_dir_name(spec),
             "scene_spec": spec,
             "scene_hash": scene_hash,
+            "scene_as": "converted" if as_converted else "written",
+            "tessellation": scene.tessellation,  # None: no analytic shapes
             "settings": settings.string(),
             "integrator": settings.integrator,
             "max_depth": settings.max_depth,
@@ -201,7 +216,9 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                                    "sha256": store.file_sha256(tmp["variance"])}},
             "command": store.regenerate_command(spec, settings, root=root, variant=variant,
                                                 chunk_spp=chunk_spp,
-                                                threads=threads if variant.startswith("llvm") else 1),
+                                                threads=threads if variant.startswith("llvm") else 1)
+                       + (" --as-converted" if as_converted else "")
+                       + (f" --tessellation {tessellation!r}" if tessellation is not None else ""),
         }
         from harness.imageio import write_atomic_text
         write_atomic_text(tmp["sidecar"], json.dumps(meta, indent=1) + "\n")
@@ -213,6 +230,9 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
         raise
     meta["total_seconds"] = time.perf_counter() - t_start
     return paths, meta
+
+
+CONVERTED_SUFFIX = "+converted"  # folder suffix of --as-converted references
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -253,6 +273,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "core, faster, but the last bits of the pixels then vary from run to run)")
     p.add_argument("--root", default=None, metavar="DIR",
                    help=f"folder that holds <scene>/ (default: {store.ROOT})")
+    p.add_argument("--as-converted", action="store_true",
+                   help="render the scene as the engine sees it (its triangles, analytic shapes "
+                        "tessellated, materials and lights, written back as a Mitsuba scene) "
+                        f"instead of the scene as written; stored under <scene>{CONVERTED_SUFFIX}/")
+    from harness.cli import add_tessellation_arg
+    add_tessellation_arg(p)
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="tqdm progress bar on stderr (default: when stderr is a terminal)")
     p.set_defaults(func=run)
@@ -264,13 +290,18 @@ def run(args: argparse.Namespace) -> int:
     paths, meta = make_reference(args.scene, integrator=args.integrator, max_depth=args.max_depth,
                                  width=args.width, height=args.height, spp=args.spp, seed=args.seed,
                                  variant=args.variant, chunk_spp=args.chunk_spp, root=args.root,
-                                 progress=args.progress, threads=args.threads)
+                                 progress=args.progress, threads=args.threads,
+                                 as_converted=args.as_converted, tessellation=args.tessellation)
     sizes = ", ".join(f"{p.name} ({p.stat().st_size / 1024:.1f} KiB)" for p in paths.values())
-    print(f"{meta['scene']}: {meta['settings']} on {meta['variant']} (Mitsuba {meta['mitsuba_version']}), "
+    print(f"{meta['scene']}{' (as converted)' if as_conv(meta) else ''}: {meta['settings']} on {meta['variant']} (Mitsuba {meta['mitsuba_version']}), "
           f"{meta['chunks']} chunks of {meta['chunk_spp']} spp, rendered in {meta['render_seconds']:.1f} s, "
           f"RMS std. error / mean {meta['rel_rms_stderr']:.2e}")
     print(f"  wrote {store._display_path(paths['image'].parent)}/: {sizes}")
     return 0
+
+
+def as_conv(meta: dict) -> bool:
+    return meta.get("scene_as") == "converted"
 
 
 def main(argv: list[str] | None = None) -> int:

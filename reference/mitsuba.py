@@ -10,11 +10,117 @@ from engine.errors import SceneError
 from engine.mitsuba_util import best_variant, set_variant
 
 
+def converted_dict(scene) -> dict:
+    """The converted `Scene` written back as a Mitsuba scene dict: one PLY mesh per source
+    shape (its triangles exactly as the engine sees them, face normals), its material and
+    area emitter, the point lights, the camera and a path integrator of the scene's
+    max_depth. The PLY files go to the cache, keyed by the scene's content hash."""
+    from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
+    from engine.scenes import write_ply
+    m = scene.materials
+    folder = cache_dir() / "converted" / scene.content_hash()
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def rgb(v):
+        return {"type": "rgb", "value": [float(x) for x in v]}
+
+    def bsdf(i):
+        if m.kind[i] == DIFFUSE:
+            b = {"type": "diffuse", "reflectance": rgb(m.albedo[i])}
+        elif m.kind[i] == MIRROR:
+            b = {"type": "conductor", "specular_reflectance": rgb(m.albedo[i]), "eta": rgb(m.eta[i]),
+                 "k": rgb(m.k[i])}
+        elif m.kind[i] == DIELECTRIC:
+            b = {"type": "dielectric", "int_ior": float(m.eta[i, 0]), "ext_ior": 1.0}
+        else:
+            raise SceneError(f"material {m.names[i]}: kind {m.kind[i]} has no Mitsuba counterpart")
+        if m.tex is not None and m.tex[i] >= 0:
+            b["reflectance"] = bitmap(int(m.tex[i]))
+        return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
+
+    def bitmap(k):
+        """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found."""
+        from engine.textures import FILTERS, WRAP_MODES
+        off, w, h, wrap, filt = (int(x) for x in scene.tex_info[k])
+        path = folder / f"texture{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
+        if not path.exists():
+            import mitsuba as mi
+            texels = np.ascontiguousarray(scene.tex_data[off:off + w * h].reshape(h, w, 3), np.float32)
+            mi.Bitmap(texels).write(str(path))
+        a = scene.tex_to_uv[k].astype(np.float64)
+        return {"type": "bitmap", "filename": str(path), "raw": True,
+                "wrap_mode": {v: n for n, v in WRAP_MODES.items()}[wrap],
+                "filter_type": {v: n for n, v in FILTERS.items()}[filt],
+                "to_uv": [[a[0, 0], a[0, 1], 0.0, a[0, 2]], [a[1, 0], a[1, 1], 0.0, a[1, 2]],
+                          [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]}
+
+    cam = scene.camera
+    d = {"type": "scene",
+         "integrator": {"type": "path", "max_depth": int(scene.max_depth)},
+         "sensor": {"type": "perspective", "fov": float(cam.x_fov), "fov_axis": "x",
+                    "near_clip": float(cam.near_clip), "far_clip": float(cam.far_clip),
+                    "to_world": np.asarray(cam.to_world, np.float64).tolist(),
+                    "film": {"type": "hdrfilm", "width": int(cam.width), "height": int(cam.height),
+                             "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 16}}}
+    for i in range(len(m.kind)):  # shared by reference, as in the source scene
+        d[f"material{i}"] = bsdf(i)
+    # One mesh per (source shape, material, emission): a shape's triangles share both.
+    groups = np.stack([scene.tri_shape.astype(np.float64), scene.tri_material.astype(np.float64),
+                       *scene.tri_emission.T.astype(np.float64)], 1)
+    keys, inv = np.unique(groups, axis=0, return_inverse=True)
+    for g, key in enumerate(keys):
+        sel = np.flatnonzero(inv.reshape(-1) == g)
+        tri = np.stack([scene.v0[sel], scene.v1[sel], scene.v2[sel]], 1).reshape(-1, 3)
+        path = folder / f"mesh{g}.ply"
+        mat = int(key[1])
+        textured = m.tex is not None and m.tex[mat] >= 0
+        if not path.exists():
+            write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
+                      scene.tri_uv[sel].reshape(-1, 2) if textured else None)
+        sname = scene.shape_names[int(key[0])] if int(key[0]) < len(scene.shape_names) else None
+        shape = {"type": "ply", "filename": str(path), "face_normals": True,
+                 "bsdf": {"type": "ref", "id": f"material{mat}"}}
+        if key[2:].max() > 0:
+            shape["emitter"] = {"type": "area", "radiance": rgb(key[2:])}
+        d[f"mesh{g}-{sname or 'shape'}"] = shape
+    if scene.env_radiance is not None:
+        d["environment"] = {"type": "constant", "radiance": rgb(scene.env_radiance)}
+    for i, (pos, inten) in enumerate(zip(scene.point_pos, scene.point_intensity)):
+        d[f"point{i}"] = {"type": "point", "position": [float(x) for x in pos], "intensity": rgb(inten)}
+    return d
+
+
+def to_mitsuba_transforms(mi, d: dict):
+    """Bitmap `to_uv` matrices in a converted_dict (lists, variant-free) as Mitsuba transforms."""
+    for v in d.values():
+        if isinstance(v, dict):
+            b = v.get("bsdf", v)
+            refl = b.get("reflectance") if isinstance(b, dict) else None
+            if isinstance(refl, dict) and isinstance(refl.get("to_uv"), list):
+                refl["to_uv"] = mi.ScalarTransform4f(refl["to_uv"])
+
+
 def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None,
-                 height: int | None = None, integrator: dict | None = None):
-    """The scene `spec` as a Mitsuba scene object in `variant` (default: the best one)."""
+                 height: int | None = None, integrator: dict | None = None,
+                 as_converted: bool = False, tessellation: float | None = None):
+    """The scene `spec` as a Mitsuba scene object in `variant` (default: the best one).
+
+    `as_converted`: Mitsuba gets the triangles, materials and lights the engine sees
+    (:func:`converted_dict` of ``load_scene(spec, tessellation=...)``) instead of the scene
+    as written, so that an image comparison measures the renderer and not the conversion.
+    """
     from engine import scenes
     from engine.scene import dict_from_python
+    if as_converted:
+        from engine.scene import load_scene
+        d = converted_dict(load_scene(spec, width, height, tessellation=tessellation))
+        mi = set_variant(variant or best_variant())
+        if integrator is not None:
+            d["integrator"] = integrator
+        d["sensor"]["to_world"] = mi.ScalarTransform4f(d["sensor"]["to_world"])
+        to_mitsuba_transforms(mi, d)
+        return mi.load_dict(d, optimize=False)
     mi = set_variant(variant or best_variant())
     p = Path(spec)
     if spec in scenes.names() or scenes.parametric(spec):

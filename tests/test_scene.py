@@ -66,8 +66,19 @@ def _base(**shapes):
     return d
 
 
+def _curve(tmp_path):
+    path = tmp_path / "curve.txt"
+    np.savetxt(path, [[0, 0, 0, 0.1], [0, 1, 0, 0.1], [1, 1, 0, 0.1], [1, 2, 0, 0.1]])
+    return {"type": "linearcurve", "filename": str(path)}
+
+
+def test_unsupported_analytic_shape_named(tmp_path):
+    """Spheres, disks and cylinders are tessellated (tests/test_scene_shapes.py); others are refused."""
+    with pytest.raises(SceneError, match=r"LinearCurve.*id 'thing'.*sphere, disk, cylinder"):
+        scene_from_dict(_base(thing=_curve(tmp_path)), "t", "test.py")
+
+
 @pytest.mark.parametrize("shape, match", [
-    ({"type": "sphere"}, r"Sphere.*id 'thing'"),
     ({"type": "rectangle", "bsdf": {"type": "roughconductor"}}, r"RoughConductor"),
     ({"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "checkerboard"}}}, r"texture"),
 ])
@@ -76,9 +87,12 @@ def test_unsupported_plugins_are_named(shape, match):
         scene_from_dict(_base(thing=shape), "t", "test.py")
 
 
-def test_envmap_refused():
-    with pytest.raises(SceneError, match=r"ConstantBackgroundEmitter"):
-        scene_from_dict(_base(r={"type": "rectangle"}, env={"type": "constant"}), "t", "test.py")
+def test_other_emitters_refused():
+    """A `constant` environment is supported (tests/test_scene_shapes.py); others are named."""
+    with pytest.raises(SceneError, match=r"DirectionalEmitter"):
+        scene_from_dict(_base(r={"type": "rectangle"}, sun={"type": "directional"}), "t", "test.py")
+    s = scene_from_dict(_base(r={"type": "rectangle"}, env={"type": "constant"}), "t", "test.py")
+    np.testing.assert_allclose(s.env_radiance, [1, 1, 1])
 
 
 def test_no_triangles():
