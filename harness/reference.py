@@ -143,9 +143,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     from engine.tracer import check_resolution
     check_resolution(settings.width, settings.height)
     variant = _choose_variant(variant)
-    exr = store.reference_path(spec, settings, root=root)
-    if as_converted:
-        exr = exr.parent.with_name(exr.parent.name + CONVERTED_SUFFIX) / exr.name
+    exr = store.reference_path(spec, settings, root=root, as_converted=as_converted)
 
     import drjit as dr
     import mitsuba as mi
@@ -216,8 +214,8 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                                    "sha256": store.file_sha256(tmp["variance"])}},
             "command": store.regenerate_command(spec, settings, root=root, variant=variant,
                                                 chunk_spp=chunk_spp,
-                                                threads=threads if variant.startswith("llvm") else 1)
-                       + (" --as-converted" if as_converted else "")
+                                                threads=threads if variant.startswith("llvm") else 1,
+                                                as_converted=as_converted)
                        + (f" --tessellation {tessellation!r}" if tessellation is not None else ""),
         }
         from harness.imageio import write_atomic_text
@@ -232,7 +230,6 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     return paths, meta
 
 
-CONVERTED_SUFFIX = "+converted"  # folder suffix of --as-converted references
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -276,7 +273,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--as-converted", action="store_true",
                    help="render the scene as the engine sees it (its triangles, analytic shapes "
                         "tessellated, materials and lights, written back as a Mitsuba scene) "
-                        f"instead of the scene as written; stored under <scene>{CONVERTED_SUFFIX}/")
+                        f"instead of the scene as written; stored under <scene>{store.CONVERTED_SUFFIX}/")
     from harness.cli import add_tessellation_arg
     add_tessellation_arg(p)
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

@@ -129,11 +129,19 @@ def scene_dir_name(spec: str) -> str:
     return Path(spec).stem
 
 
+CONVERTED_SUFFIX = "+converted"  # folder of `reference --as-converted` references: <scene>+converted/
+
+
 def _root(root) -> Path:
     return ROOT if root is None else Path(root)
 
 
-def reference_path(scene: str, settings: Settings | None = None, *, root=None, **kw) -> Path:
+def _scene_dir(spec: str, as_converted: bool = False) -> str:
+    return scene_dir_name(spec) + (CONVERTED_SUFFIX if as_converted else "")
+
+
+def reference_path(scene: str, settings: Settings | None = None, *, root=None, as_converted: bool = False,
+                   **kw) -> Path:
     """``<root>/<scene>/<settings>.exr``; settings as a :class:`Settings` or as keywords
     (integrator, max_depth, width, height, spp, seed) — keywords are taken literally here,
     use :func:`resolve_settings` to fill in the scene's defaults."""
@@ -143,7 +151,7 @@ def reference_path(scene: str, settings: Settings | None = None, *, root=None, *
         if kw["integrator"] == "direct":
             kw.setdefault("max_depth", None)
         settings = Settings(**kw)
-    return _root(root) / scene_dir_name(scene) / f"{settings.string()}.exr"
+    return _root(root) / _scene_dir(scene, as_converted) / f"{settings.string()}.exr"
 
 
 def variance_path(exr: Path) -> Path:
@@ -170,7 +178,7 @@ def _display_path(p: Path) -> str:
 
 
 def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None = None,
-                       chunk_spp: int | None = None, threads: int = 1) -> str:
+                       chunk_spp: int | None = None, threads: int = 1, as_converted: bool = False) -> str:
     """The exact command line that (re)renders this reference."""
     parts = ["python", "-m", "harness", "reference", spec, "--integrator", s.integrator]
     if s.integrator == "path":
@@ -183,6 +191,8 @@ def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None
         parts += ["--variant", variant]
     if threads != 1:
         parts += ["--threads", str(threads)]
+    if as_converted:
+        parts += ["--as-converted"]
     if root is not None and Path(root).resolve() != ROOT:
         parts += ["--root", _display_path(Path(root))]
     return " ".join(shlex.quote(p) for p in parts)
@@ -203,9 +213,9 @@ def resolve_settings(spec: str, *, integrator: str = "path", max_depth: int | No
     return s, scene.content_hash()
 
 
-def find_references(spec: str, *, root=None) -> list[Settings]:
+def find_references(spec: str, *, root=None, as_converted: bool = False) -> list[Settings]:
     """Settings of every complete-looking reference of a scene (image + sidecar present)."""
-    d = _root(root) / scene_dir_name(spec)
+    d = _root(root) / _scene_dir(spec, as_converted)
     out = []
     for p in sorted(d.glob("*.json")) if d.is_dir() else []:
         try:
@@ -220,8 +230,9 @@ def find_references(spec: str, *, root=None) -> list[Settings]:
 def load_reference(scene: str, *, root=None, integrator: str = "path",
                    max_depth: int | None = None, width: int | None = None,
                    height: int | None = None, spp: int | None = None, seed: int = 0,
-                   check_hash: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The reference of ``scene`` (a scene spec, as for ``load_scene``) for these settings.
+                   check_hash: bool = True, as_converted: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The reference of ``scene`` (a scene spec, as for ``load_scene``) for these settings
+    (``as_converted``: the one Mitsuba rendered of the converted scene, `reference --as-converted`).
 
     Returns ``(img, var, meta)``: image and variance-of-the-mean, both float32 (H, W, 3),
     and the sidecar dict. Defaults: the scene's film size, the scene's max_depth for
@@ -235,20 +246,20 @@ def load_reference(scene: str, *, root=None, integrator: str = "path",
                                         width=width, height=height,
                                         spp=DEFAULT_SPP if spp is None else spp, seed=seed)
     if spp is None:
-        same = [s for s in find_references(scene, root=root)
+        same = [s for s in find_references(scene, root=root, as_converted=as_converted)
                 if (s.integrator, s.max_depth, s.width, s.height, s.seed)
                 == (want.integrator, want.max_depth, want.width, want.height, want.seed)]
         if same:
             want = max(same, key=lambda s: s.spp)
-    exr = reference_path(scene, want, root=root)
+    exr = reference_path(scene, want, root=root, as_converted=as_converted)
     side = sidecar_path(exr)
     var_p = variance_path(exr)
-    cmd = regenerate_command(scene, want, root=root)
-    name = f"{scene_dir_name(scene)}/{want.string()}"
+    cmd = regenerate_command(scene, want, root=root, as_converted=as_converted)
+    name = f"{_scene_dir(scene, as_converted)}/{want.string()}"
     missing = [p.name for p in (exr, var_p, side) if not p.is_file()]
     if missing:
         what = "no reference" if len(missing) == 3 else f"incomplete reference (missing {', '.join(missing)})"
-        others = [s.string() for s in find_references(scene, root=root) if s != want]
+        others = [s.string() for s in find_references(scene, root=root, as_converted=as_converted) if s != want]
         found = f" (found: {', '.join(others[:4])}{' ...' if len(others) > 4 else ''})" if others else ""
         raise MissingReferenceError(f"{what} for {name} in {_display_path(exr.parent)}{found}; "
                                     f"render it with: {cmd}")
@@ -263,7 +274,7 @@ def load_reference(scene: str, *, root=None, integrator: str = "path",
         raise StaleReferenceError(f"reference {name}: sidecar format {meta.get('format')} is not "
                                   f"{FORMAT}; regenerate it with: {cmd}")
     exact = regenerate_command(scene, want, root=root, variant=meta.get("variant"),
-                               chunk_spp=meta.get("chunk_spp"))
+                               chunk_spp=meta.get("chunk_spp"), as_converted=as_converted)
     if got != want:
         diff = ", ".join(f"{k} {a} != {b}" for k, a, b in
                          ((k, asdict(got)[k], asdict(want)[k]) for k in asdict(want))

@@ -243,6 +243,14 @@ def test_reference_as_converted(cbox, tmp_path):
     side = json.loads(paths["sidecar"].read_text())
     assert side["scene_as"] == "converted" and "--as-converted" in side["command"]
     assert [x["name"] for x in side["tessellation"]["shapes"]] == ["mirrorsphere", "glasssphere"]
+    # the store finds it as the converted reference, and only as that
+    from reference.store import MissingReferenceError, load_reference
+    img, var, m = load_reference(cbox, width=8, height=8, spp=4, root=tmp_path, as_converted=True)
+    assert img.shape == (8, 8, 3) and m["scene_as"] == "converted"
+    with pytest.raises(MissingReferenceError, match="--as-converted"):
+        load_reference(cbox, width=8, height=8, spp=8, root=tmp_path, as_converted=True)
+    with pytest.raises(MissingReferenceError):
+        load_reference(cbox, width=8, height=8, spp=4, root=tmp_path)
     paths, meta = make_reference(cbox, spp=4, width=8, height=8, root=tmp_path, progress=False)
     assert paths["image"].parent.name == "cbox" and meta["scene_as"] == "written"
 
