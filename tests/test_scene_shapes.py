@@ -219,16 +219,23 @@ def test_trace_matches_mitsuba_on_converted(cbox):
     assert a["excused"] <= 0.01 * res * res, a
 
 
-def test_photonmap_matches_mitsuba_on_converted(cbox):
+def photonmap_and_reference(spec, ref_spp: int, spp: int):
+    """(photon map, Mitsuba path reference on the converted scene, tracer, scene) at RES x RES,
+    max_depth DEPTH: 1M photons, radius 0.02, `spp` eye samples; reference seed 3."""
     from engine.photonmap import PhotonParams, render_photonmap
     from engine.tracer import Tracer
-    scene = load_scene(cbox, RES, RES)
-    ms = load_mitsuba(cbox, width=RES, height=RES, as_converted=True,
+    scene = load_scene(spec, RES, RES)
+    ms = load_mitsuba(spec, width=RES, height=RES, as_converted=True,
                       integrator={"type": "path", "max_depth": DEPTH})
-    ref, _ = render(ms, spp=8192, seed=3)
-    img, st = render_photonmap(Tracer(scene, "local-stack", "cpu"),
-                               PhotonParams.from_params(dict(photons="1M", radius=0.02, spp=64, seed=1,
-                                                             max_depth=DEPTH)), progress=False)
+    ref, _ = render(ms, spp=ref_spp, seed=3)
+    tracer = Tracer(scene, "local-stack", "cpu")
+    img, _ = render_photonmap(tracer, PhotonParams.from_params(dict(photons="1M", radius=0.02, spp=spp, seed=1,
+                                                                    max_depth=DEPTH)), progress=False)
+    return img, ref, tracer, scene
+
+
+def test_photonmap_matches_mitsuba_on_converted(cbox):
+    img, ref, _, _ = photonmap_and_reference(cbox, 8192, 64)
     mr, e = mean_ratio(img, ref), relmse(img, ref)
     print(f"cbox spheres: mean ratio {mr:.4f}, relMSE {e:.4f}")
     assert abs(mr - 1) < 0.02
@@ -370,15 +377,7 @@ def test_textured_floor_photonmap_matches_mitsuba(checker_box):
     within 4% and relMSE under 6e-3. Measured at 4096 spp over seeds: floor mean 1.016-1.030,
     relMSE 1.6e-3-2.4e-3, where two Mitsuba renders differ by 1.6% / 1.3e-3; with v flipped
     the floor's relMSE is 3.8e-2, with the texture's mean as a constant albedo 1.6e-2."""
-    from engine.photonmap import PhotonParams, render_photonmap
-    from engine.tracer import Tracer
-    scene = load_scene(checker_box, RES, RES)
-    ms = load_mitsuba(checker_box, width=RES, height=RES, as_converted=True,
-                      integrator={"type": "path", "max_depth": DEPTH})
-    ref, _ = render(ms, spp=8192, seed=3)
-    tracer = Tracer(scene, "local-stack", "cpu")
-    img, _ = render_photonmap(tracer, PhotonParams.from_params(dict(photons="1M", radius=0.02, spp=16, seed=1,
-                                                                    max_depth=DEPTH)), progress=False)
+    img, ref, tracer, scene = photonmap_and_reference(checker_box, 8192, 16)
     mr, e = mean_ratio(img, ref), relmse(img, ref)
     fl = _floor_pixels(tracer, scene)
     fmr, fe = mean_ratio(img[fl][None], ref[fl][None]), relmse(img[fl][None], ref[fl][None])
@@ -444,15 +443,7 @@ def test_env_photonmap_matches_mitsuba(env_scene):
     Mitsuba's path tracer on the converted scene (4096 spp): mean within 2%, relMSE under
     0.01 (measured over seeds 1-3: 0.992-1.002, 4.8e-3-5.5e-3); on the pixels that see the
     floor or the box (622) mean within 3% (measured 0.986-1.009, relMSE 7.8e-3-8.9e-3)."""
-    from engine.photonmap import PhotonParams, render_photonmap
-    from engine.tracer import Tracer
-    scene = load_scene(env_scene, RES, RES)
-    ms = load_mitsuba(env_scene, width=RES, height=RES, as_converted=True,
-                      integrator={"type": "path", "max_depth": DEPTH})
-    ref, _ = render(ms, spp=4096, seed=3)
-    tracer = Tracer(scene, "local-stack", "cpu")
-    img, _ = render_photonmap(tracer, PhotonParams.from_params(dict(photons="1M", radius=0.02, spp=16, seed=1,
-                                                                    max_depth=DEPTH)), progress=False)
+    img, ref, tracer, _ = photonmap_and_reference(env_scene, 4096, 16)
     mr, e = mean_ratio(img, ref), relmse(img, ref)
     g = tracer.trace_primary()["prim"].reshape(RES, RES) >= 0
     gmr = mean_ratio(img[g][None], ref[g][None])
