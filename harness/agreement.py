@@ -26,7 +26,8 @@ def _dist_to_edges(p, scene):
 
 def hit_agreement(scene, o, d, t_ours, t_ref, rel=1e-4):
     """-> dict with the fraction of hit/miss agreement (cracks excused), of t within rel,
-    and the number of rays excused as cracks."""
+    the number of rays excused as cracks, and `disagree`: the rays that differ otherwise
+    (hit/miss not excused, or t beyond rel)."""
     t_ours, t_ref = t_ours.ravel(), t_ref.ravel()
     h_o, h_r = np.isfinite(t_ours), np.isfinite(t_ref)
     dis = np.flatnonzero(h_o != h_r)
@@ -39,5 +40,6 @@ def hit_agreement(scene, o, d, t_ours, t_ref, rel=1e-4):
     both = h_o & h_r
     relerr = np.abs(t_ours[both] - t_ref[both]) / np.maximum(np.abs(t_ref[both]), 1e-30)
     return dict(hitmiss=1.0 - (len(dis) - excused) / len(t_ours), excused=excused,
+                disagree=int(len(dis) - excused + (relerr > rel).sum()),
                 t_within=float((relerr <= rel).mean()) if both.any() else 1.0,
                 hits=int(both.sum()), max_rel=float(relerr.max()) if both.any() else 0.0)

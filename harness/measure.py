@@ -136,10 +136,16 @@ def _frame_rays(scene_key, device: str, kd: tuple = (), order: str = "rows") -> 
                                             1, colour, so, sd, st, count])
         keep = st.numpy() > 0.0
         shadow = tuple(np.ascontiguousarray(a.numpy()[keep]) for a in (so, sd, st))
-        ts, ps = lay.trace(tr, *(wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32) for a in shadow), "any", off)
+        ts, ps = lay.trace(tr, *device_rays(shadow), "any", off)
         rays = {"closest": tuple(a.numpy() for a in (o, d, tm)), "any": shadow}
         ref = {"closest": (t.numpy(), prim.numpy()), "any": (ts.numpy(), ps.numpy())}
     return {"rays": rays, "ref": ref}
+
+
+def device_rays(arrays, device=None) -> tuple:
+    """(o, d, t_max) numpy arrays of _frame_rays as Warp arrays (vec3, vec3, float32)."""
+    import warp as wp
+    return tuple(wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device) for a in arrays)
 
 
 def _no_shadow_rays(scene: str) -> str:
@@ -191,10 +197,8 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
            "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))), **environment(device)}
 
     if ray_type in TRAVERSAL_RAY_TYPES:
-        import warp as wp
         fr_rays = _frame_rays(key, device, kd, ray_order)
-        o, d, tm = (wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device)
-                    for a in fr_rays["rays"][ray_type])
+        o, d, tm = device_rays(fr_rays["rays"][ray_type], device)
         t_ref, p_ref = fr_rays["ref"][ray_type]
         nrays = len(t_ref)
         if nrays == 0:
@@ -306,8 +310,7 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
         t_ref, p_ref = fr["ref"]["closest"]
         o, d, _ = fr["rays"]["closest"]
         a = hit_agreement(sc, o, d, t_ref, t, rel=T_REL_MITSUBA)
-        n = len(t)
-        cmp["mismatches"] = int(round((1.0 - a["hitmiss"]) * n + (1.0 - a["t_within"]) * a["hits"]))
+        cmp["mismatches"] = a["disagree"]
         cmp["cracks_excused"] = a["excused"]
         cmp["misses_vs_reference"] = int((np.isfinite(t_ref) & ~np.isfinite(t)).sum())
     if shadow is not None:
@@ -371,12 +374,12 @@ def _path_reference(scene: str, width: int, height: int, max_depth: int | None) 
 
 
 @functools.cache
-def _sees_emitter(scene: str, width: int, height: int, f: int) -> np.ndarray:
+def _sees_emitter(scene: str, width: int, height: int, f: int, device: str) -> np.ndarray:
     """Pixels (of the f-times downsampled image) whose 3x3 neighbourhood sees an area light:
     left out of the comparison, since few eye samples point-sample the light's edge where
     Mitsuba integrates the pixel (at 16x16 and 1 spp the mean differs by 2.5x from that alone)."""
     from scipy.ndimage import binary_dilation
-    tr = _tracer((scene, width, height), REFERENCE[0], (), "cpu")
+    tr = _tracer((scene, width, height), REFERENCE[0], (), device)
     prim = tr.trace_primary()["prim"]
     em = tr.scene.tri_emission.max(axis=1) > 0
     hit = (prim >= 0) & em[np.maximum(prim, 0)]
@@ -384,7 +387,8 @@ def _sees_emitter(scene: str, width: int, height: int, f: int) -> np.ndarray:
     return binary_dilation(hit, np.ones((3, 3), bool))
 
 
-def validate_photon_image(img, scene: str, width: int, height: int, max_depth, photons: int) -> dict:
+def validate_photon_image(img, scene: str, width: int, height: int, max_depth, photons: int,
+                          device: str = "cpu") -> dict:
     """-> validated, validation, validation_mean_ratio, validation_tolerance for one photon frame."""
     from engine.mitsuba_util import LLVM_HINT
     ref, variant = _path_reference(scene, width, height, max_depth)
@@ -395,7 +399,7 @@ def validate_photon_image(img, scene: str, width: int, height: int, max_depth, p
     ref = np.asarray(ref, np.float64)
     f = width // ref.shape[1]
     img = img.reshape(ref.shape[0], f, ref.shape[1], f, 3).mean(axis=(1, 3))
-    keep = ~_sees_emitter(scene, width, height, f)
+    keep = ~_sees_emitter(scene, width, height, f, device)
     mean_ref = float(ref[keep].mean()) if keep.any() else 0.0
     ratio = float(img[keep].mean()) / mean_ref if mean_ref > 0 else float("inf")
     return {"validated": bool(abs(ratio - 1.0) <= tol), "validation_mean_ratio": float(ratio),
@@ -440,7 +444,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
            "cell_factor": params.cell_factor, "cut_factor": params.cut_factor, **environment(device)}
     for k in ("emit", "trace", "index", "eye", "gather"):
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
-    row.update(validate_photon_image(img, scene, int(width), int(height), max_depth, st["photons_emitted"]))
+    row.update(validate_photon_image(img, scene, int(width), int(height), max_depth, st["photons_emitted"], device))
     if image:
         from harness.imageio import write_image
         exr, png = write_image(image, img, half=True)  # for viewing: half floats keep reports small

@@ -45,12 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ray-order", default="tiles", choices=("rows", "tiles"))
     args = ap.parse_args(argv)
 
-    import warp as wp
-
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    from harness.measure import _frame_rays, _tracer, compare_any, compare_hits
+    from harness.measure import _frame_rays, _tracer, compare_any, compare_hits, device_rays
     device = resolve_device(args.device)
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
@@ -60,8 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         tr = _tracer(key, algo, tuple(sorted(params.items())), device, kd)
         lay = get_layout(layout, lp)
         for kind in args.ray_types.split(","):
-            o, d, tm = (wp.array(a, dtype=wp.vec3 if a.ndim == 2 else wp.float32, device=device)
-                        for a in rays["rays"][kind])
+            o, d, tm = device_rays(rays["rays"][kind], device)
             t, p = lay.trace(tr, o, d, tm, kind, StageTimer(device, enabled=False))
             t_ref, p_ref = rays["ref"][kind]
             cmp = compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if kind == "closest" else compare_any(p.numpy(), p_ref)
