@@ -126,6 +126,7 @@ _IMAGE = {
 }
 LAYOUTS = ("uber", "split", "multipass")  # checked against engine.layouts when it imports
 RAY_TYPES = ("primary", "primary+shadow", "closest", "any")  # closest / any: traversal only (harness.measure)
+_RAY_ORDER = Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles")
 
 KINDS: dict[str, dict[str, Param]] = {
     "rays": {
@@ -137,13 +138,13 @@ KINDS: dict[str, dict[str, Param]] = {
         "layout_params": Param(_D, help="the layout's parameters"),
         "kd_params": Param(_D, help="kd-tree build parameters (engine.accel.kdtree.KdParams)"),
         "leaf_parts": Param(_I, minimum=1, help="split layout: cut the leaf list into n parts"),
-        "ray_order": Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles"),
+        "ray_order": _RAY_ORDER,
         **_COMMON,
     },
     "mitsuba-rays": {
         **_IMAGE,
         "ray_type": Param(_S, required=True, choices=RAY_TYPES),
-        "ray_order": Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles"),
+        "ray_order": _RAY_ORDER,
         **_COMMON,
     },
     "photons": {
@@ -619,14 +620,15 @@ def _check_run_key(src: _Source, where: _Where, key: str, value):
     spec = RUN_KEYS[key]
     if isinstance(value, list):
         raise src.error(where, key, f"expected {_type_name(spec.types)} (one value for the whole run), got a list")
-    if not _type_ok(value, spec.types):
-        raise src.error(where, key, f"expected {_type_name(spec.types)}, got {_show(value)}")
-    if spec.minimum is not None and value < spec.minimum:
-        raise src.error(where, key, f"must be >= {spec.minimum:g}, got {_show(value)}")
+    _check_value(src, where, key, spec, value)
 
 
 def _check_param(src: _Source, where: _Where, kind: str, key: str, value):
-    spec = KINDS[kind][key]
+    _check_value(src, where, key, KINDS[kind][key], value)
+
+
+def _check_value(src: _Source, where: _Where, key: str, spec: Param, value):
+    """One value against its Param: type, choices, minimum, scalars inside a dict."""
     if not _type_ok(value, spec.types):
         raise src.error(where, key, f"expected {_type_name(spec.types)}, got {_show(value)}")
     if spec.choices is not None and value not in spec.choices:
