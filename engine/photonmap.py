@@ -378,6 +378,37 @@ class _PassRunner:
         return self.img
 
 
+def sum_in_pass_order(images: dict, passes: int, shape) -> np.ndarray:
+    """The mean of the pass images {k: (H, W, 3)}, summed in float64 in pass order: the same
+    image whichever device or worker rendered a pass."""
+    acc = np.zeros(shape, np.float64)
+    for k in range(passes):
+        acc += np.asarray(images[k]).reshape(shape)
+    return (acc if passes == 1 else acc / passes).astype(np.float32)
+
+
+def frame_stats(params, counts, radii, depth, block_photons, stage_times: list, work_counts: list, stored: int,
+                rays: int, index: dict, devices, compile_s: float, frame_s: float, readback_s: float,
+                t_start: float) -> dict:
+    """render_photonmap's stats from what its passes report (per runner or per pass): stage
+    seconds and work counts summed, photons stored, rays (photon segments + eye rays)."""
+    stats: dict = {name: sum(t[name] for t in stage_times) for name in STAGES}
+    for name in work_counts[0]:
+        stats[name] = sum(c[name] for c in work_counts)
+    stats["photons_stored"] = int(stored)
+    stats.update(
+        photons=params.photons, passes=params.passes,
+        photons_per_pass=counts[0] if len(set(counts)) == 1 else counts,
+        radius=radii, radius_default=params.radius is None, max_depth=depth,
+        block_photons=block_photons, photon_bytes=PHOTON_BYTES, work_bytes_per_photon=WORK_BYTES,
+        memory_budget=params.memory_budget, photon_index=params.photon_index,
+        photon_groups=params.photon_groups, progressive=params.progressive, alpha=params.alpha,
+        spp=params.spp, seed=params.seed, devices=devices, compile_s=compile_s,
+        index=index, frame_s=frame_s, readback_s=readback_s,
+        render_s=time.perf_counter() - t_start, rays=int(rays))
+    return stats
+
+
 def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = None,
                      progress: bool = True, run_passes=None) -> tuple[np.ndarray, dict]:
     """Photon-map the tracer's scene: (linear RGB (H, W, 3) float32, stats).
@@ -483,29 +514,14 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         img = dev_img.numpy().reshape(shape).copy()
         readback_s = time.perf_counter() - t0
     else:
-        acc = np.zeros(shape, np.float64)
-        for k in range(params.passes):  # pass order: the same sum whichever device rendered a pass
-            acc += images[k]
-        img = (acc if params.passes == 1 else acc / params.passes).astype(np.float32)
+        img = sum_in_pass_order(images, params.passes, shape)
         frame_s = time.perf_counter() - t_start
         readback_s = 0.0  # inside the passes
 
-    stage_times = [r.times() for r in runners]
-    stats: dict = {name: sum(t[name] for t in stage_times) for name in STAGES}
-    for name in runners[0].counts:
-        stats[name] = sum(r.counts[name] for r in runners)
-    stats["photons_stored"] = int(sum(int(r.stored.numpy()[0]) for r in runners))
-    stats.update(
-        photons=params.photons, passes=params.passes,
-        photons_per_pass=counts[0] if len(set(counts)) == 1 else counts,
-        radius=radii, radius_default=params.radius is None, max_depth=depth,
-        block_photons=block_photons, photon_bytes=PHOTON_BYTES, work_bytes_per_photon=WORK_BYTES,
-        memory_budget=params.memory_budget, photon_index=params.photon_index,
-        photon_groups=params.photon_groups, progressive=params.progressive, alpha=params.alpha,
-        spp=params.spp, seed=params.seed, devices=devices, compile_s=compile_s,
-        index=runners[0].index.stats(), frame_s=frame_s, readback_s=readback_s,
-        render_s=time.perf_counter() - t_start,
-        rays=int(sum(int(r.side.rays.numpy()[0]) for r in runners)))  # photon segments + eye rays
+    stats = frame_stats(params, counts, radii, depth, block_photons, [r.times() for r in runners],
+                        [r.counts for r in runners], sum(int(r.stored.numpy()[0]) for r in runners),
+                        sum(int(r.side.rays.numpy()[0]) for r in runners), runners[0].index.stats(), devices,
+                        compile_s, frame_s, readback_s, t_start)
     return img, stats
 
 

@@ -20,15 +20,12 @@ dict and the worker's own environment (device, versions, commit), which its rows
 from __future__ import annotations
 
 import contextlib
-import importlib.metadata
 import logging
 import os
 import socket
 import sys
 import time
 from urllib.parse import urlsplit
-
-import numpy as np
 
 from engine.errors import PhotonbenchError
 
@@ -43,13 +40,8 @@ KILL_ENV = "PHOTONBENCH_TEST_KILL_PASS"
 
 
 def _versions() -> dict[str, str]:
-    out = {}
-    for dist in CHECKED_PACKAGES:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+    from harness.bench import _version
+    return {dist: _version(dist) for dist in CHECKED_PACKAGES}
 
 
 def driver_versions() -> dict[str, str]:
@@ -199,7 +191,7 @@ def render(scene, strategy: str, device: str, strategy_params: dict | None, para
 def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, depth, depth_eff, block_photons,
                 show, t_start):
     import ray
-    from engine.photonmap import PHOTON_BYTES, STAGES, WORK_BYTES
+    from engine.photonmap import frame_stats, sum_in_pass_order
     cam = scene.camera
     shape = (cam.height, cam.width, 3)
     n_workers = min(p.passes, _worker_slots(device))
@@ -239,24 +231,13 @@ def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, 
         for a in actors:
             ray.kill(a)
 
-    acc = np.zeros(shape, np.float64)
-    for k in range(p.passes):  # pass order: the same sum whichever worker rendered a pass
-        acc += results[k]["img"].reshape(shape)
-    img = (acc if p.passes == 1 else acc / p.passes).astype(np.float32)
+    img = sum_in_pass_order({k: r["img"] for k, r in results.items()}, p.passes, shape)
     frame_s = time.perf_counter() - t_start
     per = [results[k] for k in range(p.passes)]
-    stats: dict = {s: sum(r["times"][s] for r in per) for s in STAGES}
-    for name in per[0]["counts"]:
-        stats[name] = sum(r["counts"][name] for r in per)
-    stats["photons_stored"] = sum(r["stored"] for r in per)
-    stats.update(
-        photons=p.photons, passes=p.passes, photons_per_pass=counts[0] if len(set(counts)) == 1 else counts,
-        radius=radii, radius_default=p.radius is None, max_depth=depth, block_photons=block_photons,
-        photon_bytes=PHOTON_BYTES, work_bytes_per_photon=WORK_BYTES, memory_budget=p.memory_budget,
-        photon_index=p.photon_index, photon_groups=p.photon_groups, progressive=p.progressive, alpha=p.alpha,
-        spp=p.spp, seed=p.seed, devices=sorted({r["where"] for r in per}), workers=n_workers,
-        compile_s=sum(r["compile_s"] for r in per), index=per[0]["index"], frame_s=frame_s, readback_s=0.0,
-        render_s=time.perf_counter() - t_start, rays=sum(r["rays"] for r in per))
+    stats = frame_stats(p, counts, radii, depth, block_photons, [r["times"] for r in per], [r["counts"] for r in per],
+                        sum(r["stored"] for r in per), sum(r["rays"] for r in per), per[0]["index"],
+                        sorted({r["where"] for r in per}), sum(r["compile_s"] for r in per), frame_s, 0.0, t_start)
+    stats["workers"] = n_workers
     return img, stats
 
 
