@@ -325,7 +325,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     if textures:
         sizes = [t[0].shape[0] * t[0].shape[1] for t in textures]
         offs = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        tex_arrays = [np.concatenate([np.concatenate(uvs)[keep]]).astype(np.float32),
+        tex_arrays = [np.concatenate(uvs)[keep].astype(np.float32),
                       np.concatenate([t[0].reshape(-1, 3) for t in textures]).astype(np.float32),
                       np.array([[o, t[0].shape[1], t[0].shape[0], t[1], t[2]] for o, t in zip(offs, textures)],
                                np.int32),
