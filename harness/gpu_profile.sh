@@ -15,7 +15,8 @@ i=0
 for s in "$@"; do
   i=$((i + 1))
   [ "$i" -gt "${NCU:-3}" ] && break
-  ncu --kernel-name regex:trace_rays --launch-skip 1 --launch-count 1 ${NCU_ARGS:---section SpeedOfLight --section WarpStateStats --section MemoryWorkloadAnalysis --section Occupancy --section LaunchStats --section SchedulerStats --section ComputeWorkloadAnalysis --section MemoryWorkloadAnalysis_Tables} \
+  # Only the timed launches run inside harness.profile's profiler range: the first is the strategy's warm kernel.
+  ncu --profile-from-start off --launch-count 1 ${NCU_ARGS:---section SpeedOfLight --section WarpStateStats --section MemoryWorkloadAnalysis --section Occupancy --section LaunchStats --section SchedulerStats --section ComputeWorkloadAnalysis --section SourceCounters} \
     python3 -m harness.profile "$scene" "$s" --launches 2 --ray-types "${RAY_TYPES:-closest}" > "$out/ncu-$i.txt" 2>&1
   echo "$i $s: $(grep -E ' Duration|Registers Per Thread|Achieved Occupancy|L1/TEX Hit Rate|L2 Hit Rate' "$out/ncu-$i.txt" | tr -s ' ' | tr '\n' ';')"
 done

@@ -84,13 +84,18 @@ def compare_hits(t, prim, t_ref, prim_ref) -> dict:
 # the frame kernels spawn them from the reference strategy's hits). The same arrays go to
 # warp-bvh (mesh_query_ray in a kernel of the same shape) and to Mitsuba.
 TRAVERSAL_RAY_TYPES = ("closest", "any")
-# Mitsuba intersects with its own (non-watertight) test: its hits agree when t is within
-# T_REL_MITSUBA; a hit/miss difference whose hit point lies on a triangle edge (a ray through
-# a ~1-ulp crack of mitsuba.cornell_box()'s corners, or exactly through a shared edge) is
-# excused and counted in `cracks_excused` (harness.agreement); a row validates when at most
-# MITSUBA_MISMATCH_FRACTION of its rays disagree otherwise.
-T_REL_MITSUBA = 1e-4
-MITSUBA_MISMATCH_FRACTION = 1e-4
+# The peers (Mitsuba, and Warp's BVH with mesh_query_ray) intersect with their own
+# (non-watertight) tests: their hits agree when t is within T_REL_PEER; a hit/miss difference
+# whose hit point lies on a triangle edge (a ray through a ~1-ulp crack of
+# mitsuba.cornell_box()'s corners, or exactly through a shared edge) is excused and counted in
+# `cracks_excused` (harness.agreement); a peer row validates when at most PEER_MISMATCH_FRACTION
+# of its rays disagree otherwise. The kd-tree strategies share one watertight test and must
+# agree exactly.
+T_REL_PEER = 1e-4
+PEER_MISMATCH_FRACTION = 1e-4
+PEER_VALIDATION = (f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL_PEER:g} "
+                   f"relative, rays through edge cracks excused; at most {PEER_MISMATCH_FRACTION:g} "
+                   f"of the rays may differ)")
 
 
 RAY_ORDERS = ("rows", "tiles")
@@ -196,6 +201,7 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
     row = {"triangles": sc.num_triangles, "kd_nodes": int(len(tr.tree.node_info)),
            "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))), **environment(device)}
 
+    peer = not tr.strategy.uses_kdtree  # warp-bvh: validated by the peer rule
     if ray_type in TRAVERSAL_RAY_TYPES:
         fr_rays = _frame_rays(key, device, kd, ray_order)
         o, d, tm = device_rays(fr_rays["rays"][ray_type], device)
@@ -209,6 +215,11 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         t, p = run(StageTimer(device, enabled=False))
         cmp = (compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if ray_type == "closest"
                else compare_any(p.numpy(), p_ref))
+        if peer and ray_type == "closest":
+            from harness.agreement import hit_agreement
+            ro, rd, _ = fr_rays["rays"][ray_type]
+            a = hit_agreement(sc, ro, rd, t_ref, t.numpy(), rel=T_REL_PEER)
+            cmp["mismatches"], cmp["cracks_excused"] = a["disagree"], a["excused"]
         cmp["shadow_mismatches"] = 0
     else:
         ref = _reference_frame(key, ray_type, device, kd)
@@ -222,9 +233,13 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
                                         (np.abs(fr.colour - ref.colour).max(-1) >
                                          1e-4 * np.abs(ref.colour).max(-1) + 1e-12)).sum())
     # Validate against the reference strategy on the same rays before timing anything.
-    validated = cmp["mismatches"] == 0 and cmp["shadow_mismatches"] == 0
-    row.update(rays=nrays, **cmp, validated=validated,
-               validation=f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL:g} relative)")
+    if peer:
+        validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= PEER_MISMATCH_FRACTION * nrays
+        validation = PEER_VALIDATION
+    else:
+        validated = cmp["mismatches"] == 0 and cmp["shadow_mismatches"] == 0
+        validation = f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL:g} relative)"
+    row.update(rays=nrays, **cmp, validated=bool(validated), validation=validation)
     _refuse_unvalidated(strategy, layout, tr, cmp["mismatches"], cmp["shadow_mismatches"], nrays)
 
     for _ in range(warmup):
@@ -309,7 +324,7 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
         t[~np.isfinite(t) | (t >= 3.0e38)] = np.inf
         t_ref, p_ref = fr["ref"]["closest"]
         o, d, _ = fr["rays"]["closest"]
-        a = hit_agreement(sc, o, d, t_ref, t, rel=T_REL_MITSUBA)
+        a = hit_agreement(sc, o, d, t_ref, t, rel=T_REL_PEER)
         cmp["mismatches"] = a["disagree"]
         cmp["cracks_excused"] = a["excused"]
         cmp["misses_vs_reference"] = int((np.isfinite(t_ref) & ~np.isfinite(t)).sum())
@@ -319,7 +334,7 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
         cmp[key_col] = int((occ != (fr["ref"]["any"][1] >= 0)).sum())
     shadow_count = 0 if shadow is None else len(fr["rays"]["any"][0])
     rays = (0 if primary is None else len(fr["rays"]["closest"][0])) + shadow_count
-    validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= MITSUBA_MISMATCH_FRACTION * rays
+    validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= PEER_MISMATCH_FRACTION * rays
     for _ in range(warmup):
         frame()
     times = []
@@ -329,9 +344,7 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
         times.append((time.perf_counter() - t0) * 1e3)
     return {"triangles": sc.num_triangles, "rays": rays, "shadow_rays": shadow_count, "variant": variant,
             **cmp, "validated": bool(validated),
-            "validation": (f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL_MITSUBA:g} "
-                           f"relative, rays through edge cracks excused; at most {MITSUBA_MISMATCH_FRACTION:g} "
-                           f"of the rays may differ)"),
+            "validation": PEER_VALIDATION,
             **_timing(times, rays), **environment(ours)}
 
 

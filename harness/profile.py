@@ -1,19 +1,36 @@
 """Traversal kernels for Nsight Compute: trace a scene's frame rays with the given strategies.
 
-    ncu --kernel-name regex:trace_rays --launch-skip 2 --launch-count 1 --section ... \
-        python -m harness.profile conference short-stack local-stack warp-bvh
+    ncu --profile-from-start off --launch-count 1 --section ... \
+        python -m harness.profile conference short-stack --ray-types closest
 
 Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.measure's
 `closest` camera rays, then the `any` shadow rays) once to count its mismatches against
-local-stack/uber, then `--launches` times, so that ncu can skip the first (cold) launches;
-kernel names are Warp's (`trace_rays_<hash>`). It prints one line per strategy and ray type
-(CUDA events, median of the launches, and the mismatches).
+local-stack/uber, then `--launches` times. Only those timed launches run inside the CUDA
+profiler range (cuProfilerStart / cuProfilerStop), so `--profile-from-start off` profiles the
+strategy's own warm kernel, never the reference walks that make the rays. It prints one line
+per strategy and ray type (CUDA events, median of the launches, and the mismatches).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import statistics
 import sys
+
+
+@contextlib.contextmanager
+def profiler_range(device: str):
+    """The CUDA profiler's collection range (a no-op on the CPU)."""
+    if not str(device).startswith("cuda"):
+        yield
+        return
+    cu = ctypes.CDLL("libcuda.so.1")
+    cu.cuProfilerStart()
+    try:
+        yield
+    finally:
+        cu.cuProfilerStop()
 
 
 def parse_spec(spec: str) -> tuple[str, str, dict, dict, dict]:
@@ -63,10 +80,11 @@ def main(argv: list[str] | None = None) -> int:
             t_ref, p_ref = rays["ref"][kind]
             cmp = compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if kind == "closest" else compare_any(p.numpy(), p_ref)
             times = []
-            for _ in range(args.launches):
-                timer = StageTimer(device)
-                lay.trace(tr, o, d, tm, kind, timer)
-                times.append(sum(timer.ms().values()))
+            with profiler_range(device):
+                for _ in range(args.launches):
+                    timer = StageTimer(device)
+                    lay.trace(tr, o, d, tm, kind, timer)
+                    times.append(sum(timer.ms().values()))
             med = statistics.median(times)
             print(f"{spec:40s} {kind:8s} {len(tm):9d} rays  {med:8.3f} ms  {len(tm) / med / 1e3:9.1f} Mrays/s  "
                   f"{cmp['mismatches']} mismatches vs local-stack/uber", flush=True)

@@ -366,7 +366,8 @@ def _params_of(row, key="strategy_params") -> dict:
 
 
 def config_label(row, omit: str | None = None, params: bool = True) -> str:
-    """``strategy[params] / layout`` (+ ``, n leaf parts``); the Mitsuba peer by name.
+    """``strategy[params] kd[params] / layout[params]`` (+ ``, rows order``, ``, n leaf parts``);
+    the Mitsuba peer by name.
     ``omit="layout"`` leaves the layout out (when it is a column of the table); ``params=False``
     leaves out the strategy's parameters."""
     if row.get("kind") == "mitsuba-rays":
@@ -380,8 +381,16 @@ def config_label(row, omit: str | None = None, params: bool = True) -> str:
     kp = _params_of(row, "kd_params")
     if kp and params:
         s += " kd[" + ", ".join(f"{k}={v}" for k, v in kp.items()) + "]"
+    lay = _params_of(row, "layout_params") if params else {}
     if not _missing(row.get("layout")) and omit != "layout":
         s += f" / {row['layout']}"
+        if lay:
+            s += "[" + ", ".join(f"{k}={v}" for k, v in lay.items()) + "]"
+    elif lay:
+        s += " layout[" + ", ".join(f"{k}={v}" for k, v in lay.items()) + "]"
+    order = row.get("ray_order")
+    if params and not _missing(order) and order not in ("", "tiles"):
+        s += f", {order} order"
     lp = _num(row.get("leaf_parts"))
     if not math.isnan(lp) and lp != 1:
         s += f", {int(lp)} leaf parts"
@@ -630,15 +639,22 @@ def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
             lines += [f"ours/theirs for {metric}: their time over ours (above 1: we are faster).", ""]
 
     # the kd-tree family against Warp's own BVH (SAH builder), the strategies issue's target
-    body = kd_vs_bvh(ok, metric, pivot, pvals)
+    body = kd_vs_peers(ok, metric, pivot, pvals)
     if body:
-        lines += ["### Best kd-tree configuration against Warp's BVH (SAH builder), same run", "",
-                  "Best: the fastest validated kd-tree configuration. A Warp BVH row that failed validation "
-                  "gives no plain ratio.", "",
+        has_m = any(m is not None for *_, m, _, _ in body)
+        lines += ["### Best kd-tree configuration against the peers (Warp's BVH, SAH builder"
+                  + (", and Mitsuba 3" if has_m else "") + "), same run", "",
+                  "Best: the fastest validated kd-tree configuration; ratios are the kd-tree's speed over the "
+                  f"peer's (above 1: the kd-tree is faster); issue 12's targets: {KD_VS_BVH_TARGET}x Warp's BVH, "
+                  f"{KD_VS_MITSUBA_TARGET}x Mitsuba. A peer row that failed validation gives no plain ratio.", "",
                   *_md([pivot or "", "best kd-tree configuration", f"{metric} (kd-tree)",
-                        f"{metric} (warp-bvh, sah)", "kd-tree / warp-bvh"],
-                       [[pv if pivot else "", config_label(k), _shown(k, metric), _shown(b, metric), rt]
-                        for pv, k, b, rt in body])]
+                        f"{metric} (warp-bvh, sah)", "kd-tree / warp-bvh",
+                        *([f"{metric} (Mitsuba)", "kd-tree / Mitsuba"] if has_m else [])],
+                       [[pv if pivot else "", config_label(k), _shown(k, metric),
+                         _shown(b, metric) if b is not None else "–", rb if rb is not None else "–",
+                         *([_shown(m, metric) if m is not None else "–", rm if rm is not None else "–"]
+                           if has_m else [])]
+                        for pv, k, b, m, rb, rm in body])]
 
     # details
     lines += _details(ok, pivot)
@@ -666,26 +682,46 @@ def _slowdown(r, b, metric: str, higher: bool):
     return ratio(q_of(r, metric, "row"), q_of(b, metric, "baseline"))
 
 
-def kd_vs_bvh(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
-    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row, Ratio)] for each pivot
-    value that has both (the Ratio says if the BVH row failed validation)."""
+def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
+    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row or None, Mitsuba row or
+    None, Ratio vs the BVH or None, Ratio vs Mitsuba or None)] for each pivot value with a
+    validated kd-tree row and at least one peer (a Ratio says if the peer failed validation).
+    Mitsuba is compared on the traversal-only ray types alone (identical work there).
+    Ratios are ours over theirs (above 1: the kd-tree is faster) for rates and times alike."""
     higher = metric in HIGHER_IS_BETTER
-    ours = [r for r in ok if r.get("kind") == "rays"]
+    def default_order(r):  # peers and kd-tree on the same ray order (the experiment's default)
+        return _missing(r.get("ray_order")) or r.get("ray_order") in ("", "tiles")
+    ours = [r for r in ok if r.get("kind") == "rays" and default_order(r)]
     kd = [r for r in ours if r.get("strategy") != "warp-bvh" and _valid(r) and not math.isnan(_num(r.get(metric)))]
     bvh = [r for r in ours if r.get("strategy") == "warp-bvh" and _params_of(r).get("builder", "sah") == "sah"]
+    mit = [r for r in ok if r.get("kind") == "mitsuba-rays" and default_order(r)]
     if pvals is None:
         pvals = list(dict.fromkeys(r.get(pivot) for r in ours)) if pivot else [None]
+
+    def vs(best, peer, name):
+        if peer is None:
+            return None
+        return ratio(q_of(best, metric, "kd-tree"), q_of(peer, metric, name)) if higher else \
+            ratio(q_of(peer, metric, name), q_of(best, metric, "kd-tree"))
     out = []
     for pv in pvals:
         k = [r for r in kd if pivot is None or _same(r.get(pivot), pv)]
         b = [r for r in bvh if pivot is None or _same(r.get(pivot), pv)]
-        if not k or not b:
+        m = [r for r in mit if pivot is None or _same(r.get(pivot), pv)]
+        if not k or not (b or m):
             continue
         best = (max if higher else min)(k, key=lambda r: _num(r.get(metric)))
-        rt = ratio(q_of(best, metric, "kd-tree"), q_of(b[0], metric, "warp-bvh")) if higher else \
-            ratio(q_of(b[0], metric, "warp-bvh"), q_of(best, metric, "kd-tree"))
-        out.append((pv, best, b[0], rt))
+        b0, m0 = (b[0] if b else None), (m[0] if m else None)
+        if pivot == "ray_type" and pv not in ("closest", "any"):
+            m0 = None  # Mitsuba's primary(+shadow) rows time intersection alone, our frames shade too
+        out.append((pv, best, b0, m0, vs(best, b0, "warp-bvh"), vs(best, m0, "Mitsuba")))
     return out
+
+
+def kd_vs_bvh(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
+    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row, Ratio)] for each pivot
+    value that has both (the Ratio says if the BVH row failed validation)."""
+    return [(pv, k, b, rb) for pv, k, b, _, rb, _ in kd_vs_peers(ok, metric, pivot, pvals) if b is not None]
 
 
 def _state_cell(r) -> str:
@@ -1371,11 +1407,12 @@ RESULTS_END = "<!-- results:end -->"
 README = ROOT / "README.md"
 # Targets set by the project's issues (the CSVs cannot hold them).
 KD_VS_BVH_TARGET = 1.5          # issue 12: best kd-tree strategy >= 1.5x warp-bvh (SAH), same run
+KD_VS_MITSUBA_TARGET = 1.2      # issue 12: and >= 1.2x Mitsuba's OptiX on the same rays
 PHOTON_TARGETS = (              # issue 4: whole-frame times on an H100, coherent groups, one pass
     ({"scene": "cornell-box", "photons": 1 << 20, "passes": 1}, 3.3),
     ({"scene": "conference", "photons": 1 << 21, "passes": 1}, 100.0),
 )
-HEADLINE_ORDER = ("table1", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling", "photons",
+HEADLINE_ORDER = ("table1", "traversal", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling", "photons",
                   "photon-cells")
 
 
@@ -1429,6 +1466,44 @@ def _unvalidated_text(rows: list[dict], pivot: str | None) -> str:
                      for (lab, st), pvs in groups.items())
 
 
+def _peers_text(ok, metric: str, pivot, pvals) -> list[str]:
+    """Sentences for a headline: the best kd-tree against each peer per pivot value, with the
+    issue-12 targets judged only where both sides are validated and apart beyond noise."""
+    body = kd_vs_peers(ok, metric, pivot, pvals)
+    out = []
+    for name, idx, target in (("Warp's BVH (SAH)", 4, KD_VS_BVH_TARGET), ("Mitsuba 3", 5, KD_VS_MITSUBA_TARGET)):
+        rows = [(b[0], b[1], b[idx]) for b in body if b[idx] is not None]
+        if not rows:
+            continue
+        if all(rt.ok for *_, rt in rows):
+            out.append(f"Best kd-tree / {name}: " + ", ".join(
+                f"{rt.plain()} ({pv}, {config_label(k)})" for pv, k, rt in rows) + ".")
+            met = all(rt.value >= target and not rt.noise for *_, rt in rows)
+            out.append(f"The target of at least {target}x (issue 12): {'reached' if met else 'not reached'}.")
+        else:
+            why = "; ".join(f"{pv}: {rt.problem}" for pv, _, rt in rows if not rt.ok)
+            out.append(f"Best kd-tree against {name}: no ratio is claimed ({why}); the target of at least "
+                       f"{target}x (issue 12) cannot be judged from this run.")
+    return out
+
+
+def _h_traversal(exp: Experiment, raw, ok) -> list[str]:
+    metric = exp.report.get("metric", "mrays_per_s")
+    pivot = exp.report.get("columns", "ray_type")
+    pvals = list(dict.fromkeys(r.get(pivot) for r in ok))
+    good = sum(_valid(r) for r in ok)
+    parts = [f"{len(ok)} configurations ({good} validated), Mrays/s of traversal only."]
+    for pv, k, b, m, rb, rm in kd_vs_peers(ok, metric, pivot, pvals):
+        bits = [f"best kd-tree {config_label(k)} {_fmt_spread(k, metric)}"]
+        if b is not None:
+            bits.append(f"Warp's BVH (SAH) {_fmt_spread(b, metric)}" + ("" if _valid(b) else " (failed validation)"))
+        if m is not None:
+            bits.append(f"{config_label(m)} {_fmt_spread(m, metric)}" + ("" if _valid(m) else " (failed validation)"))
+        parts.append(f"{pv}: " + ", ".join(bits) + ".")
+    parts += _peers_text(ok, metric, pivot, pvals)
+    return _wrap(_head(exp.name, raw, ok) + " " + " ".join(parts))
+
+
 def _h_table1(exp: Experiment, raw, ok) -> list[str]:
     metric = "fps"
     pivot = exp.report.get("columns", "ray_type")
@@ -1453,17 +1528,7 @@ def _h_table1(exp: Experiment, raw, ok) -> list[str]:
     bad = _unvalidated_text([r for r in ok if r.get("kind") in ("rays", "mitsuba-rays")], pivot)
     if bad:
         parts.append(f"Left out of these numbers: {bad}.")
-    kb = kd_vs_bvh(ok, metric, pivot, pvals)
-    if kb:
-        if all(rt.ok for *_, rt in kb):
-            parts.append("Best kd-tree / Warp's BVH (SAH): " + ", ".join(
-                f"{rt.plain()} ({pv}, {config_label(k)})" for pv, k, _, rt in kb) + ".")
-            met = all(rt.value >= KD_VS_BVH_TARGET and not rt.noise for *_, rt in kb)
-            parts.append(f"The target of at least {KD_VS_BVH_TARGET}x (issue 12): {'reached' if met else 'not reached'}.")
-        else:
-            why = "; ".join(f"{pv}: {rt.problem}" for pv, _, _, rt in kb if not rt.ok)
-            parts.append(f"Best kd-tree against Warp's BVH (SAH): no ratio is claimed ({why}); the target of at least "
-                         f"{KD_VS_BVH_TARGET}x (issue 12) cannot be judged from this run.")
+    parts += _peers_text(ok, metric, pivot, pvals)
     # layouts against the uber kernel, same strategy and ray type, both validated
     by: dict = {}
     for r in ok:
@@ -1664,7 +1729,7 @@ def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
     return _wrap(_head(exp.name, raw, ok) + " fastest frame of each index, validated rows: " + "; ".join(parts) + ".")
 
 
-_HEADLINES = {"table1": _h_table1, "stages": _h_stages, "split-vs-multipass": _h_baseline,
+_HEADLINES = {"table1": _h_table1, "traversal": _h_traversal, "stages": _h_stages, "split-vs-multipass": _h_baseline,
               "stack-depth": _h_baseline, "registers": _h_registers, "scaling": _h_scaling,
               "photons": _h_photons, "photon-cells": _h_photon_cells}
 

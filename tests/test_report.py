@@ -268,14 +268,16 @@ def test_kd_tree_against_a_failing_warp_bvh_is_labelled_not_plain(tmp_path):
         return out
     exp = load_experiment("table1")
     res, text = _run(exp, tmp_path, measures={**FAKE_MEASURES, "rays": bvh_fails})
-    sec = text.split("### Best kd-tree configuration against Warp's BVH")[1].split("###")[0]
+    sec = text.split("### Best kd-tree configuration against the peers")[1].split("###")[0]
     assert "| kd-tree / warp-bvh | kd-tree / warp-bvh, unvalidated |" in sec
     for row in _lines(sec, "| primary"):
-        assert re.search(r"\| – \| \([0-9.]+\) ✗ warp-bvh failed validation \|$", row), row
+        # Mitsuba is compared on the traversal-only ray types alone: "–" for primary rows
+        assert re.search(r"\| – \| \([0-9.]+\) ✗ warp-bvh failed validation \| – \| – \|$", row), row
     # with a validated BVH the same table gives the plain ratio
     res, text = _run(exp, tmp_path / "ok")
-    sec = text.split("### Best kd-tree configuration against Warp's BVH")[1].split("###")[0]
-    assert "unvalidated" not in sec and re.search(r"\| primary \| .* \| [0-9]\.[0-9]{2} \|$", sec, re.M)
+    sec = text.split("### Best kd-tree configuration against the peers")[1].split("###")[0]
+    assert "unvalidated" not in sec and re.search(r"\| primary \| .* \| [0-9]\.[0-9]{2} \| – \| – \|$", sec, re.M)
+    assert re.search(r"\| closest \| .* \| [0-9]\.[0-9]{2} \| [0-9,]+ \| [0-9]\.[0-9]{2} \|$", sec, re.M)
 
 
 def test_failed_validation_lists_every_validation_column(tmp_path):
@@ -566,3 +568,14 @@ def test_update_readme_rewrites_only_between_the_markers(tmp_path, monkeypatch):
     readme.write_text("no markers\n")
     with pytest.raises(PhotonbenchError, match="results:begin"):
         report.update_readme(readme, reports)
+
+
+def test_config_label_names_layout_parameters_and_ray_order():
+    """Rows that differ only in launch configuration or ray order get different labels (else the
+    summary table would merge them into one configuration)."""
+    base = {"kind": "rays", "strategy": "local-stack", "layout": "uber"}
+    a = report.config_label(base)
+    b = report.config_label({**base, "layout_params": '{"block_dim": 64}'})
+    c = report.config_label({**base, "ray_order": "rows"})
+    assert a == "local-stack / uber" and b == "local-stack / uber[block_dim=64]" and c == "local-stack / uber, rows order"
+    assert report.config_label({**base, "ray_order": "tiles"}) == a

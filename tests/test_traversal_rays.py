@@ -67,6 +67,25 @@ def test_wrong_hits_fail_validation(monkeypatch):
         measure.measure_rays(*SCENE, strategy="short-stack", ray_type="closest", device="cpu", repeats=1, warmup=0)
 
 
+def test_warp_bvh_peer_rule_and_failure(monkeypatch):
+    """Warp's BVH is a peer with its own (non-watertight) triangle test: it is validated by the
+    peer rule (cracks excused, at most PEER_MISMATCH_FRACTION of the rays may differ), and
+    still fails on wrong hits; a failing peer is timed and shown as failing, not refused."""
+    row = measure.measure_rays(*SCENE, strategy="warp-bvh", ray_type="closest", device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["validation"] == measure.PEER_VALIDATION
+    real = measure._frame_rays.__wrapped__
+
+    def wrong(*a):
+        out = real(*a)
+        t, p = out["ref"]["closest"]
+        out["ref"]["closest"] = (t * 1.01, p)
+        return out
+    monkeypatch.setattr(measure, "_frame_rays", wrong)
+    bad = measure.measure_rays(*SCENE, strategy="warp-bvh", ray_type="closest", device="cpu", repeats=1, warmup=0)
+    assert not bad["validated"] and bad["mismatches"] > measure.PEER_MISMATCH_FRACTION * bad["rays"]
+    assert bad["median_ms"] > 0
+
+
 @needs_vector
 @pytest.mark.parametrize("ray_type", ["closest", "any", "primary+shadow"])
 def test_mitsuba_peer_on_identical_rays(ray_type):
