@@ -55,7 +55,7 @@ import numpy as np
 
 from ..errors import check_params
 
-__all__ = ["KdParams", "KdTree", "build_kdtree"]
+__all__ = ["KdParams", "KdTree", "build_kdtree", "sah_cost"]
 
 LEAF = 3                      # low two bits of node_info for a leaf
 NODE_ORDERS = ("bfs", "dfs")
@@ -199,6 +199,20 @@ def node_boxes(tree: KdTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             face[child, k] = s
         frontier = np.concatenate([ci, ci + 1])
     return lo, hi, depth
+
+
+def sah_cost(tree: KdTree, params: KdParams | None = None) -> float:
+    """The tree's SAH cost, (C_T sum_inner A + C_I sum_leaves N A) / A_root over half surface
+    areas A: the expected cost of a ray through the root box (what stats["sah_cost"] holds),
+    for comparing trees of one scene. Any node order (children need only follow parents)."""
+    p = KdParams() if params is None else params
+    lo, hi, _ = node_boxes(tree)
+    A = _half_area(lo, hi)
+    leaf = (tree.node_info & 3) == LEAF
+    n = np.diff(tree.leaf_begin)[tree.node_info[leaf] >> 2]
+    if A[0] <= 0:                               # no triangles (a triangle has area: so has the root)
+        return float(p.intersection_cost * np.unique(tree.leaf_tris).size)
+    return float((p.traversal_cost * A[~leaf].sum() + p.intersection_cost * (n * A[leaf]).sum()) / A[0])
 
 
 def depth_first_order(tree: KdTree) -> KdTree:
