@@ -68,17 +68,20 @@ def check_resolution(width: int, height: int):
         raise PhotonbenchError(f"resolution {width}x{height} is too large (at most {MAX_PIXELS} pixels)")
 
 
-def kdtree_for(scene, kd_params=None, progress: bool = False):
-    """The scene's kd-tree, from the on-disk cache (keyed by geometry hash + params) or built."""
+def kdtree_for(scene, kd_params=None, progress: bool = False, device: str | None = None):
+    """The scene's kd-tree for `device`, from the on-disk cache (keyed by geometry hash, the
+    resolved builder and the parameters) or built by that builder (on `device` for gpu)."""
     import hashlib
 
     import dataclasses
 
-    from .accel.kdtree import KdParams, KdTree, build_kdtree, depth_first_order
+    from .accel.kdtree import KdParams, KdTree, build_tree, depth_first_order
     from .scene import cache_dir
     params = kd_params or KdParams()
+    # "auto" becomes cpu or gpu here: the two builders' trees never share a cache file
+    params = dataclasses.replace(params, builder=params.resolved_builder(device))
     if params.node_order != "bfs":  # the same tree in another memory order: reorder the cached one
-        return depth_first_order(kdtree_for(scene, dataclasses.replace(params, node_order="bfs"), progress))
+        return depth_first_order(kdtree_for(scene, dataclasses.replace(params, node_order="bfs"), progress, device))
     key = hashlib.sha256(f"{scene.geometry_hash()}|{params!r}".encode()).hexdigest()[:20]
     path = cache_dir() / f"kdtree-{key}.npz"
     if path.exists():
@@ -88,7 +91,7 @@ def kdtree_for(scene, kd_params=None, progress: bool = False):
             return tree
         except Exception:
             path.unlink(missing_ok=True)
-    tree = build_kdtree(scene.v0, scene.v1, scene.v2, params, progress=progress)
+    tree = build_tree(scene.v0, scene.v1, scene.v2, params, device=device, progress=progress)
     tree.save(path)
     tree.stats["cached"] = False
     return tree
@@ -135,7 +138,7 @@ class Tracer:
         self.timings: dict[str, float] = {}
         t0 = time.perf_counter()
         if self.strategy.uses_kdtree:
-            self.tree = kdtree_for(scene, kd_params, progress=progress)
+            self.tree = kdtree_for(scene, kd_params, progress=progress, device=self.device)
             self.timings["kd_build_s" if not self.tree.stats.get("cached") else "kd_load_s"] = time.perf_counter() - t0
         else:
             self.tree = single_leaf_tree(scene)

@@ -53,9 +53,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..errors import check_params
+from ..errors import check_params, unknown
 
-__all__ = ["KdParams", "KdTree", "build_kdtree", "sah_cost"]
+__all__ = ["KdParams", "KdTree", "build_kdtree", "build_tree", "sah_cost", "KD_BUILDERS", "register_builder"]
 
 LEAF = 3                      # low two bits of node_info for a leaf
 NODE_ORDERS = ("bfs", "dfs")
@@ -65,6 +65,19 @@ _FORMAT_VERSION = 3           # bump when the .npz layout or the builder's outpu
 _EPS_REL = 2.0 ** -36         # clip tolerance relative to the triangle's largest |coordinate|
 _POLY_W = 9                   # polygon slots: 3 vertices + 1 per box plane
 _MIN_CHUNK = 4096             # straddlers per thread below which clipping stays on one thread
+
+# kd-tree builders by name (KdParams.builder, --kd-builder, kd_params = {builder = ...}): each
+# module registers its own; all build this module's tree format with the same rules.
+# fn(v0, v1, v2, params=None, device=None, progress=False) -> KdTree (in host memory).
+KD_BUILDERS: dict = {}
+BUILDER_AUTO = "auto"         # the gpu builder on a CUDA device, the cpu builder elsewhere
+
+
+def register_builder(name: str):
+    def add(fn):
+        KD_BUILDERS[name] = fn
+        return fn
+    return add
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -88,6 +101,8 @@ class KdParams:
                                      # 1 stops W&H's lambda from carving empty space around lone triangles
     perfect_splits: bool = True      # clip straddling triangles to the child box (False: only cut the box)
     node_order: str = "bfs"          # memory order of the nodes: breadth-first, or "dfs" (depth_first_order)
+    builder: str = BUILDER_AUTO      # "cpu" (numpy, here), "gpu" (Warp kernels, kdtree_gpu.py; also on Warp's
+                                     # CPU device), or "auto": gpu when the tree is for a CUDA device, else cpu
     # worker threads for the axis sweeps and clipping, 0 = one per CPU.  The tree does not
     # depend on it, so it stays out of repr / == (callers key tree caches on repr(params)).
     threads: int = field(default=0, repr=False, compare=False)
@@ -117,6 +132,8 @@ class KdParams:
             raise ValueError(f"KdParams.min_cell must be in [0, 0.5), got {self.min_cell}")
         if self.node_order not in NODE_ORDERS:
             raise ValueError(f"KdParams.node_order must be one of {', '.join(NODE_ORDERS)}, got {self.node_order!r}")
+        if not isinstance(self.builder, str) or self.builder not in (BUILDER_AUTO, *KD_BUILDERS):
+            raise unknown("kd-tree builder", str(self.builder), (BUILDER_AUTO, *KD_BUILDERS))
         if self.min_leaf_size < 0:
             raise ValueError(f"KdParams.min_leaf_size must be >= 0, got {self.min_leaf_size}")
         if self.threads < 0:
@@ -134,6 +151,12 @@ class KdParams:
             return max(1, len(os.sched_getaffinity(0)))
         except AttributeError:                    # not on Linux
             return max(1, os.cpu_count() or 1)
+
+    def resolved_builder(self, device=None) -> str:
+        """The builder actually used for a tree meant for `device` ("auto": gpu on CUDA)."""
+        if self.builder != BUILDER_AUTO:
+            return self.builder
+        return "gpu" if device is not None and str(device).startswith("cuda") else "cpu"
 
     def resolved_max_depth(self, num_tris: int) -> int:
         """The depth limit actually used for a scene of num_tris triangles."""
@@ -695,8 +718,16 @@ def _check_input(v0, v1, v2) -> np.ndarray:
     return T + np.float32(0)                     # canonical +0.0
 
 
-def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = False) -> KdTree:
-    """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped)."""
+def build_tree(v0, v1, v2, params: KdParams | None = None, device=None, progress: bool = False) -> KdTree:
+    """The tree of params.builder (resolved for `device`, see KdParams.resolved_builder)."""
+    p = KdParams() if params is None else params
+    return KD_BUILDERS[p.resolved_builder(device)](v0, v1, v2, p, device=device, progress=progress)
+
+
+@register_builder("cpu")
+def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = False, device=None) -> KdTree:
+    """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped).
+    Runs on the host whatever `device` says (it is there for the registry's common signature)."""
     t_start = time.perf_counter()
     p = KdParams() if params is None else params
     if not isinstance(p, KdParams):
@@ -783,7 +814,9 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
         "refs": int(leaf_begin[-1]),
         "triangles": int(N),
-        "params": {k: v for k, v in asdict(p).items() if k != "threads"},   # what the tree depends on
+        "builder": "cpu",
+        # what the tree depends on
+        "params": {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "cpu"},
     }
     tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
                   node_info=np.concatenate(infos).astype(np.int32),

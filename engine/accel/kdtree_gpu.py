@@ -31,9 +31,9 @@ Per level (M nodes, R references sorted by node):
 
 The host reads four counts per level (split nodes, leaves, leaf references, child references)
 to size the next level's arrays; nothing else leaves the device before the tree is complete.
-On Warp's CPU device the kernels do the numpy builder's float64 operations in its order, so the
-two trees are the same (tests/test_kdtree_gpu.py checks it); CUDA may fuse multiply-adds, which
-can move a tie and change a plane here and there.
+The kernels do the numpy builder's float64 operations in its order, with multiply-adds left
+unfused, so the two trees are the same (tests/test_kdtree_gpu.py checks it on Warp's CPU device;
+on CUDA it rests on IEEE float64 without fast math, as Warp compiles by default).
 """
 from __future__ import annotations
 
@@ -45,11 +45,14 @@ import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError
-from .kdtree import _EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, depth_first_order, sah_cost
+from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, depth_first_order, register_builder,
+                     sah_cost)
 
 __all__ = ["build_kdtree_gpu"]
 
-wp.set_module_options({"enable_backward": False})
+# fuse_fp off: no fused multiply-adds (nvcc's --fmad=false), so that CUDA rounds every float64
+# operation as numpy does and the two builders make the same choices.
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 # The kernels index references and events with int32 (wp.tid()): a level holds at most this
 # many references (4 R event slots: keys and the radix sort's scratch half).
@@ -673,6 +676,7 @@ def _params_stat(p: KdParams) -> dict:
     return {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "gpu"}
 
 
+@register_builder("gpu")
 def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, progress: bool = False) -> KdTree:
     """v0, v1, v2: float32 (N,3) triangle vertices (numpy or anything np.asarray takes), world
     space, degenerate triangles already dropped. device: a Warp device (None: the first CUDA
