@@ -159,6 +159,7 @@ KINDS: dict[str, dict[str, Param]] = {
         "cell_factor": Param(_F, minimum=0.25, help="photon-index cell edge / gather radius"),
         "cut_factor": Param(_F, minimum=0.0, help="kd-cells: merge subtrees within this many cells (0: tree leaves)"),
         "image": Param(_B, help="true: keep the frame as EXR + PNG in images/ beside the results (the report shows it)"),
+        "kd_params": Param(_D, help="kd-tree build parameters (engine.accel.kdtree.KdParams)"),
         **{k: v for k, v in _COMMON.items()},
     },
     "kernels": {
@@ -166,9 +167,12 @@ KINDS: dict[str, dict[str, Param]] = {
         "layout": Param(_S, required=True),
         "scene": Param(_S, help="scene the kernels are compiled for (the measure's default: cornell-box)"),
         "ray_type": Param(_S, choices=RAY_TYPES),
+        "kd_params": Param(_D, help="kd-tree build parameters (engine.accel.kdtree.KdParams)"),
         "device": _COMMON["device"],
     },
 }
+# Kinds that trace through a kd-tree: `bench --kd-builder` sets kd_params.builder on their points.
+KD_TREE_KINDS = ("rays", "photons", "kernels")
 
 # Parameters that change how precisely a point is timed, not what is measured: not part of
 # the key that --resume matches on.
@@ -355,9 +359,11 @@ class Experiment:
     def report_style(self) -> str:
         return self.report.get("style") or {"photons": "photons", "kernels": "kernels"}.get(self.kind, "table")
 
-    def points(self, tiny: bool = False, device: str | None = None, repeats: int | None = None) -> list[Point]:
+    def points(self, tiny: bool = False, device: str | None = None, repeats: int | None = None,
+               kd_builder: str | None = None) -> list[Point]:
         """The grid points in file order (duplicates dropped), with --tiny and --device /
-        --repeats applied (the latter two only to kinds that take them)."""
+        --repeats applied (the latter two only to kinds that take them), and --kd-builder
+        (to the kd_params of the kinds that trace through a kd-tree, KD_TREE_KINDS)."""
         fixed = dict(self.fixed)
         fixed_where = {k: _Where("fixed") for k in fixed}
         blocks = [_Block(b.kind, dict(b.axes), b.where) for b in self.blocks]
@@ -384,6 +390,9 @@ class Experiment:
                     params["device"], origin["device"] = device, _Where("command line")
                 if repeats is not None and "repeats" in spec:
                     params["repeats"], origin["repeats"] = repeats, _Where("command line")
+                if kd_builder is not None and b.kind in KD_TREE_KINDS:
+                    params["kd_params"] = {**params.get("kd_params", {}), "builder": kd_builder}
+                    origin["kd_params"] = _Where("command line")
                 p = Point(b.kind, params, origin, b.where)
                 out.setdefault(p.key, p)
         return list(out.values())
@@ -900,13 +909,14 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
                    resume: bool = False, overwrite: bool = False, device: str | None = None,
                    repeats: int | None = None, measures: dict[str, Callable[..., dict]] | None = None,
                    progress: bool = True, log: Callable[[str], None] | None = None, trials: int | None = None,
-                   cluster: str | None = None):
+                   cluster: str | None = None, kd_builder: str | None = None):
     """Run every (grid point, trial) not yet done; returns the whole results table (DataFrame).
 
     Trials are interleaved: every point's trial 0, then every point's trial 1, ... The CSV is
     rewritten atomically after every point. Without ``resume`` an existing results file is an
     error unless ``overwrite``. ``trials`` overrides the experiment's. ``cluster``: a Ray address
     (harness.cluster): the points run there as tasks and their rows are written as they finish.
+    ``kd_builder``: the kd-tree builder of every point that traces (cpu, gpu, auto).
     """
     import pandas as pd
     from tqdm import tqdm
@@ -919,7 +929,10 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 1):
         raise PhotonbenchError(f"--trials must be an integer >= 1 (got {trials})")
     n_trials = trials if trials is not None else exp.trials(tiny)
-    points = exp.points(tiny=tiny, device=device, repeats=repeats)
+    if kd_builder is not None:
+        from engine.accel import KdParams
+        KdParams(builder=kd_builder)  # an unknown name: one line listing the known ones
+    points = exp.points(tiny=tiny, device=device, repeats=repeats, kd_builder=kd_builder)
     measures_given = measures is not None
     measures = _resolve_measures(exp, measures)
     env = _environment()  # refuses (one line) before anything runs when no commit can be told
@@ -1038,6 +1051,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=None, help="override the timed repetitions of every row")
     p.add_argument("--trials", type=int, default=None,
                    help="override the experiment's trials (every point measured N times, interleaved)")
+    p.add_argument("--kd-builder", default=None, metavar="cpu|gpu",
+                   help="who builds the kd-trees of every point that traces (kinds rays, photons, kernels): cpu "
+                        "(numpy), gpu (Warp kernels on the point's device) or auto (gpu on CUDA, else cpu); "
+                        "sets kd_params.builder, so it is part of the points' keys")
     p.add_argument("--list", action="store_true", help="print the grid points and exit (nothing is measured)")
     p.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="run the points as Ray tasks: local (a Ray instance on this host), auto, ray://HOST:PORT "
@@ -1056,12 +1073,13 @@ def run(args: argparse.Namespace) -> int:
     exp = load_experiment(args.experiment)
     if args.list:
         n = args.trials if args.trials is not None else exp.trials(args.tiny)
-        for p in exp.points(tiny=args.tiny, device=args.device, repeats=args.repeats):
+        for p in exp.points(tiny=args.tiny, device=args.device, repeats=args.repeats, kd_builder=args.kd_builder):
             print(p.label() + (f" x {n} trials" if n > 1 else ""))
         return 0
     table = run_experiment(exp, tiny=args.tiny, out=args.out, resume=args.resume, overwrite=args.overwrite,
                            device=args.device, repeats=args.repeats, trials=args.trials,
-                           log=lambda s: print(s, file=sys.stderr), cluster=args.cluster)
+                           log=lambda s: print(s, file=sys.stderr), cluster=args.cluster,
+                           kd_builder=args.kd_builder)
     out = Path(args.out) if args.out else default_results_path(exp, args.tiny)
     errors = int(table["error"].notna().sum()) if "error" in table.columns else 0
     print(f"{exp.name}: {len(table)} rows ({errors} with errors) -> {out}")

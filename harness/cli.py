@@ -37,6 +37,20 @@ def _add_strategy_args(p):
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="strategy parameter, e.g. depth=4 for short-stack, builder=lbvh for warp-bvh (repeatable)")
     p.add_argument("--device", default="best", help="cpu, cuda:0, ... or best (GPU if Warp sees one, else CPU)")
+    add_kd_builder_arg(p)
+
+
+def add_kd_builder_arg(p, what: str = "the kd-tree"):
+    p.add_argument("--kd-builder", default=None, metavar="cpu|gpu",
+                   help=f"who builds {what}: cpu (numpy), gpu (Warp kernels on the tracer's device, also on "
+                        "Warp's CPU device) or auto (the default: gpu on a CUDA device, else cpu)")
+
+
+def _kd_params(args):
+    """KdParams with --kd-builder (an unknown name: one line listing the known ones)."""
+    from engine.accel import KdParams
+    b = getattr(args, "kd_builder", None)
+    return KdParams() if b is None else KdParams(builder=b)
 
 
 def _strategy(args):
@@ -100,7 +114,7 @@ def cmd_trace(args) -> int:
     scene = _load(args)
     stages = {"load scene": time.perf_counter() - t0}
     algo, layout, params = _strategy(args)
-    tracer = Tracer(scene, algo, args.device, params)
+    tracer = Tracer(scene, algo, args.device, params, kd_params=_kd_params(args))
     stages.update({k.replace("_s", ""): v for k, v in tracer.timings.items()})
     if layout == "uber":
         res = tracer.trace_primary(stats=args.stats)  # first call compiles
@@ -139,12 +153,13 @@ def cmd_render(args) -> int:
     scene = _load(args)
     stages = {"load scene": time.perf_counter() - t0}
     algo, layout, params = _strategy(args)
+    kd = _kd_params(args)
     if args.direct and args.cluster:
         from engine.errors import PhotonbenchError
         raise PhotonbenchError("--cluster runs photon passes; --direct renders on this host only")
     if args.direct:
         from engine.direct import render_direct
-        tracer = Tracer(scene, algo, args.device, params)
+        tracer = Tracer(scene, algo, args.device, params, kd_params=kd)
         stages.update({k.replace("_s", ""): v for k, v in tracer.timings.items()})
         spp = args.spp or 16
         img, st = render_direct(tracer, spp=spp, light_samples=args.light_samples, seed=args.seed or 0)
@@ -155,10 +170,10 @@ def cmd_render(args) -> int:
         from engine.photonmap import params_from_args, photon_tracers, render_photonmap
         pm = params_from_args(args).replace(layout=layout)
         if args.cluster:  # passes on a Ray cluster (harness/cluster.py); no tracer on this host
-            img, st = _render_on_cluster(args, scene, algo, params, pm)
+            img, st = _render_on_cluster(args, scene, algo, params, pm, kd)
             tracers = [_Where(", ".join(st["devices"]))]
         else:
-            tracers = photon_tracers(scene, algo, args.device, strategy_params=params)
+            tracers = photon_tracers(scene, algo, args.device, strategy_params=params, kd_params=kd)
             stages.update({k.replace("_s", ""): v for k, v in tracers[0].timings.items()})
             img, st = render_photonmap(tracers, pm, progress=not args.quiet)
         for k in ("compile", "emit", "trace", "index", "eye", "gather"):
@@ -187,11 +202,11 @@ class _Where:
         self.device = device
 
 
-def _render_on_cluster(args, scene, algo, params, pm):
+def _render_on_cluster(args, scene, algo, params, pm, kd=None):
     from harness import cluster
     device = "best" if args.device == "all" else args.device
     with cluster.connect(args.cluster, need_gpu=device.startswith("cuda"), device=device):
-        return cluster.render(scene, algo, device, params, pm, progress=not args.quiet)
+        return cluster.render(scene, algo, device, params, pm, progress=not args.quiet, kd_params=kd)
 
 
 def cmd_strategies(args) -> int:
@@ -211,7 +226,8 @@ def cmd_strategies(args) -> int:
 def cmd_kernels(args) -> int:
     from harness.measure import measure_kernels
     algo, layout, params = _strategy(args)
-    r = measure_kernels(algo, layout, args.device, ray_type=args.ray_type)
+    r = measure_kernels(algo, layout, args.device, ray_type=args.ray_type,
+                        kd_params={"builder": args.kd_builder} if args.kd_builder else None)
     print(f"{algo}/{layout} on {r['device_name']} ({args.ray_type} frame):")
     print(f"  {'kernel':<44s} {'regs':>5s} {'local B':>8s} {'occupancy':>9s}")
     for k in r["kernels"]:

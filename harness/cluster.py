@@ -146,9 +146,9 @@ def _one_line(e: BaseException) -> str:
 class PassWorker:
     """One device's tracer and pass runner, kept between passes (a Ray actor)."""
 
-    def __init__(self, scene, strategy: str, device: str, strategy_params: dict | None):
+    def __init__(self, scene, strategy: str, device: str, strategy_params: dict | None, kd_params=None):
         from engine.tracer import Tracer
-        self.tracer = Tracer(scene, strategy, _local_device(device), strategy_params)
+        self.tracer = Tracer(scene, strategy, _local_device(device), strategy_params, kd_params=kd_params)
         self.where = f"{socket.gethostname()}/{self.tracer.device}"
         self.compiled: set = set()
 
@@ -173,13 +173,15 @@ class PassWorker:
                 "stored": int(r.stored.numpy()[0]), "rays": int(r.side.rays.numpy()[0]), "index": r.index.stats()}
 
 
-def render(scene, strategy: str, device: str, strategy_params: dict | None, params, progress: bool = True):
-    """engine.photonmap.render_photonmap with its passes on the connected cluster: (img, stats)."""
+def render(scene, strategy: str, device: str, strategy_params: dict | None, params, progress: bool = True,
+           kd_params=None):
+    """engine.photonmap.render_photonmap with its passes on the connected cluster: (img, stats).
+    kd_params: engine.accel.KdParams of the workers' kd-trees (None: the defaults)."""
     from engine.photonmap import render_photonmap
 
     def run_passes(p, counts, radii, r0, depth, depth_eff, block_photons, show, t_start):
         return _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, depth, depth_eff,
-                           block_photons, show, t_start)
+                           block_photons, show, t_start, kd_params)
 
     class _SceneOnly:  # render_photonmap plans the passes from the scene; no local tracer is built
         pass
@@ -189,7 +191,7 @@ def render(scene, strategy: str, device: str, strategy_params: dict | None, para
 
 
 def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, depth, depth_eff, block_photons,
-                show, t_start):
+                show, t_start, kd_params=None):
     import ray
     from engine.photonmap import frame_stats, sum_in_pass_order
     cam = scene.camera
@@ -197,7 +199,7 @@ def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, 
     n_workers = min(p.passes, _worker_slots(device))
     actor_cls = ray.remote(max_restarts=RETRIES, max_task_retries=RETRIES, **_resources(device))(PassWorker)
     scene_ref = ray.put(scene)
-    actors = [actor_cls.remote(scene_ref, strategy, device, strategy_params) for _ in range(n_workers)]
+    actors = [actor_cls.remote(scene_ref, strategy, device, strategy_params, kd_params) for _ in range(n_workers)]
     kill = os.environ.get(KILL_ENV) or None
     bar = None
     if show:

@@ -336,14 +336,15 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
 
 
 def measure_kernels(strategy: str = "local-stack", layout: str = "uber", device: str = "best",
-                    scene: str = "cornell-box", ray_type: str = "primary+shadow", **_ignored) -> dict:
+                    scene: str = "cornell-box", ray_type: str = "primary+shadow", kd_params: dict | None = None,
+                    **_ignored) -> dict:
     """Registers, local memory and occupancy of every kernel of a (strategy, layout) frame."""
     from engine.kernel_info import kernel_attributes
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
     device = resolve_device(device)
-    tr = _tracer((scene, 32, 32), strategy, (), device)
+    tr = _tracer((scene, 32, 32), strategy, (), device, tuple(sorted((kd_params or {}).items())))
     lay = get_layout(layout)
     lay.frame(tr, ray_type, StageTimer(device, enabled=False))  # compiles and loads every kernel
     rows = [kernel_attributes(k, device) for k in lay.kernels(tr, ray_type)]
@@ -412,7 +413,8 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
                     strategy: str = "local-stack", layout: str = "uber", photon_index: str = "kd-cells",
                     photon_groups: str = "coherent", device: str = "best", repeats: int = 3, seed: int = 0,
                     warmup: int = 1, spp: int = 1, max_depth: int | None = 3, image: str | None = None,
-                    cell_factor: float | None = None, cut_factor: float | None = None, **_ignored) -> dict:
+                    cell_factor: float | None = None, cut_factor: float | None = None, kd_params: dict | None = None,
+                    **_ignored) -> dict:
     """A whole photon-mapped frame (emit + trace + index + eye rays + gather), `photons` per pass.
 
     max_depth 3 is the paper's "photon depth 2" (two photon bounces: light -> surface ->
@@ -424,7 +426,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     from engine.photonmap import PhotonParams, parse_count, render_photonmap
     from engine.tracer import resolve_device
     device = resolve_device(device)
-    tr = _tracer((scene, int(width), int(height)), strategy, (), device)
+    tr = _tracer((scene, int(width), int(height)), strategy, (), device, tuple(sorted((kd_params or {}).items())))
     per_pass = parse_count(photons)
     extra = {k: v for k, v in (("cell_factor", cell_factor), ("cut_factor", cut_factor)) if v is not None}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),
