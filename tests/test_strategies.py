@@ -52,8 +52,8 @@ def adv():
     return s, {pair: _tracer(s, pair[0]) for pair in [("local-stack", "uber")] + PAIRS}
 
 
-def _tracer(scene, algo):
-    return Tracer(scene, algo, "cpu", STRATEGY_PARAMS.get(algo))
+def _tracer(scene, algo, kd_params=None):
+    return Tracer(scene, algo, "cpu", STRATEGY_PARAMS.get(algo), kd_params=kd_params)
 
 
 def trace(tracer, layout, o, d, t_max, kind):
@@ -125,15 +125,18 @@ def _hits_where_it_enters(scene, o, d, t_hit):
     return np.isfinite(t_hit) & (np.abs(t_hit - t0) <= 4 * np.spacing(np.abs(t_hit).astype(np.float32)))
 
 
-def check_all(tracers, o, d, t_max, what):
-    scene = tracers[("local-stack", "uber")].scene
+def check_all(tracers, o, d, t_max, what, pairs=PAIRS, reference=None):
+    """Every pair in `pairs` (tracers[pair]) against the reference tracer (default
+    tracers[local-stack, uber]) in the uber layout, closest and any-hit."""
+    reference = reference if reference is not None else tracers[("local-stack", "uber")]
+    scene = reference.scene
     # Known limitation of restart-based walks (kd-restart, every layout): a ray that touches
     # the scene box at a single point has a zero-length segment, and the restart descent may
     # pick a cell that misses a triangle corner exactly there; so may a hit exactly where the
     # ray enters the box (test_kd_restart_point_contact).
     point_contact = _touches_box_at_a_point(scene, o, d)
-    ref = {k: trace(tracers[("local-stack", "uber")], "uber", o, d, t_max, k) for k in ("closest", "any")}
-    for (algo, layout) in PAIRS:
+    ref = {k: trace(reference, "uber", o, d, t_max, k) for k in ("closest", "any")}
+    for (algo, layout) in pairs:
         for kind in ("closest", "any"):
             t, prim = trace(tracers[(algo, layout)], layout, o, d, t_max, kind)
             bad = differences(t, prim, *ref[kind], kind, scene, o, d)
@@ -150,22 +153,29 @@ def check_all(tracers, o, d, t_max, what):
                                    f"prim={prim[bad[0]]} vs {ref[kind][1][bad[0]]}")
 
 
-@pytest.mark.parametrize("name", ["cornell-box", "cornell-box-point", "cornell-glass", "chairs-4"])
-def test_pairs_agree_on_builtin_scenes(name):
-    scene = load_scene(name, 40, 40)
-    tracers = {("local-stack", "uber"): _tracer(scene, "local-stack")}
-    tracers.update({p: _tracer(scene, p[0]) for p in PAIRS})
+def check_scene(scene, tracers, pairs=PAIRS, reference=None):
+    """check_all on the scene's primary rays, then on shadow-like rays from their first hits
+    towards the point light (or a fixed point)."""
+    reference = reference if reference is not None else tracers[("local-stack", "uber")]
+    name = scene.name
     o, d = scene.camera.pixel_centre_rays()
-    check_all(tracers, o, d, np.full(len(o), 3e38, np.float32), f"{name} primary")
-    # Shadow-like rays: from the first hits towards the point light (or a fixed point).
-    ref_t, _ = trace(tracers[("local-stack", "uber")], "uber", o, d, np.full(len(o), 3e38, np.float32), "closest")
+    check_all(tracers, o, d, np.full(len(o), 3e38, np.float32), f"{name} primary", pairs, reference)
+    ref_t, _ = trace(reference, "uber", o, d, np.full(len(o), 3e38, np.float32), "closest")
     hit = np.isfinite(ref_t)
     p = o[hit] + d[hit] * ref_t[hit, None] * 0.999
     target = scene.point_pos[0] if len(scene.point_pos) else np.array([0.0, 0.9, 0.0], np.float32)
     sd = target - p
     dist = np.linalg.norm(sd, axis=1)
     check_all(tracers, p.astype(np.float32), (sd / dist[:, None]).astype(np.float32), dist.astype(np.float32),
-              f"{name} shadow")
+              f"{name} shadow", pairs, reference)
+
+
+@pytest.mark.parametrize("name", ["cornell-box", "cornell-box-point", "cornell-glass", "chairs-4"])
+def test_pairs_agree_on_builtin_scenes(name):
+    scene = load_scene(name, 40, 40)
+    tracers = {("local-stack", "uber"): _tracer(scene, "local-stack")}
+    tracers.update({p: _tracer(scene, p[0]) for p in PAIRS})
+    check_scene(scene, tracers)
 
 
 GRID = st.integers(-1, 4).map(float)
