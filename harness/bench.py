@@ -170,6 +170,13 @@ KINDS: dict[str, dict[str, Param]] = {
         "kd_params": Param(_D, help="kd-tree build parameters (engine.accel.kdtree.KdParams)"),
         "device": _COMMON["device"],
     },
+    "build": {
+        "scene": _IMAGE["scene"],
+        "builder": Param(_S, required=True, choices=("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median"),
+                         help="kd-cpu / kd-gpu (engine.accel KD_BUILDERS) or Warp's wp.Mesh BVH constructors"),
+        "kd_params": Param(_D, help="kd-tree build parameters (KdParams, without builder: that is the builder axis)"),
+        **_COMMON,
+    },
 }
 # Kinds that trace through a kd-tree: `bench --kd-builder` sets kd_params.builder on their points.
 KD_TREE_KINDS = ("rays", "photons", "kernels")
@@ -189,14 +196,14 @@ META_COLUMNS = [
 TEXT_COLUMNS = ("experiment", "kind", "scene", "resolution", "strategy", "layout", "ray_type", "device_name",
                 "warp_version", "mitsuba_version", "driver_version", "git_commit", "date", "error", "point_key",
                 "device", "photon_index", "photon_groups", "strategy_params", "layout_params", "kd_params", "kernel",
-                "stage", "name")
+                "stage", "name", "builder", "structure_problems")
 # Metadata a measure may report (it wins over the runner's fallback).
 _MEASURED_META = ("triangles", "device_name", "gpu_memory_gb", "warp_version", "mitsuba_version",
                   "driver_version")
 
 _TOP = {"experiment", "fixed", "grid", "tiny", "report", "paper"}
 _EXPERIMENT_KEYS = {"name": True, "kind": True, "description": True, "reference": True, "notes": False}
-REPORT_STYLES = ("table", "stages", "scaling", "photons", "kernels")
+REPORT_STYLES = ("table", "stages", "scaling", "photons", "kernels", "build")
 _REPORT_KEYS = {"style": _S, "metric": _S, "columns": _S, "baseline": _D, "title": _S, "images": (list,)}
 _PAPER_KEYS = {"device": _S, "source": _S, "notes": _S, "results": (list,)}
 _PAPER_RESULT_TEXT = ("work", "label", "structure", "note", "device")
@@ -357,7 +364,8 @@ class Experiment:
 
     @property
     def report_style(self) -> str:
-        return self.report.get("style") or {"photons": "photons", "kernels": "kernels"}.get(self.kind, "table")
+        return self.report.get("style") or {"photons": "photons", "kernels": "kernels", "build": "build"}.get(self.kind,
+                                                                                                           "table")
 
     def points(self, tiny: bool = False, device: str | None = None, repeats: int | None = None,
                kd_builder: str | None = None) -> list[Point]:
@@ -718,6 +726,9 @@ def _check_point(src: _Source, exp: Experiment, p: Point):
             kd_params.from_params(dict(p.params["kd_params"]))
         except (TypeError, ValueError) as e:
             raise src.error(p.origin.get("kd_params"), "kd_params", str(e)) from None
+        if p.kind == "build" and "builder" in p.params["kd_params"]:
+            raise src.error(p.origin.get("kd_params"), "kd_params",
+                            "kind build: give the kd-tree builder as the builder axis (kd-cpu, kd-gpu)")
     if "leaf_parts" in p.params and p.params["leaf_parts"] != 1 and p.params.get("layout") != "split":
         raise src.error(p.origin.get("leaf_parts"), "leaf_parts",
                         f"leaf_parts = {p.params['leaf_parts']} needs layout split (got {p.params.get('layout')})")

@@ -454,4 +454,93 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     return row
 
 
-MEASURES = {"rays": measure_rays, "photons": measure_photons, "mitsuba-rays": measure_mitsuba_rays, "kernels": measure_kernels}
+# Acceleration-structure builders the `build` kind times: our kd-tree builders (engine.accel
+# KD_BUILDERS) and Warp's BVH constructors (wp.Mesh(bvh_constructor=...), default leaf size).
+BUILD_STRUCTURES = ("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median")
+SAH_TOLERANCE = 1.05   # a gpu-built kd-tree validates at most 5% above the cpu builder's SAH cost (issue 13)
+
+
+def _kd_build_row(tree, sc, kd) -> dict:
+    from engine.accel.kdtree import structure_problems
+    s = tree.stats
+    arrays = ("node_split", "node_info", "leaf_begin", "leaf_tris", "leaf_bounds")
+    problems = structure_problems(tree, sc.num_triangles, kd)
+    return {"sah_cost": s["sah_cost"], "nodes": s["num_nodes"], "leaves": s["num_leaves"],
+            "empty_leaves": s["empty_leaves"], "depth": s["max_depth"], "depth_limit": s["max_depth_limit"],
+            "refs": s["refs"], "refs_per_triangle": s["refs"] / max(sc.num_triangles, 1),
+            "memory_mb": sum(getattr(tree, a).nbytes for a in arrays) / 2 ** 20,
+            "structure_problems": "; ".join(problems), "_ok": not problems}
+
+
+def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", repeats: int = 3, warmup: int = 1,
+                  kd_params: dict | None = None, **_ignored) -> dict:
+    """Build time of one acceleration structure on one scene (the triangles already on the
+    device for the device builders; the kd-trees end in host memory, as the tracer takes them).
+
+    kd-tree rows carry the tree's SAH cost, nodes, leaves, depth, references and memory (the
+    arrays of engine.accel.KdTree) and are validated by their structure (structure_problems);
+    kd-gpu also against the cpu builder's tree of the same scene and parameters (from the tree
+    cache): SAH cost at most SAH_TOLERANCE times its. Warp keeps its BVH nodes in native memory:
+    BVH rows have the time only."""
+    import warp as wp
+
+    from engine.accel import KD_BUILDERS, KdParams
+    from engine.tracer import kdtree_for, resolve_device
+    if builder not in BUILD_STRUCTURES:
+        raise PhotonbenchError(f'"{builder}": builder unknown (known: {", ".join(BUILD_STRUCTURES)})')
+    device = resolve_device(device)
+    kd_in = dict(kd_params or {})
+    if "builder" in kd_in:
+        raise PhotonbenchError("kind build: the builder is the `builder` parameter (kd-cpu, kd-gpu), not kd_params.builder")
+    sc = _scene(scene, 16, 16)
+    row = {"triangles": sc.num_triangles, "builder": builder, **environment(device)}
+    family, name = builder.split("-", 1)
+    if family == "kd":
+        kd = KdParams.from_params({**kd_in, "builder": name})
+        fn = KD_BUILDERS[name]
+
+        def build():
+            return fn(sc.v0, sc.v1, sc.v2, kd, device=device)
+    else:
+        if wp.get_device(device).is_cpu and name == "lbvh":
+            raise PhotonbenchError("Warp has no LBVH constructor for CPU trees (it falls back to SAH): bvh-lbvh "
+                                   "needs a CUDA device")
+        pts = wp.array(np.stack([sc.v0, sc.v1, sc.v2], 1).reshape(-1, 3), dtype=wp.vec3, device=device)
+        idx = wp.array(np.arange(3 * sc.num_triangles, dtype=np.int32), dtype=wp.int32, device=device)
+
+        def build():
+            return wp.Mesh(points=pts, indices=idx, bvh_constructor=name)
+
+    def timed():
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        out = build()
+        wp.synchronize_device(device)
+        return (time.perf_counter() - t0) * 1e3, out
+
+    for _ in range(warmup):            # the gpu builder's first call compiles its kernels
+        timed()
+    runs = [timed() for _ in range(repeats)]
+    times = [ms for ms, _ in runs]
+    result = runs[-1][1]
+    row.update(build_ms=statistics.median(times), min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
+               p90_ms=float(np.percentile(times, 90)), repeats_measured=len(times))
+    if family == "kd":
+        row.update(_kd_build_row(result, sc, kd))
+        ok = row.pop("_ok")
+        what = "the tree's structure (links, planes inside their boxes, leaf boxes, leaves tiling the root, depth)"
+        if name != "cpu":
+            ref = kdtree_for(sc, KdParams.from_params({**kd_in, "builder": "cpu"}), device=device)
+            row["sah_vs_cpu"] = result.stats["sah_cost"] / ref.stats["sah_cost"] if ref.stats["sah_cost"] else 1.0
+            row["same_tree_as_cpu"] = bool(all(np.array_equal(getattr(result, a), getattr(ref, a)) for a in
+                                               ("node_info", "node_split", "leaf_begin", "leaf_bounds")))
+            ok = ok and row["sah_vs_cpu"] <= SAH_TOLERANCE
+            what += f", and SAH cost at most {SAH_TOLERANCE:g}x the cpu builder's"
+        row.update(validated=bool(ok), validation=what)
+    else:
+        row["validation"] = "none: Warp's BVH is not readable from Python (time only)"
+    return row
+
+
+MEASURES = {"rays": measure_rays, "photons": measure_photons, "mitsuba-rays": measure_mitsuba_rays,
+            "kernels": measure_kernels, "build": measure_build}

@@ -29,6 +29,11 @@ Report styles (``[report] style``; the default follows the kind):
   ``<experiment>.png`` (stage bars per row with the measured frame time as its own bar).
 * ``kernels``: registers, local memory and occupancy of every distinct kernel variant, the
   paper's numbers matched on ``stage``; ``registers.png``.
+* ``build``: the ``metric`` (default ``build_ms``) of every builder per scene, the gpu kd-tree
+  builder's speed-up over the cpu one and its time over Warp's BVH constructors; the kd-trees'
+  SAH cost (and over the cpu builder's), nodes, leaves, depth, references and memory;
+  ``build.png`` (time against triangles, log-log, with an N log N guide through each
+  builder's smallest scene).
 
 Rules every style follows:
 
@@ -102,7 +107,7 @@ INT_COLUMNS = ("triangles", "rays", "shadow_rays", "photons", "passes", "photons
                "shared_bytes", "repeats", "warmup", "width", "height", "seed", "trial", "kd_nodes")
 ENV_COLUMNS = ("device_name", "gpu_memory_gb", "warp_version", "mitsuba_version", "driver_version")
 # Kinds whose rows must carry the evidence of a check to count as validated.
-CHECKED_KINDS = ("rays", "mitsuba-rays", "photons")
+CHECKED_KINDS = ("rays", "mitsuba-rays", "photons", "build")
 VALIDATION_NAMED = ("ties", "misses_vs_reference")
 NO_COMMIT = ("", "unknown", "nan", "none")
 
@@ -369,6 +374,8 @@ def config_label(row, omit: str | None = None, params: bool = True) -> str:
     """``strategy[params] / layout`` (+ ``, n leaf parts``); the Mitsuba peer by name.
     ``omit="layout"`` leaves the layout out (when it is a column of the table); ``params=False``
     leaves out the strategy's parameters."""
+    if row.get("kind") == "build":
+        return _build_label(row)
     if row.get("kind") == "mitsuba-rays":
         dev = str(row.get("device_name") or row.get("device") or "")
         return "Mitsuba 3 (OptiX)" if "cuda" in dev.lower() or "nvidia" in dev.lower() or "h100" in dev.lower() \
@@ -1111,8 +1118,114 @@ def _style_kernels(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
     return lines, pngs
 
 
+def _build_label(r) -> str:
+    kp = _params_of(r, "kd_params")
+    return str(r.get("builder")) + (" kd[" + ", ".join(f"{k}={v}" for k, v in kp.items()) + "]" if kp else "")
+
+
+def build_series(ok: list[dict], metric: str = "build_ms") -> dict[str, list[dict]]:
+    """Build rows with a triangle count and the metric, by builder (and kd parameters), by size."""
+    series: dict[str, list[dict]] = {}
+    for r in ok:
+        if not math.isnan(_num(r.get("triangles"))) and not math.isnan(_num(r.get(metric))):
+            series.setdefault(_build_label(r), []).append(r)
+    for rs in series.values():
+        rs.sort(key=lambda r: _num(r["triangles"]))
+    return series
+
+
+def _build_pairs(series: dict, a: str, b: str) -> list[tuple[dict, dict]]:
+    """(row of builder a, row of builder b) on each scene both built."""
+    rb = {str(r.get("scene")): r for r in series.get(b, [])}
+    return [(r, rb[str(r.get("scene"))]) for r in series.get(a, []) if str(r.get("scene")) in rb]
+
+
+def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
+    metric = exp.report.get("metric", "build_ms")
+    series = build_series(ok, metric)
+    scenes = sorted({(str(r.get("scene")), _num(r.get("triangles"))) for r in ok if not _missing(r.get("scene"))},
+                    key=lambda t: (math.isnan(t[1]), t[1]))
+    by = {(c, str(r.get("scene"))): r for c, rs in series.items() for r in rs}
+    peers = [c for c in ("bvh-sah", "bvh-lbvh") if c in series]
+    hdr = ["scene", "triangles", *series]
+    if "kd-cpu" in series and "kd-gpu" in series:
+        hdr.append("kd-cpu / kd-gpu (speed-up)")
+    hdr += [f"kd-gpu / {c}" for c in peers if "kd-gpu" in series]
+    body = []
+    for scene, tri in scenes:
+        line = [scene, int(tri) if not math.isnan(tri) else tri]
+        line += [_shown(by[(c, scene)], metric) if (c, scene) in by else "–" for c in series]
+        g = by.get(("kd-gpu", scene))
+        if "kd-cpu" in series and "kd-gpu" in series:
+            c = by.get(("kd-cpu", scene))
+            line.append(ratio(q_of(c, metric, "kd-cpu"), q_of(g, metric, "kd-gpu")) if c and g else "–")
+        for c in (peers if "kd-gpu" in series else []):
+            b = by.get((c, scene))
+            line.append(ratio(q_of(g, metric, "kd-gpu"), q_of(b, metric, c)) if g and b else "–")
+        body.append(line)
+    lines = [f"{metric} of each builder (median over the repeats; kd-trees end in host memory, the triangles "
+             "were on the device before the clock started).", ""]
+    lines += _md(hdr, body)
+
+    counts = ("nodes", "leaves", "empty_leaves", "depth", "depth_limit", "refs")   # integers (per-ray counters elsewhere)
+    kd = [{**r, **{c: int(_num(r[c])) for c in counts if _num(r.get(c)).is_integer()}}
+          for r in ok if str(r.get("builder", "")).startswith("kd-")]
+    if kd:
+        kd.sort(key=lambda r: (_num(r.get("triangles")), str(r.get("builder"))))
+        cols = [("sah_cost", "SAH cost"), ("sah_vs_cpu", "SAH / cpu's"), ("nodes", "nodes"), ("leaves", "leaves"),
+                ("empty_leaves", "empty leaves"), ("depth", "depth"), ("depth_limit", "depth limit"),
+                ("refs_per_triangle", "references / triangle"), ("memory_mb", "memory MB"),
+                ("same_tree_as_cpu", "the cpu builder's tree")]
+        cols = [(c, h) for c, h in cols if any(not _missing(r.get(c)) for r in kd)]
+        lines += ["### The kd-trees", "",
+                  "SAH cost: (C_T Σ A(inner) + C_I Σ N A(leaf)) / A(root); memory: node, leaf and reference "
+                  "arrays of the tree.", ""]
+        lines += _md(["scene", "builder", *[h for _, h in cols]],
+                     [[r.get("scene"), _build_label(r), *[_shown(r, c) for c, _ in cols]] for r in kd])
+
+    pngs = []
+    if series:
+        pngs.append(_plot_build(exp, metric, series, out_dir))
+        lines += ["![build](build.png)", ""]
+    return lines, pngs
+
+
+def _plot_build(exp, metric, series, out_dir: Path) -> Path:
+    from matplotlib.lines import Line2D
+    fig = _figure(8, 5)
+    ax = fig.subplots()
+    states = set()
+    for i, (c, rs) in enumerate(series.items()):
+        col = f"C{i}"
+        n = np.array([_num(r["triangles"]) for r in rs])
+        y = np.array([_num(r[metric]) for r in rs])
+        good = np.array([_valid(r) for r in rs])
+        states |= {validation_state(r) for r in rs if not _valid(r)}
+        ax.plot(n, y, "-", color=col, lw=1, alpha=0.6)
+        if good.any():
+            ax.plot(n[good], y[good], "o", color=col, ms=5, label=c)
+        if not good.all():
+            ax.plot(n[~good], y[~good], "o", mfc="none", mec=col, ms=7, mew=1.2, label=None if good.any() else c)
+        if len(n) > 1 and n.min() > 1 and n.max() > n.min():     # N log N through the smallest scene
+            grid = np.geomspace(n.min(), n.max(), 40)
+            n0, y0 = n[0], y[0]
+            ax.plot(grid, y0 * grid * np.log(grid) / (n0 * np.log(n0)), ":", color=col, lw=1)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("triangles")
+    ax.set_ylabel(f"{metric} (log scale)")
+    ax.grid(True, which="both", alpha=0.3)
+    handles, _ = ax.get_legend_handles_labels()
+    handles.append(Line2D([], [], color="0.3", ls=":", label="N log N through the smallest scene"))
+    if states:
+        handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="0.3", ms=7, label="failed / not validated"))
+    ax.set_title(f"{exp.name}: {metric} against triangles", fontsize=10)
+    fig.legend(handles=handles, fontsize=7, loc="outside right upper")
+    return _savefig(fig, out_dir / "build.png")
+
+
 STYLES = {"table": _style_table, "stages": _style_stages, "scaling": _style_scaling,
-          "photons": _style_photons, "kernels": _style_kernels}
+          "photons": _style_photons, "kernels": _style_kernels, "build": _style_build}
 
 
 # -- provenance -----------------------------------------------------------------------------
@@ -1375,7 +1488,7 @@ PHOTON_TARGETS = (              # issue 4: whole-frame times on an H100, coheren
     ({"scene": "cornell-box", "photons": 1 << 20, "passes": 1}, 3.3),
     ({"scene": "conference", "photons": 1 << 21, "passes": 1}, 100.0),
 )
-HEADLINE_ORDER = ("table1", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling", "photons",
+HEADLINE_ORDER = ("table1", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling", "build", "photons",
                   "photon-cells")
 
 
@@ -1581,6 +1694,41 @@ def _h_scaling(exp: Experiment, raw, ok) -> list[str]:
                  + (f" Partly unvalidated: {'; '.join(partial)}." if partial else ""))
 
 
+BUILD_TARGETS = (("conference", 500.0), ("chairs-1024", 2000.0))   # issue 13: kd-gpu on an H100, ms
+
+
+def _h_build(exp: Experiment, raw, ok) -> list[str]:
+    metric = exp.report.get("metric", "build_ms")
+    series = build_series(ok, metric)
+    parts = []
+    gpu = [r for r in series.get("kd-gpu", []) if _valid(r)]
+    if gpu:
+        shown = [r for r in gpu if str(r.get("scene")) in dict(BUILD_TARGETS)] or gpu[-1:]
+        parts.append("kd-gpu " + ", ".join(f"{r.get('scene')} {_fmt_spread(r, metric)} ms" for r in shown))
+    pairs = _build_pairs(series, "kd-cpu", "kd-gpu")
+    sp = [ratio(q_of(c, metric, "kd-cpu"), q_of(g, metric, "kd-gpu")) for c, g in pairs]
+    if sp:
+        parts.append(f"speed-up over kd-cpu {_range_x(sp)}")
+    sah = [_num(r.get("sah_vs_cpu")) for r in gpu if not math.isnan(_num(r.get("sah_vs_cpu")))]
+    if sah:
+        parts.append(f"SAH cost over kd-cpu's {_fmt_range(min(sah), max(sah))}")
+    for c in ("bvh-sah", "bvh-lbvh"):
+        rs = series.get(c, [])
+        if rs:
+            parts.append(f"Warp's {c} (time only, not validated) {_fmt(rs[0].get(metric))} → {_fmt(rs[-1].get(metric))} ms "
+                         f"({rs[0].get('scene')} → {rs[-1].get('scene')})")
+    text = _head(exp.name, raw, ok, noise=False) + " " + "; ".join(parts) + "."
+    if gpu and any("h100" in str(r.get("device_name", "")).lower() for r in gpu):
+        verdict = []
+        for scene, limit in BUILD_TARGETS:
+            r = next((x for x in gpu if str(x.get("scene")) == scene), None)
+            if r is not None:
+                verdict.append(f"{scene} <= {limit / 1e3:g} s {'met' if _num(r.get(metric)) <= limit else 'not met'}")
+        if verdict:
+            text += " Issue-13 targets (kd-gpu, H100): " + ", ".join(verdict) + "."
+    return _wrap(text)
+
+
 def _no_validated(exp, raw, ok) -> list[str]:
     n_f = sum(validation_state(r) == "failed" for r in ok)
     n_u = sum(validation_state(r) == "unchecked" for r in ok)
@@ -1666,7 +1814,7 @@ def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
 
 _HEADLINES = {"table1": _h_table1, "stages": _h_stages, "split-vs-multipass": _h_baseline,
               "stack-depth": _h_baseline, "registers": _h_registers, "scaling": _h_scaling,
-              "photons": _h_photons, "photon-cells": _h_photon_cells}
+              "photons": _h_photons, "photon-cells": _h_photon_cells, "build": _h_build}
 
 
 def _h_generic(exp: Experiment, raw, ok) -> list[str]:

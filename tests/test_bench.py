@@ -11,11 +11,12 @@ import types
 import pandas as pd
 import pytest
 
-from engine.errors import PhotonbenchError
+from engine.errors import PhotonbenchError, UnknownNameError
 from harness import bench
 from harness.bench import ConfigError, load_experiment, run_experiment
 
-EXPECTED = {"table1", "stages", "scaling", "split-vs-multipass", "stack-depth", "photons", "photon-cells", "registers"}
+EXPECTED = {"table1", "stages", "scaling", "split-vs-multipass", "stack-depth", "photons", "photon-cells", "registers",
+            "build"}
 
 
 # -- fake measures: deterministic numbers shaped like harness.measure's ------------------------
@@ -68,8 +69,18 @@ def fake_kernels(strategy, layout, device="best"):
     return {"kernels": ks, "device_name": "Fake GPU"}
 
 
+def fake_build(scene, builder, device="best", repeats=1, warmup=0, kd_params=None):
+    n = _triangles(scene)
+    ms = n * math.log(n) * (1e-4 if builder.startswith("kd-gpu") else 1e-3)
+    row = {"triangles": n, "builder": builder, "build_ms": ms, "min_ms": ms, "device_name": "Fake GPU"}
+    if builder.startswith("kd-"):
+        row.update(sah_cost=20.0, nodes=2 * n, leaves=n, depth=20, memory_mb=n * 1e-5, validated=True,
+                   validation="structure", **({"sah_vs_cpu": 1.0} if builder == "kd-gpu" else {}))
+    return row
+
+
 FAKE_MEASURES = {"rays": fake_rays, "mitsuba-rays": fake_mitsuba_rays, "photons": fake_photons,
-                 "kernels": fake_kernels}
+                 "kernels": fake_kernels, "build": fake_build}
 
 
 def write_toml(tmp_path, text, name="exp.toml"):
@@ -159,7 +170,7 @@ def test_table1_grid_matches_the_paper_table():
 def test_scaling_scenes_are_the_figure_7_steps():
     exp = load_experiment("scaling")
     scenes = {p.params["scene"] for p in exp.points()}
-    assert scenes == {f"chairs-{4 ** k}" for k in range(6)}
+    assert scenes == {f"chairs-{4 ** k}" for k in range(7)}     # the paper's 1..1,024, and 4,096
     assert {p.params["strategy"] for p in exp.points()} >= {"local-stack", "kd-restart", "short-stack", "warp-bvh"}
 
 
@@ -499,3 +510,40 @@ def test_no_commit_means_no_run(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "unknown")  # not a commit either
     with pytest.raises(PhotonbenchError):
         bench.git_commit()
+
+
+def test_kd_builder_applies_to_the_kinds_that_trace(tmp_path):
+    """bench --kd-builder: kd_params.builder on every point that traces (part of its key), not on
+    build points (their builder is their own axis); an unknown name is one line."""
+    exp = load_experiment("table1")
+    pts = exp.points(tiny=True, kd_builder="gpu")
+    assert all(p.params["kd_params"]["builder"] == "gpu" for p in pts if p.kind in bench.KD_TREE_KINDS)
+    kd_keys = {p.key for p in pts if p.kind in bench.KD_TREE_KINDS}
+    assert kd_keys and kd_keys.isdisjoint({p.key for p in exp.points(tiny=True)})
+    build = load_experiment("build")
+    assert all("kd_params" not in p.params for p in build.points(tiny=True, kd_builder="cpu"))
+    with pytest.raises(UnknownNameError, match="kd-tree builder unknown"):
+        run_experiment(exp, tiny=True, out=tmp_path / "r.csv", measures=FAKE_MEASURES, progress=False,
+                       kd_builder="numpy")
+    bad = MINIMAL.replace('[fixed]', '[fixed]\nkd_params = {builder = "fast"}')
+    with pytest.raises(ConfigError, match="kd-tree builder unknown"):
+        load_experiment(write_toml(tmp_path, bad))
+    text = """
+[experiment]
+name = "b"
+kind = "build"
+description = "d"
+reference = "r"
+
+[fixed]
+scene = "cornell-box"
+kd_params = {builder = "gpu"}
+
+[grid]
+builder = ["kd-cpu"]
+
+[tiny]
+device = "cpu"
+"""
+    with pytest.raises(ConfigError, match="builder axis"):
+        load_experiment(write_toml(tmp_path, text, "b.toml"))

@@ -12,6 +12,7 @@ SLOW = pytest.mark.skipif(not os.environ.get("PHOTONBENCH_SLOW"), reason="~1 min
 
 
 @pytest.mark.parametrize("name", ["table1", "traversal", "stages", "photons", "photon-cells", "split-vs-multipass", "registers",
+                                  "build",
                                   pytest.param("scaling", marks=SLOW), pytest.param("stack-depth", marks=SLOW)])
 def test_experiment_runs_for_real(name, tmp_path):
     from engine.mitsuba_util import LLVM_HINT, best_variant

@@ -16,7 +16,7 @@ from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_kernels, fake_rays
 
 CHAIRS = 1464 * 4 ** np.arange(6)   # the paper's scene sizes
 PLOTS = {"table": "fps.png", "stages": "stages.png", "scaling": "scaling.png", "photons": "{name}.png",
-         "kernels": "registers.png"}  # photons style: named after the experiment (photons.png, photon-cells.png)
+         "kernels": "registers.png", "build": "build.png"}  # photons style: named after the experiment (photons.png, photon-cells.png)
 
 
 # -- fits -----------------------------------------------------------------------------------
@@ -566,3 +566,20 @@ def test_update_readme_rewrites_only_between_the_markers(tmp_path, monkeypatch):
     readme.write_text("no markers\n")
     with pytest.raises(PhotonbenchError, match="results:begin"):
         report.update_readme(readme, reports)
+
+
+def test_build_report_ratios_and_headline(tmp_path):
+    """The build style: every builder's time per scene, kd-cpu over kd-gpu as a plain ratio
+    (both validated), kd-gpu over Warp's BVH only as unvalidated (its rows check nothing), the
+    kd-trees' table; the README headline quotes kd-gpu and the speed-up."""
+    import pandas as pd
+    exp = load_experiment("build")
+    res, text = _run(exp, tmp_path)
+    head = next(line for line in text.splitlines() if line.startswith("| scene | triangles |"))
+    assert "kd-cpu / kd-gpu (speed-up)" in head and "kd-gpu / bvh-sah, unvalidated" in head
+    row = next(line for line in text.splitlines() if line.startswith("| chairs-1 |"))
+    assert "| 10.00 |" in row and "? bvh-sah not validated" in row
+    assert "### The kd-trees" in text
+    raw, _, ok = report._prepare(pd.read_csv(tmp_path / "results.csv"))
+    line = " ".join(x.strip() for x in report._h_build(exp, raw, ok))
+    assert "kd-gpu chairs-1" in line and "speed-up over kd-cpu 10.00x" in line and "SAH cost over kd-cpu's 1;" in line

@@ -55,7 +55,8 @@ import numpy as np
 
 from ..errors import check_params, unknown
 
-__all__ = ["KdParams", "KdTree", "build_kdtree", "build_tree", "sah_cost", "KD_BUILDERS", "register_builder"]
+__all__ = ["KdParams", "KdTree", "build_kdtree", "build_tree", "sah_cost", "structure_problems", "KD_BUILDERS",
+           "register_builder"]
 
 LEAF = 3                      # low two bits of node_info for a leaf
 NODE_ORDERS = ("bfs", "dfs")
@@ -236,6 +237,53 @@ def sah_cost(tree: KdTree, params: KdParams | None = None) -> float:
     if A[0] <= 0:                               # no triangles (a triangle has area: so has the root)
         return float(p.intersection_cost * np.unique(tree.leaf_tris).size)
     return float((p.traversal_cost * A[~leaf].sum() + p.intersection_cost * (n * A[leaf]).sum()) / A[0])
+
+
+def structure_problems(tree: KdTree, num_tris: int, params: KdParams | None = None) -> list[str]:
+    """What is wrong with the tree's structure (empty: nothing), in O(nodes + references), for
+    validating a build before timing it: every node but the root has one parent, children follow
+    their parent, planes lie strictly inside their node's box, leaf ids are 0..L-1, leaf boxes are
+    the boxes the planes make, the leaves tile the root box, leaf lists are in range without
+    duplicates, and the depth is within the limit (and the traversal stacks' 32). The closed-box
+    invariant (every triangle touching a leaf is listed) costs O(leaves x triangles): the tests
+    check it (tests/test_kdtree.py), not this."""
+    p = KdParams() if params is None else params
+    info, M = tree.node_info, len(tree.node_info)
+    leaf = (info & 3) == LEAF
+    inner = np.flatnonzero(~leaf)
+    c = (info[inner] >> 2).astype(np.int64)
+    problems = []
+    if M == 0 or not ((c > inner) & (c + 1 < M)).all():
+        return ["children do not follow their parent or are out of range"]
+    parents = np.bincount(np.concatenate([c, c + 1]), minlength=M)
+    if parents[0] != 0 or (parents[1:] != 1).any():
+        return ["a node other than the root has no parent or several"]
+    lo, hi, depth = node_boxes(tree)
+    k, s = info[inner] & 3, tree.node_split[inner]
+    if not ((lo[inner, k] < s) & (s < hi[inner, k])).all():
+        problems.append("a split plane is not strictly inside its node's box")
+    L = int(leaf.sum())
+    ids = info[leaf] >> 2
+    if tree.leaf_begin.shape != (L + 1,) or tree.leaf_bounds.shape != (L, 2, 3) or \
+            not np.array_equal(np.sort(ids), np.arange(L)):
+        return problems + ["leaf ids are not 0..L-1 or the leaf arrays do not match them"]
+    if not (np.array_equal(tree.leaf_bounds[ids, 0], lo[leaf]) and np.array_equal(tree.leaf_bounds[ids, 1], hi[leaf])):
+        problems.append("leaf_bounds differ from the boxes the planes make")
+    ext = tree.bounds[1].astype(np.float64) - tree.bounds[0]
+    lext = tree.leaf_bounds[:, 1].astype(np.float64) - tree.leaf_bounds[:, 0]
+    live = ext > 0
+    if live.any() and not np.isclose(np.prod(lext[:, live], axis=1).sum(), np.prod(ext[live]), rtol=1e-9, atol=0):
+        problems.append("the leaves do not tile the root box")
+    lb, tris = tree.leaf_begin, tree.leaf_tris
+    if lb[0] != 0 or (np.diff(lb) < 0).any() or lb[-1] != len(tris) or ((tris < 0) | (tris >= num_tris)).any():
+        problems.append("leaf lists are out of order or out of range")
+    else:
+        pairs = np.repeat(np.arange(L, dtype=np.int64), np.diff(lb)) * max(num_tris, 1) + tris
+        if np.unique(pairs).size != pairs.size:
+            problems.append("a triangle is listed twice in one leaf")
+    if depth.max() > min(p.resolved_max_depth(num_tris), MAX_STACK_DEPTH):
+        problems.append(f"depth {depth.max()} beyond the limit {p.resolved_max_depth(num_tris)}")
+    return problems
 
 
 def depth_first_order(tree: KdTree) -> KdTree:
@@ -752,7 +800,6 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
 
     splits, infos, leaf_boxes, leaf_counts, leaf_refs = [], [], [], [], []
     num_nodes = num_leaves = 0
-    sah_inner = sah_leaves = 0.0                 # sum of C_T A(inner), C_I N A(leaf)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -781,8 +828,6 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         leaf_boxes.append(np.stack([node_lo[lidx], node_hi[lidx]], axis=1))
         leaf_counts.append(counts[lidx])
         leaf_refs.append(r_tri[~split[r_node]])  # refs are node-sorted, leaves numbered in node order
-        sah_inner += C_T * area[sidx].sum()
-        sah_leaves += C_I * (counts[lidx] * area[lidx]).sum()
         num_nodes += M
         num_leaves += lidx.size
         if bar is not None:
@@ -801,16 +846,21 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     counts_all = np.concatenate(leaf_counts)
     leaf_begin = np.zeros(num_leaves + 1, np.int32)
     np.cumsum(counts_all, out=leaf_begin[1:])
-    root_area = float(_half_area(root[0], root[1]))
     nonempty = counts_all > 0
-    stats = {
+    tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
+                  node_info=np.concatenate(infos).astype(np.int32),
+                  leaf_begin=leaf_begin,
+                  leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
+                  leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
+                  bounds=root.astype(np.float32))
+    tree.stats = {
         "build_time_s": time.perf_counter() - t_start,
         "num_nodes": int(num_nodes),
         "num_leaves": int(num_leaves),
         "empty_leaves": int((~nonempty).sum()),
         "max_depth": int(depth),
         "max_depth_limit": int(max_depth),
-        "sah_cost": float((sah_inner + sah_leaves) / root_area) if root_area > 0 else float(C_I * N),
+        "sah_cost": sah_cost(tree, p),
         "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
         "refs": int(leaf_begin[-1]),
         "triangles": int(N),
@@ -818,11 +868,4 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         # what the tree depends on
         "params": {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "cpu"},
     }
-    tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
-                  node_info=np.concatenate(infos).astype(np.int32),
-                  leaf_begin=leaf_begin,
-                  leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
-                  leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
-                  bounds=root.astype(np.float32),
-                  stats=stats)
     return depth_first_order(tree) if p.node_order == "dfs" else tree
