@@ -229,13 +229,17 @@ def sah_cost(tree: KdTree, params: KdParams | None = None) -> float:
     """The tree's SAH cost, (C_T sum_inner A + C_I sum_leaves N A) / A_root over half surface
     areas A: the expected cost of a ray through the root box (what stats["sah_cost"] holds),
     for comparing trees of one scene. Any node order (children need only follow parents)."""
-    p = KdParams() if params is None else params
     lo, hi, _ = node_boxes(tree)
-    A = _half_area(lo, hi)
-    leaf = (tree.node_info & 3) == LEAF
-    n = np.diff(tree.leaf_begin)[tree.node_info[leaf] >> 2]
+    return _sah_from_areas(_half_area(lo, hi), tree.node_info, tree.leaf_begin, tree.leaf_tris, params)
+
+
+def _sah_from_areas(A, node_info, leaf_begin, leaf_tris, params: KdParams | None = None) -> float:
+    """sah_cost from every node's half area (in node order): the builders have them per level."""
+    p = KdParams() if params is None else params
+    leaf = (node_info & 3) == LEAF
+    n = np.diff(leaf_begin)[node_info[leaf] >> 2]
     if A[0] <= 0:                               # no triangles (a triangle has area: so has the root)
-        return float(p.intersection_cost * np.unique(tree.leaf_tris).size)
+        return float(p.intersection_cost * np.unique(leaf_tris).size)
     return float((p.traversal_cost * A[~leaf].sum() + p.intersection_cost * (n * A[leaf]).sum()) / A[0])
 
 
@@ -798,7 +802,7 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     r_node = np.zeros(N, np.int32)
     r_tri = np.arange(N, dtype=np.int32)
 
-    splits, infos, leaf_boxes, leaf_counts, leaf_refs = [], [], [], [], []
+    splits, infos, leaf_boxes, leaf_counts, leaf_refs, areas = [], [], [], [], [], []
     num_nodes = num_leaves = 0
     bar = None
     if progress:
@@ -825,6 +829,7 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         info[lidx] = ((num_leaves + np.arange(lidx.size)) << 2) | LEAF
         splits.append(np.where(split, t, np.float32(0)))
         infos.append(info)
+        areas.append(area)
         leaf_boxes.append(np.stack([node_lo[lidx], node_hi[lidx]], axis=1))
         leaf_counts.append(counts[lidx])
         leaf_refs.append(r_tri[~split[r_node]])  # refs are node-sorted, leaves numbered in node order
@@ -860,7 +865,7 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         "empty_leaves": int((~nonempty).sum()),
         "max_depth": int(depth),
         "max_depth_limit": int(max_depth),
-        "sah_cost": sah_cost(tree, p),
+        "sah_cost": _sah_from_areas(np.concatenate(areas), tree.node_info, leaf_begin, tree.leaf_tris, p),
         "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
         "refs": int(leaf_begin[-1]),
         "triangles": int(N),

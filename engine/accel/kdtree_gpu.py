@@ -45,8 +45,8 @@ import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError
-from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, depth_first_order, register_builder,
-                     sah_cost)
+from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, _sah_from_areas, depth_first_order,
+                     register_builder)
 
 __all__ = ["build_kdtree_gpu"]
 
@@ -777,7 +777,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
             wp.launch(_level_counts, 1, inputs=[M, R, nex, rex, child_begin, counts])
             S, L, leaf_refs, R_next = (int(x) for x in counts.numpy())    # the level's one host sync
 
-            levels.append((M, L, leaf_refs, info, split, leaf_lo, leaf_hi, leaf_count, leaf_tris))
+            levels.append((M, L, leaf_refs, info, split, leaf_lo, leaf_hi, leaf_count, leaf_tris, area))
             num_nodes += M
             num_leaves += L
             if bar is not None:
@@ -801,6 +801,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
                                       for lv in levels]).astype(np.float32).reshape(-1, 2, 3)
         counts_all = np.concatenate([lv[7].numpy()[:lv[1]] for lv in levels])
         leaf_tris = np.concatenate([lv[8].numpy()[:lv[2]] for lv in levels]).astype(np.int32)
+        areas = np.concatenate([lv[9].numpy()[:lv[0]] for lv in levels])   # every node's, as sah_cost computes them
     if bar is not None:
         bar.close()
 
@@ -816,7 +817,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
         "empty_leaves": int((~nonempty).sum()),
         "max_depth": int(depth),
         "max_depth_limit": int(max_depth),
-        "sah_cost": sah_cost(tree, p),
+        "sah_cost": _sah_from_areas(areas, node_info, leaf_begin, leaf_tris, p),
         "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
         "refs": int(leaf_begin[-1]),
         "triangles": int(N),
