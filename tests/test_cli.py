@@ -96,3 +96,19 @@ def test_strategies_and_kernels_verbs(capsys):
 def test_module_entry_point_help():
     r = subprocess.run([sys.executable, "-m", "harness", "trace", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0 and "--strategy" in r.stdout
+
+
+def test_kd_builder_option(tmp_path, capsys):
+    """--kd-builder gpu: the Warp builder's tree (here on Warp's CPU device), the same hits;
+    an unknown builder: one line listing the known ones, exit 2, no file."""
+    a, b = tmp_path / "cpu.npz", tmp_path / "gpu.npz"
+    for builder, out in (("cpu", a), ("gpu", b)):
+        assert run_cli("trace", "cornell-glass", "--device", "cpu", "--width", 24, "--height", 16,
+                       "--kd-builder", builder, "--out", out) == 0
+    za, zb = np.load(a), np.load(b)
+    assert np.array_equal(za["prim"], zb["prim"]) and np.array_equal(za["t"], zb["t"])
+    capsys.readouterr()
+    bad = tmp_path / "bad.npz"
+    assert run_cli("trace", "cornell-box", "--device", "cpu", "--kd-builder", "numpy", "--out", bad) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "kd-tree builder unknown (known: auto, cpu, gpu)" in err and not bad.exists()
