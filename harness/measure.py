@@ -491,7 +491,8 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
     device = resolve_device(device)
     kd_in = dict(kd_params or {})
     if "builder" in kd_in:
-        raise PhotonbenchError("kind build: the builder is the `builder` parameter (kd-cpu, kd-gpu), not kd_params.builder")
+        raise PhotonbenchError("kind build: the builder is the `builder` parameter (kd-cpu, kd-gpu), "
+                               "not kd_params.builder")
     sc = _scene(scene, 16, 16)
     row = {"triangles": sc.num_triangles, "builder": builder, **environment(device)}
     family, name = builder.split("-", 1)

@@ -1167,7 +1167,7 @@ def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
              "were on the device before the clock started).", ""]
     lines += _md(hdr, body)
 
-    counts = ("nodes", "leaves", "empty_leaves", "depth", "depth_limit", "refs")   # integers (per-ray counters elsewhere)
+    counts = ("nodes", "leaves", "empty_leaves", "depth", "depth_limit", "refs")   # integers here (not for rays rows)
     kd = [{**r, **{c: int(_num(r[c])) for c in counts if _num(r.get(c)).is_integer()}}
           for r in ok if str(r.get("builder", "")).startswith("kd-")]
     if kd:
@@ -1715,8 +1715,8 @@ def _h_build(exp: Experiment, raw, ok) -> list[str]:
     for c in ("bvh-sah", "bvh-lbvh"):
         rs = series.get(c, [])
         if rs:
-            parts.append(f"Warp's {c} (time only, not validated) {_fmt(rs[0].get(metric))} → {_fmt(rs[-1].get(metric))} ms "
-                         f"({rs[0].get('scene')} → {rs[-1].get('scene')})")
+            parts.append(f"Warp's {c} (time only, not validated) {_fmt(rs[0].get(metric))} → "
+                         f"{_fmt(rs[-1].get(metric))} ms ({rs[0].get('scene')} → {rs[-1].get('scene')})")
     text = _head(exp.name, raw, ok, noise=False) + " " + "; ".join(parts) + "."
     if gpu and any("h100" in str(r.get("device_name", "")).lower() for r in gpu):
         verdict = []

@@ -362,7 +362,8 @@ def _argmin(keys: wp.array(dtype=wp.uint64), ex: wp.array(dtype=wp.vec2i), run_f
 @wp.kernel
 def _take(k: int, n: int, axis_min: wp.array(dtype=wp.uint64), axis_arg: wp.array(dtype=wp.int32),
           t_dn: wp.array(dtype=wp.float32), t_up: wp.array(dtype=wp.float32),
-          best_bits: wp.array(dtype=wp.uint64), best_axis: wp.array(dtype=wp.int32), best_t: wp.array(dtype=wp.float32)):
+          best_bits: wp.array(dtype=wp.uint64), best_axis: wp.array(dtype=wp.int32),
+          best_t: wp.array(dtype=wp.float32)):
     """Axis k's best plane replaces the node's best if strictly cheaper (ties: the lower axis)."""
     i = wp.tid()
     m = axis_min[i]
@@ -702,7 +703,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
         from tqdm import tqdm
         bar = tqdm(total=max_depth + 1, desc="kd-tree (gpu)", unit="level")
 
-    levels = []               # per level: (info, split, leaf_lo, leaf_hi, leaf_count, leaf_tris) device arrays + sizes
+    levels = []               # per level: sizes (nodes, leaves, leaf references) and its device arrays
     num_nodes = num_leaves = 0
     with wp.ScopedDevice(dev):
         tv = [wp.array(np.ascontiguousarray(T[:, j]), dtype=wp.vec3) for j in range(3)]
@@ -777,6 +778,8 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
             wp.launch(_level_counts, 1, inputs=[M, R, nex, rex, child_begin, counts])
             S, L, leaf_refs, R_next = (int(x) for x in counts.numpy())    # the level's one host sync
 
+            if leaf_refs < R:                   # keep what the leaves hold, not a level's worth of slots
+                leaf_tris = wp.clone(leaf_tris[:leaf_refs])
             levels.append((M, L, leaf_refs, info, split, leaf_lo, leaf_hi, leaf_count, leaf_tris, area))
             num_nodes += M
             num_leaves += L
