@@ -53,9 +53,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..errors import check_params
+from ..errors import check_params, unknown
 
-__all__ = ["KdParams", "KdTree", "build_kdtree"]
+__all__ = ["KdParams", "KdTree", "build_kdtree", "build_tree", "sah_cost", "structure_problems", "KD_BUILDERS",
+           "register_builder"]
 
 LEAF = 3                      # low two bits of node_info for a leaf
 NODE_ORDERS = ("bfs", "dfs")
@@ -65,6 +66,19 @@ _FORMAT_VERSION = 3           # bump when the .npz layout or the builder's outpu
 _EPS_REL = 2.0 ** -36         # clip tolerance relative to the triangle's largest |coordinate|
 _POLY_W = 9                   # polygon slots: 3 vertices + 1 per box plane
 _MIN_CHUNK = 4096             # straddlers per thread below which clipping stays on one thread
+
+# kd-tree builders by name (KdParams.builder, --kd-builder, kd_params = {builder = ...}): each
+# module registers its own; all build this module's tree format with the same rules.
+# fn(v0, v1, v2, params=None, device=None, progress=False) -> KdTree (in host memory).
+KD_BUILDERS: dict = {}
+BUILDER_AUTO = "auto"         # the gpu builder on a CUDA device, the cpu builder elsewhere
+
+
+def register_builder(name: str):
+    def add(fn):
+        KD_BUILDERS[name] = fn
+        return fn
+    return add
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -88,6 +102,8 @@ class KdParams:
                                      # 1 stops W&H's lambda from carving empty space around lone triangles
     perfect_splits: bool = True      # clip straddling triangles to the child box (False: only cut the box)
     node_order: str = "bfs"          # memory order of the nodes: breadth-first, or "dfs" (depth_first_order)
+    builder: str = BUILDER_AUTO      # "cpu" (numpy, here), "gpu" (Warp kernels, kdtree_gpu.py; also on Warp's
+                                     # CPU device), or "auto": gpu when the tree is for a CUDA device, else cpu
     # worker threads for the axis sweeps and clipping, 0 = one per CPU.  The tree does not
     # depend on it, so it stays out of repr / == (callers key tree caches on repr(params)).
     threads: int = field(default=0, repr=False, compare=False)
@@ -117,6 +133,8 @@ class KdParams:
             raise ValueError(f"KdParams.min_cell must be in [0, 0.5), got {self.min_cell}")
         if self.node_order not in NODE_ORDERS:
             raise ValueError(f"KdParams.node_order must be one of {', '.join(NODE_ORDERS)}, got {self.node_order!r}")
+        if not isinstance(self.builder, str) or self.builder not in (BUILDER_AUTO, *KD_BUILDERS):
+            raise unknown("kd-tree builder", str(self.builder), (BUILDER_AUTO, *KD_BUILDERS))
         if self.min_leaf_size < 0:
             raise ValueError(f"KdParams.min_leaf_size must be >= 0, got {self.min_leaf_size}")
         if self.threads < 0:
@@ -134,6 +152,12 @@ class KdParams:
             return max(1, len(os.sched_getaffinity(0)))
         except AttributeError:                    # not on Linux
             return max(1, os.cpu_count() or 1)
+
+    def resolved_builder(self, device=None) -> str:
+        """The builder actually used for a tree meant for `device` ("auto": gpu on CUDA)."""
+        if self.builder != BUILDER_AUTO:
+            return self.builder
+        return "gpu" if device is not None and str(device).startswith("cuda") else "cpu"
 
     def resolved_max_depth(self, num_tris: int) -> int:
         """The depth limit actually used for a scene of num_tris triangles."""
@@ -199,6 +223,71 @@ def node_boxes(tree: KdTree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             face[child, k] = s
         frontier = np.concatenate([ci, ci + 1])
     return lo, hi, depth
+
+
+def sah_cost(tree: KdTree, params: KdParams | None = None) -> float:
+    """The tree's SAH cost, (C_T sum_inner A + C_I sum_leaves N A) / A_root over half surface
+    areas A: the expected cost of a ray through the root box (what stats["sah_cost"] holds),
+    for comparing trees of one scene. Any node order (children need only follow parents)."""
+    lo, hi, _ = node_boxes(tree)
+    return _sah_from_areas(_half_area(lo, hi), tree.node_info, tree.leaf_begin, tree.leaf_tris, params)
+
+
+def _sah_from_areas(A, node_info, leaf_begin, leaf_tris, params: KdParams | None = None) -> float:
+    """sah_cost from every node's half area (in node order): the builders have them per level."""
+    p = KdParams() if params is None else params
+    leaf = (node_info & 3) == LEAF
+    n = np.diff(leaf_begin)[node_info[leaf] >> 2]
+    if A[0] <= 0:                               # no triangles (a triangle has area: so has the root)
+        return float(p.intersection_cost * np.unique(leaf_tris).size)
+    return float((p.traversal_cost * A[~leaf].sum() + p.intersection_cost * (n * A[leaf]).sum()) / A[0])
+
+
+def structure_problems(tree: KdTree, num_tris: int, params: KdParams | None = None) -> list[str]:
+    """What is wrong with the tree's structure (empty: nothing), in O(nodes + references), for
+    validating a build before timing it: every node but the root has one parent, children follow
+    their parent, planes lie strictly inside their node's box, leaf ids are 0..L-1, leaf boxes are
+    the boxes the planes make, the leaves tile the root box, leaf lists are in range without
+    duplicates, and the depth is within the limit (and the traversal stacks' 32). The closed-box
+    invariant (every triangle touching a leaf is listed) costs O(leaves x triangles): the tests
+    check it (tests/test_kdtree.py), not this."""
+    p = KdParams() if params is None else params
+    info, M = tree.node_info, len(tree.node_info)
+    leaf = (info & 3) == LEAF
+    inner = np.flatnonzero(~leaf)
+    c = (info[inner] >> 2).astype(np.int64)
+    problems = []
+    if M == 0 or not ((c > inner) & (c + 1 < M)).all():
+        return ["children do not follow their parent or are out of range"]
+    parents = np.bincount(np.concatenate([c, c + 1]), minlength=M)
+    if parents[0] != 0 or (parents[1:] != 1).any():
+        return ["a node other than the root has no parent or several"]
+    lo, hi, depth = node_boxes(tree)
+    k, s = info[inner] & 3, tree.node_split[inner]
+    if not ((lo[inner, k] < s) & (s < hi[inner, k])).all():
+        problems.append("a split plane is not strictly inside its node's box")
+    L = int(leaf.sum())
+    ids = info[leaf] >> 2
+    if tree.leaf_begin.shape != (L + 1,) or tree.leaf_bounds.shape != (L, 2, 3) or \
+            not np.array_equal(np.sort(ids), np.arange(L)):
+        return problems + ["leaf ids are not 0..L-1 or the leaf arrays do not match them"]
+    if not (np.array_equal(tree.leaf_bounds[ids, 0], lo[leaf]) and np.array_equal(tree.leaf_bounds[ids, 1], hi[leaf])):
+        problems.append("leaf_bounds differ from the boxes the planes make")
+    ext = tree.bounds[1].astype(np.float64) - tree.bounds[0]
+    lext = tree.leaf_bounds[:, 1].astype(np.float64) - tree.leaf_bounds[:, 0]
+    live = ext > 0
+    if live.any() and not np.isclose(np.prod(lext[:, live], axis=1).sum(), np.prod(ext[live]), rtol=1e-9, atol=0):
+        problems.append("the leaves do not tile the root box")
+    lb, tris = tree.leaf_begin, tree.leaf_tris
+    if lb[0] != 0 or (np.diff(lb) < 0).any() or lb[-1] != len(tris) or ((tris < 0) | (tris >= num_tris)).any():
+        problems.append("leaf lists are out of order or out of range")
+    else:
+        pairs = np.repeat(np.arange(L, dtype=np.int64), np.diff(lb)) * max(num_tris, 1) + tris
+        if np.unique(pairs).size != pairs.size:
+            problems.append("a triangle is listed twice in one leaf")
+    if depth.max() > min(p.resolved_max_depth(num_tris), MAX_STACK_DEPTH):
+        problems.append(f"depth {depth.max()} beyond the limit {p.resolved_max_depth(num_tris)}")
+    return problems
 
 
 def depth_first_order(tree: KdTree) -> KdTree:
@@ -681,8 +770,16 @@ def _check_input(v0, v1, v2) -> np.ndarray:
     return T + np.float32(0)                     # canonical +0.0
 
 
-def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = False) -> KdTree:
-    """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped)."""
+def build_tree(v0, v1, v2, params: KdParams | None = None, device=None, progress: bool = False) -> KdTree:
+    """The tree of params.builder (resolved for `device`, see KdParams.resolved_builder)."""
+    p = KdParams() if params is None else params
+    return KD_BUILDERS[p.resolved_builder(device)](v0, v1, v2, p, device=device, progress=progress)
+
+
+@register_builder("cpu")
+def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = False, device=None) -> KdTree:
+    """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped).
+    Runs on the host whatever `device` says (it is there for the registry's common signature)."""
     t_start = time.perf_counter()
     p = KdParams() if params is None else params
     if not isinstance(p, KdParams):
@@ -705,9 +802,8 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     r_node = np.zeros(N, np.int32)
     r_tri = np.arange(N, dtype=np.int32)
 
-    splits, infos, leaf_boxes, leaf_counts, leaf_refs = [], [], [], [], []
+    splits, infos, leaf_boxes, leaf_counts, leaf_refs, areas = [], [], [], [], [], []
     num_nodes = num_leaves = 0
-    sah_inner = sah_leaves = 0.0                 # sum of C_T A(inner), C_I N A(leaf)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -733,11 +829,10 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
         info[lidx] = ((num_leaves + np.arange(lidx.size)) << 2) | LEAF
         splits.append(np.where(split, t, np.float32(0)))
         infos.append(info)
+        areas.append(area)
         leaf_boxes.append(np.stack([node_lo[lidx], node_hi[lidx]], axis=1))
         leaf_counts.append(counts[lidx])
         leaf_refs.append(r_tri[~split[r_node]])  # refs are node-sorted, leaves numbered in node order
-        sah_inner += C_T * area[sidx].sum()
-        sah_leaves += C_I * (counts[lidx] * area[lidx]).sum()
         num_nodes += M
         num_leaves += lidx.size
         if bar is not None:
@@ -756,26 +851,26 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     counts_all = np.concatenate(leaf_counts)
     leaf_begin = np.zeros(num_leaves + 1, np.int32)
     np.cumsum(counts_all, out=leaf_begin[1:])
-    root_area = float(_half_area(root[0], root[1]))
     nonempty = counts_all > 0
-    stats = {
+    tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
+                  node_info=np.concatenate(infos).astype(np.int32),
+                  leaf_begin=leaf_begin,
+                  leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
+                  leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
+                  bounds=root.astype(np.float32))
+    tree.stats = {
         "build_time_s": time.perf_counter() - t_start,
         "num_nodes": int(num_nodes),
         "num_leaves": int(num_leaves),
         "empty_leaves": int((~nonempty).sum()),
         "max_depth": int(depth),
         "max_depth_limit": int(max_depth),
-        "sah_cost": float((sah_inner + sah_leaves) / root_area) if root_area > 0 else float(C_I * N),
+        "sah_cost": _sah_from_areas(np.concatenate(areas), tree.node_info, leaf_begin, tree.leaf_tris, p),
         "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
         "refs": int(leaf_begin[-1]),
         "triangles": int(N),
-        "params": {k: v for k, v in asdict(p).items() if k != "threads"},   # what the tree depends on
+        "builder": "cpu",
+        # what the tree depends on
+        "params": {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "cpu"},
     }
-    tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
-                  node_info=np.concatenate(infos).astype(np.int32),
-                  leaf_begin=leaf_begin,
-                  leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
-                  leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
-                  bounds=root.astype(np.float32),
-                  stats=stats)
     return depth_first_order(tree) if p.node_order == "dfs" else tree
