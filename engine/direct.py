@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraParams, camera_ray_dir
-from .photon_bsdf import cosine_hemisphere, onb_from
+from .photon.bsdf import cosine_hemisphere, onb_from
 from .scene import DIFFUSE
 from .textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side

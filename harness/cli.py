@@ -152,7 +152,7 @@ def cmd_render(args) -> int:
         stages["render"] = st["render_s"]
         what, rays, secs = f"{spp} spp, direct light", st["rays"], st["render_s"]
     else:
-        from engine.photonmap import params_from_args, photon_tracers, render_photonmap
+        from engine.photon import params_from_args, photon_tracers, render_photonmap
         pm = params_from_args(args).replace(layout=layout)
         if args.cluster:  # passes on a Ray cluster (harness/cluster.py); no tracer on this host
             img, st = _render_on_cluster(args, scene, algo, params, pm)
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="photon passes on a Ray cluster: local (a Ray instance on this host), auto, "
                         "ray://HOST:PORT or HOST:PORT (see README, 'Running on a Ray cluster')")
-    from engine.photonmap import add_photon_args
+    from engine.photon import add_photon_args
     add_photon_args(p)
     p.set_defaults(func=cmd_render)
 

@@ -7,7 +7,7 @@ one was asked for (`--device cuda...`), and on every node the same warp-lang, mi
 photonbench as the driver; each failure is one line (PhotonbenchError: `error: ...`, exit 2).
 
 Photon passes: one actor per GPU (one CPU where the cluster has none) keeps its scene, kd-tree,
-buffers and compiled kernels between passes (engine.photonmap's pass runner); passes are handed
+buffers and compiled kernels between passes (engine.photon.mapper's pass runner); passes are handed
 to whichever actor is free, and the images come back to the driver, which sums them in pass
 order in float64 like `--device all` does, so the image is bit-identical to one device with the
 same seeds whatever the number of workers. An actor that dies mid-pass is restarted (another
@@ -154,7 +154,7 @@ class PassWorker:
 
     def run_pass(self, params, k: int, n: int, radius: float, r0: float, depth_eff: int, block_photons: int,
                  kill: str | None = None) -> dict:
-        from engine.photonmap import STAGES, _runner_for
+        from engine.photon.mapper import STAGES, _runner_for
         r = _runner_for(self.tracer, params, depth_eff, block_photons)  # counters restart: this pass's own
         key = id(r)
         compile_s = 0.0
@@ -174,8 +174,8 @@ class PassWorker:
 
 
 def render(scene, strategy: str, device: str, strategy_params: dict | None, params, progress: bool = True):
-    """engine.photonmap.render_photonmap with its passes on the connected cluster: (img, stats)."""
-    from engine.photonmap import render_photonmap
+    """engine.photon.render_photonmap with its passes on the connected cluster: (img, stats)."""
+    from engine.photon import render_photonmap
 
     def run_passes(p, counts, radii, r0, depth, depth_eff, block_photons, show, t_start):
         return _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, depth, depth_eff,
@@ -191,7 +191,7 @@ def render(scene, strategy: str, device: str, strategy_params: dict | None, para
 def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, depth, depth_eff, block_photons,
                 show, t_start):
     import ray
-    from engine.photonmap import frame_stats, sum_in_pass_order
+    from engine.photon import frame_stats, sum_in_pass_order
     cam = scene.camera
     shape = (cam.height, cam.width, 3)
     n_workers = min(p.passes, _worker_slots(device))

@@ -31,7 +31,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     import pandas as pd
 
     from engine.mitsuba_util import best_variant
-    from engine.photonmap import PhotonParams, render_photonmap
+    from engine.photon import PhotonParams, render_photonmap
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
     from harness.imageio import write_atomic_text

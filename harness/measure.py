@@ -421,7 +421,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     until the image is in device memory (the frame a GPU renderer would display); copying it
     to the host is `readback_ms`, beside it.
     """
-    from engine.photonmap import PhotonParams, parse_count, render_photonmap
+    from engine.photon import PhotonParams, parse_count, render_photonmap
     from engine.tracer import resolve_device
     device = resolve_device(device)
     tr = _tracer((scene, int(width), int(height)), strategy, (), device)

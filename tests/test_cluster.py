@@ -9,7 +9,7 @@ import pytest
 ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
 
-from engine.photonmap import PhotonParams, render_photonmap  # noqa: E402
+from engine.photon import PhotonParams, render_photonmap  # noqa: E402
 from engine.scene import load_scene  # noqa: E402
 from engine.tracer import Tracer  # noqa: E402
 from harness import cluster as hc  # noqa: E402

@@ -59,7 +59,7 @@ def test_kernel_attributes_on_gpu():
 
 def test_photon_map_gpu_matches_mitsuba_path():
     """The CPU test's scene, photons and thresholds (tests/test_photons.py), on the GPU."""
-    from engine.photonmap import render_photonmap
+    from engine.photon import render_photonmap
     from harness.metrics import mean_ratio, relmse
     from reference.mitsuba import load_mitsuba, render
     res, depth = 24, 8
@@ -76,7 +76,7 @@ def test_photon_map_gpu_matches_mitsuba_path():
 def test_photon_map_gpu_bit_for_bit():
     """Same seed: the same image. Passes summed on the device (one tracer) equal passes summed
     on the host in pass order (a list of tracers), bit for bit."""
-    from engine.photonmap import render_photonmap
+    from engine.photon import render_photonmap
     scene = load_scene("cornell-box", 32, 32)
     p = dict(photons=300_000, passes=3, seed=5, radius=0.05)
     t = Tracer(scene, "local-stack", GPU)
@@ -92,7 +92,7 @@ def test_photon_map_gpu_bit_for_bit():
 def test_photon_map_gpu_layouts_agree(layout):
     """Photon and eye rays through the split and multipass layouts on the GPU: the uber
     layout's image (exactly on the CPU; here up to FMA contraction in other kernels)."""
-    from engine.photonmap import render_photonmap
+    from engine.photon import render_photonmap
     from harness.metrics import mean_ratio
     scene = load_scene("cornell-glass", 32, 32)
     p = dict(photons=200_000, seed=2, radius=0.05, spp=4, max_depth=6)

@@ -1,4 +1,4 @@
-"""Photon mapping (engine/photons.py, gather.py, photonmap.py) on the CPU, at 24x24.
+"""Photon mapping (engine/photon/) on the CPU, at 24x24.
 
 Against Mitsuba's `path` integrator (same max_depth, reference rendered here with 2048 spp):
 photon mapping is biased by the gather radius (edges and grazing surfaces darken within r),
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from engine.errors import PhotonbenchError, UnknownNameError
-from engine.photonmap import (PhotonParams, add_photon_args, min_memory_budget, params_from_args, parse_count,
+from engine.photon import (PhotonParams, add_photon_args, min_memory_budget, params_from_args, parse_count,
                               render_photonmap)
-from engine.photons import PHOTON_BYTES, PHOTON_FIELDS, WORK_BYTES, PhotonBlock
+from engine.photon import PHOTON_BYTES, PHOTON_FIELDS, WORK_BYTES, PhotonBlock
 from engine.scene import load_scene
 from engine.tracer import Tracer
 from harness.metrics import mean_ratio, relmse
@@ -150,7 +150,7 @@ def test_blocks_equal_one_block(tracers):
 def test_threaded_devices_equal_single(tracers, monkeypatch):
     """The several-GPU path (a host thread per device, passes round robin, host sum in pass
     order), forced on two CPU tracers: the single-device image, bit for bit."""
-    import engine.photonmap as pmod
+    import engine.photon.mapper as pmod
     monkeypatch.setattr(pmod, "_one_thread_per_device", lambda devices: True)
     scene = tracers["cornell-box"].scene
     single, _ = pm(tracers["cornell-box"], photons=15_000, passes=4, seed=9)
@@ -182,8 +182,8 @@ def test_emitted_power_is_the_lights_power(tracers):
     """Photon powers sum to the lights' total power (4 pi I, pi A L), coherent or not."""
     import warp as wp
 
-    from engine.photon_bsdf import upload_surfaces
-    from engine.photons import emit_photons, light_powers, upload_lights
+    from engine.photon.bsdf import upload_surfaces
+    from engine.photon.emission import emit_photons, light_powers, upload_lights
     for name, t in tracers.items():
         scene = t.scene
         _, power = light_powers(scene)
@@ -275,7 +275,7 @@ def test_tile_order_covers_every_pixel_once():
     """Eye samples run through 8x4 tiles; at a size that is no multiple of the tile, every
     pixel gets exactly one slot and the padding slots none."""
     import warp as wp
-    from engine.gather import pixel_slot, tile_pixel, tiled_pixels
+    from engine.photon.eye import pixel_slot, tile_pixel, tiled_pixels
 
     @wp.kernel
     def slots(width: int, height: int, out: wp.array(dtype=wp.int32)):
@@ -305,7 +305,7 @@ def test_odd_resolution_renders_every_pixel():
 def test_every_grid_leaf_is_cut_into_cells():
     """Leaves without triangles get a full grid too: photons on a split plane descend to the
     side above it, which may be such a leaf (a single cell there once held a whole face)."""
-    from engine.gather import cell_layout, index_leaves
+    from engine.photon.index.kd_cells import cell_layout, index_leaves
     t = Tracer(load_scene("cornell-chair", 16, 16), "local-stack", "cpu")
     tree = t.tree
     assert (np.diff(tree.leaf_begin) == 0).any()  # the chair's tree has empty leaves

@@ -222,7 +222,7 @@ def test_trace_matches_mitsuba_on_converted(cbox):
 def photonmap_and_reference(spec, ref_spp: int, spp: int):
     """(photon map, Mitsuba path reference on the converted scene, tracer, scene) at RES x RES,
     max_depth DEPTH: 1M photons, radius 0.02, `spp` eye samples; reference seed 3."""
-    from engine.photonmap import PhotonParams, render_photonmap
+    from engine.photon import PhotonParams, render_photonmap
     from engine.tracer import Tracer
     scene = load_scene(spec, RES, RES)
     ms = load_mitsuba(spec, width=RES, height=RES, as_converted=True,

@@ -6,14 +6,14 @@ internal reflection gives 1), `fresnel_conductor` is its `fresnel_conductor()` (
 k = 1, the "none" material, gives exactly 1), one-sided BSDFs are black from the back, and
 the geometric normal is the shading normal (face normals, as the scene converter assumes).
 Sample warps take (u, v) in [0, 1)^2 and are continuous in v across the seam v = 0 ~ 1
-(polar maps), which keeps a coherent photon group together (engine/photons.py).
+(polar maps), which keeps a coherent photon group together (engine/photon/emission.py).
 """
 from __future__ import annotations
 
 import numpy as np
 import warp as wp
 
-from .textures import Textures, upload_textures
+from ..textures import Textures, upload_textures
 
 
 @wp.struct

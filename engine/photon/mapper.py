@@ -3,7 +3,7 @@
 A render is `passes` passes; pass k emits its share of the photons (photons / passes) with
 seeds that depend on (seed, k) only, in blocks sized to `memory_budget`; each block is traced
 generation by generation and gathered after every generation into the pass's visible points
-(engine/photons.py, engine/gather.py). The image is the mean of the per-pass estimates,
+(engine/photon/: emission, tracing, index, gather, eye). The image is the mean of the per-pass estimates,
 with a fixed radius, or with the radius of progressive photon mapping (Knaus & Zwicker 2011,
 "Progressive photon mapping: a probabilistic approach"): r_{i+1}^2 = r_i^2 (i + alpha) / (i + 1),
 i = 1, 2, ... the pass number, so the average's bias and variance both vanish.
@@ -29,14 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .errors import PhotonbenchError, check_params, unknown
-from .gather import (EYE_MAX_SEGMENTS, INDEXES, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel,
-                     get_index, resolve_pixels, tiled_pixels)
-from .photon_bsdf import upload_surfaces
-from .photons import (GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, apply_photon_hits, bounce_photons,
-                      emit_photons, photon_rays, total_power, trace_kernel, upload_lights)
-from .timing import StageTimer
-from .traversal.common import make_side
+from ..errors import PhotonbenchError, check_params, unknown
+from ..timing import StageTimer
+from ..traversal.common import make_side
+from .bsdf import upload_surfaces
+from .emission import emit_photons, total_power, upload_lights
+from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
+from .index import INDEXES, get_index
+from .record import GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock
+from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
 log = logging.getLogger("photonbench")
 
@@ -128,7 +129,7 @@ class PhotonParams:
             bad(f"alpha must be in (0, 1) (got {self.alpha:g})")
         if self.photon_index not in INDEXES:
             raise unknown("photon index", self.photon_index, INDEXES)
-        from .layouts import names as layout_names
+        from ..layouts import names as layout_names
         if self.layout not in layout_names():
             raise unknown("layout", self.layout, layout_names())
         if self.photon_groups not in PHOTON_GROUPS:
@@ -242,7 +243,7 @@ class _PassRunner:
         # (its own kernels), between kernels that set them up and apply the hits.
         self.layout = None
         if params.layout != "uber":
-            from .layouts import get_layout
+            from ..layouts import get_layout
             if params.layout not in tracer.strategy.layouts:
                 raise PhotonbenchError(f"photon mapping: strategy {tracer.strategy.name} does not run in the "
                                        f"{params.layout} layout (it runs in: {', '.join(tracer.strategy.layouts)})")
@@ -420,7 +421,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
     planned, as run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress,
     t_start) -> (img, stats); the tracers then only lend their scene.
     """
-    from .tracer import check_resolution
+    from ..tracer import check_resolution
     t_start = time.perf_counter()
     tracers = list(tracer_or_tracers) if isinstance(tracer_or_tracers, (list, tuple)) else [tracer_or_tracers]
     if not tracers:
@@ -597,7 +598,7 @@ def params_from_args(args) -> PhotonParams:
 
 def photon_tracers(scene, strategy: str = "local-stack", device: str | None = "best", **kw) -> list:
     """Tracers for --device: one device, or 'all' (every CUDA device Warp sees; the CPU if none)."""
-    from .tracer import Tracer, init_warp
+    from ..tracer import Tracer, init_warp
     if device == "all":
         init_warp()
         devs = [d.alias for d in wp.get_cuda_devices()] or ["cpu"]

@@ -1,0 +1,171 @@
+"""Photon emission (paper section 3): lights chosen by power, photons in coherent groups.
+
+Coherent emission: photons come in groups of GROUP_SIZE = 32 consecutive
+ids. A group shares one light sample (the emitter, and for an area light the triangle),
+and one base point (u0, v0) of the direction's square sample; photon j of the group uses
+    (u, v) = frac((u0, v0) + delta_j),  delta_j = cone * (xi1 - 1/2, (xi2 - 1/2) / (2 pi)),
+with its own (xi1, xi2), mapped through the usual warp (cosine hemisphere about the front
+normal for area lights, uniform sphere for point lights); its position on the triangle is
+its own uniform sample. The directions of a group thus spread over about `cone` radians.
+Unbiased: (u0, v0) is uniform on the torus [0,1)^2 and independent of delta_j, so
+frac((u0, v0) + delta_j) is exactly uniform for every photon (a Cranley-Patterson rotation),
+and the shared light sample has, for every photon, the probability of an independent one;
+each photon therefore has exactly the distribution of an independently emitted photon and
+the sum over photons has the right expectation; the group only correlates the photons
+(more variance, no bias). Diffuse bounces reuse the scheme (paper: "same for reflected
+photons", engine/photon/tracing.py): a group draws a fresh base point per generation,
+independent of the photons' state, and each photon maps its shifted sample in its own
+surface frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..direct import sample_cdf, sample_triangle
+from ..errors import PhotonbenchError
+from ..traversal.common import KdAccel, geometric_normal
+from .bsdf import Surfaces, cosine_hemisphere, onb_from, uniform_sphere
+from .record import FLIGHT, GROUP, make_flags, with_segments
+
+# -- lights -------------------------------------------------------------------------------
+@wp.struct
+class PhotonLights:
+    cdf: wp.array(dtype=wp.float32)        # emitters chosen in proportion to their power
+    prim: wp.array(dtype=wp.int32)         # triangle, or -1 - k for point light k
+    power_over_pdf: wp.array(dtype=wp.vec3)  # Phi_e / p_e (divided by the photon count at emission)
+    point_pos: wp.array(dtype=wp.vec3)
+    count: int
+    env_centre: wp.vec3                    # constant environment: the scene's bounding sphere
+    env_radius: float
+
+
+ENV_CODE = wp.constant(-(1 << 30))         # light code of the constant environment
+
+
+def env_sphere(scene) -> tuple[np.ndarray, float]:
+    """Centre and radius of the sphere that bounds the scene (photons from the environment
+    enter through a disk of this radius facing the sphere)."""
+    lo, hi = scene.bounds.astype(np.float64)
+    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2 * 1.001 + 1e-6
+
+
+def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
+    """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights,
+    pi * A * L for area-light triangles (a Lambertian emitter, front side only) and, for a
+    constant environment L, the flux through the bounding sphere's cross-section from all
+    directions, 4 pi * pi R^2 * L (ENV_CODE)."""
+    codes, power = [], []
+    env = getattr(scene, "env_radiance", None)
+    if env is not None and float(np.max(env)) > 0:
+        _, r = env_sphere(scene)
+        codes.append(int(ENV_CODE))
+        power.append(4 * np.pi * np.pi * r * r * np.asarray(env, np.float64))
+    for k, inten in enumerate(scene.point_intensity):
+        codes.append(-1 - k)
+        power.append(4.0 * np.pi * inten.astype(np.float64))
+    emit = np.flatnonzero(scene.tri_emission.max(1) > 0)
+    if len(emit):
+        e0, e1, e2 = (a[emit].astype(np.float64) for a in (scene.v0, scene.v1, scene.v2))
+        area = 0.5 * np.linalg.norm(np.cross(e1 - e0, e2 - e0), axis=1)
+        codes.extend(emit.tolist())
+        power.extend(list(np.pi * area[:, None] * scene.tri_emission[emit].astype(np.float64)))
+    return np.array(codes, np.int32), np.array(power, np.float64).reshape(-1, 3)
+
+
+def total_power(scene) -> float:
+    """Scalar (RGB mean) power of all emitters, W."""
+    _, p = light_powers(scene)
+    return float(p.mean(1).sum()) if len(p) else 0.0
+
+
+def upload_lights(scene, device) -> PhotonLights:
+    codes, power = light_powers(scene)
+    scalar = power.mean(1)
+    keep = scalar > 0
+    codes, power, scalar = codes[keep], power[keep], scalar[keep]
+    if not len(codes):
+        raise PhotonbenchError(f"photon mapping: scene '{scene.name}' has no lights (no point light and no "
+                               f"emitting triangle with non-zero power)")
+    total = scalar.sum()
+    cdf = np.cumsum(scalar) / total
+    cdf[-1] = 1.0
+    lights = PhotonLights()
+    lights.cdf = wp.array(cdf.astype(np.float32), dtype=wp.float32, device=device)
+    lights.prim = wp.array(codes, dtype=wp.int32, device=device)
+    lights.power_over_pdf = wp.array((power / (scalar / total)[:, None]).astype(np.float32), dtype=wp.vec3,
+                                     device=device)
+    pp = scene.point_pos if len(scene.point_pos) else np.zeros((1, 3), np.float32)
+    lights.point_pos = wp.array(np.ascontiguousarray(pp, np.float32), dtype=wp.vec3, device=device)
+    lights.count = len(codes)
+    c, r = env_sphere(scene)
+    lights.env_centre = wp.vec3(*c.tolist())
+    lights.env_radius = float(r)
+    return lights
+
+# -- emission -------------------------------------------------------------------------------
+@wp.func
+def frac01(x: float) -> float:
+    f = x - wp.floor(x)
+    return wp.min(f, 0.99999994)  # frac of a tiny negative number rounds to 1.0
+
+
+@wp.func
+def square_sample(coherent: int, u0: float, v0: float, cone: float, xi1: float, xi2: float) -> wp.vec2:
+    """The (u, v) sample of a direction: the group's base point (u0, v0) shifted by the
+    photon's own small offset (coherent), or the photon's own point (xi1, xi2); uniform
+    either way. (Random numbers are drawn by the kernels: a wp.func gets a copy of the state.)"""
+    if coherent == 0:
+        return wp.vec2(xi1, xi2)
+    return wp.vec2(frac01(u0 + cone * (xi1 - 0.5)), frac01(v0 + cone * (xi2 - 0.5) / (2.0 * wp.pi)))
+
+
+@wp.kernel
+def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, seed: int, group_seed: int,
+                 coherent: int, cone: float, inv_count: float,
+                 pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3),
+                 prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    pid = id0 + i
+    group = pid // GROUP
+    rng = wp.rand_init(seed, pid)
+    # The emitter and the direction's base point: the group's (coherent) or the photon's own.
+    ul = wp.randf(rng)
+    xi1 = wp.randf(rng)
+    xi2 = wp.randf(rng)
+    u0 = float(0.0)
+    v0 = float(0.0)
+    if coherent != 0:
+        g = wp.rand_init(group_seed, group)
+        ul = wp.randf(g)
+        u0 = wp.randf(g)
+        v0 = wp.randf(g)
+    e = sample_cdf(lights.cdf, lights.count, ul)
+    code = lights.prim[e]
+    uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
+    o = wp.vec3(0.0)
+    d = wp.vec3(0.0)
+    if code == ENV_CODE:
+        # Environment: a uniform direction, a uniform point on the disk of the bounding
+        # sphere's radius that faces it, behind the scene.
+        d = -uniform_sphere(uv[0], uv[1])
+        r = lights.env_radius * wp.sqrt(wp.randf(rng))
+        phi = 2.0 * wp.pi * wp.randf(rng)
+        o = lights.env_centre - d * lights.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
+    elif code < 0:
+        o = lights.point_pos[-1 - code]
+        d = uniform_sphere(uv[0], uv[1])
+    else:
+        p0 = accel.v0[code]
+        p1 = accel.v1[code]
+        p2 = accel.v2[code]
+        n = geometric_normal(p0, p1, p2)
+        q = sample_triangle(p0, p1, p2, wp.randf(rng), wp.randf(rng))
+        o = q + n * sf.eps
+        d = wp.normalize(onb_from(n, cosine_hemisphere(uv[0], uv[1])))
+    pos[i] = with_segments(o, 0)
+    dir[i] = d
+    power[i] = lights.power_over_pdf[e] * inv_count
+    prim[i] = -1
+    flags[i] = make_flags(0, FLIGHT)
+    ids[i] = pid

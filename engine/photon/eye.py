@@ -1,0 +1,245 @@
+"""Eye points (visible points): eye rays through specular chains to the first diffuse hit.
+
+`spp` samples per pixel (box filter, as engine/direct.py; jittered on a
+sqrt(spp) x sqrt(spp) grid when spp is a square, new jitter every pass) follow specular chains
+(mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible point* with
+the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
+the largest photon depth that keeps the whole path within max_depth (engine/photon/record.py);
+emission seen on an emitter's front side is added on the way. Samples run through 8x4 pixel
+tiles, so the 32 threads of a warp trace and gather neighbouring pixels.
+"""
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+
+from ..camera import CameraParams, camera_ray_dir
+from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..textures import diffuse_albedo
+from ..traversal.common import KdAccel, Side, geometric_normal
+from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
+
+EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
+
+
+# -- visible points ---------------------------------------------------------------------------
+TILE_W, TILE_H = 8, 4  # a warp's 32 pixels: a compact tile, not 32 pixels of one row
+_TILE_W, _TILE_H = wp.constant(TILE_W), wp.constant(TILE_H)
+
+
+def tiled_pixels(width: int, height: int) -> int:
+    """Pixel slots in tile order: the image padded to whole 8x4 tiles."""
+    return -(-width // TILE_W) * TILE_W * -(-height // TILE_H) * TILE_H
+
+
+@wp.func
+def tile_pixel(j: int, width: int) -> wp.vec2i:
+    """(x, y) of pixel slot j: slots run through 8x4 tiles (row-major inside a tile, tiles
+    row-major), so the 32 threads of a warp trace and gather 32 neighbouring pixels."""
+    tiles_x = (width + _TILE_W - 1) // _TILE_W
+    t = j // (_TILE_W * _TILE_H)
+    w = j - t * (_TILE_W * _TILE_H)
+    return wp.vec2i((t % tiles_x) * _TILE_W + w % _TILE_W, (t // tiles_x) * _TILE_H + w // _TILE_W)
+
+
+@wp.func
+def pixel_slot(x: int, y: int, width: int) -> int:
+    tiles_x = (width + _TILE_W - 1) // _TILE_W
+    return ((y // _TILE_H) * tiles_x + x // _TILE_W) * (_TILE_W * _TILE_H) + (y % _TILE_H) * _TILE_W + x % _TILE_W
+
+
+class VisiblePoints:
+    """spp eye samples per pixel slot (tiled_pixels of them, in tile order) of one pass: slot j
+    owns samples j * spp ... j * spp + spp - 1; padding slots beyond the image see nothing.
+    BYTES per sample, outside the photon memory budget."""
+    BYTES = 4 * 12 + 4
+
+    def __init__(self, n: int, device):
+        self.n = n
+        self.pos = wp.empty(n, dtype=wp.vec3, device=device)
+        self.nrm = wp.empty(n, dtype=wp.vec3, device=device)
+        self.weight = wp.empty(n, dtype=wp.vec3, device=device)   # path weight * albedo / pi
+        self.max_seg = wp.empty(n, dtype=wp.int32, device=device)  # photon segments allowed (0: none)
+        self.acc = wp.empty(n, dtype=wp.vec3, device=device)       # emission + gathered radiance
+
+
+@wp.struct
+class EyePath:
+    """An eye sample's path through specular chains (the visible points)."""
+    o: wp.vec3
+    d: wp.vec3
+    w: wp.vec3         # path weight
+    emitted: wp.vec3   # emission seen on the way
+    e: int             # segments of the path so far, the next one included
+    rng: wp.uint32
+    done: int          # 1: ended; pos, nrm, fw, max_seg hold its visible point (max_seg 0: none)
+    pos: wp.vec3
+    nrm: wp.vec3
+    fw: wp.vec3        # path weight * albedo / pi
+    max_seg: int
+
+
+@wp.func
+def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> EyePath:
+    """Sample i: its pixel slot's camera ray (box filter, jittered strata when spp is a square)."""
+    s = EyePath()
+    s.w = wp.vec3(1.0)
+    s.e = 1
+    pix = i // spp
+    xy = tile_pixel(pix, cam.width)
+    x = xy[0]
+    y = xy[1]
+    if x >= cam.width or y >= cam.height:  # padding of the last tiles
+        s.done = 1
+        return s
+    rng = wp.rand_init(seed, i)
+    jx = wp.randf(rng)
+    jy = wp.randf(rng)
+    if strata > 0:  # jittered strata: an edge or a small emitter is covered with far less noise
+        k = i - pix * spp
+        jx = (float(k % strata) + jx) / float(strata)
+        jy = (float(k // strata) + jy) / float(strata)
+    s.rng = rng
+    s.o = cam.origin
+    s.d = camera_ray_dir(cam, (float(x) + jx) / float(cam.width), (float(y) + jy) / float(cam.height))
+    return s
+
+
+@wp.func
+def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
+    """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
+    side, end at a diffuse surface (its visible point, if the depth allows a photon) or
+    continue through a mirror or glass (Fresnel choice) as the next segment."""
+    out = s
+    if prim < 0:
+        out.emitted = s.emitted + wp.cw_mul(s.w, sf.env)  # escaped: the constant environment
+        out.done = 1
+        return out
+    d = s.d
+    n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    cos_i = -wp.dot(n, d)
+    front = cos_i > 0.0
+    if front:
+        out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
+    mat = sf.tri_material[prim]
+    kind = sf.mat_kind[mat]
+    hp = s.o + d * t
+    if kind != DIELECTRIC and not front and sf.mat_twosided[mat] == 0:
+        out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
+        return out
+    ns = n
+    if not front:
+        ns = -n
+    if kind == DIFFUSE:
+        if s.e < max_depth:
+            out.pos = hp
+            out.nrm = ns
+            alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
+                                 accel.v2[prim], hp)
+            out.fw = wp.cw_mul(s.w, alb) / wp.pi
+            out.max_seg = max_depth - s.e
+        out.done = 1
+        return out
+    if s.e >= max_depth:
+        out.done = 1
+        return out
+    if kind == MIRROR:
+        out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
+                                         fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+        d = reflect(d, ns)
+    else:
+        fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+        rng = s.rng
+        if wp.randf(rng) < fr[0]:
+            d = reflect(d, n)
+        else:
+            d = wp.normalize(refract(-d, n, fr[1], fr[3]))
+            out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
+        out.rng = rng
+    out.d = d
+    out.o = offset_origin(hp, n, d, sf.eps)
+    out.e = s.e + 1
+    return out
+
+
+@wp.func
+def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                        vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                        vp_acc: wp.array(dtype=wp.vec3)):
+    vp_pos[i] = s.pos
+    vp_nrm[i] = s.nrm
+    vp_weight[i] = s.fw
+    vp_max_seg[i] = s.max_seg
+    vp_acc[i] = s.emitted
+
+
+@functools.cache
+def eye_kernel(walk):
+    """The uber layout: a sample's whole specular chain in one kernel."""
+    @wp.kernel(module="unique")
+    def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, strata: int, seed: int,
+                  max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                  vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                  vp_acc: wp.array(dtype=wp.vec3)):
+        i = wp.tid()
+        s = eye_start(cam, i, spp, strata, seed)
+        for _bounce in range(EYE_MAX_SEGMENTS):
+            if s.done != 0:
+                break
+            t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
+            wp.atomic_add(side.rays, 0, wp.int64(1))
+            s = eye_hit(accel, sf, s, t, prim, max_depth)
+        write_visible_point(s, i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
+    return trace_eye
+
+
+@wp.kernel
+def eye_begin(cam: CameraParams, spp: int, strata: int, seed: int, paths: wp.array(dtype=EyePath),
+              o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: start every path; its first segment as a ray."""
+    i = wp.tid()
+    s = eye_start(cam, i, spp, strata, seed)
+    paths[i] = s
+    o[i] = s.o
+    d[i] = s.d
+    t_max[i] = 3.0e38
+    if s.done != 0:
+        t_max[i] = 0.0
+
+
+@wp.kernel
+def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths: wp.array(dtype=EyePath),
+                t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), o: wp.array(dtype=wp.vec3),
+                d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32), active: wp.array(dtype=wp.int32)):
+    """Split and multipass layouts: eye_hit on what the layout's trace returned; the next rays."""
+    i = wp.tid()
+    s = paths[i]
+    if s.done != 0:
+        return
+    wp.atomic_add(side.rays, 0, wp.int64(1))
+    s = eye_hit(accel, sf, s, t[i], prim[i], max_depth)
+    paths[i] = s
+    o[i] = s.o
+    d[i] = s.d
+    if s.done != 0:
+        t_max[i] = 0.0
+    else:
+        wp.atomic_add(active, 0, 1)
+
+
+@wp.kernel
+def eye_end(paths: wp.array(dtype=EyePath), vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+            vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
+
+
+@wp.kernel
+def resolve_pixels(vp_acc: wp.array(dtype=wp.vec3), spp: int, width: int, out: wp.array(dtype=wp.vec3)):
+    p = wp.tid()  # row-major pixel of the image
+    j = pixel_slot(p % width, p // width, width)
+    s = wp.vec3(0.0)
+    for k in range(spp):
+        s += vp_acc[j * spp + k]
+    out[p] = s / float(spp)

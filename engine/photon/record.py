@@ -1,0 +1,122 @@
+"""The photon record and the photon block (paper sections 3 and 5), all on the device.
+
+Photon record, structure of arrays, PHOTON_BYTES = 56 bytes per photon (the paper's 56):
+    pos    vec4   16  position (the hit point; while in flight, the next ray's origin) and, in w,
+                      the path segments from the light: a gather reads both with one 16-byte load
+    dir    vec3   12  direction of travel (the incoming direction at the hit)
+    power  vec3   12  flux carried, W, in the same units as Mitsuba (RGB)
+    cell   int32   4  photon-index cell (engine/photon/index), the sort key
+    prim   int32   4  triangle hit (surface info: material, normal)
+    flags  int32   4  bits 0-15: path segments from the light (saturating); bits 16-17: state
+    id     int32   4  photon number within its pass: its random stream and its emission group
+The working set of a block adds SCRATCH_BYTES = 48 per photon (one vec4, one vec3 and one
+int32 buffer that the index permutes into, the radix sort's double-length key and value
+arrays), so a block of n photons needs n * WORK_BYTES = 104 n bytes.
+
+Generations (paper section 5): a block is emitted, traced to its first hit, indexed and
+gathered; the survivors are then bounced in place (same slots, same memory), traced,
+indexed and gathered again, until none is left or the depth limit is reached. The index
+sort puts stored photons first, photons still in flight (specular hits) next and dead ones
+last, so each generation runs on a shrinking prefix of the block.
+
+Depth (Mitsuba's max_depth = D counts every segment of a path, the camera's included): a
+photon that reached a diffuse surface after s segments from the light joins an eye path of
+e segments (1 for a surface seen directly, +1 per specular bounce of the eye) into a path of
+s + e segments, so the gather uses it only where s <= D - e, and photons are traced up to
+D - 1 segments. D = -1 is Mitsuba's "unlimited" (Russian roulette ends the paths).
+"""
+from __future__ import annotations
+
+import warp as wp
+
+PHOTON_FIELDS = (("pos", wp.vec4), ("dir", wp.vec3), ("power", wp.vec3), ("cell", wp.int32),
+                 ("prim", wp.int32), ("flags", wp.int32), ("id", wp.int32))
+PHOTON_BYTES = 56
+SCRATCH_BYTES = 16 + 12 + 4 + 2 * 4 + 2 * 4
+WORK_BYTES = PHOTON_BYTES + SCRATCH_BYTES
+GROUP_SIZE = 32
+GROUP = wp.constant(GROUP_SIZE)
+
+SEG_MASK = wp.constant(0xFFFF)
+STATE_SHIFT = wp.constant(16)
+DEAD = wp.constant(0)       # absorbed, escaped, or seen from the back of a one-sided surface
+FLIGHT = wp.constant(1)     # emitted or bounced, or at a specular hit: traced next generation
+STORED = wp.constant(2)     # at a diffuse hit: in the photon map, and bounced next generation
+UNLIMITED = 1 << 30         # max_depth -1
+
+
+@wp.func
+def photon_state(flags: int) -> int:
+    return (flags >> STATE_SHIFT) & 3
+
+
+@wp.func
+def photon_segments(flags: int) -> int:
+    return flags & SEG_MASK
+
+
+@wp.func
+def make_flags(segments: int, state: int) -> int:
+    return wp.min(segments, SEG_MASK) | (state << STATE_SHIFT)
+
+
+# -- the photon block -------------------------------------------------------------------------
+class PhotonBlock:
+    """Device buffers for `capacity` photons, reused by every generation, block and pass."""
+
+    def __init__(self, capacity: int, device):
+        self.capacity = int(capacity)
+        self.device = device
+        for name, dtype in PHOTON_FIELDS:
+            setattr(self, name, wp.empty(self.capacity, dtype=dtype, device=device))
+        self.scratch = {dt: wp.empty(self.capacity, dtype=dt, device=device) for dt in (wp.vec4, wp.vec3, wp.int32)}
+        self.sort_keys = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
+        self.sort_vals = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
+
+    def permute(self, n: int, names=None):
+        """Reorder the first n records by sort_vals[:n] (new slot j <- old slot sort_vals[j]):
+        one copy per array into the scratch buffer, then the two swap roles. names: only
+        these fields (the others are left in the old order: stale until the next emission)."""
+        order = self.sort_vals
+        for name, dtype in PHOTON_FIELDS:
+            if name == "cell" or (names is not None and name not in names):
+                continue  # the sorted keys are the cells: copied by the index
+            src, dst = getattr(self, name), self.scratch[dtype]
+            wp.launch(PERMUTE[dtype], n, inputs=[order, src, dst], device=self.device)
+            self.scratch[dtype] = src
+            setattr(self, name, dst)
+
+    def numpy(self, n: int) -> dict:
+        """The first n records on the host (tests, debugging)."""
+        return {name: getattr(self, name).numpy()[:n] for name, _ in PHOTON_FIELDS}
+
+
+@wp.kernel
+def permute_vec3(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec3), dst: wp.array(dtype=wp.vec3)):
+    j = wp.tid()
+    dst[j] = src[order[j]]
+
+
+@wp.kernel
+def permute_int(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
+    j = wp.tid()
+    dst[j] = src[order[j]]
+
+
+@wp.kernel
+def permute_vec4(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec4), dst: wp.array(dtype=wp.vec4)):
+    j = wp.tid()
+    dst[j] = src[order[j]]
+
+
+PERMUTE = {wp.vec4: permute_vec4, wp.vec3: permute_vec3, wp.int32: permute_int}
+
+
+@wp.func
+def xyz(p: wp.vec4) -> wp.vec3:
+    return wp.vec3(p[0], p[1], p[2])
+
+
+@wp.func
+def with_segments(p: wp.vec3, segments: int) -> wp.vec4:
+    return wp.vec4(p[0], p[1], p[2], float(wp.min(segments, SEG_MASK)))

@@ -1,0 +1,155 @@
+"""Photon tracing (paper section 5): one segment per photon in flight, then a bounce.
+
+A photon is stored at a diffuse front (or two-sided) hit, stays in flight after a specular
+one (mirror, glass), and dies otherwise; survivors scatter in place (diffuse: cosine
+hemisphere, in coherent groups as at emission, engine/photon/emission.py; mirror: Fresnel-
+weighted reflection; glass: the Fresnel choice), with Russian roulette from rr_depth on.
+"""
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+
+from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..textures import diffuse_albedo
+from ..traversal.common import KdAccel, Side, geometric_normal
+from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin, onb_from,
+                   reflect, refract)
+from .emission import square_sample
+from .record import (DEAD, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state, with_segments,
+                     xyz)
+
+@wp.func
+def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
+               pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32),
+               i: int):
+    """Photon i (state f, not dead) after its segment o + t d hit triangle `hit` (< 0: missed):
+    stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise."""
+    seg = photon_segments(f) + 1
+    state = DEAD
+    if hit >= 0:
+        n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+        front = wp.dot(n, d) < 0.0
+        mat = sf.tri_material[hit]
+        kind = sf.mat_kind[mat]
+        if kind == DIELECTRIC:
+            state = FLIGHT
+        elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
+            if kind == DIFFUSE:
+                state = STORED
+            else:
+                state = FLIGHT
+        pos[i] = with_segments(o + d * t, seg)
+        prim[i] = hit
+    flags[i] = make_flags(seg, state)
+
+
+@functools.cache
+def trace_kernel(walk):
+    """The uber layout: walk and photon_hit in one kernel."""
+    @wp.kernel(module="unique")
+    def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec4),
+                      dir: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                      flags: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        f = flags[i]
+        if photon_state(f) == DEAD:
+            return
+        o = xyz(pos[i])
+        d = dir[i]
+        t, hit = walk(accel, side, 0, o, d, 0.0, 3.0e38)
+        wp.atomic_add(side.rays, 0, wp.int64(1))
+        photon_hit(accel, sf, o, d, t, hit, f, pos, prim, flags, i)
+    return trace_photons
+
+
+@wp.kernel
+def photon_rays(pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), flags: wp.array(dtype=wp.int32),
+                o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: the photons' next segments as rays (dead ones empty)."""
+    i = wp.tid()
+    o[i] = xyz(pos[i])
+    d[i] = dir[i]
+    t_max[i] = 3.0e38
+    if photon_state(flags[i]) == DEAD:
+        t_max[i] = 0.0
+
+
+@wp.kernel
+def apply_photon_hits(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtype=wp.vec3),
+                      d: wp.array(dtype=wp.vec3), t: wp.array(dtype=wp.float32), hit: wp.array(dtype=wp.int32),
+                      pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
+    """Split and multipass layouts: photon_hit on what the layout's trace returned."""
+    i = wp.tid()
+    f = flags[i]
+    if photon_state(f) == DEAD:
+        return
+    wp.atomic_add(side.rays, 0, wp.int64(1))
+    photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, prim, flags, i)
+
+
+@wp.kernel
+def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
+                   rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3),
+                   power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                   flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
+    """Scatter every live photon once at its hit (in place); the next trace follows it."""
+    i = wp.tid()
+    f = flags[i]
+    if photon_state(f) == DEAD:
+        return
+    pid = ids[i]
+    rng = wp.rand_init(seed, pid)
+    hit = prim[i]
+    n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+    d = dir[i]
+    mat = sf.tri_material[hit]
+    kind = sf.mat_kind[mat]
+    cos_i = -wp.dot(n, d)                      # > 0 on the front side
+    pw = power[i]
+    wo = wp.vec3(0.0)
+    if kind == DIFFUSE:
+        ns = n
+        if cos_i < 0.0:
+            ns = -n                            # two-sided: the side the photon arrived on
+        xi1 = wp.randf(rng)
+        xi2 = wp.randf(rng)
+        u0 = float(0.0)
+        v0 = float(0.0)
+        if coherent != 0:
+            g = wp.rand_init(group_seed, pid // GROUP)
+            u0 = wp.randf(g)
+            v0 = wp.randf(g)
+        uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
+        wo = wp.normalize(onb_from(ns, cosine_hemisphere(uv[0], uv[1])))
+        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit],
+                             xyz(pos[i]))
+        pw = wp.cw_mul(pw, alb)  # f cos / pdf = albedo
+    elif kind == MIRROR:
+        ns = n
+        if cos_i < 0.0:
+            ns = -n
+        wo = reflect(d, ns)
+        pw = wp.cw_mul(pw, wp.cw_mul(sf.mat_albedo[mat], fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+    else:
+        fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+        if wp.randf(rng) < fr[0]:
+            wo = reflect(d, n)
+        else:
+            wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
+        # lobe chosen with its Fresnel probability: the weight is 1
+    seg = photon_segments(f)
+    state = FLIGHT
+    if seg >= rr_depth:
+        q = wp.min(wp.max(pw[0], wp.max(pw[1], pw[2])) / rr_power, 0.95)
+        if wp.randf(rng) >= q:
+            state = DEAD
+        else:
+            pw = pw / q
+    if wp.max(pw[0], wp.max(pw[1], pw[2])) <= 0.0:
+        state = DEAD
+    pos[i] = with_segments(offset_origin(xyz(pos[i]), n, wo, sf.eps), seg)
+    dir[i] = wo
+    power[i] = pw
+    flags[i] = make_flags(seg, state)
