@@ -28,6 +28,7 @@ from ..traversal.common import KdAccel, geometric_normal
 from .bsdf import Surfaces, cosine_hemisphere, onb_from, uniform_sphere
 from .record import FLIGHT, GROUP, make_flags, with_segments
 
+
 # -- lights -------------------------------------------------------------------------------
 @wp.struct
 class PhotonLights:

@@ -1,10 +1,16 @@
-"""Fixed-radius gathering (paper section 4): direct visualisation of the photon map.
+"""Gathering (paper section 4): radiance estimates at gather points from the photon maps.
 
-After each photon generation every visible point (engine/photon/eye.py) sums the power of
-the photons within the gather radius r that arrived on its side of the surface, times
-f / (pi r^2). No final gather, no filtering. The photon test is shared by every index
-(engine/photon/index): both accept exactly the same photons, so they give the same image up
-to the order of the float sums.
+After each photon generation every gather point (the visible points of engine/photon/eye.py,
+or an estimator's own points: final-gather hits, SPPM's per-pixel points) sums the power of
+the photons of one map within its radius r that arrived on its side of the surface and whose
+path is short enough for the point's eye path. Two kinds of gather, both in every index
+(engine/photon/index):
+  fixed radius  acc += weight * sum(power) / (pi r^2): the density estimate, one r per pass
+                (direct visualisation, the paper's; nee; final gather)
+  counted       per-point radius; count += M and flux += weight * sum(power), for the
+                statistics of stochastic progressive photon mapping (estimators/sppm.py)
+The photon test (`photon_counts`) is shared by every index: they accept exactly the same
+photons, so they give the same image up to the order of the float sums.
 """
 from __future__ import annotations
 
@@ -29,14 +35,14 @@ def load_vec4(a: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
 
 
 @wp.func
-def gathered_power(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, ph_pos: wp.array(dtype=wp.vec4),
-                   ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
-    """Photon j's power if it counts for the visible point (x, n): within r, its path short
-    enough for this eye path (both from one load of pos, segments), arrived on n's side.
-    Direction and power are read only for photons inside the radius (most of a box is not)."""
+def photon_counts(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, ph_pos: wp.array(dtype=wp.vec4),
+                  ph_dir: wp.array(dtype=wp.vec3), j: int) -> int:
+    """1 if photon j counts for the gather point (x, n): within r, its path short enough for
+    this eye path (both from one load of pos, segments), arrived on n's side. The direction
+    is read only for photons inside the radius (most of a box is not)."""
     q = load_vec4(ph_pos, j)
     dx = wp.vec3(q[0] - x[0], q[1] - x[1], q[2] - x[2])
     if wp.dot(dx, dx) <= r2 and q[3] <= float(max_seg):
         if wp.dot(ph_dir[j], n) < 0.0:
-            return ph_power[j]
-    return wp.vec3(0.0)
+            return 1
+    return 0

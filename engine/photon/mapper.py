@@ -36,6 +36,7 @@ from .bsdf import upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
 from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
+from .index.base import MAX_MAPS
 from .record import GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
@@ -266,7 +267,7 @@ class _PassRunner:
         m = math.isqrt(params.spp)
         self.strata = m if m * m == params.spp else 0
         self.acc = None  # float64 sum of the pass images (one device, several passes)
-        self.stored = wp.zeros(1, dtype=wp.int64, device=dev)  # photons stored, counted on the device
+        self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
         self.counts = dict(photons_emitted=0, blocks=0, generations=0)
 

@@ -7,7 +7,8 @@ Photon record, structure of arrays, PHOTON_BYTES = 56 bytes per photon (the pape
     power  vec3   12  flux carried, W, in the same units as Mitsuba (RGB)
     cell   int32   4  photon-index cell (engine/photon/index), the sort key
     prim   int32   4  triangle hit (surface info: material, normal)
-    flags  int32   4  bits 0-15: path segments from the light (saturating); bits 16-17: state
+    flags  int32   4  bits 0-15: path segments from the light (saturating); bits 16-17: state;
+                      bit 18: the path has bounced off a diffuse surface (its photon class)
     id     int32   4  photon number within its pass: its random stream and its emission group
 The working set of a block adds SCRATCH_BYTES = 48 per photon (one vec4, one vec3 and one
 int32 buffer that the index permutes into, the radix sort's double-length key and value
@@ -24,6 +25,12 @@ photon that reached a diffuse surface after s segments from the light joins an e
 e segments (1 for a surface seen directly, +1 per specular bounce of the eye) into a path of
 s + e segments, so the gather uses it only where s <= D - e, and photons are traced up to
 D - 1 segments. D = -1 is Mitsuba's "unlimited" (Russian roulette ends the paths).
+
+Photon classes (Jensen 1996), from the path so far: DIRECT_PHOTON (stored at its first hit,
+light -> diffuse), CAUSTIC_PHOTON (light -> one or more specular bounces -> diffuse) and
+INDIRECT_PHOTON (at least one diffuse bounce before the hit). A photon map holds the stored
+photons of a set of classes (a mask of 1 << class; engine/photon/index): the estimators
+(engine/photon/estimators) split them into a caustic and a global map.
 """
 from __future__ import annotations
 
@@ -43,6 +50,13 @@ DEAD = wp.constant(0)       # absorbed, escaped, or seen from the back of a one-
 FLIGHT = wp.constant(1)     # emitted or bounced, or at a specular hit: traced next generation
 STORED = wp.constant(2)     # at a diffuse hit: in the photon map, and bounced next generation
 UNLIMITED = 1 << 30         # max_depth -1
+DIFFUSE_BIT = wp.constant(1 << 18)  # flags: the path has bounced off a diffuse surface
+
+DIRECT_PHOTON = wp.constant(0)
+CAUSTIC_PHOTON = wp.constant(1)
+INDIRECT_PHOTON = wp.constant(2)
+ALL_CLASSES = 7             # class mask of a map of every stored photon
+CLASS_NAMES = ("direct", "caustic", "indirect")
 
 
 @wp.func
@@ -58,6 +72,20 @@ def photon_segments(flags: int) -> int:
 @wp.func
 def make_flags(segments: int, state: int) -> int:
     return wp.min(segments, SEG_MASK) | (state << STATE_SHIFT)
+
+
+@wp.func
+def photon_class(flags: int) -> int:
+    if (flags & DIFFUSE_BIT) != 0:
+        return INDIRECT_PHOTON
+    if photon_segments(flags) <= 1:
+        return DIRECT_PHOTON
+    return CAUSTIC_PHOTON
+
+
+def class_mask(*classes: str) -> int:
+    """The class mask of a photon map holding the named classes (CLASS_NAMES)."""
+    return sum(1 << CLASS_NAMES.index(c) for c in classes)
 
 
 # -- the photon block -------------------------------------------------------------------------

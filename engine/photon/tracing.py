@@ -17,8 +17,9 @@ from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin, onb_from,
                    reflect, refract)
 from .emission import square_sample
-from .record import (DEAD, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state, with_segments,
-                     xyz)
+from .record import (DEAD, DIFFUSE_BIT, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state,
+                     with_segments, xyz)
+
 
 @wp.func
 def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
@@ -42,7 +43,7 @@ def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, h
                 state = FLIGHT
         pos[i] = with_segments(o + d * t, seg)
         prim[i] = hit
-    flags[i] = make_flags(seg, state)
+    flags[i] = make_flags(seg, state) | (f & DIFFUSE_BIT)
 
 
 @functools.cache
@@ -109,7 +110,9 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
     cos_i = -wp.dot(n, d)                      # > 0 on the front side
     pw = power[i]
     wo = wp.vec3(0.0)
+    path_bit = f & DIFFUSE_BIT                 # the photon's class bit, set by its first diffuse bounce
     if kind == DIFFUSE:
+        path_bit = DIFFUSE_BIT
         ns = n
         if cos_i < 0.0:
             ns = -n                            # two-sided: the side the photon arrived on
@@ -152,4 +155,4 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
     pos[i] = with_segments(offset_origin(xyz(pos[i]), n, wo, sf.eps), seg)
     dir[i] = wo
     power[i] = pw
-    flags[i] = make_flags(seg, state)
+    flags[i] = make_flags(seg, state) | path_bit

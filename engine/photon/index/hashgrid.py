@@ -1,30 +1,48 @@
-"""hashgrid: Warp's wp.HashGrid over the stored photons, the baseline photon index."""
+"""hashgrid: Warp's wp.HashGrid over the stored photons, the baseline photon index.
+
+Keys are the map number (map m's photons are one run of the sorted block), and every map
+gets its own hash grid, with cells of cell_factor x its radius, over that run.
+"""
 from __future__ import annotations
 
 import math
 
 import warp as wp
 
-from ..eye import VisiblePoints
-from ..gather import gathered_power
-from ..record import FLIGHT, STORED, photon_state, xyz
-from .base import PhotonIndex, register
+from ..gather import photon_counts
+from ..record import STORED, photon_class, photon_state, xyz
+from .base import MAX_MAPS, PhotonIndex, register
 
 
 @wp.kernel
-def state_keys(flags: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int32)):
+def map_keys(classes: int, m: int, flags: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int32)):
+    """Stored photons of map m's classes -> key m (the others keep theirs)."""
     i = wp.tid()
-    st = photon_state(flags[i])
-    k = int(2)
-    if st == STORED:
-        k = 0
-    elif st == FLIGHT:
-        k = 1
-    keys[i] = k
+    f = flags[i]
+    if photon_state(f) == STORED and ((classes >> photon_class(f)) & 1) != 0:
+        keys[i] = m
+
+
+@wp.func
+def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, max_seg: int, radius: float,
+                   ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+                   ph_power: wp.array(dtype=wp.vec3)):
+    """(summed power, count) of the map's photons (block slots first + grid point id) that
+    count for the point (x, nv) within radius."""
+    r2 = radius * radius
+    total = wp.vec3(0.0)
+    count = int(0)
+    query = wp.hash_grid_query(grid, x, radius)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, first + j) != 0:
+            total += ph_power[first + j]
+            count += 1
+    return total, count
 
 
 @wp.kernel
-def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+def gather_hashgrid(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                     vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                     vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                     ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
@@ -33,15 +51,25 @@ def gather_hashgrid(grid: wp.uint64, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
         return
-    x = vp_pos[i]
-    nv = vp_nrm[i]
-    r2 = radius * radius
-    total = wp.vec3(0.0)
-    query = wp.hash_grid_query(grid, x, radius)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        total += gathered_power(x, nv, max_seg, r2, ph_pos, ph_dir, ph_power, j)
+    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], max_seg, radius, ph_pos, ph_dir, ph_power)
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
+
+
+@wp.kernel
+def gather_hashgrid_counted(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=wp.vec3),
+                            vp_nrm: wp.array(dtype=wp.vec3), vp_weight: wp.array(dtype=wp.vec3),
+                            vp_max_seg: wp.array(dtype=wp.int32), vp_radius: wp.array(dtype=wp.float32),
+                            vp_count: wp.array(dtype=wp.int32), vp_flux: wp.array(dtype=wp.vec3),
+                            ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+                            ph_power: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    max_seg = vp_max_seg[i]
+    if max_seg <= 0:
+        return
+    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], max_seg, vp_radius[i], ph_pos, ph_dir,
+                                  ph_power)
+    vp_count[i] = vp_count[i] + count
+    vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
 
 
 @wp.kernel
@@ -58,30 +86,43 @@ class HashGridIndex(PhotonIndex):
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
         super().__init__(tracer, cell_factor, cut_factor)
-        self.grid = wp.HashGrid(self.GRID_DIM, self.GRID_DIM, self.GRID_DIM, device=self.device)
-        self.num_keys = 1
-        self.radius = None
+        self.grids = [wp.HashGrid(self.GRID_DIM, self.GRID_DIM, self.GRID_DIM, device=self.device)
+                      for _ in range(MAX_MAPS)]
+        self.ranges = [(0, 0)] * MAX_MAPS
 
-    def set_radius(self, radius: float, base: float | None = None):
-        self.radius = float(radius)
+    def layout(self, maps):
+        self.bounds = list(range(len(maps) + 1))
 
     def write_keys(self, block, n: int):
-        wp.launch(state_keys, n, inputs=[block.flags, block.sort_keys], device=self.device)
+        for m, spec in enumerate(self.maps):
+            wp.launch(map_keys, n, inputs=[int(spec.classes), m, block.flags, block.sort_keys], device=self.device)
 
     def finish(self, block):
-        n_stored = self.tally()[0]  # wp.HashGrid.build takes its point count on the host
-        self.n_stored = n_stored
-        if n_stored:
+        off = self.offsets.numpy()  # wp.HashGrid.build takes its point count on the host
+        stored = int(off[self.num_keys])
+        self.ranges = [(int(off[m]), int(off[m + 1])) for m in range(len(self.maps))]
+        if stored:
             pts = block.scratch[wp.vec3]  # free after the permutation
-            wp.launch(positions_of, n_stored, inputs=[block.pos, pts], device=self.device)
-            self.grid.build(pts[:n_stored], self.radius * self.cell_factor)
+            wp.launch(positions_of, stored, inputs=[block.pos, pts], device=self.device)
+            for m, (a, b) in enumerate(self.ranges):
+                if b > a:  # grid point j is block slot a + j
+                    self.grids[m].build(pts[a:b], self.maps[m].radius * self.cell_factor)
 
-    def gather(self, vp: VisiblePoints, block, radius: float):
-        if not self.n_stored:
+    def gather(self, points, block, radius: float, m: int = 0):
+        a, b = self.ranges[m]
+        if b <= a:
             return
-        wp.launch(gather_hashgrid, vp.n, device=self.device,
-                  inputs=[self.grid.id, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
-                          block.power, float(radius), 1.0 / (math.pi * radius * radius)])
+        wp.launch(gather_hashgrid, points.n, device=self.device,
+                  inputs=[self.grids[m].id, a, points.pos, points.nrm, points.weight, points.max_seg, points.acc,
+                          block.pos, block.dir, block.power, float(radius), 1.0 / (math.pi * radius * radius)])
+
+    def gather_counted(self, points, radii, count, flux, block, m: int = 0):
+        a, b = self.ranges[m]
+        if b <= a:
+            return
+        wp.launch(gather_hashgrid_counted, points.n, device=self.device,
+                  inputs=[self.grids[m].id, a, points.pos, points.nrm, points.weight, points.max_seg, radii, count,
+                          flux, block.pos, block.dir, block.power])
 
     def stats(self) -> dict:
         return dict(grid_dim=self.GRID_DIM)

@@ -9,6 +9,8 @@ the tree on the device, then its cell; photons are sorted by cell (wp.utils.radi
 come from a counting kernel and offsets from wp.utils.array_scan, and every SoA
 array is permuted once. A gather descends to the leaves that overlap the query
 box [x - r, x + r] (small stack) and visits the cells of each leaf inside the box.
+Several photon maps (a caustic and a global one) get a cell layout each, at their own
+radius, in consecutive key ranges of the one sort (engine/photon/index/base.py).
 """
 from __future__ import annotations
 
@@ -19,9 +21,8 @@ import warp as wp
 
 from ...accel.kdtree import node_boxes
 from ...traversal.common import LEAF, stack_int
-from ..eye import VisiblePoints
-from ..gather import gathered_power
-from ..record import FLIGHT, STORED, photon_state, xyz
+from ..gather import photon_counts
+from ..record import STORED, photon_class, photon_state, xyz
 from .base import PhotonIndex, register
 
 # kd-cells grid limits: cells per leaf axis, and in total (the index costs 8 bytes a cell).
@@ -36,8 +37,8 @@ class KdCells:
     leaf_lo: wp.array(dtype=wp.vec3)
     leaf_scale: wp.array(dtype=wp.vec3)   # cells per unit length, per axis (0 on a flat axis)
     leaf_dims: wp.array(dtype=wp.vec3i)
-    leaf_base: wp.array(dtype=wp.int32)   # first cell of the leaf
-    num_cells: int
+    leaf_base: wp.array(dtype=wp.int32)   # first cell (key) of the leaf, in the key range of its map
+    num_cells: int                        # cells of this map
     cell_start: wp.array(dtype=wp.int32)  # exclusive scan of cell_count
     cell_count: wp.array(dtype=wp.int32)
 
@@ -110,11 +111,12 @@ def cell_coord(lo: float, scale: float, dim: int, x: float) -> int:
 
 
 @wp.kernel
-def kd_cells_keys(cells: KdCells, pos: wp.array(dtype=wp.vec4), flags: wp.array(dtype=wp.int32),
+def kd_cells_keys(cells: KdCells, classes: int, pos: wp.array(dtype=wp.vec4), flags: wp.array(dtype=wp.int32),
                   keys: wp.array(dtype=wp.int32)):
+    """Stored photons of the map's classes -> their cell's key (the others keep theirs)."""
     i = wp.tid()
-    st = photon_state(flags[i])
-    if st == STORED:
+    f = flags[i]
+    if photon_state(f) == STORED and ((classes >> photon_class(f)) & 1) != 0:
         p = xyz(pos[i])
         leaf = leaf_of(cells, p)
         lo = cells.leaf_lo[leaf]
@@ -124,29 +126,19 @@ def kd_cells_keys(cells: KdCells, pos: wp.array(dtype=wp.vec4), flags: wp.array(
         cy = cell_coord(lo[1], sc[1], dm[1], p[1])
         cz = cell_coord(lo[2], sc[2], dm[2], p[2])
         keys[i] = cells.leaf_base[leaf] + (cz * dm[1] + cy) * dm[0] + cx
-    elif st == FLIGHT:
-        keys[i] = cells.num_cells
-    else:
-        keys[i] = cells.num_cells + 1
 
 
-@wp.kernel
-def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                    vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
-                    ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
-                    radius: float, inv_area: float):
-    i = wp.tid()
-    max_seg = vp_max_seg[i]
-    if max_seg <= 0:
-        return
-    x = vp_pos[i]
-    nv = vp_nrm[i]
+@wp.func
+def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, max_seg: int, radius: float,
+                   ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+                   ph_power: wp.array(dtype=wp.vec3)):
+    """(summed power, count) of the map's photons that count for the point (x, nv) within radius."""
     r2 = radius * radius
     pad = radius * 1.0001  # the box is a hair larger than the sphere: no photon is lost to rounding
     qlo = x - wp.vec3(pad)
     qhi = x + wp.vec3(pad)
     total = wp.vec3(0.0)
+    count = int(0)
     stack = stack_int()
     sp = int(0)
     node = int(0)
@@ -184,25 +176,59 @@ def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.
                 # of the sorted list: two offsets per row instead of two per cell.
                 row = base + (cz * dm[1] + cy) * dm[0]
                 for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
-                    total += gathered_power(x, nv, max_seg, r2, ph_pos, ph_dir, ph_power, j)
+                    if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j) != 0:
+                        total += ph_power[j]
+                        count += 1
         if sp == 0:
             break
         sp -= 1
         node = stack[sp]
+    return total, count
+
+
+@wp.kernel
+def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                    vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
+                    ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
+                    radius: float, inv_area: float):
+    i = wp.tid()
+    max_seg = vp_max_seg[i]
+    if max_seg <= 0:
+        return
+    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], max_seg, radius, ph_pos, ph_dir, ph_power)
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
+
+
+@wp.kernel
+def gather_kd_cells_counted(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                            vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                            vp_radius: wp.array(dtype=wp.float32), vp_count: wp.array(dtype=wp.int32),
+                            vp_flux: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
+                            ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    max_seg = vp_max_seg[i]
+    if max_seg <= 0:
+        return
+    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], max_seg, vp_radius[i], ph_pos, ph_dir, ph_power)
+    vp_count[i] = vp_count[i] + count
+    vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
 
 
 @register
 class KdCellsIndex(PhotonIndex):
     """The paper's index: the geometry's kd-tree leaves cut into radius-sized cells."""
     name = "kd-cells"
+    HOST_LAYOUTS = 4  # host layouts kept (radius -> cells); a shrinking radius never returns
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
         super().__init__(tracer, cell_factor, cut_factor)
         self.tree = tracer.tree
-        self._layouts: dict[float, tuple] = {}
+        self._layouts: dict[float, dict] = {}
+        self.map_cells: list[KdCells] = []
         self.cells = None
         self.layout_radius = None
+        self._key = None
 
     @staticmethod
     def layout_radius_for(radius: float, base: float) -> float:
@@ -214,10 +240,8 @@ class KdCellsIndex(PhotonIndex):
         m = math.floor(math.log2(base / radius))
         return base / 2.0 ** m
 
-    def set_radius(self, radius: float, base: float | None = None):
-        lr = self.layout_radius_for(radius, base if base is not None else radius)
-        if lr == self.layout_radius:
-            return
+    def _host_layout(self, lr: float) -> dict:
+        """The grid leaves and cells for layout radius lr, on the device (keys from 0)."""
         if lr not in self._layouts:
             cell0 = lr * self.cell_factor
             info, lo, hi = index_leaves(self.tree, self.cut_factor * cell0)
@@ -225,32 +249,71 @@ class KdCellsIndex(PhotonIndex):
             lo = lo.astype(np.float64)
             ext = hi.astype(np.float64) - lo
             scale = np.where(ext > 0, dims / np.where(ext > 0, ext, 1.0), 0.0)
-            c = KdCells()
             dev = self.device
+            while len(self._layouts) >= self.HOST_LAYOUTS:
+                self._layouts.pop(next(iter(self._layouts)))
+            self._layouts[lr] = dict(
+                node_info=wp.array(info, dtype=wp.int32, device=dev),
+                leaf_lo=wp.array(lo.astype(np.float32), dtype=wp.vec3, device=dev),
+                leaf_scale=wp.array(scale.astype(np.float32), dtype=wp.vec3, device=dev),
+                leaf_dims=wp.array(dims, dtype=wp.vec3i, device=dev), lbase=lbase, bases={},
+                total=int(total), cell=cell, grid_leaves=len(lo))
+        return self._layouts[lr]
+
+    def layout(self, maps):
+        lrs = tuple(self.layout_radius_for(m.radius, m.base) for m in maps)
+        if lrs == self._key:
+            return
+        hosts = [self._host_layout(lr) for lr in lrs]
+        bounds = [0]
+        for h in hosts:
+            bounds.append(bounds[-1] + h["total"])
+        self.bounds = bounds
+        n = bounds[-1] + 2
+        if self.counts is None or self.counts.shape[0] != n:
+            self.counts = wp.zeros(n, dtype=wp.int32, device=self.device)
+            self.offsets = wp.zeros(n, dtype=wp.int32, device=self.device)
+        self.map_cells = []
+        for h, b in zip(hosts, bounds):
+            if b not in h["bases"]:  # the leaves' first keys, in this map's key range
+                h["bases"][b] = wp.array(h["lbase"] + b, dtype=wp.int32, device=self.device)
+            c = KdCells()
             c.node_split = self.tracer.accel.node_split
-            c.node_info = wp.array(info, dtype=wp.int32, device=dev)
-            c.leaf_lo = wp.array(lo.astype(np.float32), dtype=wp.vec3, device=dev)
-            c.leaf_scale = wp.array(scale.astype(np.float32), dtype=wp.vec3, device=dev)
-            c.leaf_dims = wp.array(dims, dtype=wp.vec3i, device=dev)
-            c.leaf_base = wp.array(lbase, dtype=wp.int32, device=dev)
-            c.num_cells = int(total)
-            c.cell_start = wp.zeros(total + 2, dtype=wp.int32, device=dev)
-            c.cell_count = wp.zeros(total + 2, dtype=wp.int32, device=dev)
-            self._layouts = {lr: (c, cell, len(lo))}  # keep one: a shrinking radius never returns
-        self.cells, self.cell_size, self.grid_leaves = self._layouts[lr]
-        self.layout_radius = lr
-        self.num_keys = self.cells.num_cells
-        self.counts, self.offsets = self.cells.cell_count, self.cells.cell_start
+            c.node_info = h["node_info"]
+            c.leaf_lo = h["leaf_lo"]
+            c.leaf_scale = h["leaf_scale"]
+            c.leaf_dims = h["leaf_dims"]
+            c.leaf_base = h["bases"][b]
+            c.num_cells = h["total"]
+            c.cell_start = self.offsets
+            c.cell_count = self.counts
+            self.map_cells.append(c)
+        self.cells = self.map_cells[0]
+        self.cell_size, self.grid_leaves = hosts[0]["cell"], hosts[0]["grid_leaves"]
+        self.layout_radius = lrs[0]
+        self._hosts = hosts
+        self._key = lrs
 
     def write_keys(self, block, n: int):
-        wp.launch(kd_cells_keys, n, inputs=[self.cells, block.pos, block.flags, block.sort_keys], device=self.device)
+        for c, m in zip(self.map_cells, self.maps):
+            wp.launch(kd_cells_keys, n, inputs=[c, int(m.classes), block.pos, block.flags, block.sort_keys],
+                      device=self.device)
 
-    def gather(self, vp: VisiblePoints, block, radius: float):
-        wp.launch(gather_kd_cells, vp.n, device=self.device,
-                  inputs=[self.cells, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc, block.pos, block.dir,
-                          block.power, float(radius), 1.0 / (math.pi * radius * radius)])
+    def gather(self, points, block, radius: float, m: int = 0):
+        wp.launch(gather_kd_cells, points.n, device=self.device,
+                  inputs=[self.map_cells[m], points.pos, points.nrm, points.weight, points.max_seg, points.acc,
+                          block.pos, block.dir, block.power, float(radius), 1.0 / (math.pi * radius * radius)])
+
+    def gather_counted(self, points, radii, count, flux, block, m: int = 0):
+        wp.launch(gather_kd_cells_counted, points.n, device=self.device,
+                  inputs=[self.map_cells[m], points.pos, points.nrm, points.weight, points.max_seg, radii, count,
+                          flux, block.pos, block.dir, block.power])
 
     def stats(self) -> dict:
-        return dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
-                    leaves=int(len(self.tree.leaf_bounds)), grid_leaves=int(self.grid_leaves),
-                    cut_factor=self.cut_factor)
+        out = dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
+                   leaves=int(len(self.tree.leaf_bounds)), grid_leaves=int(self.grid_leaves),
+                   cut_factor=self.cut_factor)
+        if len(self.maps) > 1:
+            out["maps"] = [dict(map=m.name, cells=h["total"], cell_size=float(h["cell"]), grid_leaves=h["grid_leaves"])
+                           for m, h in zip(self.maps, self._hosts)]
+        return out
