@@ -88,11 +88,67 @@ def sample_triangle(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, u1: float, u2: float)
     return p0 * (1.0 - su) + p1 * (su * (1.0 - u2)) + p2 * (su * u2)
 
 
+def light_slots(sh: SceneShading, light_samples: int) -> int:
+    """Shadow rays per shading point: one per point light, light_samples for the area lights
+    (if any) and light_samples for the constant environment (if any)."""
+    return sh.num_points + (light_samples if sh.num_emit else 0) + (light_samples if sh.has_env else 0)
+
+
+@wp.func
+def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
+                 rng: wp.uint32):
+    """Shadow-ray sample `slot` of the shading point po (already offset) with normal n:
+    (direction, t_max of its shadow ray (0: no contribution), radiance term le and scalar
+    weight w, the random state). The point receives f * le * w if the shadow ray is
+    unoccluded. Slots: point light k, then area-light samples (a triangle by area, a point
+    uniformly on it), then environment samples (cosine-weighted: f cos / pdf = albedo)."""
+    wi = wp.vec3(0.0, 0.0, 1.0)
+    t_max = float(0.0)
+    le = wp.vec3(0.0)
+    w = float(0.0)
+    n_area = int(0)
+    if sh.num_emit > 0:
+        n_area = light_samples
+    if slot < sh.num_points:
+        to_l = sh.point_pos[slot] - po
+        dist2 = wp.dot(to_l, to_l)
+        dist = wp.sqrt(dist2)
+        wi = to_l / dist
+        cos_s = wp.dot(n, wi)
+        if cos_s > 0.0:
+            t_max = dist * (1.0 - 1.0e-5)
+            le = sh.point_intensity[slot]
+            w = cos_s / dist2
+    elif slot < sh.num_points + n_area:
+        e = sh.emit_tris[sample_cdf(sh.emit_cdf, sh.num_emit, wp.randf(rng))]
+        q0 = accel.v0[e]
+        q1 = accel.v1[e]
+        q2 = accel.v2[e]
+        q = sample_triangle(q0, q1, q2, wp.randf(rng), wp.randf(rng))
+        nl = geometric_normal(q0, q1, q2)
+        to_l = q - po
+        dist2 = wp.dot(to_l, to_l)
+        dist = wp.sqrt(dist2)
+        wi = to_l / dist
+        cos_s = wp.dot(n, wi)
+        cos_l = -wp.dot(nl, wi)
+        if cos_s > 0.0 and cos_l > 0.0:
+            t_max = dist * (1.0 - 1.0e-4)
+            le = sh.tri_emission[e]
+            w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
+    else:
+        wi = wp.normalize(onb_from(n, cosine_hemisphere(wp.randf(rng), wp.randf(rng))))
+        t_max = 3.0e38
+        le = sh.env
+        w = wp.pi / float(light_samples)
+    return wi, t_max, le, w, rng
+
+
 @functools.cache
 def _direct_kernel(closest, any_hit):
     @wp.kernel(module="unique")
     def render_direct(accel: KdAccel, sh: SceneShading, cam: CameraParams, spp: int, light_samples: int,
-                      seed: int, side: Side, out: wp.array(dtype=wp.vec3),
+                      slots: int, seed: int, side: Side, out: wp.array(dtype=wp.vec3),
                       ray_count: wp.array(dtype=wp.int64)):
         i = wp.tid()
         x = i % cam.width
@@ -124,50 +180,14 @@ def _direct_kernel(closest, any_hit):
             po = p + n * sh.eps
             f = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
                                accel.v2[prim], p) / wp.pi
-            # Point lights: one shadow ray each.
-            for l in range(sh.num_points):
-                to_l = sh.point_pos[l] - po
-                dist2 = wp.dot(to_l, to_l)
-                dist = wp.sqrt(dist2)
-                wi = to_l / dist
-                cos_s = wp.dot(n, wi)
-                if cos_s <= 0.0:
-                    continue
-                ts, ps = any_hit(accel, side, i, po, wi, 0.0, dist * (1.0 - 1.0e-5))
-                rays += 1
-                if ps < 0:
-                    acc += wp.cw_mul(f, sh.point_intensity[l]) * (cos_s / dist2)
-            # Area lights: sample a triangle by area, a point uniformly on it.
-            for k in range(light_samples):
-                if sh.num_emit == 0:
-                    break
-                e = sh.emit_tris[sample_cdf(sh.emit_cdf, sh.num_emit, wp.randf(rng))]
-                q0 = accel.v0[e]
-                q1 = accel.v1[e]
-                q2 = accel.v2[e]
-                q = sample_triangle(q0, q1, q2, wp.randf(rng), wp.randf(rng))
-                nl = geometric_normal(q0, q1, q2)
-                to_l = q - po
-                dist2 = wp.dot(to_l, to_l)
-                dist = wp.sqrt(dist2)
-                wi = to_l / dist
-                cos_s = wp.dot(n, wi)
-                cos_l = -wp.dot(nl, wi)
-                if cos_s <= 0.0 or cos_l <= 0.0:
-                    continue
-                ts, ps = any_hit(accel, side, i, po, wi, 0.0, dist * (1.0 - 1.0e-4))
-                rays += 1
-                if ps < 0:
-                    w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
-                    acc += wp.cw_mul(f, sh.tri_emission[e]) * w
-            # Constant environment: cosine-weighted directions, f cos / pdf = albedo.
-            if sh.has_env != 0:
-                for k in range(light_samples):
-                    wi = wp.normalize(onb_from(n, cosine_hemisphere(wp.randf(rng), wp.randf(rng))))
-                    ts, ps = any_hit(accel, side, i, po, wi, 0.0, 3.0e38)
+            # One shadow ray per light sample (point lights, area lights, environment).
+            for slot in range(slots):
+                wi, t_max, le, w, rng = light_sample(accel, sh, slot, light_samples, po, n, rng)
+                if t_max > 0.0:
+                    ts, ps = any_hit(accel, side, i, po, wi, 0.0, t_max)
                     rays += 1
                     if ps < 0:
-                        acc += wp.cw_mul(f, sh.env) * (wp.pi / float(light_samples))
+                        acc += wp.cw_mul(f, le) * w
         out[i] = acc / float(spp)
         wp.atomic_add(ray_count, 0, wp.int64(rays))
     return render_direct
@@ -187,7 +207,8 @@ def render_direct(tracer, spp: int = 16, light_samples: int = 1, seed: int = 0) 
         side = make_side(1, False, 0, dev)
         ray_count = wp.zeros(1, dtype=wp.int64)
         k = _direct_kernel(tracer.strategy.walk("closest", False), tracer.strategy.walk("any", False))
-        inputs = [tracer.accel, sh, cam.warp_params(), int(spp), int(light_samples), int(seed), side, out, ray_count]
+        inputs = [tracer.accel, sh, cam.warp_params(), int(spp), int(light_samples),
+                  light_slots(sh, int(light_samples)), int(seed), side, out, ray_count]
         t0 = time.perf_counter()
         wp.load_module(k.module, device=dev)
         compile_s = time.perf_counter() - t0

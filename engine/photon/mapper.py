@@ -1,4 +1,4 @@
-"""The photon mapper (paper sections 3-6): parameters, passes, blocks, devices.
+"""The photon mapper (paper sections 3-6): parameters, passes, blocks, devices, estimators.
 
 A render is `passes` passes; pass k emits its share of the photons (photons / passes) with
 seeds that depend on (seed, k) only, in blocks sized to `memory_budget`; each block is traced
@@ -14,6 +14,9 @@ Photon and eye rays use the tracer's traversal algorithm in the chosen kernel la
 uber layout walks inside the photon and eye kernels; split and multipass get the segments as
 rays, trace them with their own kernels and hand the hits back (the same image, bit for bit,
 on the CPU).
+What the passes estimate is the estimator's (engine/photon/estimators, by name: direct-vis,
+the paper's and the default; nee; final-gather; sppm): its gather points, shadow and gather
+rays, photon maps and image; photon tracing, indexes and gathers are the same for all.
 """
 from __future__ import annotations
 
@@ -34,10 +37,12 @@ from ..timing import StageTimer
 from ..traversal.common import make_side
 from .bsdf import upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
+from .estimators import ESTIMATORS, estimator_params, get_estimator
 from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
-from .record import GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock
+from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock
+from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_GROUP, EYE, mix as _mix
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
 log = logging.getLogger("photonbench")
@@ -83,7 +88,9 @@ class PhotonParams:
     radius_factor: float = 4.0      # ~50 photons per gather on the Cornell box's walls
     max_depth: int | None = None    # Mitsuba's max_depth (segments, camera's included; -1 unlimited); None: the scene's
     progressive: bool = False       # shrink the radius per pass (Knaus & Zwicker 2011)
-    alpha: float = 2.0 / 3.0        # progressive: fraction of photons kept per pass
+    alpha: float = 2.0 / 3.0        # progressive and sppm: fraction of photons kept per pass
+    estimator: str = "direct-vis"   # radiance estimator (engine/photon/estimators): direct-vis | nee | final-gather | sppm
+    estimator_params: dict | None = None  # the estimator's own parameters (its Params dataclass), e.g. {gather_rays = 16}
     photon_index: str = "kd-cells"  # kd-cells (the paper's) | hashgrid (wp.HashGrid)
     cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
     cut_factor: float = 16.0        # kd-cells: subtrees within cut_factor cells become one grid leaf (0: the tree's leaves, the paper)
@@ -153,6 +160,10 @@ class PhotonParams:
         if self.memory_budget < min_memory_budget():
             bad(f"memory_budget {self.memory_budget} bytes is too small for one block "
                 f"(at least {min_memory_budget()} bytes: {GROUP_SIZE} photons x {WORK_BYTES} bytes)")
+        if self.estimator_params is not None and not isinstance(self.estimator_params, dict):
+            bad(f"estimator_params must be a table of parameters, got {self.estimator_params!r}")
+        est = estimator_params(self.estimator, self.estimator_params)  # unknown names and bad values fail here
+        ESTIMATORS[self.estimator].check(self, est)
 
     @classmethod
     def from_params(cls, d: dict | None) -> "PhotonParams":
@@ -160,6 +171,10 @@ class PhotonParams:
 
     def replace(self, **kw) -> "PhotonParams":
         return dataclasses.replace(self, **kw)
+
+    def estimator_config(self):
+        """The estimator's Params (a frozen dataclass with every default filled in)."""
+        return estimator_params(self.estimator, self.estimator_params)
 
     # -- derived quantities -----------------------------------------------------------------
     def pass_photons(self) -> list[int]:
@@ -175,13 +190,18 @@ class PhotonParams:
         diag = float(np.linalg.norm(scene.bounds[1].astype(np.float64) - scene.bounds[0]))
         return self.radius_factor * diag / math.sqrt(max(self.pass_photons()))
 
-    def radii(self, r0: float) -> list[float]:
+    def radii(self, r0: float, progressive: bool | None = None) -> list[float]:
         """Gather radius of every pass: fixed, or shrinking (progressive)."""
+        shrink = self.progressive if progressive is None else progressive
         out = [r0]
         for k in range(1, self.passes):
             r = out[-1]
-            out.append(r * math.sqrt((k + self.alpha) / (k + 1)) if self.progressive else r)
+            out.append(r * math.sqrt((k + self.alpha) / (k + 1)) if shrink else r)
         return out
+
+    def pass_radii(self, r0: float) -> list[float]:
+        """Gather radius of every pass, as the estimator has it."""
+        return ESTIMATORS[self.estimator].pass_radii(self, r0)
 
 
 def min_memory_budget() -> int:
@@ -193,18 +213,8 @@ def check_max_depth(d: int):
         raise PhotonbenchError(f"photon mapping: max_depth must be >= 1 or -1 (unlimited), got {d}")
 
 
-def _mix(*xs: int) -> int:
-    """splitmix64 over the inputs -> a seed in [0, 2^31): streams per (seed, pass, purpose)."""
-    h = 0x9E3779B97F4A7C15
-    for x in xs:
-        h = (h ^ (int(x) & 0xFFFFFFFFFFFFFFFF)) * 0xBF58476D1CE4E5B9 & 0xFFFFFFFFFFFFFFFF
-        h = (h ^ (h >> 31)) * 0x94D049BB133111EB & 0xFFFFFFFFFFFFFFFF
-        h ^= h >> 29
-    return int(h & 0x7FFFFFFF)
-
-
-_EYE, _EMIT, _EMIT_GROUP, _BOUNCE, _BOUNCE_GROUP = range(5)
-STAGES = ("eye_s", "emit_s", "trace_s", "index_s", "gather_s")  # per-stage seconds in the stats
+# Per-stage seconds in the stats; eye_s includes an estimator's shadow and gather rays.
+STAGES = ("eye_s", "emit_s", "trace_s", "index_s", "gather_s")
 
 
 def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int) -> "_PassRunner":
@@ -213,7 +223,7 @@ def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int
     "built once for given geometry"); counters and timers restart every frame."""
     cache = tracer.__dict__.setdefault("_photon_runners", {})
     key = (params.photon_index, params.cell_factor, params.cut_factor, params.spp, block_photons, max_depth,
-           params.layout)
+           params.layout, params.estimator, params.estimator_config())
     r = cache.get(key)
     if r is None:
         r = cache[key] = _PassRunner(tracer, params, max_depth, block_photons)
@@ -237,12 +247,13 @@ class _PassRunner:
         cam = scene.camera
         self.pixels = cam.width * cam.height
         self.rr_power_total = total_power(scene)
-        walk = tracer.strategy.walk("closest", False)
+        self.walk = walk = tracer.strategy.walk("closest", False)
         self.k_trace = trace_kernel(walk)
         self.k_eye = eye_kernel(walk)
         # Split and multipass: photon and eye segments become rays that the layout traces
         # (its own kernels), between kernels that set them up and apply the hits.
         self.layout = None
+        self.no_timer = StageTimer(dev, enabled=False)
         if params.layout != "uber":
             from ..layouts import get_layout
             if params.layout not in tracer.strategy.layouts:
@@ -255,7 +266,6 @@ class _PassRunner:
             self.ray_tmax = wp.empty(n_rays, dtype=wp.float32, device=dev)
             self.eye_paths = wp.empty(tiled_pixels(cam.width, cam.height) * params.spp, dtype=EyePath, device=dev)
             self.eye_active = wp.zeros(1, dtype=wp.int32, device=dev)
-            self.no_timer = StageTimer(dev, enabled=False)
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
@@ -270,6 +280,9 @@ class _PassRunner:
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
         self.counts = dict(photons_emitted=0, blocks=0, generations=0)
+        self.pass_info = (0, 0, 0.0, 0.0)  # (pass, photons, radius, first radius) of the pass being rendered
+        self.estimator = get_estimator(params.estimator, params.estimator_params)
+        self.estimator.setup(self)
 
     def compile(self) -> float:
         t0 = time.perf_counter()
@@ -295,19 +308,51 @@ class _PassRunner:
         wp.launch(mean_image, self.pixels, device=self.device, inputs=[self.acc, float(passes), self.img])
         return self.img
 
-    def _eye_in_layout(self, seed: int):
-        vp, dev, n = self.vp, self.device, self.vp.n
-        o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
-        wp.launch(eye_begin, n, device=dev, inputs=[self.cam, self.params.spp, self.strata, seed, self.eye_paths,
-                                                    o, d, tm])
+    # -- what the estimators call (engine/photon/estimators) ---------------------------------
+    def trace_eye(self, pass_seed: int):
+        """The pass's eye samples to their visible points (self.vp), in the runner's layout."""
+        vp, seed = self.vp, _mix(pass_seed, EYE)
+        if self.layout is None:
+            wp.launch(self.k_eye, vp.n, device=self.device, inputs=[
+                self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, self.strata, seed, self.max_depth,
+                vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
+        else:
+            n = vp.n
+            o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
+            wp.launch(eye_begin, n, device=self.device, inputs=[self.cam, self.params.spp, self.strata, seed,
+                                                                self.eye_paths, o, d, tm])
+            self.follow_in_layout(self.eye_paths, o, d, tm, vp)
+
+    def follow_in_layout(self, paths, o, d, tm, points):
+        """Split and multipass: paths (EyePath, first rays in o, d, tm) through their specular
+        chains, segment by segment in the layout's kernels, to the diffuse hits in points."""
+        n, dev = points.n, self.device
         for _ in range(EYE_MAX_SEGMENTS):
             t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
             self.eye_active.zero_()
             wp.launch(eye_advance, n, device=dev, inputs=[self.tracer.accel, self.sf, self.side, self.max_depth,
-                                                          self.eye_paths, t, prim, o, d, tm, self.eye_active])
+                                                          paths, t, prim, o, d, tm, self.eye_active])
             if int(self.eye_active.numpy()[0]) == 0:
                 break
-        wp.launch(eye_end, n, device=dev, inputs=[self.eye_paths, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
+        wp.launch(eye_end, n, device=dev, inputs=[paths, points.pos, points.nrm, points.weight, points.max_seg,
+                                                  points.acc])
+
+    def trace_rays(self, o, d, tm, kind: str):
+        """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""
+        if self.layout is None:
+            from ..layouts import get_layout
+            self.layout_uber = getattr(self, "layout_uber", None) or get_layout("uber")
+            return self.layout_uber.trace(self.tracer, o, d, tm, kind, self.no_timer)
+        return self.layout.trace(self.tracer, o, d, tm, kind, self.no_timer)
+
+    def resolve_visible_points(self):
+        """self.img = the mean of every pixel's visible points' acc."""
+        wp.launch(resolve_pixels, self.pixels, device=self.device,
+                  inputs=[self.vp.acc, self.params.spp, self.tracer.scene.camera.width, self.img])
+
+    def photon_segments(self) -> int:
+        """The most segments a photon path may have (0: no photons at this max_depth)."""
+        return self.max_depth - 1
 
     def _photons_in_layout(self, n: int):
         b, dev = self.block, self.device
@@ -321,21 +366,18 @@ class _PassRunner:
         """Render pass k into self.img (on the device)."""
         p = self.params
         dev = self.device
+        est = self.estimator
+        self.pass_info = (k, n_photons, radius, radius_base)
         seed = _mix(p.seed, k)
         coherent = int(p.photon_groups == "coherent")
-        max_seg = self.max_depth - 1  # a photon path leaves at least one segment to the eye
-        vp, block, index, sf, accel = self.vp, self.block, self.index, self.sf, self.tracer.accel
+        max_seg = self.photon_segments()  # a photon path leaves at least one segment to the eye
+        block, index, sf, accel = self.block, self.index, self.sf, self.tracer.accel
         # Every launch names its device: wp.ScopedDevice sets a process-wide default, and the
         # passes of several devices run in threads.
         with self._stage("eye_s"):
-            if self.layout is None:
-                wp.launch(self.k_eye, vp.n, device=dev, inputs=[
-                    accel, sf, self.cam, self.side, p.spp, self.strata, _mix(seed, _EYE), self.max_depth, vp.pos,
-                    vp.nrm, vp.weight, vp.max_seg, vp.acc])
-            else:
-                self._eye_in_layout(_mix(seed, _EYE))
+            est.eye(self, seed)
         with self._stage("index_s"):
-            index.set_radius(radius, radius_base)
+            index.set_maps(est.maps(radius, radius_base))
         rr_power = self.rr_power_total / n_photons
         for start in range(0, n_photons if max_seg >= 1 else 0, block.capacity):
             n = min(block.capacity, n_photons - start)
@@ -343,7 +385,7 @@ class _PassRunner:
             self.counts["photons_emitted"] += n
             with self._stage("emit_s"):
                 wp.launch(emit_photons, n, device=dev, inputs=[
-                    self.lights, accel, sf, start, _mix(seed, _EMIT), _mix(seed, _EMIT_GROUP), coherent,
+                    self.lights, accel, sf, start, _mix(seed, EMIT), _mix(seed, EMIT_GROUP), coherent,
                     p.cone_angle, 1.0 / n_photons, block.pos, block.dir, block.power, block.prim, block.flags,
                     block.id])
             seg = 1
@@ -359,7 +401,7 @@ class _PassRunner:
                 with self._stage("index_s"):
                     index.build(block, n, self.stored, last)
                 with self._stage("gather_s"):
-                    index.gather(vp, block, radius)
+                    est.gather(self, radius)
                 if last:
                     break
                 if seg + 2 > max_seg:
@@ -370,13 +412,13 @@ class _PassRunner:
                         break
                 with self._stage("trace_s"):
                     wp.launch(bounce_photons, n_alive, device=dev, inputs=[
-                        accel, sf, _mix(seed, _BOUNCE, seg), _mix(seed, _BOUNCE_GROUP, seg), coherent,
+                        accel, sf, _mix(seed, BOUNCE, seg), _mix(seed, BOUNCE_GROUP, seg), coherent,
                         p.cone_angle, p.rr_depth, rr_power, block.pos, block.dir, block.power, block.prim,
                         block.flags, block.id])
                 n = n_alive
                 seg += 1
         with self._stage("gather_s"):
-            wp.launch(resolve_pixels, self.pixels, device=dev, inputs=[vp.acc, p.spp, self.tracer.scene.camera.width, self.img])
+            est.resolve(self)
         return self.img
 
 
@@ -405,6 +447,7 @@ def frame_stats(params, counts, radii, depth, block_photons, stage_times: list, 
         block_photons=block_photons, photon_bytes=PHOTON_BYTES, work_bytes_per_photon=WORK_BYTES,
         memory_budget=params.memory_budget, photon_index=params.photon_index,
         photon_groups=params.photon_groups, progressive=params.progressive, alpha=params.alpha,
+        estimator=params.estimator, estimator_params=params.estimator_config().as_dict(),
         spp=params.spp, seed=params.seed, devices=devices, compile_s=compile_s,
         index=index, frame_s=frame_s, readback_s=readback_s,
         render_s=time.perf_counter() - t_start, rays=int(rays))
@@ -454,8 +497,12 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         log.info(msg)
         if progress:
             print(msg, file=sys.stderr)
-    radii = params.radii(r0)
+    radii = params.pass_radii(r0)
     block_photons = min(params.block_photons(), -(-max(counts) // GROUP_SIZE) * GROUP_SIZE)
+    stateful = ESTIMATORS[params.estimator].stateful
+    if stateful and (run_passes is not None or len(tracers) > 1):
+        raise PhotonbenchError(f"photon mapping: estimator {params.estimator} keeps per-pixel statistics from "
+                               f"pass to pass on one device: it renders on one device, not on several or a cluster")
     if run_passes is not None:
         return run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress, t_start)
 
@@ -478,7 +525,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
             host = None
             if not single:  # several devices: the host sums the passes in pass order
                 host = img.numpy().reshape(shape).copy()  # on the CPU numpy() is a view of the reused buffer
-            elif params.passes > 1:
+            elif params.passes > 1 and not stateful:
                 r.add_to_sum(k == 0)
             with lock:
                 if host is not None:
@@ -509,7 +556,11 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
 
     if single:
         r = runners[0]
-        dev_img = r.img if params.passes == 1 else r.mean_of_sum(params.passes)
+        if stateful:
+            r.estimator.final_image(r)
+            dev_img = r.img
+        else:
+            dev_img = r.img if params.passes == 1 else r.mean_of_sum(params.passes)
         wp.synchronize_device(r.device)
         frame_s = time.perf_counter() - t_start  # the image is in device memory
         t0 = time.perf_counter()
@@ -524,6 +575,11 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
                         [r.counts for r in runners], sum(int(r.stored.numpy()[0]) for r in runners),
                         sum(int(r.side.rays.numpy()[0]) for r in runners), runners[0].index.stats(), devices,
                         compile_s, frame_s, readback_s, t_start)
+    maps = runners[0].index.maps
+    per_map = np.sum([r.stored.numpy()[1:1 + len(maps)] for r in runners], axis=0)
+    stats["maps"] = {m.name: dict(classes=[c for i, c in enumerate(CLASS_NAMES) if m.classes >> i & 1],
+                                  photons_stored=int(n)) for m, n in zip(maps, per_map)}
+    stats.update(runners[0].estimator.stats())
     return img, stats
 
 
@@ -582,18 +638,38 @@ def add_photon_args(parser):
     _add(parser, "--seed", type=int, default=None, help=f"random seed (default {d.seed})")
     _add(parser, "--spp", type=int, default=None, help=f"eye samples per pixel (default {d.spp})")
     _add(parser, "--memory-budget", default=None, help="bytes for one block of photons, e.g. 256M (default 256M)")
+    _add(parser, "--estimator", default=None, choices=sorted(ESTIMATORS),
+         help=f"radiance estimator (default {d.estimator}): " + "; ".join(
+             f"{name}: {estimator_help(name)}" for name in sorted(ESTIMATORS)))
+    _add(parser, "--estimator-param", action="append", default=None, metavar="KEY=VALUE",
+         help="an estimator parameter (repeatable), e.g. gather_rays=32 for final-gather")
     _add(parser, "--device", default="best", help="cpu, cuda:0, ..., best, or all (every GPU, passes round robin)")
+
+
+def estimator_help(name: str) -> str:
+    """An estimator's parameters and defaults, for --help (from its Params dataclass)."""
+    fields = dataclasses.fields(ESTIMATORS[name].Params)
+    return ", ".join(f"{f.name}={str(f.default).lower() if isinstance(f.default, bool) else f.default}"
+                     for f in fields) or "no parameters"
 
 
 def params_from_args(args) -> PhotonParams:
     d = {}
     for name in ("photons", "passes", "radius", "max_depth", "alpha", "photon_index", "cell_factor", "cut_factor", "photon_groups", "seed",
-                 "spp", "memory_budget"):
+                 "spp", "memory_budget", "estimator"):
         v = getattr(args, name, None)
         if v is not None:
             d[name] = v
     if getattr(args, "progressive", False):
         d["progressive"] = True
+    ep = {}
+    for kv in getattr(args, "estimator_param", None) or []:
+        if "=" not in kv:
+            raise PhotonbenchError(f"--estimator-param {kv}: expected KEY=VALUE")
+        k, v = kv.split("=", 1)
+        ep[k.strip()] = v.strip()
+    if ep:
+        d["estimator_params"] = ep
     return PhotonParams.from_params(d)
 
 

@@ -1,0 +1,181 @@
+"""`final-gather`: Jensen's (1996) two-pass estimator with a final gather at the first hit.
+
+At the eye's first diffuse hit x (through specular chains, as the visible points):
+  direct light    next-event estimation (shadow rays; estimators/nee.py);
+  caustics        the caustic map (light -> specular bounces -> diffuse) at caustic_radius x
+                  the global radius;
+  indirect light  `gather_rays` cosine-distributed rays from x (stratified on a sqrt(N) x sqrt(N)
+                  grid when N is a square), each followed through specular chains to its
+                  diffuse hit y, where the global map (every stored photon: the caustic map's
+                  and the rest) gives the radiance towards x at the global radius.
+Each gather ray carries weight albedo(x) / N of the eye path (f cos / pdf = albedo); emission
+it meets is not counted (direct light and caustics at x come from the shadow rays and the
+caustic map), and the photons it can use keep the whole path within max_depth. The photon
+maps' blur moves one bounce away from the eye: far less visible than direct visualisation's.
+Cost: N gather points per visible point, each gathering after every photon generation.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import warp as wp
+
+from ...traversal.common import KdAccel, Side
+from ..bsdf import Surfaces, cosine_hemisphere, onb_from
+from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
+from ..index.base import MapSpec
+from ..record import class_mask
+from ..seeds import GATHER_RAYS, SHADOW, mix
+from .nee import ShadowRays, check_caustic_radius, check_light_samples
+from .registry import Estimator, EstimatorParams, register
+
+MAX_GATHER_RAYS = 4096
+
+
+@wp.func
+def gather_start(i: int, rays: int, strata: int, seed: int, eps: float, max_depth: int,
+                 vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                 vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
+    """Gather ray i: ray i % rays of visible point i // rays, cosine-distributed about its normal."""
+    s = EyePath()
+    v = i // rays
+    ms = vp_max_seg[v]
+    if ms < 2:  # no visible point, or no room for a gather segment and a photon segment
+        s.done = 1
+        return s
+    k = i - v * rays
+    rng = wp.rand_init(seed, i)
+    u1 = wp.randf(rng)
+    u2 = wp.randf(rng)
+    if strata > 0:
+        u1 = (float(k % strata) + u1) / float(strata)
+        u2 = (float(k // strata) + u2) / float(strata)
+    n = vp_nrm[v]
+    s.d = wp.normalize(onb_from(n, cosine_hemisphere(u1, u2)))
+    s.o = vp_pos[v] + n * eps
+    s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
+    s.e = max_depth - ms + 1                    # the eye's segments to x, and this one
+    s.rng = rng
+    return s
+
+
+@functools.cache
+def gather_rays_kernel(walk):
+    """The uber layout: start, follow and end every gather ray in one kernel."""
+    @wp.kernel(module="unique")
+    def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, strata: int, seed: int,
+                          max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                          vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                          gp_pos: wp.array(dtype=wp.vec3), gp_nrm: wp.array(dtype=wp.vec3),
+                          gp_weight: wp.array(dtype=wp.vec3), gp_max_seg: wp.array(dtype=wp.int32),
+                          gp_acc: wp.array(dtype=wp.vec3)):
+        i = wp.tid()
+        s = gather_start(i, rays, strata, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
+        for _bounce in range(EYE_MAX_SEGMENTS):
+            if s.done != 0:
+                break
+            t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
+            wp.atomic_add(side.rays, 0, wp.int64(1))
+            s = eye_hit(accel, sf, s, t, prim, max_depth)
+        write_visible_point(s, i, gp_pos, gp_nrm, gp_weight, gp_max_seg, gp_acc)
+        gp_acc[i] = wp.vec3(0.0)  # emission a gather ray meets is direct light or a caustic at x
+    return trace_gather_rays
+
+
+@wp.kernel
+def gather_rays_begin(sf: Surfaces, rays: int, strata: int, seed: int, max_depth: int,
+                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                      vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                      paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                      t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: start every gather ray; its first segment as a ray."""
+    i = wp.tid()
+    s = gather_start(i, rays, strata, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
+    paths[i] = s
+    o[i] = s.o
+    d[i] = s.d
+    t_max[i] = 3.0e38
+    if s.done != 0:
+        t_max[i] = 0.0
+
+
+@wp.kernel
+def resolve_final_gather(vp_acc: wp.array(dtype=wp.vec3), gp_acc: wp.array(dtype=wp.vec3), spp: int, rays: int,
+                         width: int, out: wp.array(dtype=wp.vec3)):
+    """Pixel = mean over its samples of (emission + direct + caustics + its gather rays' light)."""
+    p = wp.tid()
+    j = pixel_slot(p % width, p // width, width)
+    s = wp.vec3(0.0)
+    for k in range(spp):
+        v = j * spp + k
+        g = wp.vec3(0.0)
+        for r in range(rays):
+            g += gp_acc[v * rays + r]
+        s += vp_acc[v] + g
+    out[p] = s / float(spp)
+
+
+@dataclass(frozen=True)
+class FinalGatherParams(EstimatorParams):
+    gather_rays: int = 16          # N: cosine-distributed gather rays per visible point
+    caustic_radius: float = 0.5    # caustic-map radius / global radius
+    light_samples: int = 1         # area-light (and environment) shadow rays per visible point
+
+    def check(self):
+        if not 1 <= self.gather_rays <= MAX_GATHER_RAYS:
+            raise ValueError(f"gather_rays must be in 1..{MAX_GATHER_RAYS} (got {self.gather_rays})")
+        check_light_samples(self.light_samples)
+        check_caustic_radius(self.caustic_radius)
+
+
+@register
+class FinalGather(Estimator):
+    name = "final-gather"
+    Params = FinalGatherParams
+
+    def setup(self, runner):
+        n = self.params.gather_rays
+        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
+        self.gp = VisiblePoints(runner.vp.n * n, runner.device)
+        m = math.isqrt(n)
+        self.strata = m if m * m == n else 0
+        if runner.layout is not None:
+            dev = runner.device
+            self.paths = wp.empty(self.gp.n, dtype=EyePath, device=dev)
+            self.ray_o = wp.empty(self.gp.n, dtype=wp.vec3, device=dev)
+            self.ray_d = wp.empty(self.gp.n, dtype=wp.vec3, device=dev)
+            self.ray_tmax = wp.empty(self.gp.n, dtype=wp.float32, device=dev)
+
+    def eye(self, runner, seed: int):
+        runner.trace_eye(seed)
+        vp, gp, dev, n = runner.vp, self.gp, runner.device, self.params.gather_rays
+        self.shadow.add_direct(vp, mix(seed, SHADOW))
+        # Gather rays: from each visible point to the diffuse surfaces it sees.
+        common = [n, self.strata, mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
+        if runner.layout is None:
+            wp.launch(gather_rays_kernel(runner.walk), gp.n, device=dev, inputs=[
+                runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.weight, gp.max_seg, gp.acc])
+        else:
+            wp.launch(gather_rays_begin, gp.n, device=dev, inputs=[
+                runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])
+            runner.follow_in_layout(self.paths, self.ray_o, self.ray_d, self.ray_tmax, gp)
+            gp.acc.zero_()
+
+    def maps(self, radius: float, base: float) -> list[MapSpec]:
+        f = self.params.caustic_radius
+        return [MapSpec("global", class_mask("direct", "indirect"), radius, base),
+                MapSpec("caustic", class_mask("caustic"), f * radius, f * base)]
+
+    def gather(self, runner, radius: float):
+        index, block = runner.index, runner.block
+        index.gather(runner.vp, block, self.params.caustic_radius * radius, 1)  # caustics at x
+        index.gather(self.gp, block, radius, 0)   # the global map at the gather rays' hits:
+        index.gather(self.gp, block, radius, 1)   # every photon, the caustic map's included
+
+    def resolve(self, runner):
+        cam = runner.tracer.scene.camera
+        wp.launch(resolve_final_gather, runner.pixels, device=runner.device,
+                  inputs=[runner.vp.acc, self.gp.acc, runner.params.spp, self.params.gather_rays, cam.width,
+                          runner.img])

@@ -1,0 +1,162 @@
+"""`nee`: direct light by light sampling, photons for the rest (as renderers use photon maps).
+
+At the eye's first diffuse hit, direct light comes from next-event estimation: shadow rays
+to the point lights (one each) and to sampled points of the area lights (`light_samples`,
+triangles by area, uniform on the triangle) and, under a constant environment, cosine-
+weighted shadow rays to it, exactly engine/direct.py's light sampling (Mitsuba's path tracer
+samples the same lights; it adds BSDF sampling with MIS, which changes the noise, not the
+mean). The photons stored at their first hit from a light (the direct photons) are left out
+of every map, so nothing is counted twice; the rest is gathered from the photon maps:
+
+  caustic_map = true (default)   a caustic map (light -> one or more specular bounces ->
+      diffuse) gathered with its own radius, caustic_radius x the global radius (smaller:
+      caustics are sharp and their photons dense), and a global map of the photons that
+      bounced off a diffuse surface at least once, at the global radius;
+  caustic_map = false            one map of every photon that bounced at least once.
+
+The two splits have the same expectation (the caustic and the global map hold exactly the
+photons of the one map); with caustic_radius 1 they give the same image up to float order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+from ...direct import light_sample, light_slots, upload_shading
+from ...direct import SceneShading
+from ...traversal.common import KdAccel, Side
+from ..index.base import MapSpec
+from ..record import class_mask
+from ..seeds import SHADOW, mix
+from .registry import Estimator, EstimatorParams, register
+
+MAX_LIGHT_SAMPLES = 1024
+
+
+@wp.kernel
+def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, seed: int,
+                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                      vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                      o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
+                      contrib: wp.array(dtype=wp.vec3)):
+    """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings."""
+    i = wp.tid()
+    base = i * slots
+    if vp_max_seg[i] <= 0:  # no visible point, or no segment left for the light
+        for s in range(slots):
+            t_max[base + s] = 0.0
+            contrib[base + s] = wp.vec3(0.0)
+        return
+    n = vp_nrm[i]
+    po = vp_pos[i] + n * sh.eps
+    fw = vp_weight[i]  # path weight * f
+    rng = wp.rand_init(seed, i)
+    for s in range(slots):
+        wi, tm, le, w, rng = light_sample(accel, sh, s, light_samples, po, n, rng)
+        o[base + s] = po
+        d[base + s] = wi
+        t_max[base + s] = tm
+        c = wp.vec3(0.0)
+        if tm > 0.0:
+            c = wp.cw_mul(fw, le) * w
+        contrib[base + s] = c
+
+
+@wp.kernel
+def shadow_rays_apply(slots: int, t_max: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32),
+                      contrib: wp.array(dtype=wp.vec3), side: Side, vp_acc: wp.array(dtype=wp.vec3)):
+    """The unoccluded shadow rays' light, in slot order (the same sum on every device)."""
+    i = wp.tid()
+    acc = vp_acc[i]
+    rays = int(0)
+    for s in range(slots):
+        j = i * slots + s
+        if t_max[j] > 0.0:
+            rays += 1
+            if prim[j] < 0:
+                acc += contrib[j]
+    vp_acc[i] = acc
+    if rays > 0:
+        wp.atomic_add(side.rays, 0, wp.int64(rays))
+
+
+class ShadowRays:
+    """Direct light at a set of gather points by next-event estimation: the shadow rays are
+    device arrays traced in the runner's kernel layout (engine/layouts: uber, split,
+    multipass), `slots` per point."""
+
+    def __init__(self, runner, n_points: int, light_samples: int):
+        self.runner = runner
+        self.sh = upload_shading(runner.tracer.scene, runner.device)
+        self.light_samples = int(light_samples)
+        self.slots = light_slots(self.sh, self.light_samples)
+        n = n_points * self.slots
+        dev = runner.device
+        self.o = wp.empty(n, dtype=wp.vec3, device=dev)
+        self.d = wp.empty(n, dtype=wp.vec3, device=dev)
+        self.t_max = wp.empty(n, dtype=wp.float32, device=dev)
+        self.contrib = wp.empty(n, dtype=wp.vec3, device=dev)
+
+    def add_direct(self, points, seed: int):
+        """points.acc += direct light (points.weight = path weight * f at each point)."""
+        if self.slots == 0:
+            return
+        r = self.runner
+        wp.launch(shadow_rays_setup, points.n, device=r.device, inputs=[
+            r.tracer.accel, self.sh, self.slots, self.light_samples, seed, points.pos, points.nrm, points.weight,
+            points.max_seg, self.o, self.d, self.t_max, self.contrib])
+        _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
+        wp.launch(shadow_rays_apply, points.n, device=r.device,
+                  inputs=[self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
+
+
+def check_light_samples(n: int):
+    if not 1 <= n <= MAX_LIGHT_SAMPLES:
+        raise ValueError(f"light_samples must be in 1..{MAX_LIGHT_SAMPLES} (got {n})")
+
+
+def check_caustic_radius(f: float):
+    if not 0.01 <= f <= 4.0:
+        raise ValueError(f"caustic_radius (a fraction of the global radius) must be in [0.01, 4] (got {f:g})")
+
+
+@dataclass(frozen=True)
+class NeeParams(EstimatorParams):
+    caustic_map: bool = True       # caustics from their own map (else one map of every bounced photon)
+    caustic_radius: float = 0.5    # caustic-map radius / global radius
+    light_samples: int = 1         # area-light (and environment) shadow rays per visible point
+
+    def check(self):
+        check_light_samples(self.light_samples)
+        check_caustic_radius(self.caustic_radius)
+
+
+def global_and_caustic(radius: float, base: float, factor: float) -> list[MapSpec]:
+    """The global map (photons that bounced off a diffuse surface) at the radius, and the
+    caustic map (light -> specular bounces -> diffuse) at factor x the radius."""
+    return [MapSpec("global", class_mask("indirect"), radius, base),
+            MapSpec("caustic", class_mask("caustic"), factor * radius, factor * base)]
+
+
+@register
+class Nee(Estimator):
+    name = "nee"
+    Params = NeeParams
+
+    def setup(self, runner):
+        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
+
+    def eye(self, runner, seed: int):
+        runner.trace_eye(seed)
+        self.shadow.add_direct(runner.vp, mix(seed, SHADOW))
+
+    def maps(self, radius: float, base: float) -> list[MapSpec]:
+        if self.params.caustic_map:
+            return global_and_caustic(radius, base, self.params.caustic_radius)
+        return [MapSpec("global", class_mask("caustic", "indirect"), radius, base)]
+
+    def gather(self, runner, radius: float):
+        runner.index.gather(runner.vp, runner.block, radius, 0)
+        if self.params.caustic_map:
+            runner.index.gather(runner.vp, runner.block, self.params.caustic_radius * radius, 1)

@@ -1,0 +1,16 @@
+"""Random streams of a render: one seed per (seed, pass, purpose), whatever the device."""
+from __future__ import annotations
+
+
+def mix(*xs: int) -> int:
+    """splitmix64 over the inputs -> a seed in [0, 2^31): streams per (seed, pass, purpose)."""
+    h = 0x9E3779B97F4A7C15
+    for x in xs:
+        h = (h ^ (int(x) & 0xFFFFFFFFFFFFFFFF)) * 0xBF58476D1CE4E5B9 & 0xFFFFFFFFFFFFFFFF
+        h = (h ^ (h >> 31)) * 0x94D049BB133111EB & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 29
+    return int(h & 0x7FFFFFFF)
+
+
+# Purposes of a pass's streams (mix(pass seed, purpose)).
+EYE, EMIT, EMIT_GROUP, BOUNCE, BOUNCE_GROUP, SHADOW, GATHER_RAYS = range(7)
