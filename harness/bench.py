@@ -158,6 +158,9 @@ KINDS: dict[str, dict[str, Param]] = {
         "seed": Param(_I, minimum=0),
         "cell_factor": Param(_F, minimum=0.25, help="photon-index cell edge / gather radius"),
         "cut_factor": Param(_F, minimum=0.0, help="kd-cells: merge subtrees within this many cells (0: tree leaves)"),
+        "estimator": Param(_S, help="radiance estimator (engine.photon.estimators): direct-vis (default), nee, "
+                                    "final-gather, sppm"),
+        "estimator_params": Param(_D, help="the estimator's parameters, e.g. {gather_rays = 16}"),
         "image": Param(_B, help="true: keep the frame as EXR + PNG in images/ beside the results (the report shows it)"),
         **{k: v for k, v in _COMMON.items()},
     },
@@ -185,6 +188,7 @@ META_COLUMNS = [
 TEXT_COLUMNS = ("experiment", "kind", "scene", "resolution", "strategy", "layout", "ray_type", "device_name",
                 "warp_version", "mitsuba_version", "driver_version", "git_commit", "date", "error", "point_key",
                 "device", "photon_index", "photon_groups", "strategy_params", "layout_params", "kd_params", "kernel",
+                "estimator", "estimator_params",
                 "stage", "name")
 # Metadata a measure may report (it wins over the runner's fallback).
 _MEASURED_META = ("triangles", "device_name", "gpu_memory_gb", "warp_version", "mitsuba_version",
@@ -709,9 +713,31 @@ def _check_point(src: _Source, exp: Experiment, p: Point):
             kd_params.from_params(dict(p.params["kd_params"]))
         except (TypeError, ValueError) as e:
             raise src.error(p.origin.get("kd_params"), "kd_params", str(e)) from None
+    _check_estimator(src, p)
     if "leaf_parts" in p.params and p.params["leaf_parts"] != 1 and p.params.get("layout") != "split":
         raise src.error(p.origin.get("leaf_parts"), "leaf_parts",
                         f"leaf_parts = {p.params['leaf_parts']} needs layout split (got {p.params.get('layout')})")
+
+
+def _check_estimator(src: _Source, p: Point):
+    """estimator / estimator_params of a photons point against the estimator registry."""
+    name = p.params.get("estimator")
+    if name is None:
+        if "estimator_params" in p.params:
+            raise src.error(p.origin.get("estimator_params"), "estimator_params", "given without an estimator")
+        return
+    try:
+        from engine.photon.estimators import ESTIMATORS, estimator_params
+    except Exception:  # an engine module mid-edit must not stop configs from loading
+        return
+    if name not in ESTIMATORS:
+        raise src.error(p.origin.get("estimator"), "estimator",
+                        f'"{name}": estimator unknown (known: {", ".join(sorted(ESTIMATORS))})')
+    try:
+        estimator_params(name, dict(p.params.get("estimator_params") or {}))
+    except (TypeError, ValueError) as e:
+        raise src.error(p.origin.get("estimator_params") or p.origin.get("estimator"),
+                        "estimator_params" if "estimator_params" in p.params else "estimator", str(e)) from None
 
 
 # -- running -----------------------------------------------------------------------------

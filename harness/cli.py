@@ -165,8 +165,9 @@ def cmd_render(args) -> int:
             if f"{k}_s" in st:
                 stages[k] = st[f"{k}_s"]
         radius = st["radius"][0] if st.get("radius") else float("nan")
-        what = (f"photon map: {st['photons_emitted']:,} photons in {pm.passes} pass(es), "
-                f"{st['photons_stored']:,} stored, radius {radius:.4g}"
+        est = ", ".join(f"{k}={v}" for k, v in st["estimator_params"].items())
+        what = (f"photon map ({pm.estimator}{f': {est}' if est else ''}): {st['photons_emitted']:,} photons in "
+                f"{pm.passes} pass(es), {st['photons_stored']:,} stored, radius {radius:.4g}"
                 f"{' (progressive)' if pm.progressive else ''}, {pm.spp} spp")
         rays = st["rays"]
         secs = sum(st.get(f"{k}_s", 0.0) for k in ("emit", "trace", "index", "eye", "gather"))
@@ -234,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", action="store_true", help="count per-ray work (nodes, leaves, triangles, ...)")
     p.set_defaults(func=cmd_trace)
 
-    p = sub.add_parser("render", help="photon-mapped render (or --direct light) to EXR (+ PNG beside it)")
+    p = sub.add_parser("render", help="photon-mapped render (--estimator direct-vis|nee|final-gather|sppm; or "
+                                      "--direct light) to EXR (+ PNG beside it)")
     _add_scene_args(p)
     _add_strategy_args(p)
     p.add_argument("--out", required=True, help="output .exr (a .png is written beside it)")

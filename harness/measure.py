@@ -412,11 +412,13 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
                     strategy: str = "local-stack", layout: str = "uber", photon_index: str = "kd-cells",
                     photon_groups: str = "coherent", device: str = "best", repeats: int = 3, seed: int = 0,
                     warmup: int = 1, spp: int = 1, max_depth: int | None = 3, image: str | None = None,
-                    cell_factor: float | None = None, cut_factor: float | None = None, **_ignored) -> dict:
+                    cell_factor: float | None = None, cut_factor: float | None = None, estimator: str = "direct-vis",
+                    estimator_params: dict | None = None, **_ignored) -> dict:
     """A whole photon-mapped frame (emit + trace + index + eye rays + gather), `photons` per pass.
 
     max_depth 3 is the paper's "photon depth 2" (two photon bounces: light -> surface ->
-    surface, then the eye segment). Stage times (CUDA events) are summed over passes; the
+    surface, then the eye segment). `estimator` (engine.photon.estimators; its parameters in
+    `estimator_params`) says how the photon map becomes the image: direct-vis is the paper's. Stage times (CUDA events) are summed over passes; the
     frame time is the wall-clock median over repeats, kernels already compiled, from the call
     until the image is in device memory (the frame a GPU renderer would display); copying it
     to the host is `readback_ms`, beside it.
@@ -429,7 +431,8 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     extra = {k: v for k, v in (("cell_factor", cell_factor), ("cut_factor", cut_factor)) if v is not None}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),
                                            photon_index=photon_index, photon_groups=photon_groups, spp=int(spp),
-                                           max_depth=max_depth, layout=layout, **extra))
+                                           max_depth=max_depth, layout=layout, estimator=estimator,
+                                           estimator_params=dict(estimator_params or {}) or None, **extra))
     for _ in range(warmup):
         render_photonmap(tr, params, progress=False)
     runs = []
@@ -441,7 +444,8 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
     row = {"triangles": tr.scene.num_triangles, "photons_per_pass": per_pass, "photons_emitted": st["photons_emitted"],
            "photons_stored": st["photons_stored"], "radius": float(st["radius"][0]), "total_ms": total,
            "min_ms": runs[0][0], "fps": 1e3 / total, "readback_ms": st["readback_s"] * 1e3,
-           "cell_factor": params.cell_factor, "cut_factor": params.cut_factor, **environment(device)}
+           "cell_factor": params.cell_factor, "cut_factor": params.cut_factor,
+           **{f"map_{name}_photons": m["photons_stored"] for name, m in st["maps"].items()}, **environment(device)}
     for k in ("emit", "trace", "index", "eye", "gather"):
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
     row.update(validate_photon_image(img, scene, int(width), int(height), max_depth, st["photons_emitted"], device))

@@ -952,8 +952,8 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
                         "readback_ms (copying it to the host) is beside it, not in it. "
                         "speed-up = the paper's time over ours.", ""]
     stages = [c for c in PHOTON_STAGES if any(not _missing(r.get(c)) for r in ok)]
-    varying = [c for c in ("strategy", "layout", "photon_index", "cell_factor", "cut_factor")
-               if len({str(r.get(c)) for r in ok if not _missing(r.get(c))}) > 1]
+    varying = [c for c in ("strategy", "layout", "photon_index", "cell_factor", "cut_factor", "estimator")
+               if len({str(_photon_value(r, c)) for r in ok if not _missing(_photon_value(r, c))}) > 1]
     extra = varying + [c for c in ("photons_stored", "radius") if any(not _missing(r.get(c)) for r in ok)]
     after = [c for c in ("readback_ms",) if any(not _missing(r.get(c)) for r in ok)]
     commits = _several_commits(ok)
@@ -974,7 +974,7 @@ def _style_photons(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
         fr = {**r, "FPS": fps.value, "_spread": {**r.get("_spread", {}),
                                                  **({"FPS": (fps.lo, fps.hi)} if fps.has_spread else {})}}
         body.append([r.get("scene"), r.get("photons"), r.get("passes"), r.get("photon_groups"),
-                     *[r.get(c) for c in extra], *[_fmt_spread(r, c) for c in stages], _shown(r, "total_ms"),
+                     *[_photon_value(r, c) for c in extra], *[_fmt_spread(r, c) for c in stages], _shown(r, "total_ms"),
                      _shown(fr, "FPS"), total.value / 1000.0, *[_fmt_spread(r, c) for c in after], paper, speed,
                      label, _state_cell(r), *([_commit_cell(r)] if commits else [])])
     lines += _md(hdr, body)
@@ -1032,6 +1032,16 @@ def _plot_photons(exp, ok, out_dir, scenes, stages, varying) -> Path:
     return _savefig(fig, out_dir / f"{exp.name}.png")
 
 
+def _estimator_of(r) -> str:
+    """A photons row's estimator (rows from before estimators existed: the paper's direct-vis)."""
+    v = r.get("estimator")
+    return "direct-vis" if _missing(v) else str(v)
+
+
+def _photon_value(r, c):
+    return _estimator_of(r) if c == "estimator" else r.get(c)
+
+
 def _photon_label(r, cols) -> str:
     parts = []
     for c in cols:
@@ -1040,6 +1050,8 @@ def _photon_label(r, cols) -> str:
             parts.append(f"{_count_text(v)} photons")
         elif c == "passes":
             parts.append(f"{_fmt(v)} pass{'es' if _num(v) != 1 else ''}")
+        elif c == "estimator":
+            parts.append(_estimator_of(r))
         elif c in ("photon_groups", "photon_index", "layout", "strategy"):
             parts.append(str(v))
         else:
@@ -1218,8 +1230,9 @@ def _what(r) -> str:
         return str(r["ray_type"])
     if _missing(r.get("photons")):
         return ""
-    extra = [str(r.get(k)) if k in ("photon_groups", "photon_index") else f"{k} {_fmt(r.get(k))}"
-             for k in ("photon_groups", "photon_index", "cell_factor", "cut_factor") if not _missing(r.get(k))]
+    extra = [str(r.get(k)) if k in ("photon_groups", "photon_index", "estimator") else f"{k} {_fmt(r.get(k))}"
+             for k in ("photon_groups", "photon_index", "cell_factor", "cut_factor", "estimator")
+             if not _missing(r.get(k))]
     return f"{_fmt(r.get('photons'))} × {_fmt(r.get('passes'))}" + "".join(f", {e}" for e in extra)
 
 
@@ -1603,7 +1616,8 @@ def _h_photons(exp: Experiment, raw, ok) -> list[str]:
     if not good:
         return _no_validated(exp, raw, ok)
     parts = []
-    default = [r for r in good if r.get("layout") in (None, "uber") or _missing(r.get("layout"))]
+    default = [r for r in good if (r.get("layout") in (None, "uber") or _missing(r.get("layout")))
+               and _estimator_of(r) == "direct-vis"]  # the paper's method, against the paper
     for match, target in PHOTON_TARGETS:
         rs = [r for r in default if all(_same(r.get(k), v) for k, v in match.items())
               and str(r.get("photon_groups", "coherent")) == "coherent"]
@@ -1633,7 +1647,7 @@ def _h_photons(exp: Experiment, raw, ok) -> list[str]:
     by: dict = {}
     for r in good:
         key = tuple(str(r.get(k)) for k in ("scene", "photons", "passes", "layout", "photon_index", "cell_factor",
-                                            "cut_factor"))
+                                            "cut_factor")) + (_estimator_of(r),)
         by.setdefault(key, {})[str(r.get("photon_groups"))] = r
     per_scene: dict = {}
     for key, d in by.items():

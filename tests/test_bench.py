@@ -46,7 +46,7 @@ def fake_mitsuba_rays(scene, width, height, ray_type, device="best", repeats=1, 
 
 def fake_photons(scene, width, height, photons, passes, strategy=None, layout=None, photon_index=None,
                  photon_groups=None, device="best", repeats=1, seed=0, cell_factor=None, cut_factor=None,
-                 image=None):
+                 image=None, estimator=None, estimator_params=None):
     emit = photons * passes * 1e-5
     d = {"emit_ms": emit, "trace_ms": 2 * emit * (1.1 if photon_groups == "independent" else 1.0),
          "index_ms": emit, "gather_ms": 3 * emit,
@@ -499,3 +499,40 @@ def test_no_commit_means_no_run(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "unknown")  # not a commit either
     with pytest.raises(PhotonbenchError):
         bench.git_commit()
+
+
+PHOTONS_MINIMAL = """
+[experiment]
+name = "ph"
+kind = "photons"
+description = "estimators"
+reference = "nowhere"
+
+[fixed]
+scene = "cornell-box"
+width = 8
+height = 8
+photons = 1024
+passes = 1
+
+[grid]
+estimator = ["direct-vis", "nee"]
+"""
+
+
+def test_estimator_grid_key_is_checked_against_the_registry(tmp_path):
+    """The photons experiment's `estimator` key: names and parameters from the estimator registry."""
+    exp = load_experiment(write_toml(tmp_path, PHOTONS_MINIMAL))
+    assert [p.params["estimator"] for p in exp.points()] == ["direct-vis", "nee"]
+    text = PHOTONS_MINIMAL.replace('"nee"]', '"photon-beams"]')
+    msg = _error(tmp_path, text)
+    assert '"photon-beams": estimator unknown' in msg and "final-gather" in msg and "sppm" in msg
+    assert f"exp.toml:{_line_of(text, 'estimator = ')}:" in msg
+    msg = _error(tmp_path, PHOTONS_MINIMAL + "estimator_params = [{ gather_rays = 0 }]\n")
+    assert "gather_rays" in msg  # direct-vis has no such parameter, nee neither
+    text = PHOTONS_MINIMAL.replace('estimator = ["direct-vis", "nee"]',
+                                   'estimator = ["final-gather"]\nestimator_params = [{ gather_rays = 0 }]')
+    msg = _error(tmp_path, text)
+    assert "gather_rays must be in 1.." in msg and f"exp.toml:{_line_of(text, 'estimator_params')}:" in msg
+    text = PHOTONS_MINIMAL.replace('estimator = ["direct-vis", "nee"]', 'passes = [2]\nestimator_params = [{ x = 1 }]')
+    assert "given without an estimator" in _error(tmp_path, text)
