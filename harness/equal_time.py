@@ -2,14 +2,17 @@
 
 For a scene, (a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing
 photon counts, with a fixed radius and progressively (Knaus & Zwicker 2011), each timed
-after a warm-up render on the same device. The reference is an independent high-spp
+after a warm-up render on the same device. `--estimators` adds a curve for each of the other
+radiance estimators (engine/photon/estimators: nee, final-gather, sppm), over the passes of the
+first progressive series (nee and final-gather with the progressive global radius, sppm with
+its per-pixel radii); every row says its estimator (empty for the path tracer). The reference is an independent high-spp
 Mitsuba render (its own seed). Writes reports/equal-time/<scene>.csv (atomically; every row
 carries the device name, Warp / Mitsuba / driver versions, the git commit and the date; without a
 commit the study refuses to run) and a log-log plot of relMSE against seconds, and prints the
 table. README.md there says where the target holds, and warns when the rows' commit differs from
 the working tree's engine/ (harness.report.provenance).
 
-    python -m harness equal-time cornell-glass [--device cuda:0] [--width 256 --height 256]
+    python -m harness equal-time cornell-glass [--device cuda:0] [--width 256 --height 256] [--estimators all]
 """
 from __future__ import annotations
 
@@ -26,12 +29,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_study(scene: str, device: str = "best", width: int = 256, height: int = 256, ref_spp: int = 8192,
               spps=(1, 4, 16, 64, 256, 1024), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
-              out_dir: Path | None = None, progress: bool = True):
+              out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",)):
     import drjit as dr
     import pandas as pd
 
     from engine.mitsuba_util import best_variant
     from engine.photon import PhotonParams, render_photonmap
+    from engine.photon.estimators import ESTIMATORS
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
     from harness.imageio import write_atomic_text
@@ -40,7 +44,12 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
     import warp as wp
 
+    from engine.errors import unknown
     from harness.bench import git_commit
+    estimators = list(dict.fromkeys(estimators))
+    for e in estimators:
+        if e not in ESTIMATORS:
+            raise unknown("estimator", e, ESTIMATORS)
     commit = git_commit()  # refuses (one line) before anything runs when no commit can be told
     device = resolve_device(device)
     device_name = wp.get_device(device).name
@@ -56,9 +65,9 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
     rows = []
 
-    def add(method, setting, secs, img):
+    def add(method, setting, secs, img, estimator=None):
         rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=relmse(img, ref),
-                         mean_ratio=mean_ratio(img, ref), device=device, device_name=device_name,
+                         mean_ratio=mean_ratio(img, ref), estimator=estimator, device=device, device_name=device_name,
                          git_commit=commit, **env, variant=variant, width=width, height=height, max_depth=max_depth,
                          date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
         if progress:
@@ -73,18 +82,30 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
     tr = Tracer(load_scene(scene, width, height), "local-stack", device)
     base = dict(max_depth=max_depth, spp=1, seed=0)
-    render_photonmap(tr, PhotonParams.from_params(dict(base, photons=photons[0])), progress=False)  # compile
-    for n in photons:
-        t0 = time.perf_counter()
-        img, _ = render_photonmap(tr, PhotonParams.from_params(dict(base, photons=n)), progress=False)
-        add("photon map (fixed r)", n, time.perf_counter() - t0, img)
-    for per_pass, passes in progressive:  # (photons per pass, pass counts): each series its own curve
-        r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+    if "direct-vis" in estimators:  # the paper's direct visualisation: fixed radius, then progressive
+        render_photonmap(tr, PhotonParams.from_params(dict(base, photons=photons[0])), progress=False)  # compile
+        for n in photons:
+            t0 = time.perf_counter()
+            img, _ = render_photonmap(tr, PhotonParams.from_params(dict(base, photons=n)), progress=False)
+            add("photon map (fixed r)", n, time.perf_counter() - t0, img, "direct-vis")
+        for per_pass, passes in progressive:  # (photons per pass, pass counts): each series its own curve
+            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+            for k in passes:
+                p = PhotonParams.from_params(dict(base, photons=per_pass * k, passes=k, progressive=True, radius=r0))
+                t0 = time.perf_counter()
+                img, _ = render_photonmap(tr, p, progress=False)
+                add(f"{PROGRESSIVE} {_count(per_pass)}/pass", k, time.perf_counter() - t0, img, "direct-vis")
+    per_pass, passes = progressive[0]
+    r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+    for e in [e for e in estimators if e != "direct-vis"]:  # one curve each, over the first series' passes
+        shrink = {} if ESTIMATORS[e].stateful else {"progressive": True}  # sppm shrinks its own radii
+        est = dict(base, estimator=e, radius=r0, **shrink)
+        render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
         for k in passes:
-            p = PhotonParams.from_params(dict(base, photons=per_pass * k, passes=k, progressive=True, radius=r0))
+            p = PhotonParams.from_params(dict(est, photons=per_pass * k, passes=k))
             t0 = time.perf_counter()
             img, _ = render_photonmap(tr, p, progress=False)
-            add(f"{PROGRESSIVE} {_count(per_pass)}/pass", k, time.perf_counter() - t0, img)
+            add(estimator_method(e, per_pass), k, time.perf_counter() - t0, img, e)
 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
@@ -96,6 +117,11 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
 
 PROGRESSIVE = "photon map (progressive)"
+
+
+def estimator_method(estimator: str, per_pass: int) -> str:
+    """The method (curve) name of an estimator's rows: its name and photons per pass."""
+    return f"{estimator} {_count(per_pass)}/pass"
 TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
 PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
 
@@ -120,20 +146,21 @@ def environment(device: str) -> dict:
     return {"warp_version": version("warp-lang"), "mitsuba_version": version("mitsuba"), "driver_version": driver}
 
 
-def ratios(df) -> list[tuple[str, float, float]]:
+def ratios(df, prefix: str = PROGRESSIVE) -> list[tuple[str, float, float]]:
     """(progressive series x passes, seconds, relMSE of the progressive photon map over the path
     tracer's at the same time) for every progressive point within the time range of the path
-    tracer's points (its error interpolated log-log between them)."""
+    tracer's points (its error interpolated log-log between them). prefix: the methods (curves)
+    to take, by default the progressive direct visualisation's."""
     import numpy as np
     path = df[df.method == "mitsuba path"].sort_values("seconds")
-    prog = df[df.method.str.startswith(PROGRESSIVE)]
+    prog = df[df.method.str.startswith(prefix)]
     out = []
     if len(path) < 1:
         return out
     for _, r in prog.iterrows():
         if path.seconds.min() <= r.seconds <= path.seconds.max():
             pe = np.exp(np.interp(np.log(r.seconds), np.log(path.seconds), np.log(path.relMSE)))
-            out.append((f"{r.method.removeprefix(PROGRESSIVE).strip()} x {r.setting}", float(r.seconds),
+            out.append((f"{r.method.removeprefix(prefix).strip()} x {r.setting}", float(r.seconds),
                         float(r.relMSE / pe)))
     return out
 
@@ -167,6 +194,13 @@ def _count(n: int) -> str:
     return f"{n >> 20}M" if n % (1 << 20) == 0 else f"{n >> 10}K" if n % 1024 == 0 else str(n)
 
 
+def _other_estimators(df) -> list[str]:
+    """The estimators besides direct-vis with rows in a study (none in CSVs from before them)."""
+    if "estimator" not in df:
+        return []
+    return [e for e in dict.fromkeys(df.estimator.dropna()) if e != "direct-vis"]
+
+
 def write_readme(out_dir: Path):
     """reports/equal-time/README.md from every <scene>.csv there: the table, the plots, and
     the issue's target (progressive PM at most half the path tracer's relMSE at equal time), and
@@ -178,7 +212,8 @@ def write_readme(out_dir: Path):
              "relMSE against an independent high-spp Mitsuba `path` render, as a function of the time of "
              "(a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing photon counts "
              "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
-             "1 eye sample per pixel per pass). "
+             "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
+             "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series. "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
              "`python -m harness equal-time cornell-box cornell-glass --device cuda:0 --ref-spp 4096`.", ""]
     frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
@@ -205,6 +240,11 @@ def write_readme(out_dir: Path):
         lines += ["", "Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
                   + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in rs) + ". " if rs else "")
                   + verdict(rs)]
+        for est in _other_estimators(df):
+            er = ratios(df, f"{est} ")
+            lines += ["", f"Estimator {est} over the path tracer at equal time (relMSE ratio): "
+                      + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in er) if er else
+                         "no point within the time range of the path-tracer points") + "."]
         lines += ["", f"![{sc}]({sc}.png)", ""]
     write_atomic_text(Path(out_dir) / "README.md", "\n".join(lines) + "\n")
 
@@ -237,6 +277,9 @@ def add_parser(subparsers):
     p.add_argument("--height", type=int, default=256)
     p.add_argument("--ref-spp", type=int, default=8192, help="spp of the Mitsuba reference")
     p.add_argument("--out-dir", default=None, help="default reports/equal-time")
+    p.add_argument("--estimators", default="direct-vis",
+                   help="comma-separated radiance estimators, one curve each, or 'all' (default direct-vis: the "
+                        "fixed-radius and progressive photon map)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes (CPU smoke run)")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite README.md and the plots from the CSVs already there (SCENE is ignored)")
@@ -252,10 +295,12 @@ def run(args) -> int:
             plot(pd.read_csv(csv, dtype={"git_commit": str}), csv.with_suffix(".png"))
         write_readme(out)
         return 0
+    from engine.photon.estimators import names as estimator_names
+    ests = estimator_names() if args.estimators.strip() == "all" else [e.strip() for e in args.estimators.split(",") if e.strip()]
     for sc in args.scene:
         if args.tiny:
             run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
-                      out_dir=args.out_dir)
+                      out_dir=args.out_dir, estimators=ests)
         else:
-            run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir)
+            run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests)
     return 0

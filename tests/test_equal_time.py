@@ -9,8 +9,34 @@ def test_equal_time_tiny(tmp_path, capsys):
     df = pd.read_csv(tmp_path / "cornell-box.csv")
     assert set(df.method) == {"mitsuba path", "photon map (fixed r)", "photon map (progressive) 4K/pass"}
     assert (df.seconds > 0).all() and (df.relMSE > 0).all()
+    assert set(df.estimator.dropna()) == {"direct-vis"} and df[df.method == "mitsuba path"].estimator.isna().all()
     # more samples, less error (path tracer), and progressive passes shrink the error
     path = df[df.method == "mitsuba path"].sort_values("setting")
     assert path.relMSE.iloc[-1] < path.relMSE.iloc[0]
     assert (tmp_path / "cornell-box.png").stat().st_size > 1000
     assert "Target (at most 0.5)" in (tmp_path / "README.md").read_text()
+
+
+def test_equal_time_every_estimator(tmp_path):
+    """--estimators all: one curve per estimator (the paper's direct visualisation keeps its
+    fixed-radius and progressive curves), an estimator column, one chart per scene."""
+    assert main(["equal-time", "cornell-glass", "--tiny", "--device", "cpu", "--out-dir", str(tmp_path),
+                 "--estimators", "all"]) == 0
+    df = pd.read_csv(tmp_path / "cornell-glass.csv")
+    for col in ("scene", "method", "setting", "seconds", "relMSE", "mean_ratio", "device", "git_commit", "estimator"):
+        assert col in df
+    assert set(df.estimator.dropna()) == {"direct-vis", "nee", "final-gather", "sppm"}
+    for est in ("nee", "final-gather", "sppm"):
+        rows = df[df.estimator == est]
+        assert list(rows.method.unique()) == [f"{est} 4K/pass"] and list(rows.setting) == [1, 2]
+        assert (rows.relMSE > 0).all() and (rows.seconds > 0).all()
+    assert (tmp_path / "cornell-glass.png").stat().st_size > 1000
+    text = (tmp_path / "README.md").read_text()
+    assert "Estimator sppm over the path tracer at equal time" in text
+
+
+def test_equal_time_unknown_estimator(tmp_path, capsys):
+    assert main(["equal-time", "cornell-box", "--tiny", "--device", "cpu", "--out-dir", str(tmp_path),
+                 "--estimators", "nee,beams"]) == 2
+    err = capsys.readouterr().err
+    assert '"beams": estimator unknown' in err and "sppm" in err and not list(tmp_path.iterdir())
