@@ -41,7 +41,7 @@ from .estimators import ESTIMATORS, estimator_params, get_estimator
 from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
-from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock
+from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_vec4
 from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_GROUP, EYE, mix as _mix
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
@@ -285,8 +285,11 @@ class _PassRunner:
         self.estimator.setup(self)
 
     def compile(self) -> float:
+        """Load (compile) every module a pass uses, so that no stage of the first frame times a compile."""
         t0 = time.perf_counter()
-        for k in (self.k_trace, self.k_eye, emit_photons, resolve_pixels, accumulate_image):
+        kernels = (self.k_trace, self.k_eye, emit_photons, bounce_photons, permute_vec4, resolve_pixels,
+                   accumulate_image, *self.index.kernels, *self.estimator.kernels(self))
+        for k in kernels:
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
 
@@ -339,11 +342,22 @@ class _PassRunner:
 
     def trace_rays(self, o, d, tm, kind: str):
         """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""
+        return self._ray_layout().trace(self.tracer, o, d, tm, kind, self.no_timer)
+
+    def _ray_layout(self):
         if self.layout is None:
             from ..layouts import get_layout
             self.layout_uber = getattr(self, "layout_uber", None) or get_layout("uber")
-            return self.layout_uber.trace(self.tracer, o, d, tm, kind, self.no_timer)
-        return self.layout.trace(self.tracer, o, d, tm, kind, self.no_timer)
+            return self.layout_uber
+        return self.layout
+
+    def ray_kernels(self, kind: str) -> list:
+        """The uber layout's kernel for ray arrays of this kind (trace_rays), to load up front."""
+        if self.layout is not None:
+            return []
+        from ..layouts.uber import rays_kernel
+        lay = self._ray_layout()
+        return [rays_kernel(self.tracer.strategy.walk(kind, False), lay.params.compile_key())]
 
     def resolve_visible_points(self):
         """self.img = the mean of every pixel's visible points' acc."""

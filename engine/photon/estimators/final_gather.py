@@ -28,7 +28,7 @@ from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot,
 from ..index.base import MapSpec
 from ..record import class_mask
 from ..seeds import GATHER_RAYS, SHADOW, mix
-from .nee import ShadowRays, check_caustic_radius, check_light_samples
+from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
 MAX_GATHER_RAYS = 4096
@@ -162,6 +162,10 @@ class FinalGather(Estimator):
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])
             runner.follow_in_layout(self.paths, self.ray_o, self.ray_d, self.ray_tmax, gp)
             gp.acc.zero_()
+
+    def kernels(self, runner) -> list:
+        return [shadow_rays_setup, gather_rays_begin, *runner.ray_kernels("any"),
+                *([gather_rays_kernel(runner.walk)] if runner.layout is None else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         f = self.params.caustic_radius

@@ -147,6 +147,9 @@ class Nee(Estimator):
     def setup(self, runner):
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
 
+    def kernels(self, runner) -> list:
+        return [shadow_rays_setup, *runner.ray_kernels("any")]
+
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)
         self.shadow.add_direct(runner.vp, mix(seed, SHADOW))

@@ -120,6 +120,10 @@ class Estimator:
     def stats(self) -> dict:
         return {}
 
+    def kernels(self, runner) -> list:
+        """Kernels whose modules the runner loads before the first frame (compile time apart)."""
+        return []
+
 
 def register(cls):
     ESTIMATORS[cls.name] = cls

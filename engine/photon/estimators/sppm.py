@@ -32,7 +32,7 @@ from ..eye import pixel_slot
 from ..index.base import MapSpec
 from ..record import ALL_CLASSES, class_mask
 from ..seeds import SHADOW, mix
-from .nee import ShadowRays, check_light_samples
+from .nee import ShadowRays, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
 
@@ -133,6 +133,9 @@ class Sppm(Estimator):
             self.shadow.add_direct(runner.vp, mix(seed, SHADOW))
         self.found.zero_()
         self.flux.zero_()
+
+    def kernels(self, runner) -> list:
+        return [sppm_update, *([shadow_rays_setup, *runner.ray_kernels("any")] if self.params.nee else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         classes = class_mask("caustic", "indirect") if self.params.nee else ALL_CLASSES

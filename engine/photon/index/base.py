@@ -98,8 +98,10 @@ class PhotonIndex:
     block, r, m)`, `gather_counted(points, radii, count, flux, block, m)` and `stats()`.
     """
     name = ""
+    KERNELS: tuple = ()
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
+        self.kernels = (count_keys, *self.KERNELS)  # whose modules the pass runner loads up front
         self.tracer = tracer
         self.cell_factor = float(cell_factor)  # cell edge / gather radius
         self.cut_factor = float(cut_factor)    # kd-cells: merge subtrees of at most cut_factor x the cell edge

@@ -82,6 +82,7 @@ def positions_of(pos: wp.array(dtype=wp.vec4), out: wp.array(dtype=wp.vec3)):
 class HashGridIndex(PhotonIndex):
     """Warp's hash grid (cells of cell_factor x the gather radius) over the stored photons: the baseline."""
     name = "hashgrid"
+    KERNELS = (map_keys,)  # the module of the keys and gathers
     GRID_DIM = 128
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):

@@ -219,6 +219,7 @@ def gather_kd_cells_counted(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_
 class KdCellsIndex(PhotonIndex):
     """The paper's index: the geometry's kd-tree leaves cut into radius-sized cells."""
     name = "kd-cells"
+    KERNELS = (kd_cells_keys,)  # the module of the keys and gathers
     HOST_LAYOUTS = 4  # host layouts kept (radius -> cells); a shrinking radius never returns
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
