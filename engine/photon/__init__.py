@@ -7,6 +7,8 @@
   index/        photon indexes by name: kd-cells (the paper's), hashgrid (Warp's)
   gather.py     the photon test of a fixed-radius gather
   bsdf.py       surfaces and scattering functions (Mitsuba's formulas)
+  estimators/   radiance estimators by name: direct-vis (the paper's), nee, final-gather, sppm
+  seeds.py      the random streams of a render
   mapper.py     parameters, passes, blocks, devices: render_photonmap
 
 The public names below load lazily (engine.direct imports bsdf.py, and mapper.py imports
@@ -23,6 +25,7 @@ _PUBLIC = {
     "record": ("PHOTON_BYTES", "PHOTON_FIELDS", "WORK_BYTES", "GROUP_SIZE", "PhotonBlock"),
     "emission": ("light_powers", "total_power", "upload_lights", "emit_photons"),
     "index": ("INDEXES", "get_index"),
+    "estimators": ("ESTIMATORS", "get_estimator", "estimator_params"),
 }
 _WHERE = {name: mod for mod, names in _PUBLIC.items() for name in names}
 __all__ = sorted(_WHERE)
