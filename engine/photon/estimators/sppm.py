@@ -160,5 +160,8 @@ class Sppm(Estimator):
             float(self.emitted), runner.img])
 
     def stats(self) -> dict:
-        r = self.radius.numpy()
+        """Per-slot radii where photons have arrived (the others still have R_0)."""
+        r = self.radius.numpy()[self.count.numpy() > 0]
+        if not len(r):
+            return dict(sppm_radius_mean=float("nan"), sppm_radius_min=float("nan"))
         return dict(sppm_radius_mean=float(np.mean(r)), sppm_radius_min=float(np.min(r)))
