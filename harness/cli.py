@@ -167,7 +167,7 @@ def cmd_render(args) -> int:
         stages["render"] = st["render_s"]
         what, rays, secs = f"{spp} spp, direct light", st["rays"], st["render_s"]
     else:
-        from engine.photonmap import params_from_args, photon_tracers, render_photonmap
+        from engine.photon import params_from_args, photon_tracers, render_photonmap
         pm = params_from_args(args).replace(layout=layout)
         if args.cluster:  # passes on a Ray cluster (harness/cluster.py); no tracer on this host
             img, st = _render_on_cluster(args, scene, algo, params, pm, kd)
@@ -180,8 +180,9 @@ def cmd_render(args) -> int:
             if f"{k}_s" in st:
                 stages[k] = st[f"{k}_s"]
         radius = st["radius"][0] if st.get("radius") else float("nan")
-        what = (f"photon map: {st['photons_emitted']:,} photons in {pm.passes} pass(es), "
-                f"{st['photons_stored']:,} stored, radius {radius:.4g}"
+        est = ", ".join(f"{k}={v}" for k, v in st["estimator_params"].items())
+        what = (f"photon map ({pm.estimator}{f': {est}' if est else ''}): {st['photons_emitted']:,} photons in "
+                f"{pm.passes} pass(es), {st['photons_stored']:,} stored, radius {radius:.4g}"
                 f"{' (progressive)' if pm.progressive else ''}, {pm.spp} spp")
         rays = st["rays"]
         secs = sum(st.get(f"{k}_s", 0.0) for k in ("emit", "trace", "index", "eye", "gather"))
@@ -250,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", action="store_true", help="count per-ray work (nodes, leaves, triangles, ...)")
     p.set_defaults(func=cmd_trace)
 
-    p = sub.add_parser("render", help="photon-mapped render (or --direct light) to EXR (+ PNG beside it)")
+    p = sub.add_parser("render", help="photon-mapped render (--estimator direct-vis|nee|final-gather|sppm; or "
+                                      "--direct light) to EXR (+ PNG beside it)")
     _add_scene_args(p)
     _add_strategy_args(p)
     p.add_argument("--out", required=True, help="output .exr (a .png is written beside it)")
@@ -260,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="photon passes on a Ray cluster: local (a Ray instance on this host), auto, "
                         "ray://HOST:PORT or HOST:PORT (see README, 'Running on a Ray cluster')")
-    from engine.photonmap import add_photon_args
+    from engine.photon import add_photon_args
     add_photon_args(p)
     p.set_defaults(func=cmd_render)
 
