@@ -123,6 +123,9 @@ def estimator_method(estimator: str, per_pass: int) -> str:
     """The method (curve) name of an estimator's rows: its name and photons per pass."""
     return f"{estimator} {_count(per_pass)}/pass"
 TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
+# Issue 14's goals: an estimator's relMSE over the path tracer's at every budget from 10 ms to 1 s.
+ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
+GOAL_BUDGETS = (0.010, 1.0)
 PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
 
 
@@ -190,6 +193,43 @@ def verdict(rs: list[tuple[str, float, float]], target: str = "Target") -> str:
     return " ".join(parts)
 
 
+def slope(df, method: str) -> float:
+    """Least-squares slope of log relMSE against log seconds of one curve (-1: the 1/N of an
+    unbiased Monte Carlo estimator at a constant cost per sample); nan with fewer than 2 points."""
+    import numpy as np
+    c = df[df.method == method]
+    if len(c) < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(c.seconds), np.log(c.relMSE), 1)[0])
+
+
+def goal_verdict(df, estimator: str, prefix: str) -> str:
+    """Issue 14's goal for one estimator on one scene: where its ratio to the path tracer is within
+    the goal, where not and by how much, which budgets of 10 ms - 1 s could not be compared (no
+    path-tracer point there), and the two curves' slopes, which say why the ratio moves."""
+    sc = str(df.scene.iloc[0])
+    goal = ESTIMATOR_GOALS.get(sc)
+    if goal is None:
+        return ""
+    lo, hi = GOAL_BUDGETS
+    rs = [r for r in ratios(df, prefix) if lo <= r[1] <= hi]
+    if not rs:
+        return f"Issue 14's goal for {estimator} (at most {goal:g}x from 10 ms to 1 s): not determined (no point in range)."
+    bad = [(t, v) for _, t, v in rs if v > goal]
+    path = df[df.method == "mitsuba path"]
+    covered = (max(lo, float(path.seconds.min())), min(hi, float(path.seconds.max())))
+    est_methods = [m for m in dict.fromkeys(df.method) if m.startswith(prefix)]
+    s_est = slope(df, est_methods[0]) if est_methods else float("nan")
+    s_path = slope(df, "mitsuba path")
+    parts = [f"Issue 14's goal for {estimator} (at most {goal:g}x the path tracer's relMSE from 10 ms to 1 s): "
+             + ("**met** at every budget compared" if not bad else
+                "**not met**: " + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms ({v / goal:.1f}x the goal)" for t, v in bad))
+             + f"; compared from {covered[0] * 1e3:.0f} to {covered[1] * 1e3:.0f} ms (the path tracer's points)."]
+    parts.append(f"relMSE falls as time^{s_est:.2f} for {estimator} and time^{s_path:.2f} for the path tracer, "
+                 "so the ratio " + ("grows" if s_est > s_path else "shrinks") + " with the budget.")
+    return " ".join(parts)
+
+
 def _count(n: int) -> str:
     return f"{n >> 20}M" if n % (1 << 20) == 0 else f"{n >> 10}K" if n % 1024 == 0 else str(n)
 
@@ -244,7 +284,8 @@ def write_readme(out_dir: Path):
             er = ratios(df, f"{est} ")
             lines += ["", f"Estimator {est} over the path tracer at equal time (relMSE ratio): "
                       + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in er) if er else
-                         "no point within the time range of the path-tracer points") + "."]
+                         "no point within the time range of the path-tracer points") + ". "
+                      + goal_verdict(df, est, f"{est} ")]
         lines += ["", f"![{sc}]({sc}.png)", ""]
     write_atomic_text(Path(out_dir) / "README.md", "\n".join(lines) + "\n")
 

@@ -1920,6 +1920,12 @@ def _h_equal_time(reports_dir: Path) -> list[str]:
                 "the path tracer's at equal time: "
                 + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms" for _, t, v in sorted(rs, key=lambda x: x[1])) + ". "
                 + equal_time.verdict(rs, "The issue-5 target").replace("**", ""))
+        for est in equal_time._other_estimators(df):
+            er = equal_time.ratios(df, f"{est} ")
+            if er:
+                best = min(er, key=lambda x: x[2])
+                text += (f" {est}: best {best[2]:.2f} at {best[1] * 1e3:.0f} ms; "
+                         + equal_time.goal_verdict(df, est, f"{est} ").replace("**", ""))
         out += _wrap(text)
     return out
 

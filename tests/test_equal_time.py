@@ -40,3 +40,22 @@ def test_equal_time_unknown_estimator(tmp_path, capsys):
                  "--estimators", "nee,beams"]) == 2
     err = capsys.readouterr().err
     assert '"beams": estimator unknown' in err and "sppm" in err and not list(tmp_path.iterdir())
+
+
+def test_goal_verdict_says_where_and_by_how_much():
+    """Issue 14's goal per estimator: met or missed at each compared budget, by how much, and the
+    slopes that explain the trend."""
+    import pandas as pd
+
+    from harness import equal_time
+    rows = [dict(scene="cornell-glass", method="mitsuba path", setting=s, seconds=t, relMSE=e)
+            for s, t, e in ((1, 0.01, 0.1), (4, 0.04, 0.025), (16, 0.16, 0.00625))]
+    rows += [dict(scene="cornell-glass", method="nee 1M/pass", setting=s, seconds=t, relMSE=e)
+             for s, t, e in ((1, 0.01, 0.02), (4, 0.04, 0.01), (16, 0.16, 0.005))]
+    df = pd.DataFrame(rows)
+    text = equal_time.goal_verdict(df, "nee", "nee ")
+    # ratios 0.2, 0.4, 0.8: the last misses the 0.5 goal by 1.6x
+    assert "not met" in text and "0.80 at 160 ms (1.6x the goal)" in text and "10 to 160 ms" in text
+    assert "time^-0.50 for nee and time^-1.00 for the path tracer" in text and "grows" in text
+    df.loc[df.method == "nee 1M/pass", "relMSE"] *= 0.5
+    assert "met** at every budget compared" in equal_time.goal_verdict(df, "nee", "nee ")
