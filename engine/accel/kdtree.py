@@ -776,6 +776,32 @@ def build_tree(v0, v1, v2, params: KdParams | None = None, device=None, progress
     return KD_BUILDERS[p.resolved_builder(device)](v0, v1, v2, p, device=device, progress=progress)
 
 
+def params_stat(p: KdParams, builder: str) -> dict:
+    """The build parameters a tree depends on (its cache key and stats): all but the thread count."""
+    return {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": builder}
+
+
+def tree_stats(tree: KdTree, areas, counts, depth: int, max_depth: int, num_tris: int, p: KdParams,
+               builder: str, t_start: float, **extra) -> dict:
+    """KdTree.stats of a finished build (every builder reports the same keys)."""
+    nonempty = counts > 0
+    return {
+        "build_time_s": time.perf_counter() - t_start,
+        "num_nodes": int(len(tree.node_info)),
+        "num_leaves": int(len(tree.leaf_begin) - 1),
+        "empty_leaves": int((~nonempty).sum()),
+        "max_depth": int(depth),
+        "max_depth_limit": int(max_depth),
+        "sah_cost": _sah_from_areas(areas, tree.node_info, tree.leaf_begin, tree.leaf_tris, p),
+        "mean_tris_per_leaf": float(counts[nonempty].mean()) if nonempty.any() else 0.0,
+        "refs": int(tree.leaf_begin[-1]),
+        "triangles": int(num_tris),
+        "builder": builder,
+        **extra,
+        "params": params_stat(p, builder),
+    }
+
+
 @register_builder("cpu")
 def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = False, device=None) -> KdTree:
     """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped).
@@ -851,26 +877,11 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     counts_all = np.concatenate(leaf_counts)
     leaf_begin = np.zeros(num_leaves + 1, np.int32)
     np.cumsum(counts_all, out=leaf_begin[1:])
-    nonempty = counts_all > 0
     tree = KdTree(node_split=np.concatenate(splits).astype(np.float32),
                   node_info=np.concatenate(infos).astype(np.int32),
                   leaf_begin=leaf_begin,
                   leaf_tris=np.concatenate(leaf_refs).astype(np.int32),
                   leaf_bounds=np.concatenate(leaf_boxes).astype(np.float32).reshape(-1, 2, 3),
                   bounds=root.astype(np.float32))
-    tree.stats = {
-        "build_time_s": time.perf_counter() - t_start,
-        "num_nodes": int(num_nodes),
-        "num_leaves": int(num_leaves),
-        "empty_leaves": int((~nonempty).sum()),
-        "max_depth": int(depth),
-        "max_depth_limit": int(max_depth),
-        "sah_cost": _sah_from_areas(np.concatenate(areas), tree.node_info, leaf_begin, tree.leaf_tris, p),
-        "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
-        "refs": int(leaf_begin[-1]),
-        "triangles": int(N),
-        "builder": "cpu",
-        # what the tree depends on
-        "params": {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "cpu"},
-    }
+    tree.stats = tree_stats(tree, np.concatenate(areas), counts_all, depth, max_depth, N, p, "cpu", t_start)
     return depth_first_order(tree) if p.node_order == "dfs" else tree

@@ -39,14 +39,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict
 
 import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError
-from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, _sah_from_areas, depth_first_order,
-                     register_builder)
+from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, depth_first_order, params_stat,
+                     register_builder, tree_stats)
 
 __all__ = ["build_kdtree_gpu"]
 
@@ -667,14 +666,10 @@ def _empty_tree(p: KdParams, t_start: float, device: str) -> KdTree:
     stats = {"build_time_s": time.perf_counter() - t_start, "num_nodes": 1, "num_leaves": 1, "empty_leaves": 1,
              "max_depth": 0, "max_depth_limit": int(p.resolved_max_depth(0)), "sah_cost": 0.0,
              "mean_tris_per_leaf": 0.0, "refs": 0, "triangles": 0, "builder": "gpu", "device": device,
-             "params": _params_stat(p)}
+             "params": params_stat(p, "gpu")}
     return KdTree(node_split=np.zeros(1, np.float32), node_info=np.array([LEAF], np.int32),
                   leaf_begin=np.zeros(2, np.int32), leaf_tris=np.zeros(0, np.int32),
                   leaf_bounds=np.zeros((1, 2, 3), np.float32), bounds=np.zeros((2, 3), np.float32), stats=stats)
-
-
-def _params_stat(p: KdParams) -> dict:
-    return {**{k: v for k, v in asdict(p).items() if k != "threads"}, "builder": "gpu"}
 
 
 @register_builder("gpu")
@@ -810,22 +805,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
 
     leaf_begin = np.zeros(num_leaves + 1, np.int32)
     np.cumsum(counts_all, out=leaf_begin[1:])
-    nonempty = counts_all > 0
     tree = KdTree(node_split=node_split.astype(np.float32), node_info=node_info.astype(np.int32),
                   leaf_begin=leaf_begin, leaf_tris=leaf_tris, leaf_bounds=leaf_bounds, bounds=root, stats={})
-    tree.stats = {
-        "build_time_s": time.perf_counter() - t_start,
-        "num_nodes": int(num_nodes),
-        "num_leaves": int(num_leaves),
-        "empty_leaves": int((~nonempty).sum()),
-        "max_depth": int(depth),
-        "max_depth_limit": int(max_depth),
-        "sah_cost": _sah_from_areas(areas, node_info, leaf_begin, leaf_tris, p),
-        "mean_tris_per_leaf": float(counts_all[nonempty].mean()) if nonempty.any() else 0.0,
-        "refs": int(leaf_begin[-1]),
-        "triangles": int(N),
-        "builder": "gpu",
-        "device": dev,
-        "params": _params_stat(p),
-    }
+    tree.stats = tree_stats(tree, areas, counts_all, depth, max_depth, N, p, "gpu", t_start, device=dev)
     return depth_first_order(tree) if p.node_order == "dfs" else tree
