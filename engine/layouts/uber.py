@@ -13,7 +13,8 @@ import warp as wp
 
 from ..camera import CameraParams
 from ..errors import check_params
-from ..traversal.common import KdAccel, Side, make_side
+from ..traversal.common import KdAccel, Side, ensure_ref_verts4, make_side
+from ..traversal.native import next_work
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
 from .registry import Layout, register
 
@@ -24,21 +25,30 @@ class UberParams:
     for the uber kernel; on a given GPU that is a hypothesis to measure: `block_dim` threads per
     block, `max_registers` (CUDA __maxnreg__; 0 = the compiler's choice) trades registers
     (spills to local memory) against resident warps, `max_blocks` > 0 runs that many blocks
-    over all rays in a grid-stride loop (persistent threads, Aila & Laine 2009, with a static
-    schedule), `grid_stride` false compiles Warp's lean one-ray-per-thread kernel instead,
-    `fast_math` compiles with --use_fast_math."""
+    over all rays (persistent threads, Aila & Laine 2009), `work_fetch` how they share the
+    rays: "static" a grid-stride loop, "dynamic" each warp takes the next rays from a global
+    counter (one atomic per warp), so warps that finish early take more (load balance),
+    `grid_stride` false compiles Warp's lean one-ray-per-thread kernel instead, `fast_math`
+    compiles with --use_fast_math, `vector_loads` reads a node in one 64-bit load and a
+    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
     grid_stride: bool = True
     fast_math: bool = False
+    vector_loads: bool = False
+    work_fetch: str = "static"
 
     @classmethod
     def from_params(cls, d: dict) -> "UberParams":
         d = check_params(cls, d)
+        for k in ("grid_stride", "fast_math", "vector_loads"):
+            if k in d and d[k] not in (True, False, 0, 1):
+                raise ValueError(f"{k} must be true or false (got {d[k]!r})")
         p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)),
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
-                bool(d.pop("fast_math", cls.fast_math)))
+                bool(d.pop("fast_math", cls.fast_math)), bool(d.pop("vector_loads", cls.vector_loads)),
+                str(d.pop("work_fetch", cls.work_fetch)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
         if p.max_registers and not 16 <= p.max_registers <= 255:
@@ -47,13 +57,31 @@ class UberParams:
             raise ValueError(f"max_blocks must be >= 0 (got {p.max_blocks})")
         if p.max_blocks and not p.grid_stride:
             raise ValueError("max_blocks needs grid_stride (a lean kernel cannot loop over rays)")
+        if p.work_fetch not in WORK_FETCH:
+            raise ValueError(f"work_fetch must be one of {', '.join(WORK_FETCH)} (got {p.work_fetch!r})")
+        if p.work_fetch == "dynamic" and not p.max_blocks:
+            raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
 
+    @property
+    def dynamic(self) -> bool:
+        return self.work_fetch == "dynamic"
+
+    def launch_dim(self, n: int) -> int:
+        """Threads to launch for n rays: n, or with dynamic fetching one thread per ray up to
+        the persistent grid (whole warps, so that a warp's lanes fetch together)."""
+        if not self.dynamic:
+            return n
+        return min(self.max_blocks * self.block_dim, -(-n // 32) * 32)
+
     def launch_options(self) -> dict:
         return {"block_dim": self.block_dim, **({"max_blocks": self.max_blocks} if self.max_blocks else {})}
+
+
+WORK_FETCH = ("static", "dynamic")
 
 
 def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math: bool = False) -> dict:
@@ -66,27 +94,42 @@ def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math:
 
 
 @functools.cache
-def rays_kernel(walk, key: tuple = ()):
-    @wp.kernel(module="unique", **_kernel_options(*key))
-    def trace_rays(accel: KdAccel, side: Side, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
-                   t_max: wp.array(dtype=wp.float32), t_out: wp.array(dtype=wp.float32),
-                   prim_out: wp.array(dtype=wp.int32)):
-        i = wp.tid()
+def rays_kernel(walk, key: tuple = (), dynamic: bool = False):
+    @wp.func
+    def trace_ray(accel: KdAccel, side: Side, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                  t_max: wp.array(dtype=wp.float32), t_out: wp.array(dtype=wp.float32),
+                  prim_out: wp.array(dtype=wp.int32), i: int):
         t, prim = walk(accel, side, i, o[i], d[i], 0.0, t_max[i])
         if prim < 0:
             t = wp.inf
         t_out[i] = t
         prim_out[i] = prim
+
+    if dynamic:
+        @wp.kernel(module="unique", **_kernel_options(*key))
+        def trace_rays(accel: KdAccel, side: Side, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                       t_max: wp.array(dtype=wp.float32), t_out: wp.array(dtype=wp.float32),
+                       prim_out: wp.array(dtype=wp.int32), next_ray: wp.array(dtype=wp.int32)):
+            n = o.shape[0]
+            i = next_work(next_ray)
+            while i < n:
+                trace_ray(accel, side, o, d, t_max, t_out, prim_out, i)
+                i = next_work(next_ray)
+    else:
+        @wp.kernel(module="unique", **_kernel_options(*key))
+        def trace_rays(accel: KdAccel, side: Side, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                       t_max: wp.array(dtype=wp.float32), t_out: wp.array(dtype=wp.float32),
+                       prim_out: wp.array(dtype=wp.int32)):
+            trace_ray(accel, side, o, d, t_max, t_out, prim_out, wp.tid())
     return trace_rays
 
 
 @functools.cache
-def frame_kernel(closest, any_hit, shadow: bool, key: tuple = ()):
-    @wp.kernel(module="unique", **_kernel_options(*key))
-    def uber_frame(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
-                   prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
-                   shadow_count: wp.array(dtype=wp.int32)):
-        i = wp.tid()
+def frame_kernel(closest, any_hit, shadow: bool, key: tuple = (), dynamic: bool = False):
+    @wp.func
+    def frame_pixel(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
+                    prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
+                    shadow_count: wp.array(dtype=wp.int32), i: int):
         d = pixel_ray(cam, i)
         t, prim = closest(accel, side, i, cam.origin, d, 0.0, 3.0e38)
         c = wp.vec3(0.0)
@@ -104,6 +147,23 @@ def frame_kernel(closest, any_hit, shadow: bool, key: tuple = ()):
         t_out[i] = t
         prim_out[i] = prim
         colour[i] = c
+
+    if dynamic:
+        @wp.kernel(module="unique", **_kernel_options(*key))
+        def uber_frame(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
+                       prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
+                       shadow_count: wp.array(dtype=wp.int32), next_pixel: wp.array(dtype=wp.int32)):
+            n = cam.width * cam.height
+            i = next_work(next_pixel)
+            while i < n:
+                frame_pixel(accel, side, sh, cam, t_out, prim_out, colour, shadow_count, i)
+                i = next_work(next_pixel)
+    else:
+        @wp.kernel(module="unique", **_kernel_options(*key))
+        def uber_frame(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
+                       prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
+                       shadow_count: wp.array(dtype=wp.int32)):
+            frame_pixel(accel, side, sh, cam, t_out, prim_out, colour, shadow_count, wp.tid())
     return uber_frame
 
 
@@ -112,19 +172,33 @@ class Uber(Layout):
     Params = UberParams
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
-        s = tracer.strategy
-        return [frame_kernel(s.walk("closest", stats), s.walk("any", stats), ray_type == "primary+shadow",
-                             self.params.compile_key())]
+        s, p = tracer.strategy, self.params
+        return [frame_kernel(s.walk("closest", stats, p.vector_loads), s.walk("any", stats, p.vector_loads),
+                             ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
+
+    def _accel(self, tracer):
+        if self.params.vector_loads and tracer.strategy.uses_kdtree:
+            tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
+        return tracer.accel
+
+    def _counter(self, dev) -> list:
+        """The dynamic schedule's work counter, zeroed before each launch (outside the timed
+        stage: the memset is a launch of its own)."""
+        return [wp.zeros(1, dtype=wp.int32, device=dev)] if self.params.dynamic else []
 
     def trace(self, tracer, o, d, t_max, kind: str, timer, stats: bool = False, side=None):
         n = o.shape[0]
         dev = tracer.device
+        p = self.params
         side = side or make_side(n, stats, 0, dev)
         t = wp.empty(n, dtype=wp.float32, device=dev)
         prim = wp.empty(n, dtype=wp.int32, device=dev)
+        accel = self._accel(tracer)
+        counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats), self.params.compile_key()), n,
-                      inputs=[tracer.accel, side, o, d, t_max, t, prim], device=dev, **self.params.launch_options())
+            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats, p.vector_loads), p.compile_key(), p.dynamic),
+                      p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
+                      **p.launch_options())
         return t, prim
 
     def frame(self, tracer, ray_type: str, timer, stats: bool = False, buffers=None) -> FrameResult:
@@ -134,10 +208,12 @@ class Uber(Layout):
         dev = tracer.device
         b = buffers or FrameBuffers.alloc(scene, dev, n, stats)
         b.shadow_count.zero_()
+        accel = self._accel(tracer)
+        counter = self._counter(dev)
         with timer.stage("frame"):
-            wp.launch(self.kernels(tracer, ray_type, stats)[0], n,
-                      inputs=[tracer.accel, b.side, b.shading, cam.warp_params(), b.t, b.prim, b.colour,
-                              b.shadow_count], device=dev, **self.params.launch_options())
+            wp.launch(self.kernels(tracer, ray_type, stats)[0], self.params.launch_dim(n),
+                      inputs=[accel, b.side, b.shading, cam.warp_params(), b.t, b.prim, b.colour,
+                              b.shadow_count, *counter], device=dev, **self.params.launch_options())
         return b.result(n)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import check_params
+from .native import ldg_node, ldg_vec4
 
 # Per-ray counters (instrumentation; compiled out when off).
 STAT_NAMES = ("nodes", "leaves", "triangles", "restarts", "overflows", "max_depth")
@@ -33,6 +34,7 @@ class KdAccel:
     leaf_begin: wp.array(dtype=wp.int32)
     leaf_tris: wp.array(dtype=wp.int32)
     ref_verts: wp.array(dtype=wp.vec3)     # the 3 vertices of leaf_tris[q] at 3q..3q+2: one stream per leaf
+    ref_verts4: wp.array(dtype=wp.vec4)    # vector loads only (ensure_ref_verts4): ref_verts as float4, else 1 dummy
     v0: wp.array(dtype=wp.vec3)
     v1: wp.array(dtype=wp.vec3)
     v2: wp.array(dtype=wp.vec3)
@@ -68,6 +70,30 @@ def fetch_node(accel: KdAccel, node: int):
     """-> (info, split) from the packed 8-byte node."""
     n = accel.nodes[node]
     return n[0], wp.cast(n[1], wp.float32)
+
+
+@wp.func
+def fetch_node_v(accel: KdAccel, node: int):
+    """fetch_node in one 64-bit load (engine/traversal/native.py)."""
+    n = ldg_node(accel.nodes, node)
+    return n[0], wp.cast(n[1], wp.float32)
+
+
+NODE_FETCH = {False: fetch_node, True: fetch_node_v}  # by `vector_loads`
+
+
+def ensure_ref_verts4(accel: KdAccel, device) -> KdAccel:
+    """Fill accel.ref_verts4 for vector loads, once per accelerator: ref_verts padded to
+    float4 (three 16-byte loads per triangle); the first vertex's w holds the bits of
+    leaf_tris[q], so a hit needs no load of its triangle index."""
+    n = accel.ref_verts.shape[0]
+    if accel.ref_verts4.shape[0] == n:
+        return accel
+    v = np.zeros((n, 4), np.float32)
+    v[:, :3] = accel.ref_verts.numpy()
+    v[0::3, 3] = accel.leaf_tris.numpy()[: n // 3].astype(np.int32).view(np.float32)
+    accel.ref_verts4 = wp.array(v, dtype=wp.vec4, device=device)
+    return accel
 
 
 @wp.func
@@ -120,6 +146,7 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.v0, a.v1, a.v2 = geom.v0, geom.v1, geom.v2
     a.lo = wp.vec3(*tree.bounds[0].astype(float))
     a.hi = wp.vec3(*tree.bounds[1].astype(float))
+    a.ref_verts4 = wp.zeros(1, dtype=wp.vec4, device=device)  # filled by ensure_ref_verts4 when used
     a.mesh = wp.uint64(0)
     a.ropes = wp.full(1, -1, dtype=wp.int32, device=device)  # filled by the ropes strategy's prepare_tree
     a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)

@@ -6,6 +6,7 @@ restarts at the root. No stack, at the price of re-walking the upper levels.
 """
 from __future__ import annotations
 
+import functools
 
 import warp as wp
 
@@ -18,32 +19,40 @@ class KdRestartParams(NoParams):
     pass
 
 
-@wp.func
-def restart_descend(accel: KdAccel, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
-    """From the root to the leaf holding the segment that starts at t_min; -> (node, t_exit, steps)."""
-    node = int(0)
-    t_exit = t_max
-    steps = int(0)
-    info, split = fetch_node(accel, node)
-    while (info & 3) != LEAF:
-        steps += 1
-        t_split, first, second = plane_children(info, split, o, d, inv_d)
-        # A plane at or behind the origin (t_split <= 0) is never crossed: stay on the origin's
-        # side, which plane_children picks by the direction when the origin lies in the plane
-        # (as every other walk does; `< 0` sent shadow rays that start on a split plane into
-        # the cell behind them).
-        if t_split >= t_exit or t_split <= 0.0:
-            node = first
-        elif t_split <= t_min:
-            node = second
-        else:
-            node = first
-            t_exit = t_split
+@functools.cache
+def make_restart_descend(fetch_node):
+    @wp.func
+    def restart_descend(accel: KdAccel, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
+        """From the root to the leaf holding the segment that starts at t_min; -> (node, t_exit, steps)."""
+        node = int(0)
+        t_exit = t_max
+        steps = int(0)
         info, split = fetch_node(accel, node)
-    return node, t_exit, steps
+        while (info & 3) != LEAF:
+            steps += 1
+            t_split, first, second = plane_children(info, split, o, d, inv_d)
+            # A plane at or behind the origin (t_split <= 0) is never crossed: stay on the origin's
+            # side, which plane_children picks by the direction when the origin lies in the plane
+            # (as every other walk does; `< 0` sent shadow rays that start on a split plane into
+            # the cell behind them).
+            if t_split >= t_exit or t_split <= 0.0:
+                node = first
+            elif t_split <= t_min:
+                node = second
+            else:
+                node = first
+                t_exit = t_split
+            info, split = fetch_node(accel, node)
+        return node, t_exit, steps
+    return restart_descend
 
 
-def make_walk(handle, stats: bool):
+restart_descend = make_restart_descend(fetch_node)
+
+
+def make_walk(handle, stats: bool, fetch_node=fetch_node):
+    restart_descend = make_restart_descend(fetch_node)
+
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
         best_t = t_max
@@ -79,8 +88,8 @@ class KdRestart(TraversalStrategy):
     name = "kd-restart"
     Params = KdRestartParams
 
-    def make_walk(self, handle, stats: bool):
-        return make_walk(handle, stats)
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+        return make_walk(handle, stats, fetch_node)
 
 
 register(KdRestart)

@@ -4,22 +4,41 @@ The paper's main algorithm (section 1): descend to a leaf, pushing the far child
 (t_split, t_far) whenever the ray crosses the split plane inside [t_near, t_far]; at a leaf,
 hand over to the leaf handler; pop on the way back. The stack holds 32 entries, the
 builder's maximum depth, so it cannot overflow.
+
+With `speculative` (Aila & Laine 2009's speculative traversal, for a kd-tree): a lane that
+reaches its first leaf postpones it and goes on descending into the next stack entry
+until no lane of its warp is still looking for a first leaf; then the postponed leaf and
+the leaf (if any) it has reached since are intersected in ray order. The leaf phase then
+runs with more lanes active, at the price of some descents that a hit in the postponed
+leaf makes useless. The leaves visited and the answers are local-stack's.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 
 import warp as wp
 
-from .common import (KdAccel, LEAF, NoParams, Side, ray_span, write_counters,
+from ..errors import check_params
+from .common import (KdAccel, LEAF, Side, ray_span, write_counters,
                      fetch_node, plane_children, stack_float, stack_int, watertight_setup)
+from .native import warp_any
 from .registry import TraversalStrategy, register
 
 
-class LocalStackParams(NoParams):
-    pass
+@dataclass(frozen=True)
+class LocalStackParams:
+    speculative: bool = False  # postpone the first leaf while the warp still descends
+
+    @classmethod
+    def from_params(cls, d: dict) -> "LocalStackParams":
+        d = check_params(cls, d)
+        spec = d.pop("speculative", cls.speculative)
+        if spec not in (True, False, 0, 1):
+            raise ValueError(f"speculative must be true or false (got {spec!r})")
+        return cls(bool(spec))
 
 
-def make_walk(handle, stats: bool):
+def make_walk(handle, stats: bool, fetch_node=fetch_node):
     """Build the traversal function for one leaf handler; `stats` compiles counters in."""
 
     @wp.func
@@ -80,12 +99,109 @@ def make_walk(handle, stats: bool):
     return walk
 
 
+def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_any):
+    """make_walk with speculative descent; `vote(searching)`: is any lane of the warp still
+    looking for its first leaf (native.warp_any; one lane on the CPU)."""
+
+    @wp.func
+    def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
+        best_t = t_max
+        best_prim = int(-1)
+        inv_d, t_near, t_far = ray_span(accel, o, d, t_min, t_max)
+        if t_near > t_far:
+            return best_t, best_prim
+        wray = watertight_setup(o, d)
+        st_node = stack_int()
+        st_far = stack_float()
+        sp = int(0)
+        node = int(0)
+        live = bool(True)     # (node, t_near, t_far) is a subtree still to walk
+        p_leaf = int(-1)      # the postponed leaf and its segment
+        p_near = float(0.0)
+        p_far = float(0.0)
+        n_nodes = int(0)
+        n_leaves = int(0)
+        n_tris = int(0)
+        max_sp = int(0)
+        info, split = fetch_node(accel, node)
+        while True:
+            # Descend; postpone the first leaf and go on with the next stack entry (its t_far
+            # not yet cut by a hit in the postponed leaf), until no lane of the warp is still
+            # looking for a first leaf. A lane at a second leaf waits there.
+            while live and (info & 3) != LEAF:
+                if wp.static(stats):
+                    n_nodes += 1
+                t_split, first, second = plane_children(info, split, o, d, inv_d)
+                if t_split > t_far or t_split <= 0.0:
+                    node = first
+                elif t_split < t_near:
+                    node = second
+                else:
+                    st_node[sp] = second
+                    st_far[sp] = t_far
+                    sp += 1
+                    if wp.static(stats):
+                        max_sp = wp.max(max_sp, sp)
+                    node = first
+                    t_far = t_split
+                info, split = fetch_node(accel, node)
+                if (info & 3) == LEAF and p_leaf < 0:
+                    p_leaf = info >> 2
+                    p_near = t_near
+                    p_far = t_far
+                    if sp == 0:
+                        live = False
+                    else:
+                        sp -= 1
+                        node = st_node[sp]
+                        t_near = t_far
+                        t_far = st_far[sp]
+                        info, split = fetch_node(accel, node)
+                if not vote(p_leaf < 0):
+                    break
+            # Intersect in ray order: the postponed leaf, then the current node if it is a leaf.
+            if p_leaf >= 0:
+                best_t, best_prim, done, tested = handle(accel, side, ray, wray, p_leaf, p_near, p_far, t_max, best_t,
+                                                         best_prim)
+                if wp.static(stats):
+                    n_leaves += 1
+                    n_tris += tested
+                p_leaf = -1
+                if done or not live:
+                    break
+                t_far = wp.min(t_far, best_t)  # as local-stack's pop: what lies beyond the hit is skipped
+                if t_near > t_far:
+                    break
+            if (info & 3) == LEAF:
+                best_t, best_prim, done, tested = handle(accel, side, ray, wray, info >> 2, t_near, t_far, t_max,
+                                                         best_t, best_prim)
+                if wp.static(stats):
+                    n_leaves += 1
+                    n_tris += tested
+                if done or sp == 0:
+                    break
+                sp -= 1
+                node = st_node[sp]
+                t_near = t_far
+                t_far = wp.min(st_far[sp], best_t)
+                if t_near > t_far:
+                    break
+                info, split = fetch_node(accel, node)
+        if wp.static(stats):
+            write_counters(side, ray, n_nodes, n_leaves, n_tris, 0, 0, max_sp)
+        return best_t, best_prim
+
+    return walk
+
+
 class LocalStack(TraversalStrategy):
     name = "local-stack"
     Params = LocalStackParams
 
-    def make_walk(self, handle, stats: bool):
-        return make_walk(handle, stats)
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+        if self.params.speculative:
+            return make_speculative_walk(handle, stats, fetch_node)
+        return make_walk(handle, stats, fetch_node)
 
 
 register(LocalStack)

@@ -13,8 +13,9 @@ class TraversalStrategy:
 
     Subclasses set `name` and `Params` (a frozen dataclass with `from_params(dict)` that owns
     the defaults and rejects unknown keys), and build the device walk function with
-    `make_walk(handle, stats)`: `walk(accel, o, d, t_max, counters, ray) -> (t, prim)`,
-    calling the leaf handler (engine/traversal/leaf.py) at each leaf, front to back.
+    `make_walk(handle, stats, fetch_node)`: `walk(accel, o, d, t_max, counters, ray) -> (t, prim)`,
+    calling the leaf handler (engine/traversal/leaf.py) at each leaf, front to back, and
+    reading nodes with `fetch_node` (engine/traversal/common.py: scalar or vector loads).
     """
     name = ""
     Params = None
@@ -34,13 +35,18 @@ class TraversalStrategy:
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})
 
-    def make_walk(self, handle, stats: bool):
+    def make_walk(self, handle, stats: bool, fetch_node):
         raise NotImplementedError
 
     @functools.cache
-    def walk(self, handler: str, stats: bool):
-        from .leaf import HANDLERS
-        return self.make_walk(HANDLERS[handler], stats)
+    def walk(self, handler: str, stats: bool, vector_loads: bool = False):
+        """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
+        128-bit loads (a kd-tree walk only: other accelerators ignore it)."""
+        from .common import NODE_FETCH
+        from .leaf import HANDLERS, VECTOR_HANDLERS
+        vector_loads = vector_loads and self.uses_kdtree
+        return self.make_walk((VECTOR_HANDLERS if vector_loads else HANDLERS)[handler], stats,
+                              NODE_FETCH[vector_loads])
 
     def __hash__(self):
         return hash((self.name, self.params))

@@ -14,6 +14,8 @@ the side it leaves, so every step goes on in front-to-back order: no leaf twice,
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import warp as wp
 
@@ -24,30 +26,6 @@ from .registry import TraversalStrategy, register
 
 class RopesParams(NoParams):
     pass
-
-
-@wp.func
-def rope_descend(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
-    """From `node` (the root or a rope's target) to the leaf holding the segment that starts
-    at t_min; -> (node, t_exit, steps). restart_descend from a given node, with local-stack's
-    tie rules: a plane at t_min leads into the side before it (a zero-length cell, which
-    local-stack visits too: it may list a triangle hit a rounding error before t_min), and a
-    plane through the origin (t = +-0) into the side the ray heads for."""
-    t_exit = t_max
-    steps = int(0)
-    info, split = fetch_node(accel, node)
-    while (info & 3) != LEAF:
-        steps += 1
-        t_split, first, second = plane_children(info, split, o, d, inv_d)
-        if t_split > t_exit or t_split <= 0.0:
-            node = first
-        elif t_split < t_min:
-            node = second
-        else:
-            node = first
-            t_exit = t_split
-        info, split = fetch_node(accel, node)
-    return node, t_exit, steps
 
 
 @wp.func
@@ -75,20 +53,52 @@ def leaf_exit(accel: KdAccel, leaf: int, o: wp.vec3, inv_d: wp.vec3):
     return t, face
 
 
-@wp.func
-def rope_step(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_near: float, t_end: float):
-    """One leaf of the walk, from `node` at t_near: -> (node, leaf, t_far, face, steps); face is the
-    exit face whose rope leads on, or -1 where the segment ends inside the leaf. A face at
-    exactly t_end still leads on (into zero-length cells, as local-stack visits them)."""
-    node, t_exit, steps = rope_descend(accel, node, o, d, inv_d, t_near, t_end)
-    leaf = accel.node_info[node] >> 2
-    t_box, face = leaf_exit(accel, leaf, o, inv_d)
-    if t_box > t_end:
-        face = -1
-    return node, leaf, wp.max(t_near, wp.min(t_box, t_exit)), face, steps
+@functools.cache
+def make_rope_step(fetch_node):
+    """rope_descend and rope_step reading nodes with `fetch_node`."""
+    @wp.func
+    def rope_descend(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
+        """From `node` (the root or a rope's target) to the leaf holding the segment that starts
+        at t_min; -> (node, t_exit, steps). restart_descend from a given node, with local-stack's
+        tie rules: a plane at t_min leads into the side before it (a zero-length cell, which
+        local-stack visits too: it may list a triangle hit a rounding error before t_min), and a
+        plane through the origin (t = +-0) into the side the ray heads for."""
+        t_exit = t_max
+        steps = int(0)
+        info, split = fetch_node(accel, node)
+        while (info & 3) != LEAF:
+            steps += 1
+            t_split, first, second = plane_children(info, split, o, d, inv_d)
+            if t_split > t_exit or t_split <= 0.0:
+                node = first
+            elif t_split < t_min:
+                node = second
+            else:
+                node = first
+                t_exit = t_split
+            info, split = fetch_node(accel, node)
+        return node, t_exit, steps
+
+    @wp.func
+    def rope_step(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_near: float, t_end: float):
+        """One leaf of the walk, from `node` at t_near: -> (node, leaf, t_far, face, steps); face is the
+        exit face whose rope leads on, or -1 where the segment ends inside the leaf. A face at
+        exactly t_end still leads on (into zero-length cells, as local-stack visits them)."""
+        node, t_exit, steps = rope_descend(accel, node, o, d, inv_d, t_near, t_end)
+        leaf = accel.node_info[node] >> 2
+        t_box, face = leaf_exit(accel, leaf, o, inv_d)
+        if t_box > t_end:
+            face = -1
+        return node, leaf, wp.max(t_near, wp.min(t_box, t_exit)), face, steps
+    return rope_step
 
 
-def make_walk(handle, stats: bool):
+rope_step = make_rope_step(fetch_node)
+
+
+def make_walk(handle, stats: bool, fetch_node=fetch_node):
+    rope_step = make_rope_step(fetch_node)
+
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
         best_t = t_max
@@ -141,8 +151,8 @@ class Ropes(TraversalStrategy):
     name = "ropes"
     Params = RopesParams
 
-    def make_walk(self, handle, stats: bool):
-        return make_walk(handle, stats)
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+        return make_walk(handle, stats, fetch_node)
 
     def prepare_tree(self, tree, accel: KdAccel, device):
         return upload_ropes(tree, accel, device)

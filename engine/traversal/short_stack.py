@@ -18,7 +18,7 @@ import warp as wp
 
 from ..errors import check_params
 from .common import KdAccel, LEAF, Side, fetch_node, plane_children, ray_span, watertight_setup, write_counters
-from .kd_restart import restart_descend
+from .kd_restart import make_restart_descend
 from .registry import TraversalStrategy, register
 
 MAX_DEPTH = 16
@@ -41,10 +41,11 @@ class ShortStackParams:
         return cls(depth, bool(push))
 
 
-def make_walk(handle, stats: bool, depth: int, push_down: bool = True):
+def make_walk(handle, stats: bool, depth: int, push_down: bool = True, fetch_node=fetch_node):
     vec_i = wp.types.vector(length=depth, dtype=wp.int32)
     vec_f = wp.types.vector(length=depth, dtype=wp.float32)
     K = depth
+    restart_descend = make_restart_descend(fetch_node)
 
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
@@ -149,8 +150,8 @@ class ShortStack(TraversalStrategy):
     name = "short-stack"
     Params = ShortStackParams
 
-    def make_walk(self, handle, stats: bool):
-        return make_walk(handle, stats, self.params.depth, self.params.push_down)
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+        return make_walk(handle, stats, self.params.depth, self.params.push_down, fetch_node)
 
 
 register(ShortStack)
