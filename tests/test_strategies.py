@@ -19,11 +19,35 @@ from engine.scenes import _box
 from engine.timing import StageTimer
 from engine.tracer import Tracer
 
-PAIRS = [p for p in valid_pairs() if p != ("local-stack", "uber")]
-KD_PAIRS = [p for p in PAIRS if p[0] != "warp-bvh"]
+# Options that change how a walk runs, not what it finds: name -> (strategy params, layout
+# params, (algorithm, layout) pairs). Two persistent blocks of 64 threads make the dynamic
+# schedule hand out many batches even on these small ray sets.
+DYNAMIC = {"max_blocks": 2, "block_dim": 64, "work_fetch": "dynamic"}
+KD_UBER = [(a, "uber") for a in ("local-stack", "kd-restart", "short-stack", "ropes")]
+OPTIONS = {
+    "vector_loads": ({}, {"vector_loads": True}, KD_UBER),
+    "dynamic": ({}, DYNAMIC, KD_UBER + [("warp-bvh", "uber")]),
+    "speculative": ({"speculative": True}, {}, [("local-stack", "uber"), ("local-stack", "split")]),
+    "all": ({"speculative": True}, {"vector_loads": True, **DYNAMIC}, [("local-stack", "uber")]),
+    "vector+dynamic": ({}, {"vector_loads": True, **DYNAMIC}, [("short-stack", "uber"), ("ropes", "uber")]),
+}
+# (algorithm, layout, option): every pair with its defaults, and the options above.
+PAIRS = ([(*p, "") for p in valid_pairs() if p != ("local-stack", "uber")]
+         + [(*p, opt) for opt, (_, _, pairs) in OPTIONS.items() for p in pairs])
+REF = ("local-stack", "uber", "")
 # Small leaf lists force the split layout's overflow continuation on these tiny scenes.
 LAYOUT_PARAMS = {"split": {"leaf_cap": 3, "memory_budget": 24 * 1000}}
 STRATEGY_PARAMS = {"short-stack": {"depth": 2}}
+
+
+def strategy_params(key) -> dict:
+    algo, _, opt = key
+    return {**STRATEGY_PARAMS.get(algo, {}), **(OPTIONS[opt][0] if opt else {})}
+
+
+def layout_params(key) -> dict:
+    _, layout, opt = key
+    return {**LAYOUT_PARAMS.get(layout, {}), **(OPTIONS[opt][1] if opt else {})}
 
 
 def adversarial_scene() -> Scene:
@@ -49,17 +73,17 @@ def adversarial_scene() -> Scene:
 @pytest.fixture(scope="module")
 def adv():
     s = adversarial_scene()
-    return s, {pair: _tracer(s, pair[0]) for pair in [("local-stack", "uber")] + PAIRS}
+    return s, {key: _tracer(s, key) for key in [REF] + PAIRS}
 
 
-def _tracer(scene, algo):
-    return Tracer(scene, algo, "cpu", STRATEGY_PARAMS.get(algo))
+def _tracer(scene, key):
+    return Tracer(scene, key[0], "cpu", strategy_params(key))
 
 
-def trace(tracer, layout, o, d, t_max, kind):
+def trace(tracer, key, o, d, t_max, kind):
     dev = tracer.device
     arr = lambda a, dt: wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)  # noqa: E731
-    lay = get_layout(layout, LAYOUT_PARAMS.get(layout))
+    lay = get_layout(key[1], layout_params(key))
     t, prim = lay.trace(tracer, arr(o, wp.vec3), arr(d, wp.vec3), arr(t_max, wp.float32), kind,
                         StageTimer(dev, enabled=False))
     return t.numpy(), prim.numpy()
@@ -126,16 +150,17 @@ def _hits_where_it_enters(scene, o, d, t_hit):
 
 
 def check_all(tracers, o, d, t_max, what):
-    scene = tracers[("local-stack", "uber")].scene
+    scene = tracers[REF].scene
     # Known limitation of restart-based walks (kd-restart, every layout): a ray that touches
     # the scene box at a single point has a zero-length segment, and the restart descent may
     # pick a cell that misses a triangle corner exactly there; so may a hit exactly where the
     # ray enters the box (test_kd_restart_point_contact).
     point_contact = _touches_box_at_a_point(scene, o, d)
-    ref = {k: trace(tracers[("local-stack", "uber")], "uber", o, d, t_max, k) for k in ("closest", "any")}
-    for (algo, layout) in PAIRS:
+    ref = {k: trace(tracers[REF], REF, o, d, t_max, k) for k in ("closest", "any")}
+    for key in PAIRS:
+        algo, layout, opt = key
         for kind in ("closest", "any"):
-            t, prim = trace(tracers[(algo, layout)], layout, o, d, t_max, kind)
+            t, prim = trace(tracers[key], key, o, d, t_max, kind)
             bad = differences(t, prim, *ref[kind], kind, scene, o, d)
             if algo == "kd-restart":
                 bad = bad[~point_contact[bad] & ~_hits_where_it_enters(scene, o[bad], d[bad], ref[kind][0][bad])]
@@ -145,7 +170,7 @@ def check_all(tracers, o, d, t_max, what):
                                   f"first: ray {bad[0]} o={o[bad[0]].tolist()} d={d[bad[0]].tolist()} "
                                   f"t={t[bad[0]]} vs {ref[kind][0][bad[0]]}")
                 continue
-            assert len(bad) == 0, (f"{algo}/{layout} {kind}: {len(bad)}/{len(o)} rays differ ({what}); first ray "
+            assert len(bad) == 0, (f"{algo}/{layout} {opt} {kind}: {len(bad)}/{len(o)} rays differ ({what}); first ray "
                                    f"o={o[bad[0]].tolist()} d={d[bad[0]].tolist()} t={t[bad[0]]} vs {ref[kind][0][bad[0]]} "
                                    f"prim={prim[bad[0]]} vs {ref[kind][1][bad[0]]}")
 
@@ -153,12 +178,11 @@ def check_all(tracers, o, d, t_max, what):
 @pytest.mark.parametrize("name", ["cornell-box", "cornell-box-point", "cornell-glass", "chairs-4"])
 def test_pairs_agree_on_builtin_scenes(name):
     scene = load_scene(name, 40, 40)
-    tracers = {("local-stack", "uber"): _tracer(scene, "local-stack")}
-    tracers.update({p: _tracer(scene, p[0]) for p in PAIRS})
+    tracers = {key: _tracer(scene, key) for key in [REF] + PAIRS}
     o, d = scene.camera.pixel_centre_rays()
     check_all(tracers, o, d, np.full(len(o), 3e38, np.float32), f"{name} primary")
     # Shadow-like rays: from the first hits towards the point light (or a fixed point).
-    ref_t, _ = trace(tracers[("local-stack", "uber")], "uber", o, d, np.full(len(o), 3e38, np.float32), "closest")
+    ref_t, _ = trace(tracers[REF], REF, o, d, np.full(len(o), 3e38, np.float32), "closest")
     hit = np.isfinite(ref_t)
     p = o[hit] + d[hit] * ref_t[hit, None] * 0.999
     target = scene.point_pos[0] if len(scene.point_pos) else np.array([0.0, 0.9, 0.0], np.float32)
@@ -228,8 +252,9 @@ def test_kd_restart_point_contact(adv, o, d):
     scene, tracers = adv
     o = np.array([o], np.float32)
     d = np.array([d], np.float32)
-    t_ref, p_ref = trace(tracers[("local-stack", "uber")], "uber", o, d, np.full(1, 3e38, np.float32), "closest")
-    t, p = trace(tracers[("kd-restart", "uber")], "uber", o, d, np.full(1, 3e38, np.float32), "closest")
+    t_ref, p_ref = trace(tracers[REF], REF, o, d, np.full(1, 3e38, np.float32), "closest")
+    t, p = trace(tracers[("kd-restart", "uber", "")], ("kd-restart", "uber", ""), o, d, np.full(1, 3e38, np.float32),
+                 "closest")
     assert p_ref[0] >= 0 and p[0] == p_ref[0]
 
 
@@ -246,11 +271,12 @@ def test_restart_descent_from_a_plane(adv, o, d, prim):
     o = np.array([o], np.float32)
     d = np.array([d], np.float32)
     d /= np.linalg.norm(d)
-    for (algo, layout), tr in tracers.items():
+    for key, tr in tracers.items():
+        algo, layout, _ = key
         if algo == "warp-bvh":
             continue
         for kind in ("closest", "any"):
-            t, p = trace(tr, layout, o, d,
+            t, p = trace(tr, key, o, d,
                          np.array([np.inf], np.float32), kind)
             assert p[0] >= 0, (algo, layout, kind)
             if kind == "closest":

@@ -159,34 +159,49 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                         info, split = fetch_node(accel, node)
                 if not vote(p_leaf < 0):
                     break
-            # Intersect in ray order: the postponed leaf, then the current node if it is a leaf.
-            if p_leaf >= 0:
-                best_t, best_prim, done, tested = handle(accel, side, ray, wray, p_leaf, p_near, p_far, t_max, best_t,
+            # Intersect in ray order: the postponed leaf, then the current node while it is a
+            # leaf (one call site, so that the leaf handler is inlined once).
+            finished = bool(False)
+            while True:
+                leaf = int(-1)
+                l_near = t_near
+                l_far = t_far
+                if p_leaf >= 0:
+                    leaf = p_leaf
+                    l_near = p_near
+                    l_far = p_far
+                elif live and (info & 3) == LEAF:
+                    leaf = info >> 2
+                else:
+                    break  # back to the descent
+                best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, l_near, l_far, t_max, best_t,
                                                          best_prim)
                 if wp.static(stats):
                     n_leaves += 1
                     n_tris += tested
-                p_leaf = -1
-                if done or not live:
+                if done:
+                    finished = True
                     break
-                t_far = wp.min(t_far, best_t)  # as local-stack's pop: what lies beyond the hit is skipped
-                if t_near > t_far:
-                    break
-            if (info & 3) == LEAF:
-                best_t, best_prim, done, tested = handle(accel, side, ray, wray, info >> 2, t_near, t_far, t_max,
-                                                         best_t, best_prim)
-                if wp.static(stats):
-                    n_leaves += 1
-                    n_tris += tested
-                if done or sp == 0:
-                    break
-                sp -= 1
-                node = st_node[sp]
-                t_near = t_far
-                t_far = wp.min(st_far[sp], best_t)
-                if t_near > t_far:
-                    break
-                info, split = fetch_node(accel, node)
+                if p_leaf >= 0:
+                    p_leaf = -1
+                    t_far = wp.min(t_far, best_t)  # as local-stack's pop: what lies beyond the hit is skipped
+                    if not live or t_near > t_far:
+                        finished = True
+                        break
+                else:
+                    if sp == 0:
+                        finished = True
+                        break
+                    sp -= 1
+                    node = st_node[sp]
+                    t_near = t_far
+                    t_far = wp.min(st_far[sp], best_t)
+                    if t_near > t_far:  # the rest of the stack lies beyond the hit found so far
+                        finished = True
+                        break
+                    info, split = fetch_node(accel, node)
+            if finished:
+                break
         if wp.static(stats):
             write_counters(side, ray, n_nodes, n_leaves, n_tris, 0, 0, max_sp)
         return best_t, best_prim
