@@ -18,7 +18,8 @@ import sys
 
 def parse_spec(spec: str) -> tuple[str, str, dict, dict, dict]:
     """ALGO[/LAYOUT][:key=value,...]; keys `layout.K` and `kd.K` go to the layout and the
-    kd-tree build -> (algo, layout, strategy params, layout params, kd params)."""
+    kd-tree build -> (algo, layout, strategy params, layout params, kd params). Values are
+    numbers, true / false, or strings (e.g. `speculative=true,layout.work_fetch=dynamic`)."""
     name, _, params = spec.partition(":")
     algo, _, layout = name.partition("/")
     out = {"": {}, "layout": {}, "kd": {}}
@@ -26,7 +27,8 @@ def parse_spec(spec: str) -> tuple[str, str, dict, dict, dict]:
         k, _, v = item.partition("=")
         group, _, k = k.rpartition(".")
         try:
-            val = float(v) if "." in v else int(v)
+            val = {"true": True, "false": False}[v.lower()] if v.lower() in ("true", "false") else (
+                float(v) if "." in v else int(v))
         except ValueError:
             val = v
         out[group][k] = val

@@ -119,3 +119,13 @@ def test_speculative_checked():
         get_strategy("local-stack", {"speculative": "maybe"})
     with pytest.raises(PhotonbenchError, match="unknown parameter"):
         get_strategy("short-stack", {"speculative": True})
+
+
+def test_profile_spec_takes_the_options():
+    from harness.profile import parse_spec
+    algo, layout, sp, lp, kd = parse_spec("local-stack/uber:speculative=true,layout.vector_loads=true,"
+                                          "layout.max_blocks=1056,layout.work_fetch=dynamic")
+    assert (algo, layout, sp, kd) == ("local-stack", "uber", {"speculative": True}, {})
+    assert lp == {"vector_loads": True, "max_blocks": 1056, "work_fetch": "dynamic"}
+    get_strategy(algo, sp)
+    get_layout(layout, lp)
