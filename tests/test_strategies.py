@@ -81,6 +81,9 @@ def _tracer(scene, key):
 
 
 def trace(tracer, key, o, d, t_max, kind):
+    """key: (algorithm, layout, option) of PAIRS, or a layout name (its test parameters)."""
+    if isinstance(key, str):
+        key = (tracer.strategy.name, key, "")
     dev = tracer.device
     arr = lambda a, dt: wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)  # noqa: E731
     lay = get_layout(key[1], layout_params(key))
