@@ -178,6 +178,9 @@ KINDS: dict[str, dict[str, Param]] = {
         "builder": Param(_S, required=True, choices=("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median"),
                          help="kd-cpu / kd-gpu (engine.accel KD_BUILDERS) or Warp's wp.Mesh BVH constructors"),
         "kd_params": Param(_D, help="kd-tree build parameters (KdParams, without builder: that is the builder axis)"),
+        "compare_cpu": Param(_B, help="kd-gpu: also build the cpu builder's tree and compare SAH costs (default "
+                                      "true; false validates by structure alone, for scenes where the numpy "
+                                      "build takes minutes)"),
         **_COMMON,
     },
 }

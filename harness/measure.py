@@ -489,15 +489,16 @@ def _kd_build_row(tree, sc, kd) -> dict:
 
 
 def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", repeats: int = 3, warmup: int = 1,
-                  kd_params: dict | None = None, **_ignored) -> dict:
+                  kd_params: dict | None = None, compare_cpu: bool = True, **_ignored) -> dict:
     """Build time of one acceleration structure on one scene (the triangles already on the
     device for the device builders; the kd-trees end in host memory, as the tracer takes them).
 
     kd-tree rows carry the tree's SAH cost, nodes, leaves, depth, references and memory (the
     arrays of engine.accel.KdTree) and are validated by their structure (structure_problems);
     kd-gpu also against the cpu builder's tree of the same scene and parameters (from the tree
-    cache): SAH cost at most SAH_TOLERANCE times its. Warp keeps its BVH nodes in native memory:
-    BVH rows have the time only."""
+    cache): SAH cost at most SAH_TOLERANCE times its, unless `compare_cpu` is false (scenes
+    whose numpy build takes minutes: the structure alone, and the row says so). Warp keeps its
+    BVH nodes in native memory: BVH rows have the time only."""
     import warp as wp
 
     from engine.accel import KD_BUILDERS, KdParams
@@ -546,7 +547,9 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         row.update(_kd_build_row(result, sc, kd))
         ok = row.pop("_ok")
         what = "the tree's structure (links, planes inside their boxes, leaf boxes, leaves tiling the root, depth)"
-        if name != "cpu":
+        if name != "cpu" and not compare_cpu:
+            what += " (not compared with the cpu builder's tree: compare_cpu = false)"
+        elif name != "cpu":
             ref = kdtree_for(sc, KdParams.from_params({**kd_in, "builder": "cpu"}), device=device)
             row["sah_vs_cpu"] = result.stats["sah_cost"] / ref.stats["sah_cost"] if ref.stats["sah_cost"] else 1.0
             row["same_tree_as_cpu"] = bool(all(np.array_equal(getattr(result, a), getattr(ref, a)) for a in

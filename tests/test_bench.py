@@ -69,7 +69,7 @@ def fake_kernels(strategy, layout, device="best"):
     return {"kernels": ks, "device_name": "Fake GPU"}
 
 
-def fake_build(scene, builder, device="best", repeats=1, warmup=0, kd_params=None):
+def fake_build(scene, builder, device="best", repeats=1, warmup=0, kd_params=None, compare_cpu=True):
     n = _triangles(scene)
     ms = n * math.log(n) * (1e-4 if builder.startswith("kd-gpu") else 1e-3)
     row = {"triangles": n, "builder": builder, "build_ms": ms, "min_ms": ms, "device_name": "Fake GPU"}

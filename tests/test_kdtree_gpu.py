@@ -237,3 +237,14 @@ def test_strategies_agree_on_adversarial_rays(adv_gpu, rays):
     check_all(tracers, o, d, np.full(len(o), 3e38, np.float32), "adversarial, gpu-built tree", GPU_PAIRS, reference)
     check_all(tracers, o, d, np.full(len(o), 1.7, np.float32), "adversarial, gpu-built tree, t_max 1.7", GPU_PAIRS,
               reference)
+
+
+def test_build_rows_validate_and_can_skip_the_cpu_comparison():
+    """The build measure: a kd-gpu row is checked against the cpu builder's tree (SAH ratio,
+    same tree); with compare_cpu false (chairs-4096 in experiments/build.toml) by its structure
+    alone, and the validation text says so."""
+    from harness.measure import measure_build
+    row = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["sah_vs_cpu"] == pytest.approx(1.0) and row["same_tree_as_cpu"]
+    alone = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
+    assert alone["validated"] and "sah_vs_cpu" not in alone and "compare_cpu = false" in alone["validation"]
