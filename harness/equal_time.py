@@ -255,7 +255,7 @@ def write_readme(out_dir: Path):
              "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
              "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series. "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
-             "`python -m harness equal-time cornell-box cornell-glass --device cuda:0 --ref-spp 4096`.", ""]
+             "`python -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 4096`.", ""]
     frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
               sorted(Path(out_dir).glob("*.csv"))]
     from harness.report import provenance, provenance_lines

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# On the GPU machine (after the set-up scripts): the data of every report in one session, from
+# one commit: every experiment (harness/gpu_bench.sh: $OUT/results.tar.gz, resumable across
+# calls on the same machine) and the equal-time study with every estimator
+# ($OUT/equal-time.tar.gz). Back here: bash harness/gpu_collect.sh FILES_AT
+#   Usage: PHOTONBENCH_GIT_COMMIT=<short sha> bash harness/gpu_regenerate.sh
+set -u
+here=$(cd "$(dirname "$0")" && pwd)
+: "${PHOTONBENCH_GIT_COMMIT:?set PHOTONBENCH_GIT_COMMIT to the commit of this working tree}"
+export PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache} PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
+bash "$here/gpu_bench.sh" ${EXPERIMENTS:-traversal table1 scaling build photons photon-cells stages split-vs-multipass stack-depth registers}
+et=$HOME/results/equal-time
+if [ ! -f "$et/cornell-glass.csv" ]; then
+  mkdir -p "$et"
+  python3 -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 4096 \
+    --out-dir "$et" 2>&1 | grep -v "it/s\]" | tail -n 4
+fi
+(cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
