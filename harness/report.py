@@ -689,11 +689,14 @@ def _slowdown(r, b, metric: str, higher: bool):
     return ratio(q_of(r, metric, "row"), q_of(b, metric, "baseline"))
 
 
-def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
+def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None,
+                other_peers: list[dict] | None = None):
     """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row or None, Mitsuba row or
     None, Ratio vs the BVH or None, Ratio vs Mitsuba or None)] for each pivot value with a
     validated kd-tree row and at least one peer (a Ratio says if the peer failed validation).
     Mitsuba is compared on the traversal-only ray types alone (identical work there).
+    ``other_peers``: Mitsuba rows of other experiments (same rays, same commit): where one of
+    them is faster, it is the peer (the conservative choice; its ``_experiment`` says where).
     Ratios are ours over theirs (above 1: the kd-tree is faster) for rates and times alike."""
     higher = metric in HIGHER_IS_BETTER
     def default_order(r):  # peers and kd-tree on the same ray order (the experiment's default)
@@ -702,6 +705,10 @@ def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_ty
     kd = [r for r in ours if r.get("strategy") != "warp-bvh" and _valid(r) and not math.isnan(_num(r.get(metric)))]
     bvh = [r for r in ours if r.get("strategy") == "warp-bvh" and _params_of(r).get("builder", "sah") == "sah"]
     mit = [r for r in ok if r.get("kind") == "mitsuba-rays" and default_order(r)]
+    commits = {_commit(r) for r in kd}
+    mit += [r for r in (other_peers or []) if r.get("kind") == "mitsuba-rays" and default_order(r)
+            and _valid(r) and _commit(r) in commits
+            and all(_same(r.get(c), k.get(c)) for k in kd[:1] for c in ("scene", "resolution"))]
     if pvals is None:
         pvals = list(dict.fromkeys(r.get(pivot) for r in ours)) if pivot else [None]
 
@@ -718,7 +725,8 @@ def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_ty
         if not k or not (b or m):
             continue
         best = (max if higher else min)(k, key=lambda r: _num(r.get(metric)))
-        b0, m0 = (b[0] if b else None), (m[0] if m else None)
+        b0 = b[0] if b else None
+        m0 = (max if higher else min)(m, key=lambda r: _num(r.get(metric))) if m else None
         if pivot == "ray_type" and pv not in ("closest", "any"):
             m0 = None  # Mitsuba's primary(+shadow) rows time intersection alone, our frames shade too
         out.append((pv, best, b0, m0, vs(best, b0, "warp-bvh"), vs(best, m0, "Mitsuba")))
@@ -1593,10 +1601,17 @@ def _unvalidated_text(rows: list[dict], pivot: str | None) -> str:
                      for (lab, st), pvs in groups.items())
 
 
-def _peers_text(ok, metric: str, pivot, pvals) -> list[str]:
+def _peer_source(body_row, idx: int) -> str:
+    """', against Mitsuba as measured in <experiment>' where the peer row comes from another experiment."""
+    peer = body_row[idx - 2]
+    src = peer.get("_experiment") if peer is not None else None
+    return f"; Mitsuba as measured in {src}, its faster run" if src else ""
+
+
+def _peers_text(ok, metric: str, pivot, pvals, other_peers=None) -> list[str]:
     """Sentences for a headline: the best kd-tree against each peer per pivot value, with the
     issue-12 targets judged only where both sides are validated and apart beyond noise."""
-    body = kd_vs_peers(ok, metric, pivot, pvals)
+    body = kd_vs_peers(ok, metric, pivot, pvals, other_peers)
     out = []
     for name, idx, target in (("Warp's BVH (SAH)", 4, KD_VS_BVH_TARGET), ("Mitsuba 3", 5, KD_VS_MITSUBA_TARGET)):
         rows = [(b[0], b[1], b[idx]) for b in body if b[idx] is not None]
@@ -1604,7 +1619,8 @@ def _peers_text(ok, metric: str, pivot, pvals) -> list[str]:
             continue
         if all(rt.ok for *_, rt in rows):
             out.append(f"Best kd-tree / {name}: " + ", ".join(
-                f"{rt.plain()} ({pv}, {config_label(k)})" for pv, k, rt in rows) + ".")
+                f"{rt.plain()} ({pv}, {config_label(k)}{_peer_source(b, idx)})" for pv, k, rt, b in
+                [(b[0], b[1], b[idx], b) for b in body if b[idx] is not None]) + ".")
             met = all(rt.value >= target and not rt.noise for *_, rt in rows)
             out.append(f"The target of at least {target}x (issue 12): {'reached' if met else 'not reached'}.")
         else:
@@ -1614,24 +1630,26 @@ def _peers_text(ok, metric: str, pivot, pvals) -> list[str]:
     return out
 
 
-def _h_traversal(exp: Experiment, raw, ok) -> list[str]:
+def _h_traversal(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
     metric = exp.report.get("metric", "mrays_per_s")
     pivot = exp.report.get("columns", "ray_type")
     pvals = list(dict.fromkeys(r.get(pivot) for r in ok))
     good = sum(_valid(r) for r in ok)
     parts = [f"{len(ok)} configurations ({good} validated), Mrays/s of traversal only."]
-    for pv, k, b, m, rb, rm in kd_vs_peers(ok, metric, pivot, pvals):
+    for pv, k, b, m, rb, rm in kd_vs_peers(ok, metric, pivot, pvals, other_peers):
         bits = [f"best kd-tree {config_label(k)} {_fmt_spread(k, metric)}"]
         if b is not None:
             bits.append(f"Warp's BVH (SAH) {_fmt_spread(b, metric)}" + ("" if _valid(b) else " (failed validation)"))
         if m is not None:
-            bits.append(f"{config_label(m)} {_fmt_spread(m, metric)}" + ("" if _valid(m) else " (failed validation)"))
+            bits.append(f"{config_label(m)} {_fmt_spread(m, metric)}" + ("" if _valid(m) else " (failed validation)")
+                        + (f" (in {m['_experiment']}, faster than this experiment's own Mitsuba rows)"
+                           if m.get("_experiment") else ""))
         parts.append(f"{pv}: " + ", ".join(bits) + ".")
-    parts += _peers_text(ok, metric, pivot, pvals)
+    parts += _peers_text(ok, metric, pivot, pvals, other_peers)
     return _wrap(_head(exp.name, raw, ok) + " " + " ".join(parts))
 
 
-def _h_table1(exp: Experiment, raw, ok) -> list[str]:
+def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
     metric = "fps"
     pivot = exp.report.get("columns", "ray_type")
     pvals = list(dict.fromkeys(r.get(pivot) for r in ok))
@@ -1655,7 +1673,7 @@ def _h_table1(exp: Experiment, raw, ok) -> list[str]:
     bad = _unvalidated_text([r for r in ok if r.get("kind") in ("rays", "mitsuba-rays")], pivot)
     if bad:
         parts.append(f"Left out of these numbers: {bad}.")
-    parts += _peers_text(ok, metric, pivot, pvals)
+    parts += _peers_text(ok, metric, pivot, pvals, other_peers)
     # layouts against the uber kernel, same strategy and ray type, both validated
     by: dict = {}
     for r in ok:
@@ -1892,6 +1910,7 @@ def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
     return _wrap(_head(exp.name, raw, ok) + " fastest frame of each index, validated rows: " + "; ".join(parts) + ".")
 
 
+PEER_HEADLINES = ("table1", "traversal")  # headlines that compare with Mitsuba (other experiments' runs too)
 _HEADLINES = {"table1": _h_table1, "traversal": _h_traversal, "stages": _h_stages, "split-vs-multipass": _h_baseline,
               "stack-depth": _h_baseline, "registers": _h_registers, "scaling": _h_scaling,
               "photons": _h_photons, "photon-cells": _h_photon_cells, "build": _h_build}
@@ -1982,15 +2001,24 @@ def readme_results(reports_dir: str | os.PathLike | None = None) -> str:
          "tree's engine/.", first="", rest=""), ""]
     names = [n for n in HEADLINE_ORDER if n in list_experiments()] + \
         [n for n in list_experiments() if n not in HEADLINE_ORDER]
+    loaded = {}
     for name in names:
         csv = reports_dir / name / "results.csv"
-        if not csv.is_file():
-            continue
-        exp = load_experiment(name)
-        raw, _, ok = _prepare(read_results(csv))
+        if csv.is_file():
+            loaded[name] = _prepare(read_results(csv))
+    # The Mitsuba peer measured on the same rays in several experiments: each headline judges the
+    # targets against its fastest validated run of the same commit (the conservative choice).
+    mitsuba = {n: [{**r, "_experiment": n} for r in v[2] if r.get("kind") == "mitsuba-rays"] for n, v in loaded.items()}
+    for name, (raw, _, ok) in loaded.items():
         if not ok:
             continue
-        L += _HEADLINES.get(name, _h_generic)(exp, raw, ok)
+        exp = load_experiment(name)
+        fn = _HEADLINES.get(name, _h_generic)
+        if name in PEER_HEADLINES:
+            others = [r for n, rows in mitsuba.items() if n != name for r in rows]
+            L += fn(exp, raw, ok, others)
+        else:
+            L += fn(exp, raw, ok)
     L += _h_equal_time(reports_dir)
     L += _h_reference(reports_dir)
     return "\n".join(L).rstrip() + "\n"

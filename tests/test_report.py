@@ -596,3 +596,20 @@ def test_build_report_ratios_and_headline(tmp_path):
     raw, _, ok = report._prepare(pd.read_csv(tmp_path / "results.csv"))
     line = " ".join(x.strip() for x in report._h_build(exp, raw, ok))
     assert "kd-gpu chairs-1" in line and "speed-up over kd-cpu 10.00x" in line and "SAH cost over kd-cpu's 1;" in line
+
+
+def test_kd_vs_peers_takes_the_faster_mitsuba_run_of_the_same_commit():
+    """Mitsuba measured on the same rays in two experiments of one commit: the target is judged
+    against its faster run (conservative), and the headline says where that run comes from."""
+    base = {"scene": "conference", "resolution": "1024x1024", "ray_type": "closest", "git_commit": "abc",
+            "validated": True, "mismatches": 0, "validation": "hits", "mrays_per_s": 100.0}
+    kd = {**base, "kind": "rays", "strategy": "ropes", "layout": "uber", "mrays_per_s": 130.0}
+    slow = {**base, "kind": "mitsuba-rays", "mrays_per_s": 90.0}
+    fast = {**base, "kind": "mitsuba-rays", "mrays_per_s": 120.0, "_experiment": "table1"}
+    (_, _, _, m, _, rm), = report.kd_vs_peers([kd, slow], "mrays_per_s", "ray_type", ["closest"], [fast])
+    assert m is fast and rm.value == pytest.approx(130 / 120)
+    other_commit = {**fast, "git_commit": "def", "mrays_per_s": 200.0}
+    (_, _, _, m, _, _), = report.kd_vs_peers([kd, slow], "mrays_per_s", "ray_type", ["closest"], [other_commit])
+    assert m is slow
+    text = " ".join(report._peers_text([kd, slow], "mrays_per_s", "ray_type", ["closest"], [fast]))
+    assert "1.08 (closest, ropes / uber; Mitsuba as measured in table1, its faster run)" in text and "not reached" in text
