@@ -1435,6 +1435,24 @@ def _legend(ok: list[dict], style: str) -> list[str]:
     return [*L, ""] if L else []
 
 
+def coverage_gap(exp: Experiment, rows: list[dict], tiny: bool = False) -> str:
+    """"" when the rows measure every (grid point, trial) of the experiment; else how many are
+    missing (a run cut short, or a grid that grew since), so a partial table is never read as
+    the whole experiment."""
+    try:
+        want = {(p.key, t) for p in exp.points(tiny=tiny) for t in range(exp.trials(tiny))}
+    except Exception:
+        return ""
+    have = {(str(r.get("point_key")), int(_num(r.get("trial")) if not math.isnan(_num(r.get("trial"))) else 0))
+            for r in rows if not _missing(r.get("point_key"))}
+    missing = want - have
+    if not want or not missing:
+        return ""
+    points = len({k for k, _ in missing})
+    return (f"{len(want) - len(missing)} of {len(want)} (grid point, trial) measurements are in the results; "
+            f"{len(missing)} are missing ({points} grid points): re-run `bench {exp.name} --resume`.")
+
+
 def make_report(exp: Experiment, results: str | os.PathLike | None = None,
                 out_dir: str | os.PathLike | None = None, tiny: bool = False, strict: bool = False,
                 root: str | os.PathLike | None = None) -> dict:
@@ -1472,6 +1490,8 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
           + (f" in {len(ok)} configurations, up to {trials} trials each" if trials > 1 else
              f", {len(ok)} distinct" if len(ok) < len(rows) - len(failed) else "")
           + f"; **results:** [{res_rel}]({res_rel}).", ""]
+    if (gap := coverage_gap(exp, rows, tiny)):
+        L += [f"> **Incomplete:** {gap}", ""]
     if tiny:
         L += ["*A --tiny run (small scenes, CPU, one repeat) checks that the experiment runs end to "
               "end; its timings and ratios to the paper mean nothing.*", ""]

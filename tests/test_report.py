@@ -613,3 +613,16 @@ def test_kd_vs_peers_takes_the_faster_mitsuba_run_of_the_same_commit():
     assert m is slow
     text = " ".join(report._peers_text([kd, slow], "mrays_per_s", "ray_type", ["closest"], [fast]))
     assert "1.08 (closest, ropes / uber; Mitsuba as measured in table1, its faster run)" in text and "not reached" in text
+
+
+def test_a_run_cut_short_is_reported_as_incomplete(tmp_path):
+    """A results table missing some (grid point, trial) pairs says so at the top of its README."""
+    import pandas as pd
+    exp = load_experiment("table1")
+    res, text = _run(exp, tmp_path)
+    assert "Incomplete" not in text
+    csv = tmp_path / "results.csv"
+    df = pd.read_csv(csv)
+    df.iloc[: len(df) // 2].to_csv(csv, index=False)
+    text = report.make_report(exp, csv, tmp_path / "cut", tiny=True)["readme"].read_text()
+    assert f"**Incomplete:** {len(df) // 2} of {len(df)} (grid point, trial) measurements" in text
