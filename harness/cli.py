@@ -274,9 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-type", default="primary+shadow", choices=["primary", "primary+shadow"])
     p.set_defaults(func=cmd_kernels)
 
-    from harness import bench, compare, equal_time, reference, report
+    from harness import bench, compare, equal_time, estimator_study, reference, report
     compare.add_parser(sub)
     equal_time.add_parser(sub)
+    estimator_study.add_parser(sub)
     reference.add_parser(sub)
     bench.add_parser(sub)
     report.add_parser(sub)
