@@ -1930,6 +1930,22 @@ def _h_equal_time(reports_dir: Path) -> list[str]:
     return out
 
 
+def _h_estimator_study(reports_dir: Path) -> list[str]:
+    """Issue 14's Conference goal per estimator (reports/estimators/results.csv), if it was run."""
+    csv = reports_dir / "estimators" / "results.csv"
+    if not csv.is_file():
+        return []
+    import pandas as pd
+
+    from harness import estimator_study
+    df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
+    if df.empty:
+        return []
+    raw = df.to_dict("records")
+    bits = [b for b in (_devices_text(raw), _commits_text(raw)) if b]
+    return _wrap(f"**estimators** (`reports/estimators`; {'; '.join(bits)}): " + estimator_study.headline(df))
+
+
 def _h_reference(reports_dir: Path) -> list[str]:
     """Image comparisons against committed Mitsuba references (``*_vs_reference.json`` of a
     report's images and the reference's JSON sidecar)."""
@@ -1992,6 +2008,7 @@ def readme_results(reports_dir: str | os.PathLike | None = None) -> str:
             continue
         L += _HEADLINES.get(name, _h_generic)(exp, raw, ok)
     L += _h_equal_time(reports_dir)
+    L += _h_estimator_study(reports_dir)
     L += _h_reference(reports_dir)
     return "\n".join(L).rstrip() + "\n"
 
