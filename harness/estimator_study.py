@@ -7,7 +7,7 @@ study renders the scene at the committed reference's resolution and max_depth wi
 settings of PASS_SETTINGS, chooses the number of passes by a calibration (one pass timed after a
 warm-up render; passes = budget x SAFETY / that time), renders, and reports the measured GPU time
 of that final render (the sum of the photon mapper's stage times, CUDA events on a GPU; a render
-over the budget is redone once with fewer passes). Each image is compared with the reference
+over the budget, or far under it, is redone once with the passes scaled by its measured time). Each image is compared with the reference
 (relMSE, HDR-FLIP, SSIM, mean ratio; harness/metrics.py). Writes atomically into --out-dir
 (default reports/estimators): results.csv (one row per estimator, with device, versions, commit
 and date), <scene>-<estimator>.exr/.png, <scene>-panel.png (reference and estimators, a crop, the
@@ -118,13 +118,16 @@ def settings_text(p) -> str:
 def calibrate_and_render(tracer, estimator: str, budget: float, max_depth: int, photons_per_pass=None,
                          max_passes: int = MAX_PASSES, progress: bool = True):
     """-> (image, params, stats, GPU seconds of one calibration pass). Warm-up (compiles), one
-    pass timed, the passes that fill SAFETY x budget rendered; over budget: once more with fewer."""
+    pass timed, the passes that fill SAFETY x budget rendered; over the budget (or under 80% of
+    SAFETY x budget) once more with the passes scaled by the measured time; the image, settings
+    and stats returned are those of one render (the larger one only where it fit the budget)."""
     from engine.photon import render_photonmap
     one = study_params(estimator, tracer, max_depth, 1, photons_per_pass)
     render_photonmap(tracer, one, progress=False)  # warm-up: compile, buffers, index layout
     _, st = render_photonmap(tracer, one, progress=False)
     t1 = max(_gpu_seconds(st), 1e-6)
     passes = int(min(max_passes, max(1, math.floor(budget * SAFETY / t1))))
+    kept = None
     for attempt in range(2):
         p = study_params(estimator, tracer, max_depth, passes, photons_per_pass)
         img, st = render_photonmap(tracer, p, progress=False)
@@ -132,9 +135,20 @@ def calibrate_and_render(tracer, estimator: str, budget: float, max_depth: int, 
         if progress:
             print(f"  {estimator}: one pass {t1 * 1e3:.2f} ms -> {passes} passes: {secs * 1e3:.1f} ms GPU",
                   file=sys.stderr)
-        if secs <= budget or passes == 1 or attempt == 1:
+        if kept is not None and secs > budget:  # the larger render overran: report the one that fit
+            img, p, st = kept
             break
-        passes = max(1, min(passes - 1, math.floor(passes * budget * SAFETY / secs)))
+        # Passes of a long render cost other than the calibration pass (the progressive radius
+        # shrinks, caches warm up): one correction, down when over the budget, up when far under.
+        scale = budget * SAFETY / max(secs, 1e-9)
+        if attempt == 1 or (secs <= budget and scale < 1.25) or (secs > budget and passes == 1):
+            break
+        new = int(min(max_passes, max(1, math.floor(passes * scale))))
+        if new == passes or (scale > 1 and passes >= max_passes):
+            break
+        if secs <= budget:
+            kept = (img, p, st)
+        passes = new
     return img, p, st, t1
 
 

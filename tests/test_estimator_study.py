@@ -74,15 +74,20 @@ def test_unknown_estimator_and_bad_budget(tmp_path, capsys):
     assert not list(tmp_path.iterdir())
 
 
-def test_calibration_fills_the_budget(monkeypatch):
-    """Passes = budget x SAFETY / one pass; a render over the budget is redone once with fewer."""
+@pytest.mark.parametrize("slow, expect", [
+    (1.3, [1, 1, 90, 69]),    # the long render is slower per pass than calibrated: once more, fewer passes
+    (0.5, [1, 1, 90, 180]),   # faster (e.g. the progressive radius shrinks): once more, more passes
+    (0.95, [1, 1, 90]),       # close enough: kept
+])
+def test_calibration_fills_the_budget(monkeypatch, slow, expect):
+    """Passes = budget x SAFETY / one pass, corrected once by the long render's measured time."""
     import engine.photon as photon
 
     calls = []
 
     def fake_render(tracer, p, progress=False):
         calls.append(p.passes)
-        per = 0.01 if len(calls) <= 2 else 0.013  # the long render is slower per pass than calibrated
+        per = 0.01 if len(calls) <= 2 else 0.01 * slow
         return np.zeros((1, 1, 3), np.float32), {"eye_s": per * p.passes}
 
     class Scene:
@@ -93,5 +98,21 @@ def test_calibration_fills_the_budget(monkeypatch):
 
     monkeypatch.setattr(photon, "render_photonmap", fake_render)
     img, p, st, t1 = es.calibrate_and_render(Tracer(), "nee", 1.0, 8, progress=False)
-    assert t1 == pytest.approx(0.01) and calls[:3] == [1, 1, 90]
-    assert calls[3] == int(90 * 0.9 / 1.17) and p.passes == calls[3] and sum(st.values()) <= 1.0
+    assert t1 == pytest.approx(0.01) and calls == expect
+    assert p.passes == calls[-1] and st["eye_s"] == pytest.approx(0.01 * slow * p.passes) and st["eye_s"] <= 1.0
+
+
+def test_calibration_keeps_the_render_that_fit(monkeypatch):
+    """Grown after a fast render, the larger one overruns: the first (which fit) is reported."""
+    import engine.photon as photon
+    times = iter([0.01, 0.01, 0.45, 1.3])
+
+    def fake_render(tracer, p, progress=False):
+        return np.full((1, 1, 3), p.passes, np.float32), {"eye_s": next(times)}
+
+    class Tracer:
+        scene = type("S", (), {"bounds": np.array([[0, 0, 0], [1, 1, 1]], np.float32)})()
+
+    monkeypatch.setattr(photon, "render_photonmap", fake_render)
+    img, p, st, _ = es.calibrate_and_render(Tracer(), "sppm", 1.0, 8, progress=False)
+    assert p.passes == 90 and img[0, 0, 0] == 90 and st["eye_s"] == 0.45
