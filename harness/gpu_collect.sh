@@ -14,4 +14,8 @@ if [ -f "$dir/equal-time.tar.gz" ]; then
   tar xzf "$dir/equal-time.tar.gz" -C reports
   "$py" -m harness equal-time --report-only -
 fi
+if [ -f "$dir/estimators.tar.gz" ]; then
+  tar xzf "$dir/estimators.tar.gz" -C reports
+  "$py" -m harness estimator-study conference --report-only --out-dir reports/estimators
+fi
 "$py" -m harness report --readme

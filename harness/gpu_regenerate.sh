@@ -2,7 +2,7 @@
 # On the GPU machine (after the set-up scripts): the data of every report in one session, from
 # one commit: every experiment (harness/gpu_bench.sh: $OUT/results.tar.gz, resumable across
 # calls on the same machine) and the equal-time study with every estimator
-# ($OUT/equal-time.tar.gz). Back here: bash harness/gpu_collect.sh FILES_AT
+# ($OUT/equal-time.tar.gz), and the Conference estimator study ($OUT/estimators.tar.gz). Back here: bash harness/gpu_collect.sh FILES_AT
 #   Usage: PHOTONBENCH_GIT_COMMIT=<short sha> bash harness/gpu_regenerate.sh
 set -u
 here=$(cd "$(dirname "$0")" && pwd)
@@ -16,3 +16,10 @@ if [ ! -f "$et/cornell-glass.csv" ]; then
     --out-dir "$et" 2>&1 | grep -v "it/s\]" | tail -n 4
 fi
 (cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
+# Issue 14's Conference goal: every estimator within 1 s against the committed reference (its
+# EXRs stay there: the PNGs, panel and CSV come back).
+es=$HOME/results/estimators
+if [ ! -f "$es/results.csv" ]; then
+  python3 -m harness estimator-study conference --device cuda:0 --budget 1.0 --out-dir "$es" 2>&1 | tail -n 8
+fi
+(cd "$HOME/results" && tar czf "${OUT:-.}/estimators.tar.gz" estimators/*.csv estimators/*.png 2>/dev/null)
