@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Packs what the GPU machine lacks (Python 3.12, x86-64): warp-lang, mitsuba + drjit, and
+# ray[client] with its dependencies, and the Conference mesh, into parts that each fit one call beside the work tree:
+#   PART = 64 MiB - (tracked + untracked-not-ignored files) - 1 MiB margin.
+# Run from the project root:   bash harness/device_pack.sh
+# Writes (git-ignored via .git/info/exclude) .device-parts/p0 ... pN, each with its chunk files,
+# manifest.json, device_pack.py, setup.sh and stash.sh (README, "GPU machine set-up", says which
+# call carries which part). Pack again whenever the tree grows past the margin: the parts are cut
+# for the tree's size now. Downloads are cached in ~/.cache/device-pack/ (warp and mitsuba
+# tarballs: ../shared/device/pack.sh's, run first where they are missing).
+set -euo pipefail
+WARP=${WARP_VERSION:-1.19.0}; MI=${MITSUBA_VERSION:-3.9.1}; DRJIT=${DRJIT_VERSION:-1.5.0}; RAY=${RAY_VERSION:-2.40.0}
+root=$(git rev-parse --show-toplevel); cd "$root"
+py=${PYTHON:-python3}
+venv_py=${VENV_PYTHON:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo ../main/.venv/bin/python )}
+cache=${XDG_CACHE_HOME:-$HOME/.cache}/device-pack
+wm=$cache/warp$WARP-mi$MI-drjit$DRJIT
+if [ ! -f "$wm/warp.tar.xz" ] || [ ! -f "$wm/mitsuba.tar.xz" ]; then
+  WARP_VERSION=$WARP MITSUBA_VERSION=$MI DRJIT_VERSION=$DRJIT bash ../shared/device/pack.sh
+fi
+exclude=$(git rev-parse --git-path info/exclude)
+grep -qx '/.device-parts/' "$exclude" 2>/dev/null || echo '/.device-parts/' >> "$exclude"
+
+# ray[client] and every dependency, at the versions the local .venv runs (pip freeze)
+rc=$cache/ray$RAY
+if [ ! -f "$rc/ray.tar.xz" ]; then
+  mkdir -p "$rc/whl"
+  "$venv_py" -m pip freeze > "$rc/pins.txt" 2>/dev/null || : > "$rc/pins.txt"
+  $py harness/device_pack.py wheels "ray[client]==$RAY" --dest "$rc/whl" --pins "$rc/pins.txt" --json "$rc/wheels.json"
+  # ray/jars: Ray's Java workers; ray/rllib: reinforcement learning. Neither is imported here.
+  $py harness/device_pack.py dists-bundle --wheels-json "$rc/wheels.json" --dest "$rc/whl" --out "$rc/ray.tar.xz" \
+      --exclude ray/jars/ --exclude ray/rllib/
+fi
+
+# the Conference mesh (not in the repository), for $HOME/scenes there
+sc=$cache/scenes-conference.tar.xz
+[ -f "$sc" ] || { tar -C ../shared/scenes -cf - conference | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"; }
+
+# --files0-from: one du over every file (xargs may split the list and print several totals)
+tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- | tail -1 | cut -f1)
+part=$(( 64 * 1024 * 1024 - tree - 1024 * 1024 ))
+echo "tree $tree bytes -> part size $part bytes"
+$py harness/device_pack.py split --out .device-parts --part-size "$part" \
+    warp="$wm/warp.tar.xz" ray="$rc/ray.tar.xz:$rc/wheels.json" scenes="$sc@scenes" mitsuba="$wm/mitsuba.tar.xz"
