@@ -5,7 +5,7 @@ drjit or ray, and no network. Each call to it carries the work tree plus at most
 packages go over in parts, each no bigger than PART = 64 MiB - the tree - 1 MiB.
 
 Bundles (one per package set, each a .tar.xz): `warp` and `mitsuba` are wheels unpacked flat
-(extracted straight into the site folder), `scenes` the Conference mesh (into $HOME/scenes, where
+(extracted straight into the site folder), `scenes` the external meshes (Conference, chair, Sponza, Cornell box; into $HOME/scenes, where
 the GPU scripts look), `ray` holds one folder per distribution (ray and every
 dependency) so that setup installs only those the machine lacks or has in a version that does not
 satisfy what the bundled wheels require. The bundles are laid one after another and cut into

@@ -32,9 +32,11 @@ if [ ! -f "$rc/ray.tar.xz" ]; then
       --exclude ray/jars/ --exclude ray/rllib/
 fi
 
-# the Conference mesh (not in the repository), for $HOME/scenes there
-sc=$cache/scenes-conference.tar.xz
-[ -f "$sc" ] || { tar -C ../shared/scenes -cf - conference | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"; }
+# the external meshes the experiments read (not in the repository), for $HOME/scenes there:
+# Conference, the chair of chairs-N and cornell-chair, Sponza, the Cornell-box OBJs (~1.8 MB)
+sc=$cache/scenes-v2.tar.xz
+[ -f "$sc" ] || { tar -C ../shared/scenes --dereference -cf - conference chair sponza cornell-box README.md \
+                  | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"; }
 
 # --files0-from: one du over every file (xargs may split the list and print several totals)
 tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- | tail -1 | cut -f1)
