@@ -8,7 +8,7 @@ set -u
 here=$(cd "$(dirname "$0")" && pwd)
 : "${PHOTONBENCH_GIT_COMMIT:?set PHOTONBENCH_GIT_COMMIT to the commit of this working tree}"
 export PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache} PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
-bash "$here/gpu_bench.sh" ${EXPERIMENTS:-traversal table1 scaling build photons photon-cells stages split-vs-multipass stack-depth registers}
+bash "$here/gpu_bench.sh" ${EXPERIMENTS:-traversal traversal-scenes table1 scaling build photons photon-cells stages split-vs-multipass stack-depth registers}
 et=$HOME/results/equal-time
 if [ ! -f "$et/cornell-glass.csv" ]; then
   mkdir -p "$et"

@@ -11,7 +11,7 @@ from harness.cli import main
 SLOW = pytest.mark.skipif(not os.environ.get("PHOTONBENCH_SLOW"), reason="~1 min each; set PHOTONBENCH_SLOW=1")
 
 
-@pytest.mark.parametrize("name", ["table1", "traversal", "stages", "photons", "photon-cells", "split-vs-multipass", "registers",
+@pytest.mark.parametrize("name", ["table1", "traversal", "traversal-scenes", "stages", "photons", "photon-cells", "split-vs-multipass", "registers",
                                   "build",
                                   pytest.param("scaling", marks=SLOW), pytest.param("stack-depth", marks=SLOW)])
 def test_experiment_runs_for_real(name, tmp_path):
