@@ -74,7 +74,6 @@ import io
 import json
 import math
 import os
-import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -731,12 +730,6 @@ def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_ty
             m0 = None  # Mitsuba's primary(+shadow) rows time intersection alone, our frames shade too
         out.append((pv, best, b0, m0, vs(best, b0, "warp-bvh"), vs(best, m0, "Mitsuba")))
     return out
-
-
-def kd_vs_bvh(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None):
-    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row, Ratio)] for each pivot
-    value that has both (the Ratio says if the BVH row failed validation)."""
-    return [(pv, k, b, rb) for pv, k, b, _, rb, _ in kd_vs_peers(ok, metric, pivot, pvals) if b is not None]
 
 
 def _state_cell(r) -> str:
@@ -1443,8 +1436,10 @@ def coverage_gap(exp: Experiment, rows: list[dict], tiny: bool = False) -> str:
         want = {(p.key, t) for p in exp.points(tiny=tiny) for t in range(exp.trials(tiny))}
     except Exception:
         return ""
-    have = {(str(r.get("point_key")), int(_num(r.get("trial")) if not math.isnan(_num(r.get("trial"))) else 0))
-            for r in rows if not _missing(r.get("point_key"))}
+    def trial(r):
+        t = _num(r.get("trial"))
+        return 0 if math.isnan(t) else int(t)  # a table from before trials: trial 0
+    have = {(str(r.get("point_key")), trial(r)) for r in rows if not _missing(r.get("point_key"))}
     missing = want - have
     if not want or not missing:
         return ""
@@ -1621,10 +1616,10 @@ def _unvalidated_text(rows: list[dict], pivot: str | None) -> str:
                      for (lab, st), pvs in groups.items())
 
 
-def _peer_source(body_row, idx: int) -> str:
-    """', against Mitsuba as measured in <experiment>' where the peer row comes from another experiment."""
-    peer = body_row[idx - 2]
-    src = peer.get("_experiment") if peer is not None else None
+def _peer_source(peer) -> str:
+    """'; Mitsuba as measured in <experiment>, its faster run' where the peer row comes from
+    another experiment (kd_vs_peers' other_peers), else ''."""
+    src = peer.get("_experiment")
     return f"; Mitsuba as measured in {src}, its faster run" if src else ""
 
 
@@ -1633,18 +1628,19 @@ def _peers_text(ok, metric: str, pivot, pvals, other_peers=None) -> list[str]:
     issue-12 targets judged only where both sides are validated and apart beyond noise."""
     body = kd_vs_peers(ok, metric, pivot, pvals, other_peers)
     out = []
-    for name, idx, target in (("Warp's BVH (SAH)", 4, KD_VS_BVH_TARGET), ("Mitsuba 3", 5, KD_VS_MITSUBA_TARGET)):
-        rows = [(b[0], b[1], b[idx]) for b in body if b[idx] is not None]
+    # (name, index of the peer row and of its Ratio in kd_vs_peers' tuples, target)
+    for name, peer_i, ratio_i, target in (("Warp's BVH (SAH)", 2, 4, KD_VS_BVH_TARGET),
+                                          ("Mitsuba 3", 3, 5, KD_VS_MITSUBA_TARGET)):
+        rows = [(b[0], b[1], b[peer_i], b[ratio_i]) for b in body if b[ratio_i] is not None]
         if not rows:
             continue
         if all(rt.ok for *_, rt in rows):
             out.append(f"Best kd-tree / {name}: " + ", ".join(
-                f"{rt.plain()} ({pv}, {config_label(k)}{_peer_source(b, idx)})" for pv, k, rt, b in
-                [(b[0], b[1], b[idx], b) for b in body if b[idx] is not None]) + ".")
+                f"{rt.plain()} ({pv}, {config_label(k)}{_peer_source(peer)})" for pv, k, peer, rt in rows) + ".")
             met = all(rt.value >= target and not rt.noise for *_, rt in rows)
             out.append(f"The target of at least {target}x (issue 12): {'reached' if met else 'not reached'}.")
         else:
-            why = "; ".join(f"{pv}: {rt.problem}" for pv, _, rt in rows if not rt.ok)
+            why = "; ".join(f"{pv}: {rt.problem}" for pv, _, _, rt in rows if not rt.ok)
             out.append(f"Best kd-tree against {name}: no ratio is claimed ({why}); the target of at least "
                        f"{target}x (issue 12) cannot be judged from this run.")
     return out
