@@ -49,6 +49,11 @@ def _scene(name: str, width: int, height: int):
     return load_scene(name, width, height)
 
 
+def cache_key(params: dict | None) -> tuple:
+    """Parameters as the hashable key of the functools.cache'd tracers and frames below."""
+    return tuple(sorted((params or {}).items()))
+
+
 @functools.cache
 def _tracer(scene_key, strategy: str, params: tuple, device: str, kd: tuple = ()):
     from engine.accel.kdtree import KdParams
@@ -189,8 +194,8 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         raise PhotonbenchError(f'ray type "{ray_type}" unknown (known: {", ".join(RAY_TYPES + TRAVERSAL_RAY_TYPES)})')
     device = resolve_device(device)
     key = (scene, int(width), int(height))
-    kd = tuple(sorted((kd_params or {}).items()))
-    tr = _tracer(key, strategy, tuple(sorted((strategy_params or {}).items())), device, kd)
+    kd = cache_key(kd_params)
+    tr = _tracer(key, strategy, cache_key(strategy_params), device, kd)
     lp = dict(layout_params or {})
     if layout == "split" and leaf_parts != 1:
         lp["leaf_parts"] = int(leaf_parts)
@@ -357,7 +362,7 @@ def measure_kernels(strategy: str = "local-stack", layout: str = "uber", device:
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
     device = resolve_device(device)
-    tr = _tracer((scene, 32, 32), strategy, (), device, tuple(sorted((kd_params or {}).items())))
+    tr = _tracer((scene, 32, 32), strategy, (), device, cache_key(kd_params))
     lay = get_layout(layout)
     lay.frame(tr, ray_type, StageTimer(device, enabled=False))  # compiles and loads every kernel
     rows = [kernel_attributes(k, device) for k in lay.kernels(tr, ray_type)]
@@ -432,15 +437,16 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
 
     max_depth 3 is the paper's "photon depth 2" (two photon bounces: light -> surface ->
     surface, then the eye segment). `estimator` (engine.photon.estimators; its parameters in
-    `estimator_params`) says how the photon map becomes the image: direct-vis is the paper's. Stage times (CUDA events) are summed over passes; the
-    frame time is the wall-clock median over repeats, kernels already compiled, from the call
+    `estimator_params`) says how the photon map becomes the image: direct-vis is the paper's.
+    Stage times (CUDA events) are summed over passes; the frame time is the wall-clock median
+    over repeats, kernels already compiled, from the call
     until the image is in device memory (the frame a GPU renderer would display); copying it
     to the host is `readback_ms`, beside it.
     """
     from engine.photon import PhotonParams, parse_count, render_photonmap
     from engine.tracer import resolve_device
     device = resolve_device(device)
-    tr = _tracer((scene, int(width), int(height)), strategy, (), device, tuple(sorted((kd_params or {}).items())))
+    tr = _tracer((scene, int(width), int(height)), strategy, (), device, cache_key(kd_params))
     per_pass = parse_count(photons)
     extra = {k: v for k, v in (("cell_factor", cell_factor), ("cut_factor", cut_factor)) if v is not None}
     params = PhotonParams.from_params(dict(photons=per_pass * int(passes), passes=int(passes), seed=int(seed),

@@ -67,14 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    from harness.measure import _frame_rays, _tracer, compare_any, compare_hits, device_rays
+    from harness.measure import _frame_rays, _tracer, cache_key, compare_any, compare_hits, device_rays
     device = resolve_device(args.device)
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
         algo, layout, params, lp, kd = parse_spec(spec)
-        kd = tuple(sorted(kd.items()))
+        kd = cache_key(kd)
         rays = _frame_rays(key, device, kd, args.ray_order)
-        tr = _tracer(key, algo, tuple(sorted(params.items())), device, kd)
+        tr = _tracer(key, algo, cache_key(params), device, kd)
         lay = get_layout(layout, lp)
         for kind in args.ray_types.split(","):
             o, d, tm = device_rays(rays["rays"][kind], device)
