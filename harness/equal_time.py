@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_study(scene: str, device: str = "best", width: int = 256, height: int = 256, ref_spp: int = 8192,
               spps=(1, 4, 16, 64, 256, 1024), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
-              out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",)):
+              out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",),
+              eye_series=((1 << 18, 8, (1, 4, 16, 64)),)):
     import drjit as dr
     import pandas as pd
 
@@ -95,17 +96,22 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
                 t0 = time.perf_counter()
                 img, _ = render_photonmap(tr, p, progress=False)
                 add(f"{PROGRESSIVE} {_count(per_pass)}/pass", k, time.perf_counter() - t0, img, "direct-vis")
-    per_pass, passes = progressive[0]
-    r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
-    for e in [e for e in estimators if e != "direct-vis"]:  # one curve each, over the first series' passes
+    # The other estimators: the first progressive series (1 eye sample per pixel per pass), then
+    # each eye series (fewer photons, more eye samples per pass: the estimators' direct light and
+    # first hits are eye-side work, which one sample per pass leaves noisy while the photons cost
+    # most of the pass).
+    series = [(progressive[0][0], 1, progressive[0][1]), *eye_series]
+    for e in [e for e in estimators if e != "direct-vis"]:
         shrink = {} if ESTIMATORS[e].stateful else {"progressive": True}  # sppm shrinks its own radii
-        est = dict(base, estimator=e, radius=r0, **shrink)
-        render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
-        for k in passes:
-            p = PhotonParams.from_params(dict(est, photons=per_pass * k, passes=k))
-            t0 = time.perf_counter()
-            img, _ = render_photonmap(tr, p, progress=False)
-            add(estimator_method(e, per_pass), k, time.perf_counter() - t0, img, e)
+        for per_pass, spp, passes in series:
+            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+            est = dict(base, estimator=e, radius=r0, spp=spp, **shrink)
+            render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
+            for k in passes:
+                p = PhotonParams.from_params(dict(est, photons=per_pass * k, passes=k))
+                t0 = time.perf_counter()
+                img, _ = render_photonmap(tr, p, progress=False)
+                add(estimator_method(e, per_pass, spp), k, time.perf_counter() - t0, img, e)
 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
@@ -119,9 +125,10 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 PROGRESSIVE = "photon map (progressive)"
 
 
-def estimator_method(estimator: str, per_pass: int) -> str:
-    """The method (curve) name of an estimator's rows: its name and photons per pass."""
-    return f"{estimator} {_count(per_pass)}/pass"
+def estimator_method(estimator: str, per_pass: int, spp: int = 1) -> str:
+    """The method (curve) name of an estimator's rows: its name, photons per pass and, where
+    more than one, eye samples per pixel per pass."""
+    return f"{estimator} {_count(per_pass)}/pass" + (f", {spp} spp" if spp != 1 else "")
 TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
 # Issue 14's goals: an estimator's relMSE over the path tracer's at every budget from 10 ms to 1 s.
 ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
@@ -204,29 +211,35 @@ def slope(df, method: str) -> float:
 
 
 def goal_verdict(df, estimator: str, prefix: str) -> str:
-    """Issue 14's goal for one estimator on one scene: where its ratio to the path tracer is within
-    the goal, where not and by how much, which budgets of 10 ms - 1 s could not be compared (no
-    path-tracer point there), and the two curves' slopes, which say why the ratio moves."""
+    """Issue 14's goal for one estimator on one scene, per curve (photons and eye samples per
+    pass): where its ratio to the path tracer is within the goal, where not and by how much,
+    which budgets of 10 ms - 1 s could not be compared (no path-tracer point there), and the
+    curves' slopes, which say why the ratio moves. The goal is met where one curve meets it at
+    every budget compared (a user picks one setting, not the best point of each)."""
     sc = str(df.scene.iloc[0])
     goal = ESTIMATOR_GOALS.get(sc)
     if goal is None:
         return ""
     lo, hi = GOAL_BUDGETS
-    rs = [r for r in ratios(df, prefix) if lo <= r[1] <= hi]
-    if not rs:
-        return f"Issue 14's goal for {estimator} (at most {goal:g}x from 10 ms to 1 s): not determined (no point in range)."
-    bad = [(t, v) for _, t, v in rs if v > goal]
     path = df[df.method == "mitsuba path"]
-    covered = (max(lo, float(path.seconds.min())), min(hi, float(path.seconds.max())))
-    est_methods = [m for m in dict.fromkeys(df.method) if m.startswith(prefix)]
-    s_est = slope(df, est_methods[0]) if est_methods else float("nan")
     s_path = slope(df, "mitsuba path")
+    curves = []
+    for m in [m for m in dict.fromkeys(df.method) if m.startswith(prefix)]:
+        rs = [r for r in ratios(df[(df.method == m) | (df.method == "mitsuba path")], m) if lo <= r[1] <= hi]
+        if rs:
+            curves.append((m, [(t, v) for _, t, v in rs if v > goal], slope(df, m)))
+    if not curves:
+        return f"Issue 14's goal for {estimator} (at most {goal:g}x from 10 ms to 1 s): not determined (no point in range)."
+    covered = (max(lo, float(path.seconds.min())), min(hi, float(path.seconds.max())))
+    met = [m for m, bad, _ in curves if not bad]
     parts = [f"Issue 14's goal for {estimator} (at most {goal:g}x the path tracer's relMSE from 10 ms to 1 s): "
-             + ("**met** at every budget compared" if not bad else
-                "**not met**: " + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms ({v / goal:.1f}x the goal)" for t, v in bad))
+             + (f"**met** by {', '.join(met)} at every budget compared" if met else "**not met** by any curve")
              + f"; compared from {covered[0] * 1e3:.0f} to {covered[1] * 1e3:.0f} ms (the path tracer's points)."]
-    parts.append(f"relMSE falls as time^{s_est:.2f} for {estimator} and time^{s_path:.2f} for the path tracer, "
-                 "so the ratio " + ("grows" if s_est > s_path else "shrinks") + " with the budget.")
+    for m, bad, s_est in curves:
+        parts.append(f"{m}: " + ("within the goal" if not bad else
+                                 ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms ({v / goal:.1f}x the goal)" for t, v in bad))
+                     + f"; relMSE falls as time^{s_est:.2f} (the path tracer's time^{s_path:.2f}), so the ratio "
+                     + ("grows" if s_est > s_path else "shrinks") + " with the budget.")
     return " ".join(parts)
 
 
@@ -253,7 +266,8 @@ def write_readme(out_dir: Path):
              "(a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing photon counts "
              "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
              "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
-             "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series. "
+             "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series (1 eye "
+             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass. "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
              "`python -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 4096`.", ""]
     frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
@@ -341,7 +355,7 @@ def run(args) -> int:
     for sc in args.scene:
         if args.tiny:
             run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
-                      out_dir=args.out_dir, estimators=ests)
+                      out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2)),))
         else:
             run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests)
     return 0

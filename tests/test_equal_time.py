@@ -28,7 +28,9 @@ def test_equal_time_every_estimator(tmp_path):
     assert set(df.estimator.dropna()) == {"direct-vis", "nee", "final-gather", "sppm"}
     for est in ("nee", "final-gather", "sppm"):
         rows = df[df.estimator == est]
-        assert list(rows.method.unique()) == [f"{est} 4K/pass"] and list(rows.setting) == [1, 2]
+        # the 1-eye-sample series, then the eye series (fewer photons, more eye samples per pass)
+        assert list(rows.method.unique()) == [f"{est} 4K/pass", f"{est} 1K/pass, 4 spp"]
+        assert list(rows.setting) == [1, 2, 1, 2]
         assert (rows.relMSE > 0).all() and (rows.seconds > 0).all()
     assert (tmp_path / "cornell-glass.png").stat().st_size > 1000
     text = (tmp_path / "README.md").read_text()
@@ -56,6 +58,15 @@ def test_goal_verdict_says_where_and_by_how_much():
     text = equal_time.goal_verdict(df, "nee", "nee ")
     # ratios 0.2, 0.4, 0.8: the last misses the 0.5 goal by 1.6x
     assert "not met" in text and "0.80 at 160 ms (1.6x the goal)" in text and "10 to 160 ms" in text
-    assert "time^-0.50 for nee and time^-1.00 for the path tracer" in text and "grows" in text
+    assert "nee 1M/pass: 0.80 at 160 ms" in text
+    assert "time^-0.50 (the path tracer's time^-1.00)" in text and "grows" in text
+    # A second curve of the same estimator (more eye samples per pass) that stays within the goal
+    # meets it; the first curve's miss is still listed.
+    rows2 = [dict(scene="cornell-glass", method="nee 256K/pass, 8 spp", setting=s, seconds=t, relMSE=e)
+             for s, t, e in ((1, 0.012, 0.02), (4, 0.05, 0.005), (16, 0.15, 0.002))]
+    two = pd.concat([df, pd.DataFrame(rows2)], ignore_index=True)
+    text = equal_time.goal_verdict(two, "nee", "nee ")
+    assert "met** by nee 256K/pass, 8 spp at every budget" in text and "nee 1M/pass: 0.80 at 160 ms" in text
     df.loc[df.method == "nee 1M/pass", "relMSE"] *= 0.5
-    assert "met** at every budget compared" in equal_time.goal_verdict(df, "nee", "nee ")
+    assert "met** by nee 1M/pass at every budget compared" in equal_time.goal_verdict(df, "nee", "nee ")
+    assert equal_time.estimator_method("nee", 1 << 18, 8) == "nee 256K/pass, 8 spp"
