@@ -4,11 +4,14 @@
 # calls on the same machine) and the equal-time study with every estimator
 # ($OUT/equal-time.tar.gz), and the Conference estimator study ($OUT/estimators.tar.gz). Back here: bash harness/gpu_collect.sh FILES_AT
 #   Usage: PHOTONBENCH_GIT_COMMIT=<short sha> bash harness/gpu_regenerate.sh
+# In parts (short device leases): EXPERIMENTS="traversal table1" (empty: none) picks the
+# experiments, STUDIES=0 skips the two studies.
 set -u
 here=$(cd "$(dirname "$0")" && pwd)
 : "${PHOTONBENCH_GIT_COMMIT:?set PHOTONBENCH_GIT_COMMIT to the commit of this working tree}"
 export PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache} PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
-bash "$here/gpu_bench.sh" ${EXPERIMENTS:-traversal traversal-scenes table1 scaling build photons photon-cells stages split-vs-multipass stack-depth registers}
+bash "$here/gpu_bench.sh" ${EXPERIMENTS-traversal traversal-scenes table1 scaling build photons photon-cells stages split-vs-multipass stack-depth registers}
+[ "${STUDIES:-1}" = 0 ] && exit 0
 et=$HOME/results/equal-time
 if [ ! -f "$et/cornell-glass.csv" ]; then
   mkdir -p "$et"
