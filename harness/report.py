@@ -1172,17 +1172,6 @@ def _build_label(r) -> str:
     return str(r.get("builder")) + (" kd[" + ", ".join(f"{k}={v}" for k, v in kp.items()) + "]" if kp else "")
 
 
-def build_series(ok: list[dict], metric: str = "build_ms") -> dict[str, list[dict]]:
-    """Build rows with a triangle count and the metric, by builder (and kd parameters), by size."""
-    series: dict[str, list[dict]] = {}
-    for r in ok:
-        if not math.isnan(_num(r.get("triangles"))) and not math.isnan(_num(r.get(metric))):
-            series.setdefault(_build_label(r), []).append(r)
-    for rs in series.values():
-        rs.sort(key=lambda r: _num(r["triangles"]))
-    return series
-
-
 def _build_pairs(series: dict, a: str, b: str) -> list[tuple[dict, dict]]:
     """(row of builder a, row of builder b) on each scene both built."""
     rb = {str(r.get("scene")): r for r in series.get(b, [])}
@@ -1191,7 +1180,7 @@ def _build_pairs(series: dict, a: str, b: str) -> list[tuple[dict, dict]]:
 
 def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
     metric = exp.report.get("metric", "build_ms")
-    series = build_series(ok, metric)
+    series = scaling_series(ok, metric)  # config_label names a build row by its builder
     scenes = sorted({(str(r.get("scene")), _num(r.get("triangles"))) for r in ok if not _missing(r.get("scene"))},
                     key=lambda t: (math.isnan(t[1]), t[1]))
     by = {(c, str(r.get("scene"))): r for c, rs in series.items() for r in rs}
@@ -1812,7 +1801,7 @@ BUILD_TARGETS = (("conference", 500.0), ("chairs-1024", 2000.0))   # issue 13: k
 
 def _h_build(exp: Experiment, raw, ok) -> list[str]:
     metric = exp.report.get("metric", "build_ms")
-    series = build_series(ok, metric)
+    series = scaling_series(ok, metric)  # config_label names a build row by its builder
     parts = []
     gpu = [r for r in series.get("kd-gpu", []) if _valid(r)]
     if gpu:
