@@ -138,15 +138,9 @@ PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version"
 
 def environment(device: str) -> dict:
     """Versions of the libraries and the driver for every row (the bench rows carry the same)."""
-    import importlib.metadata as md
-
     import warp as wp
 
-    def version(dist):
-        try:
-            return md.version(dist)
-        except md.PackageNotFoundError:
-            return "not installed"
+    from harness.bench import _version as version
     driver = "none (CPU)"
     if wp.get_device(device).is_cuda:
         try:
