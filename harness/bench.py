@@ -87,6 +87,7 @@ from typing import Any, Callable
 
 from engine.errors import PhotonbenchError, UnknownNameError
 from harness.imageio import write_atomic_text
+from harness.measure import BUILD_STRUCTURES
 
 __all__ = [
     "ConfigError", "Param", "KINDS", "META_COLUMNS", "ROOT", "EXPERIMENTS_DIR", "REPORTS_DIR",
@@ -175,8 +176,9 @@ KINDS: dict[str, dict[str, Param]] = {
     },
     "build": {
         "scene": _IMAGE["scene"],
-        "builder": Param(_S, required=True, choices=("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median"),
-                         help="kd-cpu / kd-gpu (engine.accel KD_BUILDERS) or Warp's wp.Mesh BVH constructors"),
+        "builder": Param(_S, required=True, choices=BUILD_STRUCTURES,
+                         help="kd-cpu / kd-gpu (engine.accel KD_BUILDERS), Warp's wp.Mesh BVH constructors "
+                              "or mitsuba (its scene construction)"),
         "kd_params": Param(_D, help="kd-tree build parameters (KdParams, without builder: that is the builder axis)"),
         "compare_cpu": Param(_B, help="kd-gpu: also build the cpu builder's tree and compare SAH costs (default "
                                       "true; false validates by structure alone, for scenes where the numpy "

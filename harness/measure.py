@@ -477,8 +477,10 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
 
 
 # Acceleration-structure builders the `build` kind times: our kd-tree builders (engine.accel
-# KD_BUILDERS) and Warp's BVH constructors (wp.Mesh(bvh_constructor=...), default leaf size).
-BUILD_STRUCTURES = ("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median")
+# KD_BUILDERS), Warp's BVH constructors (wp.Mesh(bvh_constructor=...), default leaf size) and
+# Mitsuba's scene construction (its acceleration structure over one mesh of the same triangles).
+BUILD_STRUCTURES = ("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median", "mitsuba")
+MITSUBA_BUILD_RAYS = 32    # the Mitsuba row is validated on a 32x32 frame of camera rays
 SAH_TOLERANCE = 1.05   # a gpu-built kd-tree validates at most 5% above the cpu builder's SAH cost (issue 13)
 
 
@@ -518,8 +520,12 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
                                "not kd_params.builder")
     sc = _scene(scene, 16, 16)
     row = {"triangles": sc.num_triangles, "builder": builder, **environment(device)}
-    family, name = builder.split("-", 1)
-    if family == "kd":
+    family, name = builder.split("-", 1) if "-" in builder else (builder, "")
+    if family == "mitsuba":
+        fr = _frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # before the variant: see below
+        build, info = _mitsuba_build(sc, device)
+        row.update(info)
+    elif family == "kd":
         kd = KdParams.from_params({**kd_in, "builder": name})
         fn = KD_BUILDERS[name]
 
@@ -563,9 +569,53 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
             ok = ok and row["sah_vs_cpu"] <= SAH_TOLERANCE
             what += f", and SAH cost at most {SAH_TOLERANCE:g}x the cpu builder's"
         row.update(validated=bool(ok), validation=what)
+    elif family == "mitsuba":
+        from harness.agreement import hit_agreement
+        from reference.mitsuba import ray_intersect
+        o, d, _ = fr["rays"]["closest"]
+        t, _ = ray_intersect(result, o, d)
+        a = hit_agreement(_scene(scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), o, d, fr["ref"]["closest"][0], t,
+                          rel=T_REL_PEER)
+        row.update(rays=len(o), mismatches=a["disagree"], cracks_excused=a["excused"],
+                   validated=bool(a["disagree"] <= PEER_MISMATCH_FRACTION * len(o)),
+                   validation=f"the built scene's closest hits on a {MITSUBA_BUILD_RAYS}x{MITSUBA_BUILD_RAYS} frame "
+                              f"of camera rays vs {REFERENCE[0]}/{REFERENCE[1]} (t within {T_REL_PEER:g} relative, "
+                              f"rays through edge cracks excused)")
     else:
         row["validation"] = "none: Warp's BVH is not readable from Python (time only)"
     return row
+
+
+def _mitsuba_build(sc, device: str):
+    """(build, info): `build()` constructs a Mitsuba scene holding one mesh of the triangles of
+    `sc` (as given to the other builders: 3 vertices per triangle, on the device already) and
+    waits for it, so it times Mitsuba's acceleration structure (OptiX on cuda_ad_rgb, Embree or
+    Mitsuba's own kd-tree on the CPU variants); info names the variant and the structure."""
+    import warp as wp
+
+    from engine.mitsuba_util import best_variant, set_variant
+    # Scene loading sets the scalar variant (engine.scene), so the variant is set after it.
+    mi = set_variant(best_variant(prefer_cuda=not wp.get_device(device).is_cpu))
+    import drjit as dr
+    n = sc.num_triangles
+    mesh = mi.Mesh("triangles", vertex_count=3 * n, face_count=n, has_vertex_normals=False,
+                   has_vertex_texcoords=False)
+    p = mi.traverse(mesh)
+    xyz = np.ascontiguousarray(np.stack([sc.v0, sc.v1, sc.v2], 1).reshape(-1), np.float32)
+    p["vertex_positions"] = type(p["vertex_positions"])(xyz)
+    p["faces"] = type(p["faces"])(np.arange(3 * n, dtype=np.uint32))
+    p.update()
+    dr.eval()
+    dr.sync_thread()
+    variant = mi.variant()
+    structure = ("OptiX" if variant.startswith("cuda") else
+                 "Embree" if getattr(mi, "MI_ENABLE_EMBREE", False) else "Mitsuba's kd-tree")
+
+    def build():
+        s = mi.load_dict({"type": "scene", "mesh": mesh})
+        dr.sync_thread()
+        return s
+    return build, {"variant": variant, "structure": structure}
 
 
 MEASURES = {"rays": measure_rays, "photons": measure_photons, "mitsuba-rays": measure_mitsuba_rays,

@@ -1167,6 +1167,9 @@ def _style_kernels(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list
     return lines, pngs
 
 
+BUILD_PEERS = ("bvh-sah", "bvh-lbvh", "mitsuba")   # builders the kd-gpu build is compared with
+
+
 def _build_label(r) -> str:
     kp = _params_of(r, "kd_params")
     return str(r.get("builder")) + (" kd[" + ", ".join(f"{k}={v}" for k, v in kp.items()) + "]" if kp else "")
@@ -1184,7 +1187,7 @@ def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
     scenes = sorted({(str(r.get("scene")), _num(r.get("triangles"))) for r in ok if not _missing(r.get("scene"))},
                     key=lambda t: (math.isnan(t[1]), t[1]))
     by = {(c, str(r.get("scene"))): r for c, rs in series.items() for r in rs}
-    peers = [c for c in ("bvh-sah", "bvh-lbvh") if c in series]
+    peers = [c for c in BUILD_PEERS if c in series]
     hdr = ["scene", "triangles", *series]
     if "kd-cpu" in series and "kd-gpu" in series:
         hdr.append("kd-cpu / kd-gpu (speed-up)")
@@ -1796,7 +1799,7 @@ def _h_scaling(exp: Experiment, raw, ok) -> list[str]:
                  + (f" Partly unvalidated: {'; '.join(partial)}." if partial else ""))
 
 
-BUILD_TARGETS = (("conference", 500.0), ("chairs-1024", 2000.0))   # issue 13: kd-gpu on an H100, ms
+BUILD_TARGETS = (("conference", 500.0), ("chairs-1024", 2000.0), ("chairs-4096", 8000.0))  # issue 13: kd-gpu, H100, ms
 
 
 def _h_build(exp: Experiment, raw, ok) -> list[str]:
@@ -1814,10 +1817,14 @@ def _h_build(exp: Experiment, raw, ok) -> list[str]:
     sah = [_num(r.get("sah_vs_cpu")) for r in gpu if not math.isnan(_num(r.get("sah_vs_cpu")))]
     if sah:
         parts.append(f"SAH cost over kd-cpu's {_fmt_range(min(sah), max(sah))}")
-    for c in ("bvh-sah", "bvh-lbvh"):
+    for c in BUILD_PEERS:
         rs = series.get(c, [])
+        if c == "mitsuba":
+            rs = [r for r in rs if _valid(r)]
         if rs:
-            parts.append(f"Warp's {c} (time only, not validated) {_fmt(rs[0].get(metric))} → "
+            who = (f"Mitsuba's scene build ({rs[0].get('structure')}, {rs[0].get('variant')})" if c == "mitsuba" else
+                   f"Warp's {c} (time only, not validated)")
+            parts.append(f"{who} {_fmt(rs[0].get(metric))} → "
                          f"{_fmt(rs[-1].get(metric))} ms ({rs[0].get('scene')} → {rs[-1].get('scene')})")
     text = _head(exp.name, raw, ok, noise=False) + " " + "; ".join(parts) + "."
     if gpu and any("h100" in str(r.get("device_name", "")).lower() for r in gpu):

@@ -248,3 +248,23 @@ def test_build_rows_validate_and_can_skip_the_cpu_comparison():
     assert row["validated"] and row["sah_vs_cpu"] == pytest.approx(1.0) and row["same_tree_as_cpu"]
     alone = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
     assert alone["validated"] and "sah_vs_cpu" not in alone and "compare_cpu = false" in alone["validation"]
+
+
+def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
+    """The build measure's `mitsuba` builder times Mitsuba's scene construction over the same
+    triangles and checks the built scene's hits against the reference strategy; a scene built
+    from moved triangles fails that check."""
+    from harness import measure
+    row = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
+    assert row["build_ms"] > 0 and row["variant"] and row["structure"]
+
+    real = measure._mitsuba_build
+
+    def moved(sc, device):
+        import dataclasses
+        shift = np.float32([0.0, 0.05, 0.0])
+        return real(dataclasses.replace(sc, v0=sc.v0 + shift, v1=sc.v1 + shift, v2=sc.v2 + shift), device)
+    monkeypatch.setattr(measure, "_mitsuba_build", moved)
+    bad = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
+    assert not bad["validated"] and bad["mismatches"] > 0
