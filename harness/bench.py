@@ -87,7 +87,7 @@ from typing import Any, Callable
 
 from engine.errors import PhotonbenchError, UnknownNameError
 from harness.imageio import write_atomic_text
-from harness.measure import BUILD_STRUCTURES
+from harness.measure import BUILD_STRUCTURES, RAY_ORDERS
 
 __all__ = [
     "ConfigError", "Param", "KINDS", "META_COLUMNS", "ROOT", "EXPERIMENTS_DIR", "REPORTS_DIR",
@@ -127,7 +127,7 @@ _IMAGE = {
 }
 LAYOUTS = ("uber", "split", "multipass")  # checked against engine.layouts when it imports
 RAY_TYPES = ("primary", "primary+shadow", "closest", "any")  # closest / any: traversal only (harness.measure)
-_RAY_ORDER = Param(_S, choices=("rows", "tiles"), help="closest / any rays: row-major or 8x4 pixel tiles")
+_RAY_ORDER = Param(_S, choices=RAY_ORDERS, help="closest / any rays: row-major, 8x4 pixel tiles or Morton (Z) order")
 
 KINDS: dict[str, dict[str, Param]] = {
     "rays": {

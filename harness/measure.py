@@ -103,20 +103,34 @@ PEER_VALIDATION = (f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t w
                    f"of the rays may differ)")
 
 
-RAY_ORDERS = ("rows", "tiles")
+RAY_ORDERS = ("rows", "tiles", "morton")
 TILE = (8, 4)  # one warp of 32 rays per 8x4 pixel tile
 
 
 def ray_permutation(width: int, height: int, order: str) -> np.ndarray:
-    """Pixel index of the k-th ray: row-major ("rows") or tile by tile ("tiles": 8x4 pixel
-    tiles in row-major order, row-major inside, so a warp's rays are neighbours in 2D)."""
+    """Pixel index of the k-th ray: row-major ("rows"), tile by tile ("tiles": 8x4 pixel
+    tiles in row-major order, row-major inside, so a warp's rays are neighbours in 2D) or along
+    the Z curve ("morton": pixels sorted by the Morton code of (x, y); a warp's 32 rays are an
+    8x4 block as with tiles, and a block of 256 a 16x16 square instead of a 64x4 strip)."""
     if order not in RAY_ORDERS:
         raise PhotonbenchError(f'ray order "{order}" unknown (known: {", ".join(RAY_ORDERS)})')
+    if order == "morton":
+        y, x = np.divmod(np.arange(width * height, dtype=np.int64), width)
+        return np.argsort(_part1by1(x) | (_part1by1(y) << 1), kind="stable")
     idx = np.arange(width * height).reshape(height, width)
     if order == "rows" or width % TILE[0] or height % TILE[1]:
         return idx.ravel()
     tw, th = TILE
     return idx.reshape(height // th, th, width // tw, tw).transpose(0, 2, 1, 3).ravel()
+
+
+def _part1by1(v: np.ndarray) -> np.ndarray:
+    """The bits of v (< 2**16) spread to the even bit positions (one half of a 2D Morton code)."""
+    v = v & 0xFFFF
+    v = (v | (v << 8)) & 0x00FF00FF
+    v = (v | (v << 4)) & 0x0F0F0F0F
+    v = (v | (v << 2)) & 0x33333333
+    return (v | (v << 1)) & 0x55555555
 
 
 @functools.cache

@@ -19,8 +19,10 @@ needs_vector = pytest.mark.skipif(not VECTOR, reason=f"no vectorised Mitsuba var
 def test_ray_permutation_is_a_permutation(order):
     p = measure.ray_permutation(32, 16, order)
     assert sorted(p) == list(range(32 * 16))
-    if order == "tiles":  # the first warp is the top-left 8x4 tile
+    if order in ("tiles", "morton"):  # the first warp is the top-left 8x4 tile
         assert sorted(p[:32]) == sorted(y * 32 + x for y in range(4) for x in range(8))
+    if order == "morton":  # and the first 256 rays the top-left 16x16 square
+        assert sorted(p[:256]) == sorted(y * 32 + x for y in range(16) for x in range(16))
     with pytest.raises(PhotonbenchError):
         measure.ray_permutation(8, 8, "spiral")
 
