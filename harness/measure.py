@@ -534,7 +534,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
                                "not kd_params.builder")
     sc = _scene(scene, 16, 16)
     row = {"triangles": sc.num_triangles, "builder": builder, **environment(device)}
-    family, name = builder.split("-", 1) if "-" in builder else (builder, "")
+    family, _, name = builder.partition("-")
     if family == "mitsuba":
         fr = _frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # before the variant: see below
         build, info = _mitsuba_build(sc, device)
@@ -588,8 +588,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         from reference.mitsuba import ray_intersect
         o, d, _ = fr["rays"]["closest"]
         t, _ = ray_intersect(result, o, d)
-        a = hit_agreement(_scene(scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), o, d, fr["ref"]["closest"][0], t,
-                          rel=T_REL_PEER)
+        a = hit_agreement(sc, o, d, fr["ref"]["closest"][0], t, rel=T_REL_PEER)  # the triangles: any frame size
         row.update(rays=len(o), mismatches=a["disagree"], cracks_excused=a["excused"],
                    validated=bool(a["disagree"] <= PEER_MISMATCH_FRACTION * len(o)),
                    validation=f"the built scene's closest hits on a {MITSUBA_BUILD_RAYS}x{MITSUBA_BUILD_RAYS} frame "
