@@ -204,34 +204,55 @@ def slope(df, method: str) -> float:
     return float(np.polyfit(np.log(c.seconds), np.log(c.relMSE), 1)[0])
 
 
+def curve_ratios(df, method: str, lo: float = 0.0, hi: float = float("inf")
+                 ) -> tuple[list[tuple[float, float]], tuple[float, float] | None]:
+    """([(seconds, relMSE of the curve over the path tracer's)], (first, last) seconds compared) at
+    every point of either curve where both are measured (the overlap of their time ranges, within
+    [lo, hi]), each interpolated log-log between its own points. Both curves' points count: a
+    curve that skips a budget where the path tracer catches up must not pass for meeting it there."""
+    path = df[df.method == "mitsuba path"].sort_values("seconds")
+    curve = df[df.method == method].sort_values("seconds")
+    if len(path) < 1 or len(curve) < 1:
+        return [], None
+    a = max(lo, float(path.seconds.min()), float(curve.seconds.min()))
+    b = min(hi, float(path.seconds.max()), float(curve.seconds.max()))
+    if a > b:
+        return [], None
+    ts = sorted({float(t) for t in np.concatenate([path.seconds, curve.seconds]) if a <= t <= b})
+
+    def at(c, t):
+        return np.exp(np.interp(np.log(t), np.log(c.seconds), np.log(c.relMSE)))
+    return [(t, float(at(curve, t) / at(path, t))) for t in ts], (a, b)
+
+
 def goal_verdict(df, estimator: str, prefix: str) -> str:
     """Issue 14's goal for one estimator on one scene, per curve (photons and eye samples per
-    pass): where its ratio to the path tracer is within the goal, where not and by how much,
-    which budgets of 10 ms - 1 s could not be compared (no path-tracer point there), and the
-    curves' slopes, which say why the ratio moves. The goal is met where one curve meets it at
-    every budget compared (a user picks one setting, not the best point of each)."""
+    pass): where its ratio to the path tracer is within the goal, where not and by how much (at
+    the points of both curves, curve_ratios), the range of 10 ms - 1 s that could be compared
+    (where both have points), and the curves' slopes, which say why the ratio moves. The goal is
+    met where one curve meets it at every budget compared (a user picks one setting, not the best
+    point of each)."""
     sc = str(df.scene.iloc[0])
     goal = ESTIMATOR_GOALS.get(sc)
     if goal is None:
         return ""
     lo, hi = GOAL_BUDGETS
-    path = df[df.method == "mitsuba path"]
     s_path = slope(df, "mitsuba path")
     curves = []
     for m in [m for m in dict.fromkeys(df.method) if m.startswith(prefix)]:
-        rs = [r for r in ratios(df[(df.method == m) | (df.method == "mitsuba path")], m) if lo <= r[1] <= hi]
+        rs, span = curve_ratios(df, m, lo, hi)
         if rs:
-            curves.append((m, [(t, v) for _, t, v in rs if v > goal], slope(df, m)))
+            curves.append((m, [(t, v) for t, v in rs if v > goal], span, slope(df, m)))
     if not curves:
         return f"Issue 14's goal for {estimator} (at most {goal:g}x from 10 ms to 1 s): not determined (no point in range)."
-    covered = (max(lo, float(path.seconds.min())), min(hi, float(path.seconds.max())))
-    met = [m for m, bad, _ in curves if not bad]
+    met = [m for m, bad, _, _ in curves if not bad]
     parts = [f"Issue 14's goal for {estimator} (at most {goal:g}x the path tracer's relMSE from 10 ms to 1 s): "
              + (f"**met** by {', '.join(met)} at every budget compared" if met else "**not met** by any curve")
-             + f"; compared from {covered[0] * 1e3:.0f} to {covered[1] * 1e3:.0f} ms (the path tracer's points)."]
-    for m, bad, s_est in curves:
-        parts.append(f"{m}: " + ("within the goal" if not bad else
-                                 ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms ({v / goal:.1f}x the goal)" for t, v in bad))
+             + " (compared at both curves' points where both were measured)."]
+    for m, bad, (a, b), s_est in curves:
+        parts.append(f"{m} ({a * 1e3:.0f} to {b * 1e3:.0f} ms): "
+                     + ("within the goal" if not bad else
+                        ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms ({v / goal:.1f}x the goal)" for t, v in bad))
                      + f"; relMSE falls as time^{s_est:.2f} (the path tracer's time^{s_path:.2f}), so the ratio "
                      + ("grows" if s_est > s_path else "shrinks") + " with the budget.")
     return " ".join(parts)

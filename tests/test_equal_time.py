@@ -57,8 +57,8 @@ def test_goal_verdict_says_where_and_by_how_much():
     df = pd.DataFrame(rows)
     text = equal_time.goal_verdict(df, "nee", "nee ")
     # ratios 0.2, 0.4, 0.8: the last misses the 0.5 goal by 1.6x
-    assert "not met" in text and "0.80 at 160 ms (1.6x the goal)" in text and "10 to 160 ms" in text
-    assert "nee 1M/pass: 0.80 at 160 ms" in text
+    assert "not met" in text and "0.80 at 160 ms (1.6x the goal)" in text
+    assert "nee 1M/pass (10 to 160 ms): 0.80 at 160 ms" in text
     assert "time^-0.50 (the path tracer's time^-1.00)" in text and "grows" in text
     # A second curve of the same estimator (more eye samples per pass) that stays within the goal
     # meets it; the first curve's miss is still listed.
@@ -66,7 +66,30 @@ def test_goal_verdict_says_where_and_by_how_much():
              for s, t, e in ((1, 0.012, 0.02), (4, 0.05, 0.005), (16, 0.15, 0.002))]
     two = pd.concat([df, pd.DataFrame(rows2)], ignore_index=True)
     text = equal_time.goal_verdict(two, "nee", "nee ")
-    assert "met** by nee 256K/pass, 8 spp at every budget" in text and "nee 1M/pass: 0.80 at 160 ms" in text
+    assert "met** by nee 256K/pass, 8 spp at every budget" in text and "nee 1M/pass (10 to 160 ms): 0.80 at 160 ms" in text
+    assert "nee 256K/pass, 8 spp (12 to 150 ms): within the goal" in text
     df.loc[df.method == "nee 1M/pass", "relMSE"] *= 0.5
     assert "met** by nee 1M/pass at every budget compared" in equal_time.goal_verdict(df, "nee", "nee ")
     assert equal_time.estimator_method("nee", 1 << 18, 8) == "nee 256K/pass, 8 spp"
+
+
+def test_goal_verdict_compares_at_the_path_tracers_points_too():
+    """A curve whose own points avoid the budget where the path tracer catches up does not meet the
+    goal there: the ratio is taken at both curves' points (each interpolated log-log), as in the
+    H100 cornell-glass run where nee 256K/pass, 8 spp had points at 29 and 104 ms (ratios 0.3) and
+    the next at 402 ms, past the path tracer's last point (380 ms), where the two had met."""
+    import pandas as pd
+
+    from harness import equal_time
+    rows = [dict(scene="cornell-glass", method="mitsuba path", setting=s, seconds=t, relMSE=e)
+            for s, t, e in ((16, 0.01, 0.1), (64, 0.03, 0.03), (256, 0.1, 0.008), (1024, 0.38, 0.0025))]
+    rows += [dict(scene="cornell-glass", method="nee 256K/pass, 8 spp", setting=s, seconds=t, relMSE=e)
+             for s, t, e in ((4, 0.029, 0.0052), (16, 0.104, 0.0028), (64, 0.402, 0.0024))]
+    df = pd.DataFrame(rows)
+    rs, span = equal_time.curve_ratios(df, "nee 256K/pass, 8 spp", *equal_time.GOAL_BUDGETS)
+    assert span == (0.029, 0.38) and [t for t, _ in rs] == [0.029, 0.03, 0.1, 0.104, 0.38]
+    assert all(v < 0.5 for t, v in rs if t < 0.2) and rs[-1][1] > 0.9  # caught up at 380 ms
+    # The curve's own points alone (the old rule) would all be within the goal.
+    assert all(v <= 0.5 for _, _, v in equal_time.ratios(df, "nee 256K/pass, 8 spp"))
+    text = equal_time.goal_verdict(df, "nee", "nee ")
+    assert "not met" in text and "at 380 ms" in text and "(29 to 380 ms)" in text
