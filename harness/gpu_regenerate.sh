@@ -19,10 +19,8 @@ if [ ! -f "$et/cornell-glass.csv" ]; then
     --out-dir "$et" 2>&1 | grep -v "it/s\]" | tail -n 4
 fi
 (cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
-# Issue 14's Conference goal: every estimator within 1 s against the committed reference (its
-# EXRs stay there: the PNGs, panel and CSV come back).
-es=$HOME/results/estimators
-if [ ! -f "$es/results.csv" ]; then
-  python3 -m harness estimator-study conference --device cuda:0 --budget 1.0 --out-dir "$es" 2>&1 | tail -n 8
-fi
-(cd "$HOME/results" && tar czf "${OUT:-.}/estimators.tar.gz" estimators/*.csv estimators/*.png 2>/dev/null)
+# Issue 14's Conference goal: every estimator within 1 s against the committed reference (needs
+# the metric wheels of .whl/: harness/gpu_estimator_study.sh).
+[ -f "$HOME/results/estimators/results.csv" ] || bash "$here/gpu_estimator_study.sh" 1.0
+[ -f "$HOME/results/estimators/results.csv" ] && (cd "$HOME/results" && tar czf "${OUT:-.}/estimators.tar.gz" \
+  estimators/*.csv estimators/*.png estimators/README.md)
