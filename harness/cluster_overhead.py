@@ -121,6 +121,29 @@ def _spread(s) -> str:
     return f"{s.median():.3f} ({s.min():.3f}–{s.max():.3f})" if len(s) > 1 else f"{s.median():.3f}"
 
 
+def _timed(df):
+    """The timed rows (the warm-up pairs are left out; all rows where there are no others)."""
+    timed = df[~df["warmup"].astype(bool)]
+    return df if timed.empty else timed
+
+
+def headline(df) -> str:
+    """The overhead of `--cluster local` over one device (median wall times), the photon passes'
+    own ratio and whether every image was bit-identical; empty without rows of both modes."""
+    timed = _timed(df)
+    d, c = timed[timed["mode"] == "device"], timed[timed["mode"] == "cluster"]
+    if d.empty or c.empty:
+        return ""
+    over = c["wall_s"].median() - d["wall_s"].median()
+    return (f"**Overhead of `--cluster local`: {over:+.3f} s per render** "
+            f"({c['wall_s'].median() / d['wall_s'].median():.2f}x the device's wall time); "
+            f"the photon passes themselves: {c['photon_pass_s'].median():.3f} s against "
+            f"{d['photon_pass_s'].median():.3f} s "
+            f"({c['photon_pass_s'].median() / max(d['photon_pass_s'].median(), 1e-12):.2f}x). "
+            f"Images: {'bit-identical in every run' if df['identical'].astype(bool).all() else 'NOT all bit-identical'} "
+            "(each against the first device image).")
+
+
 def report(csv: Path, out_dir: Path) -> Path:
     """reports/cluster/README.md and cluster_overhead.png from measure()'s CSV."""
     import matplotlib
@@ -129,9 +152,7 @@ def report(csv: Path, out_dir: Path) -> Path:
     import pandas as pd
     df = pd.read_csv(csv)
     out_dir.mkdir(parents=True, exist_ok=True)
-    timed = df[~df["warmup"].astype(bool)]
-    if timed.empty:
-        timed = df
+    timed = _timed(df)
     e = df.iloc[0]
     med = {m: timed[timed["mode"] == m] for m in MODES}
     lines = ["# `--cluster local` against one device (issue 16)", "",
@@ -151,16 +172,8 @@ def report(csv: Path, out_dir: Path) -> Path:
         ident = "yes" if g["identical"].astype(bool).all() else f"**no** ({(~g['identical'].astype(bool)).sum()} differ)"
         lines.append(f"| {m} | " + " | ".join(_spread(g[c]) for c, _ in COLUMNS)
                      + f" | {int(g['workers'].iloc[0])} | {ident} |")
-    if not med["device"].empty and not med["cluster"].empty:
-        d, c = med["device"], med["cluster"]
-        over = c["wall_s"].median() - d["wall_s"].median()
-        lines += ["", f"**Overhead of `--cluster local`: {over:+.3f} s per render** "
-                  f"({c['wall_s'].median() / d['wall_s'].median():.2f}x the device's wall time); "
-                  f"the photon passes themselves: {c['photon_pass_s'].median():.3f} s against "
-                  f"{d['photon_pass_s'].median():.3f} s "
-                  f"({c['photon_pass_s'].median() / max(d['photon_pass_s'].median(), 1e-12):.2f}x). "
-                  f"Images: {'bit-identical in every run' if df['identical'].astype(bool).all() else 'NOT all bit-identical'} "
-                  "(each against the first device image)."]
+    if head := headline(df):
+        lines += ["", head]
     warm = df[df["warmup"].astype(bool)]
     if not warm.empty:
         lines += ["", "Warm-up (first) runs, not in the medians: "
@@ -174,8 +187,8 @@ def report(csv: Path, out_dir: Path) -> Path:
               f"- date(s): {', '.join(sorted(map(str, df['date'].unique())))}",
               f"- results: `{csv.name}` (one row per run); regenerate with "
               f"`python -m harness.cluster_overhead report {csv}`", ""]
-    readme = out_dir / "README.md"
-    readme.write_text("\n".join(lines))
+    from harness.imageio import write_atomic_text
+    readme = write_atomic_text(out_dir / "README.md", "\n".join(lines))
     # Plot: median wall time split into connect / render / shutdown, beside the photon passes.
     fig, ax = plt.subplots(figsize=(6, 3.2))
     y = np.arange(len(MODES))

@@ -34,7 +34,8 @@ from pathlib import Path
 MANIFEST = "manifest.json"
 SCRIPTS = ("device_pack.py", "setup.sh", "stash.sh")
 MANIFEST_ROOM = 64 * 1024  # a part's scripts and manifest count towards its size
-ORDER = ("warp", "ray", "scenes", "mitsuba")  # warp first: most runs need only it; mitsuba last (rarely needed)
+# warp first; mitsuba (every scene loads through it) and the estimator study's metrics last
+ORDER = ("warp", "ray", "scenes", "mitsuba", "metrics")
 TARGET = {"python_version": "3.12", "python_full_version": "3.12.0", "implementation_name": "cpython",
           "platform_python_implementation": "CPython", "sys_platform": "linux", "platform_system": "Linux",
           "os_name": "posix", "platform_machine": "x86_64"}

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Packs what the GPU machine lacks (Python 3.12, x86-64): warp-lang, mitsuba + drjit, and
-# ray[client] with its dependencies, and the Conference mesh, into parts that each fit one call beside the work tree:
-#   PART = 64 MiB - (tracked + untracked-not-ignored files) - 1 MiB margin.
+# Packs what the GPU machine lacks (Python 3.12, x86-64): warp-lang, mitsuba + drjit, ray[client]
+# with its dependencies, the external meshes and the metric libraries (OpenEXR, flip-evaluator,
+# colour-science), into parts that each fit one call beside the work tree:
+#   PART = 64 MiB - (tracked + untracked-not-ignored files) - MARGIN_MIB (default 7 MiB).
 # Run from the project root:   bash harness/device_pack.sh
 # Writes (git-ignored via .git/info/exclude) .device-parts/p0 ... pN, each with its chunk files,
 # manifest.json, device_pack.py, setup.sh and stash.sh (README, "GPU machine set-up", says which
@@ -10,6 +11,7 @@
 # tarballs: ../shared/device/pack.sh's, run first where they are missing).
 set -euo pipefail
 WARP=${WARP_VERSION:-1.19.0}; MI=${MITSUBA_VERSION:-3.9.1}; DRJIT=${DRJIT_VERSION:-1.5.0}; RAY=${RAY_VERSION:-2.40.0}
+EXR=${OPENEXR_VERSION:-3.5.3}; FLIP=${FLIP_VERSION:-1.7}; COLOUR=${COLOUR_VERSION:-0.4.7}
 root=$(git rev-parse --show-toplevel); cd "$root"
 py=${PYTHON:-python3}
 venv_py=${VENV_PYTHON:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo ../main/.venv/bin/python )}
@@ -38,9 +40,23 @@ sc=$cache/scenes-v2.tar.xz
 [ -f "$sc" ] || { tar -C ../shared/scenes --dereference -cf - conference chair sponza cornell-box README.md \
                   | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"; }
 
+# the estimator study's metric libraries, which the machine lacks (it has scipy and scikit-image):
+# OpenEXR, flip-evaluator and colour-science at the .venv's versions, unpacked flat into the site
+mt=$cache/metrics-exr$EXR-flip$FLIP-colour$COLOUR.tar.xz
+if [ ! -f "$mt" ]; then
+  rm -rf "$cache/mw" "$cache/mx" && mkdir -p "$cache/mw" "$cache/mx"
+  $py -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+      --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+      -d "$cache/mw" "OpenEXR==$EXR" "flip-evaluator==$FLIP" "colour-science==$COLOUR"
+  $py -c 'import sys, zipfile; [zipfile.ZipFile(w).extractall(sys.argv[1]) for w in sys.argv[2:]]' "$cache/mx" "$cache"/mw/*.whl
+  (cd "$cache/mx" && tar -cf - .) | xz -T0 -6 > "$mt.tmp" && mv "$mt.tmp" "$mt"; rm -rf "$cache/mx"
+fi
+
 # --files0-from: one du over every file (xargs may split the list and print several totals)
 tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- | tail -1 | cut -f1)
-part=$(( 64 * 1024 * 1024 - tree - 1024 * 1024 ))
+# MARGIN_MIB: room for the tree to grow (new reports) before the parts must be cut again
+part=$(( 64 * 1024 * 1024 - tree - ${MARGIN_MIB:-7} * 1024 * 1024 ))
 echo "tree $tree bytes -> part size $part bytes"
 $py harness/device_pack.py split --out .device-parts --part-size "$part" \
-    warp="$wm/warp.tar.xz" ray="$rc/ray.tar.xz:$rc/wheels.json" scenes="$sc@scenes" mitsuba="$wm/mitsuba.tar.xz"
+    warp="$wm/warp.tar.xz" ray="$rc/ray.tar.xz:$rc/wheels.json" scenes="$sc@scenes" mitsuba="$wm/mitsuba.tar.xz" \
+    metrics="$mt"

@@ -3,8 +3,8 @@
 # `--cluster local` (harness/cluster_overhead.py), REPEATS timed pairs after a warm-up pair, into
 # $OUT/cluster/results.csv (+ README.md and the plot, written there from it; copy the folder to
 # reports/cluster/ here, or regenerate with `python -m harness.cluster_overhead report CSV`).
-# Usage (after `source .device-parts/p3/setup.sh warp ray scenes mitsuba`: the scene loads through
-# Mitsuba; or `source $HOME/device-site/setup.sh`):
+# Usage (after `source .device-parts/p4/setup.sh warp ray scenes mitsuba metrics`: the scene loads
+# through Mitsuba; or `source $HOME/device-site/setup.sh`):
 #   PHOTONBENCH_GIT_COMMIT=<commit> bash harness/gpu_cluster_overhead.sh [REPEATS]
 set -euo pipefail
 : "${PHOTONBENCH_GIT_COMMIT:?set PHOTONBENCH_GIT_COMMIT=\$(git rev-parse --short HEAD) in the command}"

@@ -1,24 +1,17 @@
 #!/usr/bin/env bash
-# Issue 14's Conference goal on the GPU machine (after `source .device-parts/p3/setup.sh warp scenes
-# mitsuba` or `source $HOME/device-site/setup.sh`): every estimator within BUDGET s of GPU time
-# against the committed reference. Its metrics need OpenEXR, flip-evaluator and colour-science,
-# which the machine lacks: their cp312 wheels travel in .whl/ (README, "GPU machine set-up"), in
-# this call's carry or stashed into $HOME/whl by an earlier one. Writes $OUT/estimators.tar.gz
-# (results.csv, README.md, the PNGs and the panel; the EXRs stay there). Back here:
-# bash harness/gpu_collect.sh FILES_AT
+# Issue 14's Conference goal on the GPU machine (after `source .device-parts/p4/setup.sh warp ray
+# scenes mitsuba metrics` or `source $HOME/device-site/setup.sh`): every estimator within BUDGET s
+# of GPU time against the committed reference. Its metrics need OpenEXR, flip-evaluator and
+# colour-science, which the machine lacks: the `metrics` bundle of harness/device_pack.sh. Writes
+# $OUT/estimators.tar.gz (results.csv, README.md, the PNGs and the panel; the EXRs stay there).
+# Back here: bash harness/gpu_collect.sh FILES_AT
 #   Usage: PHOTONBENCH_GIT_COMMIT=<commit> bash harness/gpu_estimator_study.sh [BUDGET]
 set -euo pipefail
 : "${PHOTONBENCH_GIT_COMMIT:?set PHOTONBENCH_GIT_COMMIT to the commit of this working tree}"
 export PYTHONUNBUFFERED=1 PHOTONBENCH_CACHE=${PHOTONBENCH_CACHE:-$HOME/pbcache}
 export PHOTONBENCH_SCENE_PATH=${PHOTONBENCH_SCENE_PATH:-$HOME/scenes}
-shopt -s nullglob
-whl=("$HOME"/whl/*.whl .whl/*.whl)
-if [ ${#whl[@]} -gt 0 ]; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/xsite" "${whl[@]}"
-  export PYTHONPATH=$HOME/xsite${PYTHONPATH:+:$PYTHONPATH}
-fi
 python3 -c "import OpenEXR, flip_evaluator, colour" 2>/dev/null \
-  || { echo "gpu_estimator_study.sh: OpenEXR, flip-evaluator or colour-science missing: carry .whl (README)" >&2; exit 1; }
+  || { echo "gpu_estimator_study.sh: OpenEXR, flip-evaluator or colour-science missing: set up the metrics bundle" >&2; exit 1; }
 res=$HOME/results
 mkdir -p "$res"
 python3 -m harness estimator-study conference --device cuda:0 --budget "${1:-1.0}" --out-dir "$res/estimators" 2>&1 \

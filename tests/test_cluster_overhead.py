@@ -22,3 +22,26 @@ def test_tiny_cpu_run_and_report(tmp_path):
     text = (tmp_path / "cluster" / "README.md").read_text()
     assert "Overhead of `--cluster local`" in text and "bit-identical in every run" in text
     assert (tmp_path / "cluster" / "cluster_overhead.png").stat().st_size > 1000
+
+
+def test_headline_from_the_committed_gpu_rows(tmp_path):
+    """The README's results section quotes the cluster report's headline (medians of the timed
+    rows, warm-ups left out), and says so when an image was not bit-identical."""
+    from pathlib import Path
+
+    from harness import report
+    committed = Path(__file__).resolve().parents[1] / "reports" / "cluster" / "results.csv"
+    if not committed.is_file():
+        pytest.skip("no committed cluster results")
+    df = pd.read_csv(committed, dtype={"git_commit": str})
+    timed = df[~df["warmup"].astype(bool)]
+    over = (timed[timed["mode"] == "cluster"]["wall_s"].median() - timed[timed["mode"] == "device"]["wall_s"].median())
+    head = co.headline(df)
+    assert f"{over:+.3f} s per render" in head and "bit-identical in every run" in head
+    (tmp_path / "cluster").mkdir()
+    bad = df.copy()
+    bad.loc[bad.index[-1], "identical"] = False
+    bad.to_csv(tmp_path / "cluster" / "results.csv", index=False)
+    lines = " ".join(report._h_cluster(tmp_path))
+    assert "**cluster** (`reports/cluster`;" in lines and "NOT all bit-identical" in lines
+    assert co.headline(df[df["mode"] == "device"]) == ""
