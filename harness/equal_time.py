@@ -163,7 +163,7 @@ def ratios(df, prefix: str = PROGRESSIVE) -> list[tuple[str, float, float]]:
         return out
     for _, r in prog.iterrows():
         if path.seconds.min() <= r.seconds <= path.seconds.max():
-            pe = np.exp(np.interp(np.log(r.seconds), np.log(path.seconds), np.log(path.relMSE)))
+            pe = _loglog(path, r.seconds)
             out.append((f"{r.method.removeprefix(prefix).strip()} x {r.setting}", float(r.seconds),
                         float(r.relMSE / pe)))
     return out
@@ -212,17 +212,19 @@ def curve_ratios(df, method: str, lo: float = 0.0, hi: float = float("inf")
     curve that skips a budget where the path tracer catches up must not pass for meeting it there."""
     path = df[df.method == "mitsuba path"].sort_values("seconds")
     curve = df[df.method == method].sort_values("seconds")
-    if len(path) < 1 or len(curve) < 1:
+    if path.empty or curve.empty:
         return [], None
     a = max(lo, float(path.seconds.min()), float(curve.seconds.min()))
     b = min(hi, float(path.seconds.max()), float(curve.seconds.max()))
     if a > b:
         return [], None
     ts = sorted({float(t) for t in np.concatenate([path.seconds, curve.seconds]) if a <= t <= b})
+    return [(t, float(_loglog(curve, t) / _loglog(path, t))) for t in ts], (a, b)
 
-    def at(c, t):
-        return np.exp(np.interp(np.log(t), np.log(c.seconds), np.log(c.relMSE)))
-    return [(t, float(at(curve, t) / at(path, t))) for t in ts], (a, b)
+
+def _loglog(curve, t: float) -> float:
+    """A curve's relMSE at time t, interpolated log-log between its points (sorted by seconds)."""
+    return float(np.exp(np.interp(np.log(t), np.log(curve.seconds), np.log(curve.relMSE))))
 
 
 def goal_verdict(df, estimator: str, prefix: str) -> str:

@@ -4,6 +4,7 @@
 # of GPU time against the committed reference. Its metrics need OpenEXR, flip-evaluator and
 # colour-science, which the machine lacks: the `metrics` bundle of harness/device_pack.sh. Writes
 # $OUT/estimators.tar.gz (results.csv, README.md, the PNGs and the panel; the EXRs stay there).
+# Resumable like gpu_bench.sh: where $HOME/results/estimators/results.csv exists it only packs it.
 # Back here: bash harness/gpu_collect.sh FILES_AT
 #   Usage: PHOTONBENCH_GIT_COMMIT=<commit> bash harness/gpu_estimator_study.sh [BUDGET]
 set -euo pipefail
@@ -14,6 +15,8 @@ python3 -c "import OpenEXR, flip_evaluator, colour" 2>/dev/null \
   || { echo "gpu_estimator_study.sh: OpenEXR, flip-evaluator or colour-science missing: set up the metrics bundle" >&2; exit 1; }
 res=$HOME/results
 mkdir -p "$res"
-python3 -m harness estimator-study conference --device cuda:0 --budget "${1:-1.0}" --out-dir "$res/estimators" 2>&1 \
-  | grep -v "it/s\]"
+if [ ! -f "$res/estimators/results.csv" ]; then
+  python3 -m harness estimator-study conference --device cuda:0 --budget "${1:-1.0}" --out-dir "$res/estimators" 2>&1 \
+    | grep -v "it/s\]"
+fi
 (cd "$res" && tar czf "$(cd "${OUT:-.}" && pwd)/estimators.tar.gz" estimators/*.csv estimators/*.png estimators/README.md)

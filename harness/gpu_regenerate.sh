@@ -21,6 +21,4 @@ fi
 (cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
 # Issue 14's Conference goal: every estimator within 1 s against the committed reference (needs
 # the metrics bundle: harness/gpu_estimator_study.sh).
-[ -f "$HOME/results/estimators/results.csv" ] || bash "$here/gpu_estimator_study.sh" 1.0
-[ -f "$HOME/results/estimators/results.csv" ] && (cd "$HOME/results" && tar czf "${OUT:-.}/estimators.tar.gz" \
-  estimators/*.csv estimators/*.png estimators/README.md)
+bash "$here/gpu_estimator_study.sh" 1.0

@@ -592,8 +592,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         row.update(rays=len(o), mismatches=a["disagree"], cracks_excused=a["excused"],
                    validated=bool(a["disagree"] <= PEER_MISMATCH_FRACTION * len(o)),
                    validation=f"the built scene's closest hits on a {MITSUBA_BUILD_RAYS}x{MITSUBA_BUILD_RAYS} frame "
-                              f"of camera rays vs {REFERENCE[0]}/{REFERENCE[1]} (t within {T_REL_PEER:g} relative, "
-                              f"rays through edge cracks excused)")
+                              f"of camera rays: {PEER_VALIDATION}")
     else:
         row["validation"] = "none: Warp's BVH is not readable from Python (time only)"
     return row
