@@ -70,7 +70,7 @@ def test_speculation_visits_local_stacks_leaves(scene, kind):
 @pytest.mark.parametrize("algo", ["local-stack", "short-stack", "ropes"])
 def test_vector_loads_bit_identical(scene, algo):
     tr = Tracer(scene, algo, "cpu")
-    ref = trace(tr, {})
+    ref = trace(tr, {"vector_loads": False})
     got = trace(tr, {"vector_loads": True})
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
@@ -78,6 +78,8 @@ def test_vector_loads_bit_identical(scene, algo):
     v4 = tr.accel.ref_verts4.numpy()
     np.testing.assert_array_equal(v4[:, :3], tr.accel.ref_verts.numpy())
     np.testing.assert_array_equal(v4[0::3, 3].view(np.int32), tr.accel.leaf_tris.numpy())
+    if algo == "ropes":  # and of the leaves' boxes
+        np.testing.assert_array_equal(tr.accel.leaf_box4.numpy()[:, :3], tr.accel.leaf_box.numpy())
 
 
 @pytest.mark.parametrize("n", [1, 31, 33, 400])

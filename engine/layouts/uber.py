@@ -30,13 +30,14 @@ class UberParams:
     counter (one atomic per warp), so warps that finish early take more (load balance),
     `grid_stride` false compiles Warp's lean one-ray-per-thread kernel instead, `fast_math`
     compiles with --use_fast_math, `vector_loads` reads a node in one 64-bit load and a
-    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only)."""
+    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only; the
+    default since it measured 9-20% faster on an H100, reports/traversal)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
     grid_stride: bool = True
     fast_math: bool = False
-    vector_loads: bool = False
+    vector_loads: bool = True
     work_fetch: str = "static"
 
     @classmethod

@@ -43,6 +43,7 @@ class KdAccel:
     mesh: wp.uint64  # wp.Mesh id, for the warp-bvh baseline (0 otherwise)
     ropes: wp.array(dtype=wp.int32)        # ropes only (engine/traversal/ropes.py): 6 per leaf, else 1 dummy
     leaf_box: wp.array(dtype=wp.vec3)      # ropes only: (lo, hi) per leaf, else 1 dummy
+    leaf_box4: wp.array(dtype=wp.vec4)     # ropes with vector loads only (ensure_ref_verts4): leaf_box as float4
 
 
 @wp.struct
@@ -82,10 +83,32 @@ def fetch_node_v(accel: KdAccel, node: int):
 NODE_FETCH = {False: fetch_node, True: fetch_node_v}  # by `vector_loads`
 
 
+@wp.func
+def fetch_leaf_box(accel: KdAccel, leaf: int):
+    """-> (lo, hi) of a leaf's box (ropes)."""
+    return accel.leaf_box[2 * leaf], accel.leaf_box[2 * leaf + 1]
+
+
+@wp.func
+def fetch_leaf_box_v(accel: KdAccel, leaf: int):
+    """fetch_leaf_box in two 128-bit loads (KdAccel.leaf_box4)."""
+    lo = ldg_vec4(accel.leaf_box4, 2 * leaf)
+    hi = ldg_vec4(accel.leaf_box4, 2 * leaf + 1)
+    return wp.vec3(lo[0], lo[1], lo[2]), wp.vec3(hi[0], hi[1], hi[2])
+
+
+LEAF_BOX_FETCH = {fetch_node: fetch_leaf_box, fetch_node_v: fetch_leaf_box_v}  # the same choice as the node fetch
+
+
 def ensure_ref_verts4(accel: KdAccel, device) -> KdAccel:
     """Fill accel.ref_verts4 for vector loads, once per accelerator: ref_verts padded to
     float4 (three 16-byte loads per triangle); the first vertex's w holds the bits of
-    leaf_tris[q], so a hit needs no load of its triangle index."""
+    leaf_tris[q], so a hit needs no load of its triangle index. Where the ropes strategy has
+    uploaded leaf boxes, leaf_box4 gets them as float4 too (two 16-byte loads per leaf)."""
+    if accel.leaf_box.shape[0] > 1 and accel.leaf_box4.shape[0] != accel.leaf_box.shape[0]:
+        b = np.zeros((accel.leaf_box.shape[0], 4), np.float32)
+        b[:, :3] = accel.leaf_box.numpy()
+        accel.leaf_box4 = wp.array(b, dtype=wp.vec4, device=device)
     n = accel.ref_verts.shape[0]
     if accel.ref_verts4.shape[0] == n:
         return accel
@@ -150,6 +173,7 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.mesh = wp.uint64(0)
     a.ropes = wp.full(1, -1, dtype=wp.int32, device=device)  # filled by the ropes strategy's prepare_tree
     a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)
+    a.leaf_box4 = wp.zeros(1, dtype=wp.vec4, device=device)
     return a
 
 
