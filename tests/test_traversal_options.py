@@ -131,3 +131,18 @@ def test_profile_spec_takes_the_options():
     assert lp == {"vector_loads": True, "max_blocks": 1056, "work_fetch": "dynamic"}
     get_strategy(algo, sp)
     get_layout(layout, lp)
+
+
+def test_vector_loads_default_follows_the_strategy():
+    """Unset, `vector_loads` is the strategy's default: on for local-stack, kd-restart and ropes
+    (faster on the H100), off for short-stack (slower there); set, it wins for every strategy."""
+    from engine.layouts.uber import UberParams
+    from engine.traversal import get_strategy
+    unset, on, off = UberParams.from_params({}), UberParams.from_params({"vector_loads": True}), \
+        UberParams.from_params({"vector_loads": False})
+    assert unset.vector_loads is None
+    for name, default in (("local-stack", True), ("kd-restart", True), ("ropes", True), ("short-stack", False)):
+        s = get_strategy(name)
+        assert unset.loads(s) is default and on.loads(s) is True and off.loads(s) is False, name
+    with pytest.raises(ValueError, match="vector_loads must be true or false"):
+        UberParams.from_params({"vector_loads": "yes"})

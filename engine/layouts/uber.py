@@ -30,14 +30,16 @@ class UberParams:
     counter (one atomic per warp), so warps that finish early take more (load balance),
     `grid_stride` false compiles Warp's lean one-ray-per-thread kernel instead, `fast_math`
     compiles with --use_fast_math, `vector_loads` reads a node in one 64-bit load and a
-    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only; the
-    default since it measured 9-20% faster on an H100, reports/traversal)."""
+    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only); unset,
+    the strategy's `vector_loads_default` decides: on for local-stack and ropes, which
+    measured 9-20% faster with them on an H100, and for kd-restart (not measured); off for
+    short-stack, which measured slower (reports/traversal, reports/traversal-scenes)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
     grid_stride: bool = True
     fast_math: bool = False
-    vector_loads: bool = True
+    vector_loads: bool | None = None  # None: the strategy's default (TraversalStrategy.vector_loads_default)
     work_fetch: str = "static"
 
     @classmethod
@@ -48,7 +50,8 @@ class UberParams:
                 raise ValueError(f"{k} must be true or false (got {d[k]!r})")
         p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)),
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
-                bool(d.pop("fast_math", cls.fast_math)), bool(d.pop("vector_loads", cls.vector_loads)),
+                bool(d.pop("fast_math", cls.fast_math)),
+                None if (v := d.pop("vector_loads", cls.vector_loads)) is None else bool(v),
                 str(d.pop("work_fetch", cls.work_fetch)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
@@ -63,6 +66,10 @@ class UberParams:
         if p.work_fetch == "dynamic" and not p.max_blocks:
             raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
+
+    def loads(self, strategy) -> bool:
+        """Whether this launch reads with vector loads: as set, else the strategy's default."""
+        return strategy.vector_loads_default if self.vector_loads is None else self.vector_loads
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
@@ -174,11 +181,11 @@ class Uber(Layout):
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
         s, p = tracer.strategy, self.params
-        return [frame_kernel(s.walk("closest", stats, p.vector_loads), s.walk("any", stats, p.vector_loads),
+        return [frame_kernel(s.walk("closest", stats, p.loads(s)), s.walk("any", stats, p.loads(s)),
                              ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
 
     def _accel(self, tracer):
-        if self.params.vector_loads and tracer.strategy.uses_kdtree:
+        if self.params.loads(tracer.strategy) and tracer.strategy.uses_kdtree:
             tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
         return tracer.accel
 
@@ -197,7 +204,7 @@ class Uber(Layout):
         accel = self._accel(tracer)
         counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats, p.vector_loads), p.compile_key(), p.dynamic),
+            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats, p.loads(tracer.strategy)), p.compile_key(), p.dynamic),
                       p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
                       **p.launch_options())
         return t, prim

@@ -20,6 +20,7 @@ class TraversalStrategy:
     name = ""
     Params = None
     uses_kdtree = True
+    vector_loads_default = True  # the uber layout's vector loads when its params leave them unset
     layouts = ("uber", "split", "multipass")  # kernel layouts it can run in
 
     def prepare(self, scene, accel, device):

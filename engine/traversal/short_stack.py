@@ -149,6 +149,9 @@ def make_walk(handle, stats: bool, depth: int, push_down: bool = True, fetch_nod
 class ShortStack(TraversalStrategy):
     name = "short-stack"
     Params = ShortStackParams
+    # Scalar loads: with vector loads it measured slower on an H100 (closest hits, cb6999e:
+    # chairs-1024 -24%, Conference and Sponza -1%; reports/traversal, reports/traversal-scenes).
+    vector_loads_default = False
 
     def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
         return make_walk(handle, stats, self.params.depth, self.params.push_down, fetch_node)
