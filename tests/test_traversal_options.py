@@ -70,7 +70,7 @@ def test_speculation_visits_local_stacks_leaves(scene, kind):
 @pytest.mark.parametrize("algo", ["local-stack", "short-stack", "ropes"])
 def test_vector_loads_bit_identical(scene, algo):
     tr = Tracer(scene, algo, "cpu")
-    ref = trace(tr, {})
+    ref = trace(tr, {"vector_loads": False})
     got = trace(tr, {"vector_loads": True})
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
@@ -78,6 +78,8 @@ def test_vector_loads_bit_identical(scene, algo):
     v4 = tr.accel.ref_verts4.numpy()
     np.testing.assert_array_equal(v4[:, :3], tr.accel.ref_verts.numpy())
     np.testing.assert_array_equal(v4[0::3, 3].view(np.int32), tr.accel.leaf_tris.numpy())
+    if algo == "ropes":  # and of the leaves' boxes
+        np.testing.assert_array_equal(tr.accel.leaf_box4.numpy()[:, :3], tr.accel.leaf_box.numpy())
 
 
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
@@ -129,3 +131,18 @@ def test_profile_spec_takes_the_options():
     assert lp == {"vector_loads": True, "max_blocks": 1056, "work_fetch": "dynamic"}
     get_strategy(algo, sp)
     get_layout(layout, lp)
+
+
+def test_vector_loads_default_follows_the_strategy():
+    """Unset, `vector_loads` is the strategy's default: on for local-stack, kd-restart and ropes
+    (faster on the H100), off for short-stack (slower there); set, it wins for every strategy."""
+    from engine.layouts.uber import UberParams
+    from engine.traversal import get_strategy
+    unset, on, off = UberParams.from_params({}), UberParams.from_params({"vector_loads": True}), \
+        UberParams.from_params({"vector_loads": False})
+    assert unset.vector_loads is None
+    for name, default in (("local-stack", True), ("kd-restart", True), ("ropes", True), ("short-stack", False)):
+        s = get_strategy(name)
+        assert unset.loads(s) is default and on.loads(s) is True and off.loads(s) is False, name
+    with pytest.raises(ValueError, match="vector_loads must be true or false"):
+        UberParams.from_params({"vector_loads": "yes"})
