@@ -30,6 +30,7 @@ OPTIONS = {
     "speculative": ({"speculative": True}, {}, [("local-stack", "uber"), ("local-stack", "split")]),
     "all": ({"speculative": True}, {"vector_loads": True, **DYNAMIC}, [("local-stack", "uber")]),
     "vector+dynamic": ({}, {"vector_loads": True, **DYNAMIC}, [("short-stack", "uber"), ("ropes", "uber")]),
+    "indexed": ({}, {"triangles": "indexed"}, KD_UBER),
 }
 # (algorithm, layout, option): every pair with its defaults, and the options above.
 PAIRS = ([(*p, "") for p in valid_pairs() if p != ("local-stack", "uber")]

@@ -82,6 +82,25 @@ def test_vector_loads_bit_identical(scene, algo):
         np.testing.assert_array_equal(tr.accel.leaf_box4.numpy()[:, :3], tr.accel.leaf_box.numpy())
 
 
+@pytest.mark.parametrize("algo", ["local-stack", "short-stack", "kd-restart", "ropes"])
+@pytest.mark.parametrize("kind", ["closest", "any"])
+def test_indexed_triangles_bit_identical(scene, algo, kind):
+    """Triangles read through leaf_tris from one record per triangle find the same hits as the
+    per-reference copies, with scalar and vector node loads, and test the same triangles."""
+    tr = Tracer(scene, algo, "cpu")
+    ref = trace(tr, {"vector_loads": False}, kind, stats=True)
+    for loads in (False, True):
+        got = trace(tr, {"vector_loads": loads, "triangles": "indexed"}, kind, stats=True)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+        np.testing.assert_array_equal(got[2], ref[2])
+    # one float4 record per triangle, its vertices in order
+    v4 = tr.accel.tri_verts4.numpy().reshape(-1, 3, 4)
+    assert len(v4) == len(scene.v0) < len(tr.accel.leaf_tris.numpy())
+    for k, v in enumerate((scene.v0, scene.v1, scene.v2)):
+        np.testing.assert_array_equal(v4[:, k, :3], np.asarray(v, np.float32))
+
+
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
 def test_dynamic_fetch_traces_every_ray_once(scene, n):
     tr = Tracer(scene, "local-stack", "cpu")
@@ -100,16 +119,18 @@ def test_frame_with_every_option(ray_type):
         tr = Tracer(sc, algo, "cpu", sp)
         timer = StageTimer("cpu", enabled=False)
         ref = get_layout("uber").frame(tr, ray_type, timer)
-        got = get_layout("uber", {"vector_loads": True, **DYNAMIC}).frame(tr, ray_type, timer)
-        np.testing.assert_array_equal(got.prim, ref.prim)
-        np.testing.assert_array_equal(got.colour, ref.colour)
-        assert got.rays == ref.rays
+        for extra in ({}, {"triangles": "indexed"}):
+            got = get_layout("uber", {"vector_loads": True, **DYNAMIC, **extra}).frame(tr, ray_type, timer)
+            np.testing.assert_array_equal(got.prim, ref.prim)
+            np.testing.assert_array_equal(got.colour, ref.colour)
+            assert got.rays == ref.rays
 
 
 @pytest.mark.parametrize("params, match", [
     ({"work_fetch": "dynamic"}, "needs max_blocks"),
     ({"max_blocks": 4, "work_fetch": "stealing"}, "work_fetch must be one of"),
     ({"vector_loads": "yes"}, "vector_loads must be true or false"),
+    ({"triangles": "packed"}, "triangles must be one of inline, indexed"),
 ])
 def test_layout_options_checked(params, match):
     with pytest.raises(PhotonbenchError, match=match):

@@ -13,7 +13,7 @@ import warp as wp
 
 from ..camera import CameraParams
 from ..errors import check_params
-from ..traversal.common import KdAccel, Side, ensure_ref_verts4, make_side
+from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, make_side
 from ..traversal.native import next_work
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
 from .registry import Layout, register
@@ -33,7 +33,10 @@ class UberParams:
     triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only); unset,
     the strategy's `vector_loads_default` decides: on for local-stack and ropes, which
     measured 9-20% faster with them on an H100, and for kd-restart (not measured); off for
-    short-stack, which measured slower (reports/traversal, reports/traversal-scenes)."""
+    short-stack, which measured slower (reports/traversal, reports/traversal-scenes).
+    `triangles` = "indexed" reads a leaf's triangles through leaf_tris from one float4 record
+    per triangle, in 128-bit loads, instead of from the per-reference copies in leaf order
+    ("inline"): one dependent load more, a quarter of the memory (kd-tree walks only)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
@@ -41,6 +44,7 @@ class UberParams:
     fast_math: bool = False
     vector_loads: bool | None = None  # None: the strategy's default (TraversalStrategy.vector_loads_default)
     work_fetch: str = "static"
+    triangles: str = "inline"
 
     @classmethod
     def from_params(cls, d: dict) -> "UberParams":
@@ -52,7 +56,7 @@ class UberParams:
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
                 bool(d.pop("fast_math", cls.fast_math)),
                 None if (v := d.pop("vector_loads", cls.vector_loads)) is None else bool(v),
-                str(d.pop("work_fetch", cls.work_fetch)))
+                str(d.pop("work_fetch", cls.work_fetch)), str(d.pop("triangles", cls.triangles)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
         if p.max_registers and not 16 <= p.max_registers <= 255:
@@ -63,6 +67,8 @@ class UberParams:
             raise ValueError("max_blocks needs grid_stride (a lean kernel cannot loop over rays)")
         if p.work_fetch not in WORK_FETCH:
             raise ValueError(f"work_fetch must be one of {', '.join(WORK_FETCH)} (got {p.work_fetch!r})")
+        if p.triangles not in TRIANGLES:
+            raise ValueError(f"triangles must be one of {', '.join(TRIANGLES)} (got {p.triangles!r})")
         if p.work_fetch == "dynamic" and not p.max_blocks:
             raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
@@ -70,6 +76,10 @@ class UberParams:
     def loads(self, strategy) -> bool:
         """Whether this launch reads with vector loads: as set, else the strategy's default."""
         return strategy.vector_loads_default if self.vector_loads is None else self.vector_loads
+
+    def walk(self, strategy, kind: str, stats: bool):
+        """The strategy's walk for leaf handler `kind` with these loads and triangle records."""
+        return strategy.walk(kind, stats, self.loads(strategy), self.triangles)
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
@@ -90,6 +100,7 @@ class UberParams:
 
 
 WORK_FETCH = ("static", "dynamic")
+TRIANGLES = ("inline", "indexed")
 
 
 def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math: bool = False) -> dict:
@@ -181,12 +192,15 @@ class Uber(Layout):
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
         s, p = tracer.strategy, self.params
-        return [frame_kernel(s.walk("closest", stats, p.loads(s)), s.walk("any", stats, p.loads(s)),
+        return [frame_kernel(p.walk(s, "closest", stats), p.walk(s, "any", stats),
                              ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
 
     def _accel(self, tracer):
-        if self.params.loads(tracer.strategy) and tracer.strategy.uses_kdtree:
-            tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
+        if tracer.strategy.uses_kdtree:
+            if self.params.triangles == "indexed":
+                tracer.accel = ensure_tri_verts4(tracer.accel, tracer.device)
+            if self.params.loads(tracer.strategy):
+                tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
         return tracer.accel
 
     def _counter(self, dev) -> list:
@@ -204,7 +218,7 @@ class Uber(Layout):
         accel = self._accel(tracer)
         counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats, p.loads(tracer.strategy)), p.compile_key(), p.dynamic),
+            wp.launch(rays_kernel(p.walk(tracer.strategy, kind, stats), p.compile_key(), p.dynamic),
                       p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
                       **p.launch_options())
         return t, prim

@@ -44,6 +44,7 @@ class KdAccel:
     ropes: wp.array(dtype=wp.int32)        # ropes only (engine/traversal/ropes.py): 6 per leaf, else 1 dummy
     leaf_box: wp.array(dtype=wp.vec3)      # ropes only: (lo, hi) per leaf, else 1 dummy
     leaf_box4: wp.array(dtype=wp.vec4)     # ropes with vector loads only (ensure_ref_verts4): leaf_box as float4
+    tri_verts4: wp.array(dtype=wp.vec4)    # indexed triangles only (ensure_tri_verts4): v0, v1, v2 of triangle t at 3t..3t+2
 
 
 @wp.struct
@@ -119,6 +120,20 @@ def ensure_ref_verts4(accel: KdAccel, device) -> KdAccel:
     return accel
 
 
+def ensure_tri_verts4(accel: KdAccel, device) -> KdAccel:
+    """Fill accel.tri_verts4 for indexed triangles, once per accelerator: each triangle's
+    three vertices once, as float4 (48 bytes a triangle instead of 48 bytes a reference),
+    reached through leaf_tris."""
+    n = accel.v0.shape[0]
+    if accel.tri_verts4.shape[0] == 3 * n:
+        return accel
+    v = np.zeros((n, 3, 4), np.float32)
+    for k, a in enumerate((accel.v0, accel.v1, accel.v2)):
+        v[:, k, :3] = a.numpy()
+    accel.tri_verts4 = wp.array(v.reshape(-1, 4), dtype=wp.vec4, device=device)
+    return accel
+
+
 @wp.func
 def pick(v: wp.vec3, axis: int) -> float:
     """v[axis] without a run-time index: a run-time index puts the vector in local memory."""
@@ -174,6 +189,7 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.ropes = wp.full(1, -1, dtype=wp.int32, device=device)  # filled by the ropes strategy's prepare_tree
     a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)
     a.leaf_box4 = wp.zeros(1, dtype=wp.vec4, device=device)
+    a.tri_verts4 = wp.zeros(1, dtype=wp.vec4, device=device)  # filled by ensure_tri_verts4 when used
     return a
 
 

@@ -27,6 +27,18 @@ def tri_vector(accel: KdAccel, i: int):
     return wp.vec3(a[0], a[1], a[2]), wp.vec3(b[0], b[1], b[2]), wp.vec3(c[0], c[1], c[2]), float_as_int(a[3])
 
 
+@wp.func
+def tri_indexed(accel: KdAccel, i: int):
+    """tri_vector from the triangle's own record (KdAccel.tri_verts4) through leaf_tris[i]: a
+    dependent 4-byte load first, but a quarter to a fifth of the bytes a reference copy takes
+    (kd-tree references per triangle: 3.7 on chairs, 4.9 on Conference)."""
+    tri = accel.leaf_tris[i]
+    a = ldg_vec4(accel.tri_verts4, 3 * tri)
+    b = ldg_vec4(accel.tri_verts4, 3 * tri + 1)
+    c = ldg_vec4(accel.tri_verts4, 3 * tri + 2)
+    return wp.vec3(a[0], a[1], a[2]), wp.vec3(b[0], b[1], b[2]), wp.vec3(c[0], c[1], c[2]), tri
+
+
 def make_closest_hit_leaf(fetch_tri, vector: bool):
     @wp.func
     def closest_hit_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, t_near: float,
@@ -92,3 +104,9 @@ HANDLERS = {"closest": closest_hit_leaf, "any": any_hit_leaf, "record": record_l
 # With vector loads (UberParams.vector_loads); recording leaves reads no triangles.
 VECTOR_HANDLERS = {"closest": make_closest_hit_leaf(tri_vector, True), "any": make_any_hit_leaf(tri_vector, True),
                    "record": record_leaf}
+# Indexed triangles (UberParams.triangles = "indexed"), read with vector loads.
+INDEXED_HANDLERS = {"closest": make_closest_hit_leaf(tri_indexed, True), "any": make_any_hit_leaf(tri_indexed, True),
+                    "record": record_leaf}
+# By UberParams.triangles and whether vector loads are on.
+LEAF_HANDLERS = {("inline", False): HANDLERS, ("inline", True): VECTOR_HANDLERS,
+                 ("indexed", False): INDEXED_HANDLERS, ("indexed", True): INDEXED_HANDLERS}

@@ -40,14 +40,16 @@ class TraversalStrategy:
         raise NotImplementedError
 
     @functools.cache
-    def walk(self, handler: str, stats: bool, vector_loads: bool = False):
+    def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline"):
         """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
-        128-bit loads (a kd-tree walk only: other accelerators ignore it)."""
+        128-bit loads, `triangles` = "indexed" reads a leaf's triangles through their indices
+        (128-bit loads) instead of from per-reference copies (kd-tree walks only: other
+        accelerators ignore both)."""
         from .common import NODE_FETCH
-        from .leaf import HANDLERS, VECTOR_HANDLERS
+        from .leaf import LEAF_HANDLERS
         vector_loads = vector_loads and self.uses_kdtree
-        return self.make_walk((VECTOR_HANDLERS if vector_loads else HANDLERS)[handler], stats,
-                              NODE_FETCH[vector_loads])
+        triangles = triangles if self.uses_kdtree else "inline"
+        return self.make_walk(LEAF_HANDLERS[triangles, vector_loads][handler], stats, NODE_FETCH[vector_loads])
 
     def __hash__(self):
         return hash((self.name, self.params))
