@@ -31,6 +31,8 @@ OPTIONS = {
     "all": ({"speculative": True}, {"vector_loads": True, **DYNAMIC}, [("local-stack", "uber")]),
     "vector+dynamic": ({}, {"vector_loads": True, **DYNAMIC}, [("short-stack", "uber"), ("ropes", "uber")]),
     "indexed": ({}, {"triangles": "indexed"}, KD_UBER),
+    "leaf_refs": ({}, {"leaf_refs": "node"}, KD_UBER),
+    "indexed+refs+dynamic": ({}, {"triangles": "indexed", "leaf_refs": "node", **DYNAMIC}, KD_UBER),
 }
 # (algorithm, layout, option): every pair with its defaults, and the options above.
 PAIRS = ([(*p, "") for p in valid_pairs() if p != ("local-stack", "uber")]

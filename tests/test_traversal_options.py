@@ -101,6 +101,38 @@ def test_indexed_triangles_bit_identical(scene, algo, kind):
         np.testing.assert_array_equal(v4[:, k, :3], np.asarray(v, np.float32))
 
 
+@pytest.mark.parametrize("algo", ["local-stack", "short-stack", "kd-restart", "ropes"])
+@pytest.mark.parametrize("kind", ["closest", "any"])
+def test_leaf_refs_in_node_bit_identical(scene, algo, kind):
+    """A leaf's reference range taken from its node: the same hits, leaves and triangle tests."""
+    tr = Tracer(scene, algo, "cpu")
+    ref = trace(tr, {"vector_loads": False}, kind, stats=True)
+    for extra in ({"vector_loads": False}, {"vector_loads": True}, {"triangles": "indexed"}):
+        got = trace(tr, {"leaf_refs": "node", **extra}, kind, stats=True)
+        for g, r in zip(got, ref):
+            np.testing.assert_array_equal(g, r)
+
+
+def test_leaf_ranges_packed_in_the_leaf_nodes():
+    """begin | count << 25 in a leaf node's second word; -1 where the count or begin is too big."""
+    from engine.traversal.common import RANGE_BITS, pack_leaf_ranges
+    info = np.array([(0 << 2) | 3, (2 << 2) | 0, (1 << 2) | 3, (2 << 2) | 3, (5 << 2) | 3])
+    begin = np.array([0, 5, 5, 200, 0, (1 << RANGE_BITS) + 1, (1 << RANGE_BITS) + 2])  # leaf_begin (leaf 4 unused)
+    got, is_leaf = pack_leaf_ranges(info, begin)
+    assert is_leaf.tolist() == [True, False, True, True, True]
+    # 5 refs at 0; none at 5; 195 refs do not fit in 7 bits; a first reference beyond 25 bits
+    assert got.tolist() == [0 | 5 << RANGE_BITS, 5, -1, -1]
+    tr = Tracer(load_scene("chairs-4", 8, 8), "local-stack", "cpu")
+    nodes = tr.accel.nodes.numpy()
+    leaf = (nodes[:, 0] & 3) == 3
+    lb = tr.accel.leaf_begin.numpy()
+    ids = nodes[leaf, 0] >> 2
+    refs = nodes[leaf, 1]
+    ok = refs != -1
+    np.testing.assert_array_equal(refs[ok] & ((1 << RANGE_BITS) - 1), lb[ids[ok]])
+    np.testing.assert_array_equal((refs[ok] >> RANGE_BITS) & 127, lb[ids[ok] + 1] - lb[ids[ok]])
+
+
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
 def test_dynamic_fetch_traces_every_ray_once(scene, n):
     tr = Tracer(scene, "local-stack", "cpu")
@@ -131,6 +163,7 @@ def test_frame_with_every_option(ray_type):
     ({"max_blocks": 4, "work_fetch": "stealing"}, "work_fetch must be one of"),
     ({"vector_loads": "yes"}, "vector_loads must be true or false"),
     ({"triangles": "packed"}, "triangles must be one of inline, indexed"),
+    ({"leaf_refs": "tree"}, "leaf_refs must be one of array, node"),
 ])
 def test_layout_options_checked(params, match):
     with pytest.raises(PhotonbenchError, match=match):

@@ -36,7 +36,10 @@ class UberParams:
     short-stack, which measured slower (reports/traversal, reports/traversal-scenes).
     `triangles` = "indexed" reads a leaf's triangles through leaf_tris from one float4 record
     per triangle, in 128-bit loads, instead of from the per-reference copies in leaf order
-    ("inline"): one dependent load more, a quarter of the memory (kd-tree walks only)."""
+    ("inline"): one dependent load more, a quarter of the memory (kd-tree walks only).
+    `leaf_refs` = "node" takes a leaf's reference range from the leaf node's second word
+    (common.pack_leaf_ranges) instead of leaf_begin, one dependent load fewer per leaf
+    (local-stack, short-stack and ropes; the others load leaf_begin as before)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
@@ -45,6 +48,7 @@ class UberParams:
     vector_loads: bool | None = None  # None: the strategy's default (TraversalStrategy.vector_loads_default)
     work_fetch: str = "static"
     triangles: str = "inline"
+    leaf_refs: str = "array"
 
     @classmethod
     def from_params(cls, d: dict) -> "UberParams":
@@ -56,7 +60,8 @@ class UberParams:
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
                 bool(d.pop("fast_math", cls.fast_math)),
                 None if (v := d.pop("vector_loads", cls.vector_loads)) is None else bool(v),
-                str(d.pop("work_fetch", cls.work_fetch)), str(d.pop("triangles", cls.triangles)))
+                str(d.pop("work_fetch", cls.work_fetch)), str(d.pop("triangles", cls.triangles)),
+                str(d.pop("leaf_refs", cls.leaf_refs)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
         if p.max_registers and not 16 <= p.max_registers <= 255:
@@ -69,6 +74,8 @@ class UberParams:
             raise ValueError(f"work_fetch must be one of {', '.join(WORK_FETCH)} (got {p.work_fetch!r})")
         if p.triangles not in TRIANGLES:
             raise ValueError(f"triangles must be one of {', '.join(TRIANGLES)} (got {p.triangles!r})")
+        if p.leaf_refs not in LEAF_REFS:
+            raise ValueError(f"leaf_refs must be one of {', '.join(LEAF_REFS)} (got {p.leaf_refs!r})")
         if p.work_fetch == "dynamic" and not p.max_blocks:
             raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
@@ -79,7 +86,7 @@ class UberParams:
 
     def walk(self, strategy, kind: str, stats: bool):
         """The strategy's walk for leaf handler `kind` with these loads and triangle records."""
-        return strategy.walk(kind, stats, self.loads(strategy), self.triangles)
+        return strategy.walk(kind, stats, self.loads(strategy), self.triangles, self.leaf_refs)
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
@@ -101,6 +108,7 @@ class UberParams:
 
 WORK_FETCH = ("static", "dynamic")
 TRIANGLES = ("inline", "indexed")
+LEAF_REFS = ("array", "node")
 
 
 def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math: bool = False) -> dict:

@@ -28,7 +28,7 @@ NO_HIT = wp.constant(-1)
 
 @wp.struct
 class KdAccel:
-    nodes: wp.array(dtype=wp.vec2i)        # (info, split bits): one 8-byte load per node
+    nodes: wp.array(dtype=wp.vec2i)        # (info, split bits; a leaf: its packed reference range): one 8-byte load
     node_split: wp.array(dtype=wp.float32)
     node_info: wp.array(dtype=wp.int32)
     leaf_begin: wp.array(dtype=wp.int32)
@@ -166,9 +166,29 @@ class DeviceGeometry:
                      for a in (scene.v0, scene.v1, scene.v2)))
 
 
+# A leaf node's second word (unused by the walk otherwise) holds its reference range, so that a
+# leaf handler reading it (UberParams.leaf_refs = "node") skips the dependent leaf_begin load:
+# first reference in the low 25 bits, count in the high 7; NO_RANGE where either does not fit.
+RANGE_BITS = 25
+RANGE_COUNT_MAX = 126
+NO_RANGE = wp.constant(-1)
+
+
+def pack_leaf_ranges(node_info: np.ndarray, leaf_begin: np.ndarray) -> np.ndarray:
+    """The second word of each leaf node: begin | count << 25, or -1 (see RANGE_BITS)."""
+    is_leaf = (node_info & 3) == 3
+    leaf = node_info[is_leaf] >> 2
+    begin = leaf_begin[leaf].astype(np.int64)
+    count = leaf_begin[leaf + 1].astype(np.int64) - begin
+    fits = (count <= RANGE_COUNT_MAX) & (begin < (1 << RANGE_BITS))
+    return np.where(fits, begin | (count << RANGE_BITS), -1).astype(np.uint32).view(np.int32), is_leaf
+
+
 def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a = KdAccel()
     packed = np.stack([tree.node_info.astype(np.int32), tree.node_split.astype(np.float32).view(np.int32)], 1)
+    ranges, is_leaf = pack_leaf_ranges(tree.node_info.astype(np.int64), np.asarray(tree.leaf_begin))
+    packed[is_leaf, 1] = ranges
     a.nodes = wp.array(packed, dtype=wp.vec2i, device=device)
     a.node_split = wp.array(tree.node_split, dtype=wp.float32, device=device)
     a.node_info = wp.array(tree.node_info, dtype=wp.int32, device=device)

@@ -40,16 +40,19 @@ class TraversalStrategy:
         raise NotImplementedError
 
     @functools.cache
-    def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline"):
+    def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline",
+             leaf_refs: str = "array"):
         """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
         128-bit loads, `triangles` = "indexed" reads a leaf's triangles through their indices
-        (128-bit loads) instead of from per-reference copies (kd-tree walks only: other
-        accelerators ignore both)."""
+        (128-bit loads) instead of from per-reference copies, `leaf_refs` = "node" takes a
+        leaf's reference range from its node instead of leaf_begin (kd-tree walks only: other
+        accelerators ignore all three)."""
         from .common import NODE_FETCH
-        from .leaf import LEAF_HANDLERS
-        vector_loads = vector_loads and self.uses_kdtree
-        triangles = triangles if self.uses_kdtree else "inline"
-        return self.make_walk(LEAF_HANDLERS[triangles, vector_loads][handler], stats, NODE_FETCH[vector_loads])
+        from .leaf import leaf_handlers
+        if not self.uses_kdtree:
+            vector_loads, triangles, leaf_refs = False, "inline", "array"
+        return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node")[handler], stats,
+                              NODE_FETCH[vector_loads])
 
     def __hash__(self):
         return hash((self.name, self.params))

@@ -109,7 +109,8 @@ def make_walk(handle, stats: bool, depth: int, push_down: bool = True, fetch_nod
                 info, split = fetch_node(accel, node)
             leaf = info >> 2
             restarting = False
-            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, wp.cast(split, wp.int32), t_near,
+                                                     t_far, t_max, best_t, best_prim)
             if wp.static(stats):
                 n_leaves += 1
                 n_tris += tested
