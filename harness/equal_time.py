@@ -5,7 +5,9 @@ photon counts, with a fixed radius and progressively (Knaus & Zwicker 2011), eac
 after a warm-up render on the same device. `--estimators` adds a curve for each of the other
 radiance estimators (engine/photon/estimators: nee, final-gather, sppm), over the passes of the
 first progressive series (nee and final-gather with the progressive global radius, sppm with
-its per-pixel radii); every row says its estimator (empty for the path tracer). The reference is an independent high-spp
+its per-pixel radii), of each eye series (fewer photons, more eye samples per pass), and of
+the estimator's own series (ESTIMATOR_SERIES: final gathering with one gather ray per eye
+sample, path tracing's one bounce ending in the photon map); every row says its estimator (empty for the path tracer). The reference is an independent high-spp
 Mitsuba render (its own seed). Writes reports/equal-time/<scene>.csv (atomically; every row
 carries the device name, Warp / Mitsuba / driver versions, the git commit and the date; without a
 commit the study refuses to run) and a log-log plot of relMSE against seconds, and prints the
@@ -27,10 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_study(scene: str, device: str = "best", width: int = 256, height: int = 256, ref_spp: int = 8192,
-              spps=(1, 4, 16, 64, 256, 1024), photons=(65536, 262144, 1 << 20, 1 << 22),
+              spps=(1, 4, 16, 64, 256, 1024, 4096), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
               out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",),
-              eye_series=((1 << 18, 8, (1, 4, 16, 64)),)):
+              eye_series=((1 << 18, 8, (1, 4, 16, 64, 192)),), estimator_series=None):
     import drjit as dr
     import pandas as pd
 
@@ -70,14 +72,17 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
         rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=relmse(img, ref),
                          mean_ratio=mean_ratio(img, ref), estimator=estimator, device=device, device_name=device_name,
                          git_commit=commit, **env, variant=variant, width=width, height=height, max_depth=max_depth,
-                         date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
+                         ref_spp=ref_spp, date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
         if progress:
             print(f"{scene:14s} {method:24s} {setting:>10}  {secs * 1e3:10.2f} ms  relMSE {rows[-1]['relMSE']:.5f}")
 
     render(ms, spp=1, seed=1)  # JIT warm-up
     for spp in spps:
+        # Beyond PATH_CHUNK spp, renders of PATH_CHUNK averaged (Mitsuba's wavefront holds every
+        # sample of a render at once), timed together.
+        n = max(1, spp // PATH_CHUNK)
         t0 = time.perf_counter()
-        img, _ = render(ms, spp=spp, seed=1)
+        img = sum(render(ms, spp=spp // n, seed=1 + k)[0] for k in range(n)) / n
         dr.sync_thread()
         add("mitsuba path", spp, time.perf_counter() - t0, img)
 
@@ -100,18 +105,19 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     # each eye series (fewer photons, more eye samples per pass: the estimators' direct light and
     # first hits are eye-side work, which one sample per pass leaves noisy while the photons cost
     # most of the pass).
-    series = [(progressive[0][0], 1, progressive[0][1]), *eye_series]
+    series = [(progressive[0][0], 1, progressive[0][1], None), *((*s, None) for s in eye_series)]
+    own = ESTIMATOR_SERIES if estimator_series is None else estimator_series
     for e in [e for e in estimators if e != "direct-vis"]:
         shrink = {} if ESTIMATORS[e].stateful else {"progressive": True}  # sppm shrinks its own radii
-        for per_pass, spp, passes in series:
+        for per_pass, spp, passes, ep in series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series]:
             r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
-            est = dict(base, estimator=e, radius=r0, spp=spp, **shrink)
+            est = dict(base, estimator=e, radius=r0, spp=spp, **shrink, **({"estimator_params": ep} if ep else {}))
             render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
             for k in passes:
                 p = PhotonParams.from_params(dict(est, photons=per_pass * k, passes=k))
                 t0 = time.perf_counter()
                 img, _ = render_photonmap(tr, p, progress=False)
-                add(estimator_method(e, per_pass, spp), k, time.perf_counter() - t0, img, e)
+                add(estimator_method(e, per_pass, spp, ep), k, time.perf_counter() - t0, img, e)
 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
@@ -123,12 +129,19 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
 
 PROGRESSIVE = "photon map (progressive)"
+PATH_CHUNK = 1024  # the path tracer's most samples per pixel in one render
+# An estimator's own curves beside the shared series, over the eye series: parameters that
+# change its cost per sample. Final gathering with one gather ray per eye sample (instead of
+# 16) is a path tracer's first bounce ending in the photon map: as cheap per sample as nee
+# plus one ray, with the map's blur one bounce from the eye.
+ESTIMATOR_SERIES = {"final-gather": ({"gather_rays": 1},)}
 
 
-def estimator_method(estimator: str, per_pass: int, spp: int = 1) -> str:
+def estimator_method(estimator: str, per_pass: int, spp: int = 1, params: dict | None = None) -> str:
     """The method (curve) name of an estimator's rows: its name, photons per pass and, where
-    more than one, eye samples per pixel per pass."""
-    return f"{estimator} {_count(per_pass)}/pass" + (f", {spp} spp" if spp != 1 else "")
+    more than one, eye samples per pixel per pass; then its own parameters where set."""
+    return (f"{estimator} {_count(per_pass)}/pass" + (f", {spp} spp" if spp != 1 else "")
+            + "".join(f", {k}={v}" for k, v in (params or {}).items()))
 TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
 # Issue 14's goals: an estimator's relMSE over the path tracer's at every budget from 10 ms to 1 s.
 ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
@@ -284,9 +297,11 @@ def write_readme(out_dir: Path):
              "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
              "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
              "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series (1 eye "
-             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass. "
+             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass, "
+             "and final gathering also with one gather ray per eye sample (`gather_rays=1`: a path tracer's "
+             "first bounce ending in the photon map) beside its default 16. "
              "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
-             "`python -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 4096`.", ""]
+             "`python -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 32768`.", ""]
     frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
               sorted(Path(out_dir).glob("*.csv"))]
     from harness.report import provenance, provenance_lines
@@ -297,7 +312,9 @@ def write_readme(out_dir: Path):
         sc = df.scene.iloc[0]
         dev = df.device_name.iloc[0] if "device_name" in df else df.device.iloc[0]
         commit = f", commit {df.git_commit.iloc[0]}" if "git_commit" in df else ", commit not recorded"
-        lines += [f"## {sc} ({dev}{commit}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]})", ""]
+        ref = f", reference {df.ref_spp.iloc[0]} spp" if "ref_spp" in df else ""
+        lines += [f"## {sc} ({dev}{commit}, {df.width.iloc[0]}x{df.height.iloc[0]}, max_depth {df.max_depth.iloc[0]}{ref})",
+                  ""]
         recorded = {c: ", ".join(str(v) for v in df[c].dropna().unique()) for c in PROVENANCE[1:] if c in df}
         missing = [c for c in PROVENANCE if c not in df or df[c].isna().all()]
         info = [f"{c.replace('_', ' ')}: {v}" for c, v in recorded.items() if v]

@@ -15,7 +15,7 @@ bash "$here/gpu_bench.sh" ${EXPERIMENTS-traversal traversal-scenes table1 scalin
 et=$HOME/results/equal-time
 if [ ! -f "$et/cornell-glass.csv" ]; then
   mkdir -p "$et"
-  python3 -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 4096 \
+  python3 -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 32768 \
     --out-dir "$et" 2>&1 | grep -v "it/s\]" | tail -n 4
 fi
 (cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
