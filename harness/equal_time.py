@@ -118,6 +118,8 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
                 t0 = time.perf_counter()
                 img, _ = render_photonmap(tr, p, progress=False)
                 add(estimator_method(e, per_pass, spp, ep), k, time.perf_counter() - t0, img, e)
+                if rows[-1]["seconds"] > SERIES_STOP_S:  # past the longest budget compared: more passes say nothing
+                    break
 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
@@ -130,6 +132,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
 PROGRESSIVE = "photon map (progressive)"
 PATH_CHUNK = 1024  # the path tracer's most samples per pixel in one render
+SERIES_STOP_S = 2.0  # an estimator series stops after its first point beyond this (twice GOAL_BUDGETS' 1 s)
 # An estimator's own curves beside the shared series, over the eye series: parameters that
 # change its cost per sample. Final gathering with one gather ray per eye sample (instead of
 # 16) is a path tracer's first bounce ending in the photon map: as cheap per sample as nee
