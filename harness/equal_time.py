@@ -60,11 +60,8 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     variant = best_variant(prefer_cuda=device.startswith("cuda"))
     integ = {"type": "path", "max_depth": max_depth}
     ms = load_mitsuba(scene, variant, width, height, integrator=integ)
-    ref = np.zeros((height, width, 3), np.float32)
     chunk = max(1, min(ref_spp, (1 << 24) // (width * height)))
-    for k in range(ref_spp // chunk):  # reference: its own seeds, never reused below
-        img, _ = render(ms, spp=chunk, seed=10_000 + k)
-        ref += img / (ref_spp // chunk)
+    ref = mean_render(ms, ref_spp // chunk, chunk, seed=10_000)  # reference: its own seeds, never reused below
 
     rows = []
 
@@ -78,11 +75,10 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
 
     render(ms, spp=1, seed=1)  # JIT warm-up
     for spp in spps:
-        # Beyond PATH_CHUNK spp, renders of PATH_CHUNK averaged (Mitsuba's wavefront holds every
-        # sample of a render at once), timed together.
+        # Beyond PATH_CHUNK spp, renders of PATH_CHUNK averaged, timed together.
         n = max(1, spp // PATH_CHUNK)
         t0 = time.perf_counter()
-        img = sum(render(ms, spp=spp // n, seed=1 + k)[0] for k in range(n)) / n
+        img = mean_render(ms, n, spp // n, seed=1)
         dr.sync_thread()
         add("mitsuba path", spp, time.perf_counter() - t0, img)
 
@@ -130,9 +126,15 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     return df
 
 
+def mean_render(ms, n: int, spp: int, seed: int) -> np.ndarray:
+    """The mean of n Mitsuba renders of spp samples per pixel, seeds seed .. seed + n - 1: many
+    samples in renders of a few (Mitsuba's wavefront holds every sample of a render at once)."""
+    from reference.mitsuba import render
+    return sum(render(ms, spp=spp, seed=seed + k)[0] / n for k in range(n))
+
+
 PROGRESSIVE = "photon map (progressive)"
 PATH_CHUNK = 1024  # the path tracer's most samples per pixel in one render
-SERIES_STOP_S = 2.0  # an estimator series stops after its first point beyond this (twice GOAL_BUDGETS' 1 s)
 # An estimator's own curves beside the shared series, over the eye series: parameters that
 # change its cost per sample. Final gathering with one gather ray per eye sample (instead of
 # 16) is a path tracer's first bounce ending in the photon map: as cheap per sample as nee
@@ -149,6 +151,7 @@ TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the
 # Issue 14's goals: an estimator's relMSE over the path tracer's at every budget from 10 ms to 1 s.
 ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
 GOAL_BUDGETS = (0.010, 1.0)
+SERIES_STOP_S = 2 * GOAL_BUDGETS[1]  # an estimator series stops after its first point beyond this
 PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
 
 
@@ -294,19 +297,20 @@ def write_readme(out_dir: Path):
     import pandas as pd
 
     from harness.imageio import write_atomic_text
+    frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
+              sorted(Path(out_dir).glob("*.csv"))]
+    own = any(df.method.str.contains("gather_rays=1", regex=False).any() for _, df in frames)
     lines = ["# Equal-time study: error against GPU time", "",
              "relMSE against an independent high-spp Mitsuba `path` render, as a function of the time of "
              "(a) Mitsuba's path tracer at growing spp and (b) the photon mapper at growing photon counts "
              "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
              "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
              "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series (1 eye "
-             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass, "
-             "and final gathering also with one gather ray per eye sample (`gather_rays=1`: a path tracer's "
-             "first bounce ending in the photon map) beside its default 16. "
-             "Same GPU, same resolution, timed after a warm-up render. Regenerate with "
+             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass"
+             + (", and final gathering also with one gather ray per eye sample (`gather_rays=1`: a path "
+                "tracer's first bounce ending in the photon map) beside its default 16" if own else "")
+             + ". Same GPU, same resolution, timed after a warm-up render. Regenerate with "
              "`python -m harness equal-time cornell-box cornell-glass --estimators all --device cuda:0 --ref-spp 32768`.", ""]
-    frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
-              sorted(Path(out_dir).glob("*.csv"))]
     from harness.report import provenance, provenance_lines
     prov = provenance([r for _, df in frames for r in df.to_dict("records")])
     if prov_lines := provenance_lines(prov, "these results"):

@@ -14,7 +14,8 @@ def test_equal_time_tiny(tmp_path, capsys):
     path = df[df.method == "mitsuba path"].sort_values("setting")
     assert path.relMSE.iloc[-1] < path.relMSE.iloc[0]
     assert (tmp_path / "cornell-box.png").stat().st_size > 1000
-    assert "Target (at most 0.5)" in (tmp_path / "README.md").read_text()
+    text = (tmp_path / "README.md").read_text()
+    assert "Target (at most 0.5)" in text and "gather_rays=1" not in text  # no such curve in this study
 
 
 def test_equal_time_every_estimator(tmp_path):
@@ -37,6 +38,7 @@ def test_equal_time_every_estimator(tmp_path):
     assert (tmp_path / "cornell-glass.png").stat().st_size > 1000
     text = (tmp_path / "README.md").read_text()
     assert "Estimator sppm over the path tracer at equal time" in text
+    assert "one gather ray per eye sample (`gather_rays=1`" in text
 
 
 def test_equal_time_unknown_estimator(tmp_path, capsys):
