@@ -25,11 +25,14 @@ from engine.tracer import Tracer
 DYNAMIC = {"max_blocks": 2, "block_dim": 64, "work_fetch": "dynamic"}
 KD_UBER = [(a, "uber") for a in ("local-stack", "kd-restart", "short-stack", "ropes")]
 OPTIONS = {
-    "vector_loads": ({}, {"vector_loads": True}, KD_UBER),
+    "scalar_loads": ({}, {"vector_loads": False}, KD_UBER),
     "dynamic": ({}, DYNAMIC, KD_UBER + [("warp-bvh", "uber")]),
     "speculative": ({"speculative": True}, {}, [("local-stack", "uber"), ("local-stack", "split")]),
     "all": ({"speculative": True}, {"vector_loads": True, **DYNAMIC}, [("local-stack", "uber")]),
     "vector+dynamic": ({}, {"vector_loads": True, **DYNAMIC}, [("short-stack", "uber"), ("ropes", "uber")]),
+    "indexed": ({}, {"triangles": "indexed"}, KD_UBER),
+    "leaf_refs": ({}, {"leaf_refs": "node"}, KD_UBER),
+    "indexed+refs+dynamic": ({}, {"triangles": "indexed", "leaf_refs": "node", **DYNAMIC}, KD_UBER),
 }
 # (algorithm, layout, option): every pair with its defaults, and the options above.
 PAIRS = ([(*p, "") for p in valid_pairs() if p != ("local-stack", "uber")]

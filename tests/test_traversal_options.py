@@ -70,7 +70,7 @@ def test_speculation_visits_local_stacks_leaves(scene, kind):
 @pytest.mark.parametrize("algo", ["local-stack", "short-stack", "ropes"])
 def test_vector_loads_bit_identical(scene, algo):
     tr = Tracer(scene, algo, "cpu")
-    ref = trace(tr, {})
+    ref = trace(tr, {"vector_loads": False})
     got = trace(tr, {"vector_loads": True})
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
@@ -78,6 +78,59 @@ def test_vector_loads_bit_identical(scene, algo):
     v4 = tr.accel.ref_verts4.numpy()
     np.testing.assert_array_equal(v4[:, :3], tr.accel.ref_verts.numpy())
     np.testing.assert_array_equal(v4[0::3, 3].view(np.int32), tr.accel.leaf_tris.numpy())
+    if algo == "ropes":  # and of the leaves' boxes
+        np.testing.assert_array_equal(tr.accel.leaf_box4.numpy()[:, :3], tr.accel.leaf_box.numpy())
+
+
+@pytest.mark.parametrize("algo", ["local-stack", "short-stack", "kd-restart", "ropes"])
+@pytest.mark.parametrize("kind", ["closest", "any"])
+def test_indexed_triangles_bit_identical(scene, algo, kind):
+    """Triangles read through leaf_tris from one record per triangle find the same hits as the
+    per-reference copies, with scalar and vector node loads, and test the same triangles."""
+    tr = Tracer(scene, algo, "cpu")
+    ref = trace(tr, {"vector_loads": False}, kind, stats=True)
+    for loads in (False, True):
+        got = trace(tr, {"vector_loads": loads, "triangles": "indexed"}, kind, stats=True)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+        np.testing.assert_array_equal(got[2], ref[2])
+    # one float4 record per triangle, its vertices in order
+    v4 = tr.accel.tri_verts4.numpy().reshape(-1, 3, 4)
+    assert len(v4) == len(scene.v0) < len(tr.accel.leaf_tris.numpy())
+    for k, v in enumerate((scene.v0, scene.v1, scene.v2)):
+        np.testing.assert_array_equal(v4[:, k, :3], np.asarray(v, np.float32))
+
+
+@pytest.mark.parametrize("algo", ["local-stack", "short-stack", "kd-restart", "ropes"])
+@pytest.mark.parametrize("kind", ["closest", "any"])
+def test_leaf_refs_in_node_bit_identical(scene, algo, kind):
+    """A leaf's reference range taken from its node: the same hits, leaves and triangle tests."""
+    tr = Tracer(scene, algo, "cpu")
+    ref = trace(tr, {"vector_loads": False}, kind, stats=True)
+    for extra in ({"vector_loads": False}, {"vector_loads": True}, {"triangles": "indexed"}):
+        got = trace(tr, {"leaf_refs": "node", **extra}, kind, stats=True)
+        for g, r in zip(got, ref):
+            np.testing.assert_array_equal(g, r)
+
+
+def test_leaf_ranges_packed_in_the_leaf_nodes():
+    """begin | count << 25 in a leaf node's second word; -1 where the count or begin is too big."""
+    from engine.traversal.common import RANGE_BITS, pack_leaf_ranges
+    info = np.array([(0 << 2) | 3, (2 << 2) | 0, (1 << 2) | 3, (2 << 2) | 3, (5 << 2) | 3])
+    begin = np.array([0, 5, 5, 200, 0, (1 << RANGE_BITS) + 1, (1 << RANGE_BITS) + 2])  # leaf_begin (leaf 4 unused)
+    got, is_leaf = pack_leaf_ranges(info, begin)
+    assert is_leaf.tolist() == [True, False, True, True, True]
+    # 5 refs at 0; none at 5; 195 refs do not fit in 7 bits; a first reference beyond 25 bits
+    assert got.tolist() == [0 | 5 << RANGE_BITS, 5, -1, -1]
+    tr = Tracer(load_scene("chairs-4", 8, 8), "local-stack", "cpu")
+    nodes = tr.accel.nodes.numpy()
+    leaf = (nodes[:, 0] & 3) == 3
+    lb = tr.accel.leaf_begin.numpy()
+    ids = nodes[leaf, 0] >> 2
+    refs = nodes[leaf, 1]
+    ok = refs != -1
+    np.testing.assert_array_equal(refs[ok] & ((1 << RANGE_BITS) - 1), lb[ids[ok]])
+    np.testing.assert_array_equal((refs[ok] >> RANGE_BITS) & 127, lb[ids[ok] + 1] - lb[ids[ok]])
 
 
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
@@ -98,16 +151,19 @@ def test_frame_with_every_option(ray_type):
         tr = Tracer(sc, algo, "cpu", sp)
         timer = StageTimer("cpu", enabled=False)
         ref = get_layout("uber").frame(tr, ray_type, timer)
-        got = get_layout("uber", {"vector_loads": True, **DYNAMIC}).frame(tr, ray_type, timer)
-        np.testing.assert_array_equal(got.prim, ref.prim)
-        np.testing.assert_array_equal(got.colour, ref.colour)
-        assert got.rays == ref.rays
+        for extra in ({}, {"triangles": "indexed"}):
+            got = get_layout("uber", {"vector_loads": True, **DYNAMIC, **extra}).frame(tr, ray_type, timer)
+            np.testing.assert_array_equal(got.prim, ref.prim)
+            np.testing.assert_array_equal(got.colour, ref.colour)
+            assert got.rays == ref.rays
 
 
 @pytest.mark.parametrize("params, match", [
     ({"work_fetch": "dynamic"}, "needs max_blocks"),
     ({"max_blocks": 4, "work_fetch": "stealing"}, "work_fetch must be one of"),
     ({"vector_loads": "yes"}, "vector_loads must be true or false"),
+    ({"triangles": "packed"}, "triangles must be one of inline, indexed"),
+    ({"leaf_refs": "tree"}, "leaf_refs must be one of array, node"),
 ])
 def test_layout_options_checked(params, match):
     with pytest.raises(PhotonbenchError, match=match):
@@ -129,3 +185,18 @@ def test_profile_spec_takes_the_options():
     assert lp == {"vector_loads": True, "max_blocks": 1056, "work_fetch": "dynamic"}
     get_strategy(algo, sp)
     get_layout(layout, lp)
+
+
+def test_vector_loads_default_follows_the_strategy():
+    """Unset, `vector_loads` is the strategy's default: on for local-stack, kd-restart and ropes
+    (faster on the H100), off for short-stack (slower there); set, it wins for every strategy."""
+    from engine.layouts.uber import UberParams
+    from engine.traversal import get_strategy
+    unset, on, off = UberParams.from_params({}), UberParams.from_params({"vector_loads": True}), \
+        UberParams.from_params({"vector_loads": False})
+    assert unset.vector_loads is None
+    for name, default in (("local-stack", True), ("kd-restart", True), ("ropes", True), ("short-stack", False)):
+        s = get_strategy(name)
+        assert unset.loads(s) is default and on.loads(s) is True and off.loads(s) is False, name
+    with pytest.raises(ValueError, match="vector_loads must be true or false"):
+        UberParams.from_params({"vector_loads": "yes"})

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..errors import check_params
-from ..traversal.common import (KdAccel, LEAF, STACK_SIZE, Side, fetch_node, make_side, plane_children, ray_box,
+from ..traversal.common import (KdAccel, LEAF, NO_RANGE, STACK_SIZE, Side, fetch_node, make_side, plane_children, ray_box,
                                 safe_inv, watertight_setup)
 from ..traversal.kd_restart import restart_descend
 from ..traversal.leaf import HANDLERS
@@ -155,7 +155,7 @@ def intersect_kernel(any_hit: bool):
         leaf = accel.node_info[s.node[i]] >> 2
         bt = s.best_t[i]
         bp = s.best_prim[i]
-        bt, bp, finished, tested = handle(accel, side, i, wray, leaf, s.t_near[i], s.t_far[i], bt, bt, bp)
+        bt, bp, finished, tested = handle(accel, side, i, wray, leaf, NO_RANGE, s.t_near[i], s.t_far[i], bt, bt, bp)
         s.best_t[i] = bt
         s.best_prim[i] = bp
         s.phase[i] = wp.where(finished, DONE, UP)
@@ -200,7 +200,7 @@ def ropes_down(accel: KdAccel, s: RayState, o: wp.array(dtype=wp.vec3), d: wp.ar
         return
     dd = d[i]
     inv_d = wp.vec3(safe_inv(dd[0]), safe_inv(dd[1]), safe_inv(dd[2]))
-    node, leaf, t_far, face, steps = rope_step(accel, s.node[i], o[i], dd, inv_d, s.t_near[i], s.t_end[i])
+    node, leaf, _refs, t_far, face, steps = rope_step(accel, s.node[i], o[i], dd, inv_d, s.t_near[i], s.t_end[i])
     s.node[i] = node
     s.t_far[i] = t_far
     s.face[i] = face

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..errors import check_params
-from ..traversal.common import KdAccel, Side, make_side, watertight_setup
+from ..traversal.common import NO_RANGE, KdAccel, Side, make_side, watertight_setup
 from ..traversal.leaf import HANDLERS
 from .common import FrameResult, camera_rays, shade_primary, shade_shadow
 from .registry import Layout, register
@@ -87,7 +87,7 @@ def intersect_kernel(any_hit: bool):
         found = int(0)
         for k in range(part_begin, n):
             leaf = side.leaf_ids[j, k]
-            bt, bp, hit, tested = handle(accel, side, j, wray, leaf, 0.0, side.leaf_t_far[j, k], bt, bt, bp)
+            bt, bp, hit, tested = handle(accel, side, j, wray, leaf, NO_RANGE, 0.0, side.leaf_t_far[j, k], bt, bt, bp)
             if hit:  # closest: the hit lies before this leaf's t_far; any: a hit at all
                 found = 1
                 break

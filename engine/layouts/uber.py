@@ -13,7 +13,7 @@ import warp as wp
 
 from ..camera import CameraParams
 from ..errors import check_params
-from ..traversal.common import KdAccel, Side, ensure_ref_verts4, make_side
+from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, make_side
 from ..traversal.native import next_work
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
 from .registry import Layout, register
@@ -30,14 +30,25 @@ class UberParams:
     counter (one atomic per warp), so warps that finish early take more (load balance),
     `grid_stride` false compiles Warp's lean one-ray-per-thread kernel instead, `fast_math`
     compiles with --use_fast_math, `vector_loads` reads a node in one 64-bit load and a
-    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only)."""
+    triangle in three 128-bit loads (engine/traversal/native.py; kd-tree walks only); unset,
+    the strategy's `vector_loads_default` decides: on for local-stack and ropes, which
+    measured 9-20% faster with them on an H100, and for kd-restart (not measured); off for
+    short-stack, which measured slower (reports/traversal, reports/traversal-scenes).
+    `triangles` = "indexed" reads a leaf's triangles through leaf_tris from one float4 record
+    per triangle, in 128-bit loads, instead of from the per-reference copies in leaf order
+    ("inline"): one dependent load more, a quarter of the memory (kd-tree walks only).
+    `leaf_refs` = "node" takes a leaf's reference range from the leaf node's second word
+    (common.pack_leaf_ranges) instead of leaf_begin, one dependent load fewer per leaf
+    (local-stack, short-stack and ropes; the others load leaf_begin as before)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
     grid_stride: bool = True
     fast_math: bool = False
-    vector_loads: bool = False
+    vector_loads: bool | None = None  # None: the strategy's default (TraversalStrategy.vector_loads_default)
     work_fetch: str = "static"
+    triangles: str = "inline"
+    leaf_refs: str = "array"
 
     @classmethod
     def from_params(cls, d: dict) -> "UberParams":
@@ -47,8 +58,10 @@ class UberParams:
                 raise ValueError(f"{k} must be true or false (got {d[k]!r})")
         p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)),
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
-                bool(d.pop("fast_math", cls.fast_math)), bool(d.pop("vector_loads", cls.vector_loads)),
-                str(d.pop("work_fetch", cls.work_fetch)))
+                bool(d.pop("fast_math", cls.fast_math)),
+                None if (v := d.pop("vector_loads", cls.vector_loads)) is None else bool(v),
+                str(d.pop("work_fetch", cls.work_fetch)), str(d.pop("triangles", cls.triangles)),
+                str(d.pop("leaf_refs", cls.leaf_refs)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
         if p.max_registers and not 16 <= p.max_registers <= 255:
@@ -59,9 +72,21 @@ class UberParams:
             raise ValueError("max_blocks needs grid_stride (a lean kernel cannot loop over rays)")
         if p.work_fetch not in WORK_FETCH:
             raise ValueError(f"work_fetch must be one of {', '.join(WORK_FETCH)} (got {p.work_fetch!r})")
+        if p.triangles not in TRIANGLES:
+            raise ValueError(f"triangles must be one of {', '.join(TRIANGLES)} (got {p.triangles!r})")
+        if p.leaf_refs not in LEAF_REFS:
+            raise ValueError(f"leaf_refs must be one of {', '.join(LEAF_REFS)} (got {p.leaf_refs!r})")
         if p.work_fetch == "dynamic" and not p.max_blocks:
             raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
+
+    def loads(self, strategy) -> bool:
+        """Whether this launch reads with vector loads: as set, else the strategy's default."""
+        return strategy.vector_loads_default if self.vector_loads is None else self.vector_loads
+
+    def walk(self, strategy, kind: str, stats: bool):
+        """The strategy's walk for leaf handler `kind` with these loads and triangle records."""
+        return strategy.walk(kind, stats, self.loads(strategy), self.triangles, self.leaf_refs)
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
@@ -82,6 +107,8 @@ class UberParams:
 
 
 WORK_FETCH = ("static", "dynamic")
+TRIANGLES = ("inline", "indexed")
+LEAF_REFS = ("array", "node")
 
 
 def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math: bool = False) -> dict:
@@ -173,12 +200,15 @@ class Uber(Layout):
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
         s, p = tracer.strategy, self.params
-        return [frame_kernel(s.walk("closest", stats, p.vector_loads), s.walk("any", stats, p.vector_loads),
+        return [frame_kernel(p.walk(s, "closest", stats), p.walk(s, "any", stats),
                              ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
 
     def _accel(self, tracer):
-        if self.params.vector_loads and tracer.strategy.uses_kdtree:
-            tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
+        if tracer.strategy.uses_kdtree:
+            if self.params.triangles == "indexed":
+                tracer.accel = ensure_tri_verts4(tracer.accel, tracer.device)
+            if self.params.loads(tracer.strategy):
+                tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)
         return tracer.accel
 
     def _counter(self, dev) -> list:
@@ -196,7 +226,7 @@ class Uber(Layout):
         accel = self._accel(tracer)
         counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(tracer.strategy.walk(kind, stats, p.vector_loads), p.compile_key(), p.dynamic),
+            wp.launch(rays_kernel(p.walk(tracer.strategy, kind, stats), p.compile_key(), p.dynamic),
                       p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
                       **p.launch_options())
         return t, prim

@@ -28,7 +28,7 @@ NO_HIT = wp.constant(-1)
 
 @wp.struct
 class KdAccel:
-    nodes: wp.array(dtype=wp.vec2i)        # (info, split bits): one 8-byte load per node
+    nodes: wp.array(dtype=wp.vec2i)        # (info, split bits; a leaf: its packed reference range): one 8-byte load
     node_split: wp.array(dtype=wp.float32)
     node_info: wp.array(dtype=wp.int32)
     leaf_begin: wp.array(dtype=wp.int32)
@@ -43,6 +43,8 @@ class KdAccel:
     mesh: wp.uint64  # wp.Mesh id, for the warp-bvh baseline (0 otherwise)
     ropes: wp.array(dtype=wp.int32)        # ropes only (engine/traversal/ropes.py): 6 per leaf, else 1 dummy
     leaf_box: wp.array(dtype=wp.vec3)      # ropes only: (lo, hi) per leaf, else 1 dummy
+    leaf_box4: wp.array(dtype=wp.vec4)     # ropes with vector loads only (ensure_ref_verts4): leaf_box as float4
+    tri_verts4: wp.array(dtype=wp.vec4)    # indexed triangles only (ensure_tri_verts4): v0, v1, v2 of triangle t at 3t..3t+2
 
 
 @wp.struct
@@ -82,10 +84,32 @@ def fetch_node_v(accel: KdAccel, node: int):
 NODE_FETCH = {False: fetch_node, True: fetch_node_v}  # by `vector_loads`
 
 
+@wp.func
+def fetch_leaf_box(accel: KdAccel, leaf: int):
+    """-> (lo, hi) of a leaf's box (ropes)."""
+    return accel.leaf_box[2 * leaf], accel.leaf_box[2 * leaf + 1]
+
+
+@wp.func
+def fetch_leaf_box_v(accel: KdAccel, leaf: int):
+    """fetch_leaf_box in two 128-bit loads (KdAccel.leaf_box4)."""
+    lo = ldg_vec4(accel.leaf_box4, 2 * leaf)
+    hi = ldg_vec4(accel.leaf_box4, 2 * leaf + 1)
+    return wp.vec3(lo[0], lo[1], lo[2]), wp.vec3(hi[0], hi[1], hi[2])
+
+
+LEAF_BOX_FETCH = {fetch_node: fetch_leaf_box, fetch_node_v: fetch_leaf_box_v}  # the same choice as the node fetch
+
+
 def ensure_ref_verts4(accel: KdAccel, device) -> KdAccel:
     """Fill accel.ref_verts4 for vector loads, once per accelerator: ref_verts padded to
     float4 (three 16-byte loads per triangle); the first vertex's w holds the bits of
-    leaf_tris[q], so a hit needs no load of its triangle index."""
+    leaf_tris[q], so a hit needs no load of its triangle index. Where the ropes strategy has
+    uploaded leaf boxes, leaf_box4 gets them as float4 too (two 16-byte loads per leaf)."""
+    if accel.leaf_box.shape[0] > 1 and accel.leaf_box4.shape[0] != accel.leaf_box.shape[0]:
+        b = np.zeros((accel.leaf_box.shape[0], 4), np.float32)
+        b[:, :3] = accel.leaf_box.numpy()
+        accel.leaf_box4 = wp.array(b, dtype=wp.vec4, device=device)
     n = accel.ref_verts.shape[0]
     if accel.ref_verts4.shape[0] == n:
         return accel
@@ -93,6 +117,20 @@ def ensure_ref_verts4(accel: KdAccel, device) -> KdAccel:
     v[:, :3] = accel.ref_verts.numpy()
     v[0::3, 3] = accel.leaf_tris.numpy()[: n // 3].astype(np.int32).view(np.float32)
     accel.ref_verts4 = wp.array(v, dtype=wp.vec4, device=device)
+    return accel
+
+
+def ensure_tri_verts4(accel: KdAccel, device) -> KdAccel:
+    """Fill accel.tri_verts4 for indexed triangles, once per accelerator: each triangle's
+    three vertices once, as float4 (48 bytes a triangle instead of 48 bytes a reference),
+    reached through leaf_tris."""
+    n = accel.v0.shape[0]
+    if accel.tri_verts4.shape[0] == 3 * n:
+        return accel
+    v = np.zeros((n, 3, 4), np.float32)
+    for k, a in enumerate((accel.v0, accel.v1, accel.v2)):
+        v[:, k, :3] = a.numpy()
+    accel.tri_verts4 = wp.array(v.reshape(-1, 4), dtype=wp.vec4, device=device)
     return accel
 
 
@@ -128,9 +166,29 @@ class DeviceGeometry:
                      for a in (scene.v0, scene.v1, scene.v2)))
 
 
+# A leaf node's second word (unused by the walk otherwise) holds its reference range, so that a
+# leaf handler reading it (UberParams.leaf_refs = "node") skips the dependent leaf_begin load:
+# first reference in the low 25 bits, count in the high 7; NO_RANGE where either does not fit.
+RANGE_BITS = 25
+RANGE_COUNT_MAX = 126
+NO_RANGE = wp.constant(-1)
+
+
+def pack_leaf_ranges(node_info: np.ndarray, leaf_begin: np.ndarray) -> np.ndarray:
+    """The second word of each leaf node: begin | count << 25, or -1 (see RANGE_BITS)."""
+    is_leaf = (node_info & 3) == 3
+    leaf = node_info[is_leaf] >> 2
+    begin = leaf_begin[leaf].astype(np.int64)
+    count = leaf_begin[leaf + 1].astype(np.int64) - begin
+    fits = (count <= RANGE_COUNT_MAX) & (begin < (1 << RANGE_BITS))
+    return np.where(fits, begin | (count << RANGE_BITS), -1).astype(np.uint32).view(np.int32), is_leaf
+
+
 def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a = KdAccel()
     packed = np.stack([tree.node_info.astype(np.int32), tree.node_split.astype(np.float32).view(np.int32)], 1)
+    ranges, is_leaf = pack_leaf_ranges(tree.node_info.astype(np.int64), np.asarray(tree.leaf_begin))
+    packed[is_leaf, 1] = ranges
     a.nodes = wp.array(packed, dtype=wp.vec2i, device=device)
     a.node_split = wp.array(tree.node_split, dtype=wp.float32, device=device)
     a.node_info = wp.array(tree.node_info, dtype=wp.int32, device=device)
@@ -150,6 +208,8 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.mesh = wp.uint64(0)
     a.ropes = wp.full(1, -1, dtype=wp.int32, device=device)  # filled by the ropes strategy's prepare_tree
     a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)
+    a.leaf_box4 = wp.zeros(1, dtype=wp.vec4, device=device)
+    a.tri_verts4 = wp.zeros(1, dtype=wp.vec4, device=device)  # filled by ensure_tri_verts4 when used
     return a
 
 

@@ -10,7 +10,7 @@ import functools
 
 import warp as wp
 
-from .common import (KdAccel, LEAF, NoParams, Side, ray_span, write_counters,
+from .common import (KdAccel, LEAF, NO_RANGE, NoParams, Side, ray_span, write_counters,
                      fetch_node, plane_children, watertight_setup)
 from .registry import TraversalStrategy, register
 
@@ -68,7 +68,8 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
         while True:
             node, t_far, steps = restart_descend(accel, o, d, inv_d, t_near, t_end)
             leaf = accel.node_info[node] >> 2
-            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, NO_RANGE, t_near, t_far, t_max,
+                                                     best_t, best_prim)
             if wp.static(stats):
                 n_nodes += steps
                 n_leaves += 1

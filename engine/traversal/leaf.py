@@ -1,14 +1,17 @@
 """What a traversal does when it reaches a leaf, chosen at kernel-build time.
 
 A traversal algorithm walks the kd-tree front to back and calls
-`handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+`handle(accel, side, ray, wray, leaf, refs, t_near, t_far, t_max, best_t, best_prim)
 -> (best_t, best_prim, done, tested)`
-at every leaf; `done` ends the walk. The same algorithm thus serves closest-hit rays,
+at every leaf; `done` ends the walk. `refs` is the second word of the leaf's node (its packed
+reference range, common.pack_leaf_ranges), or NO_RANGE where the caller has not loaded it. The same algorithm thus serves closest-hit rays,
 any-hit shadow rays and the split layout's leaf-list recording.
 """
+import functools
+
 import warp as wp
 
-from .common import T_INF, KdAccel, Side, WatertightRay, closer, watertight_hit
+from .common import NO_RANGE, RANGE_BITS, T_INF, KdAccel, Side, WatertightRay, closer, watertight_hit
 from .native import float_as_int, ldg_vec4
 
 
@@ -27,13 +30,39 @@ def tri_vector(accel: KdAccel, i: int):
     return wp.vec3(a[0], a[1], a[2]), wp.vec3(b[0], b[1], b[2]), wp.vec3(c[0], c[1], c[2]), float_as_int(a[3])
 
 
-def make_closest_hit_leaf(fetch_tri, vector: bool):
+@wp.func
+def tri_indexed(accel: KdAccel, i: int):
+    """tri_vector from the triangle's own record (KdAccel.tri_verts4) through leaf_tris[i]: a
+    dependent 4-byte load first, but a quarter to a fifth of the bytes a reference copy takes
+    (kd-tree references per triangle: 3.7 on chairs, 4.9 on Conference)."""
+    tri = accel.leaf_tris[i]
+    a = ldg_vec4(accel.tri_verts4, 3 * tri)
+    b = ldg_vec4(accel.tri_verts4, 3 * tri + 1)
+    c = ldg_vec4(accel.tri_verts4, 3 * tri + 2)
+    return wp.vec3(a[0], a[1], a[2]), wp.vec3(b[0], b[1], b[2]), wp.vec3(c[0], c[1], c[2]), tri
+
+
+@wp.func
+def range_from_array(accel: KdAccel, leaf: int, refs: int):
+    """-> (first, end) reference of the leaf, from leaf_begin."""
+    return accel.leaf_begin[leaf], accel.leaf_begin[leaf + 1]
+
+
+@wp.func
+def range_from_node(accel: KdAccel, leaf: int, refs: int):
+    """range_from_array from the node's packed range where the walk has it (no dependent load)."""
+    if refs == NO_RANGE:
+        return accel.leaf_begin[leaf], accel.leaf_begin[leaf + 1]
+    b = refs & ((1 << RANGE_BITS) - 1)
+    return b, b + ((refs >> RANGE_BITS) & 127)
+
+
+def make_closest_hit_leaf(fetch_tri, vector: bool, leaf_range=range_from_array):
     @wp.func
-    def closest_hit_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, t_near: float,
-                         t_far: float, t_max: float, best_t: float, best_prim: int):
+    def closest_hit_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, refs: int,
+                         t_near: float, t_far: float, t_max: float, best_t: float, best_prim: int):
         """Intersect every triangle of the leaf; stop once the closest hit lies inside this leaf."""
-        b = accel.leaf_begin[leaf]
-        e = accel.leaf_begin[leaf + 1]
+        b, e = leaf_range(accel, leaf, refs)
         for i in range(b, e):
             p0, p1, p2, tri = fetch_tri(accel, i)
             t = watertight_hit(wray, p0, p1, p2, T_INF)
@@ -47,13 +76,12 @@ def make_closest_hit_leaf(fetch_tri, vector: bool):
     return closest_hit_leaf
 
 
-def make_any_hit_leaf(fetch_tri, vector: bool):
+def make_any_hit_leaf(fetch_tri, vector: bool, leaf_range=range_from_array):
     @wp.func
-    def any_hit_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, t_near: float,
-                     t_far: float, t_max: float, best_t: float, best_prim: int):
+    def any_hit_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, refs: int,
+                     t_near: float, t_far: float, t_max: float, best_t: float, best_prim: int):
         """Shadow rays: the first triangle hit before t_max ends the walk."""
-        b = accel.leaf_begin[leaf]
-        e = accel.leaf_begin[leaf + 1]
+        b, e = leaf_range(accel, leaf, refs)
         tested = int(0)
         for i in range(b, e):
             tested += 1
@@ -72,7 +100,7 @@ any_hit_leaf = make_any_hit_leaf(tri_scalar, False)
 
 
 @wp.func
-def record_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, t_near: float,
+def record_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf: int, refs: int, t_near: float,
                 t_far: float, t_max: float, best_t: float, best_prim: int):
     """Split layout, kernel 1: append (leaf, t_far) to the ray's leaf list without intersecting.
 
@@ -89,6 +117,18 @@ def record_leaf(accel: KdAccel, side: Side, ray: int, wray: WatertightRay, leaf:
 
 
 HANDLERS = {"closest": closest_hit_leaf, "any": any_hit_leaf, "record": record_leaf}
-# With vector loads (UberParams.vector_loads); recording leaves reads no triangles.
-VECTOR_HANDLERS = {"closest": make_closest_hit_leaf(tri_vector, True), "any": make_any_hit_leaf(tri_vector, True),
-                   "record": record_leaf}
+TRIANGLE_FETCH = {("inline", False): (tri_scalar, False), ("inline", True): (tri_vector, True),
+                  ("indexed", False): (tri_indexed, True), ("indexed", True): (tri_indexed, True)}
+
+
+@functools.cache
+def leaf_handlers(triangles: str = "inline", vector: bool = False, refs_in_node: bool = False) -> dict:
+    """The handlers by name for UberParams' `triangles` ("inline": the per-reference copies,
+    scalar or with vector loads; "indexed": through leaf_tris, with vector loads), `vector`
+    and `leaf_refs` = "node" (`refs_in_node`); recording leaves reads no triangles."""
+    if (triangles, vector, refs_in_node) == ("inline", False, False):
+        return HANDLERS
+    fetch, known = TRIANGLE_FETCH[triangles, vector]
+    rng = range_from_node if refs_in_node else range_from_array
+    return {"closest": make_closest_hit_leaf(fetch, known, rng), "any": make_any_hit_leaf(fetch, known, rng),
+            "record": record_leaf}

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..errors import check_params
-from .common import (KdAccel, LEAF, Side, ray_span, write_counters,
+from .common import (KdAccel, LEAF, NO_RANGE, Side, ray_span, write_counters,
                      fetch_node, plane_children, stack_float, stack_int, watertight_setup)
 from .native import warp_any
 from .registry import TraversalStrategy, register
@@ -80,7 +80,8 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
                     t_far = t_split
                 info, split = fetch_node(accel, node)
             leaf = info >> 2
-            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, wp.cast(split, wp.int32), t_near,
+                                                     t_far, t_max, best_t, best_prim)
             if wp.static(stats):
                 n_leaves += 1
                 n_tris += tested
@@ -174,8 +175,8 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                     leaf = info >> 2
                 else:
                     break  # back to the descent
-                best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, l_near, l_far, t_max, best_t,
-                                                         best_prim)
+                best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, NO_RANGE, l_near, l_far, t_max,
+                                                         best_t, best_prim)
                 if wp.static(stats):
                     n_leaves += 1
                     n_tris += tested

@@ -20,6 +20,7 @@ class TraversalStrategy:
     name = ""
     Params = None
     uses_kdtree = True
+    vector_loads_default = True  # the uber layout's vector loads when its params leave them unset
     layouts = ("uber", "split", "multipass")  # kernel layouts it can run in
 
     def prepare(self, scene, accel, device):
@@ -39,13 +40,18 @@ class TraversalStrategy:
         raise NotImplementedError
 
     @functools.cache
-    def walk(self, handler: str, stats: bool, vector_loads: bool = False):
+    def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline",
+             leaf_refs: str = "array"):
         """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
-        128-bit loads (a kd-tree walk only: other accelerators ignore it)."""
+        128-bit loads, `triangles` = "indexed" reads a leaf's triangles through their indices
+        (128-bit loads) instead of from per-reference copies, `leaf_refs` = "node" takes a
+        leaf's reference range from its node instead of leaf_begin (kd-tree walks only: other
+        accelerators ignore all three)."""
         from .common import NODE_FETCH
-        from .leaf import HANDLERS, VECTOR_HANDLERS
-        vector_loads = vector_loads and self.uses_kdtree
-        return self.make_walk((VECTOR_HANDLERS if vector_loads else HANDLERS)[handler], stats,
+        from .leaf import leaf_handlers
+        if not self.uses_kdtree:
+            vector_loads, triangles, leaf_refs = False, "inline", "array"
+        return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node")[handler], stats,
                               NODE_FETCH[vector_loads])
 
     def __hash__(self):

@@ -19,8 +19,8 @@ import functools
 import numpy as np
 import warp as wp
 
-from .common import (KdAccel, LEAF, NoParams, Side, fetch_node, pick, plane_children, ray_span, split_distance,
-                     watertight_setup, write_counters)
+from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, NoParams, Side, fetch_node, pick, plane_children, ray_span,
+                     split_distance, watertight_setup, write_counters)
 from .registry import TraversalStrategy, register
 
 
@@ -29,14 +29,12 @@ class RopesParams(NoParams):
 
 
 @wp.func
-def leaf_exit(accel: KdAccel, leaf: int, o: wp.vec3, inv_d: wp.vec3):
+def leaf_exit(accel: KdAccel, lo: wp.vec3, hi: wp.vec3, o: wp.vec3, inv_d: wp.vec3):
     """-> (t, face): where the ray leaves the leaf's box, through the slab side it heads for
     (face 2a + 1 for +a); NaN (a ray lying in the plane) never counts. Ties (an edge or a
     corner): x, then y, then z, but a face inside the scene before one on the scene box, so
     that a ray leaving the scene through an edge still steps through the zero-length cells
     at its end, as local-stack visits them."""
-    lo = accel.leaf_box[2 * leaf]
-    hi = accel.leaf_box[2 * leaf + 1]
     t = float(wp.inf)
     face = int(-1)
     outer = bool(True)
@@ -55,11 +53,13 @@ def leaf_exit(accel: KdAccel, leaf: int, o: wp.vec3, inv_d: wp.vec3):
 
 @functools.cache
 def make_rope_step(fetch_node):
-    """rope_descend and rope_step reading nodes with `fetch_node`."""
+    """rope_descend and rope_step reading nodes with `fetch_node` (and leaf boxes the same way)."""
+    fetch_leaf_box = LEAF_BOX_FETCH[fetch_node]
+
     @wp.func
     def rope_descend(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_min: float, t_max: float):
         """From `node` (the root or a rope's target) to the leaf holding the segment that starts
-        at t_min; -> (node, t_exit, steps). restart_descend from a given node, with local-stack's
+        at t_min; -> (node, leaf, refs, t_exit, steps). restart_descend from a given node, with local-stack's
         tie rules: a plane at t_min leads into the side before it (a zero-length cell, which
         local-stack visits too: it may list a triangle hit a rounding error before t_min), and a
         plane through the origin (t = +-0) into the side the ray heads for."""
@@ -77,19 +77,19 @@ def make_rope_step(fetch_node):
                 node = first
                 t_exit = t_split
             info, split = fetch_node(accel, node)
-        return node, t_exit, steps
+        return node, info >> 2, wp.cast(split, wp.int32), t_exit, steps
 
     @wp.func
     def rope_step(accel: KdAccel, node: int, o: wp.vec3, d: wp.vec3, inv_d: wp.vec3, t_near: float, t_end: float):
-        """One leaf of the walk, from `node` at t_near: -> (node, leaf, t_far, face, steps); face is the
+        """One leaf of the walk, from `node` at t_near: -> (node, leaf, refs, t_far, face, steps); face is the
         exit face whose rope leads on, or -1 where the segment ends inside the leaf. A face at
         exactly t_end still leads on (into zero-length cells, as local-stack visits them)."""
-        node, t_exit, steps = rope_descend(accel, node, o, d, inv_d, t_near, t_end)
-        leaf = accel.node_info[node] >> 2
-        t_box, face = leaf_exit(accel, leaf, o, inv_d)
+        node, leaf, refs, t_exit, steps = rope_descend(accel, node, o, d, inv_d, t_near, t_end)
+        lo, hi = fetch_leaf_box(accel, leaf)
+        t_box, face = leaf_exit(accel, lo, hi, o, inv_d)
         if t_box > t_end:
             face = -1
-        return node, leaf, wp.max(t_near, wp.min(t_box, t_exit)), face, steps
+        return node, leaf, refs, wp.max(t_near, wp.min(t_box, t_exit)), face, steps
     return rope_step
 
 
@@ -115,8 +115,9 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
         # Each rope step moves on in front-to-back order, so a ray meets each leaf at most
         # once: more steps than leaves can only be a bug, and must not hang the kernel.
         for _step in range(accel.leaf_begin.shape[0]):
-            node, leaf, t_far, face, steps = rope_step(accel, node, o, d, inv_d, t_near, t_end)
-            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, t_near, t_far, t_max, best_t, best_prim)
+            node, leaf, refs, t_far, face, steps = rope_step(accel, node, o, d, inv_d, t_near, t_end)
+            best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, refs, t_near, t_far, t_max, best_t,
+                                                     best_prim)
             if wp.static(stats):
                 n_nodes += steps
                 n_leaves += 1
