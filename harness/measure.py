@@ -189,8 +189,11 @@ def _timing(times: list[float], rays: int) -> dict:
                 repeats_measured=len(times))
 
 
-def _refuse_unvalidated(strategy, layout, tr, mismatches: int, shadow: int, rays: int):
-    if tr.strategy.uses_kdtree and mismatches + shadow > MISMATCH_FRACTION * rays:
+def _refuse_unvalidated(strategy, layout, tr, mismatches: int, shadow: int, rays: int, exact: bool = True):
+    """A kd-tree walk that disagrees is not timed: beyond MISMATCH_FRACTION of the rays with the
+    watertight test (`exact`), beyond the peers' PEER_MISMATCH_FRACTION with another test."""
+    limit = MISMATCH_FRACTION if exact else PEER_MISMATCH_FRACTION
+    if tr.strategy.uses_kdtree and mismatches + shadow > limit * rays:
         raise PhotonbenchError(f"{strategy}/{layout} disagrees with {REFERENCE[0]}/{REFERENCE[1]} on "
                                f"{mismatches} primary and {shadow} shaded rays: not timed")
 
@@ -220,7 +223,8 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
     row = {"triangles": sc.num_triangles, "kd_nodes": int(len(tr.tree.node_info)),
            "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))), **environment(device)}
 
-    peer = not tr.strategy.uses_kdtree  # warp-bvh: validated by the peer rule
+    # warp-bvh, and kd-tree walks with a test that is not watertight: validated by the peer rule
+    peer = not tr.strategy.uses_kdtree or not lay.watertight
     if ray_type in TRAVERSAL_RAY_TYPES:
         fr_rays = _frame_rays(key, device, kd, ray_order)
         o, d, tm = device_rays(fr_rays["rays"][ray_type], device)
@@ -248,9 +252,15 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         fr = run(StageTimer(device, enabled=False))
         nrays = fr.rays
         cmp = compare_hits(fr.t.ravel(), fr.prim.ravel(), ref.t.ravel(), ref.prim.ravel())
-        cmp["shadow_mismatches"] = int((np.any(fr.colour != ref.colour, axis=-1) &
-                                        (np.abs(fr.colour - ref.colour).max(-1) >
-                                         1e-4 * np.abs(ref.colour).max(-1) + 1e-12)).sum())
+        shaded = np.any(fr.colour != ref.colour, axis=-1) & (np.abs(fr.colour - ref.colour).max(-1) >
+                                                             1e-4 * np.abs(ref.colour).max(-1) + 1e-12)
+        if peer:  # the peer rule on the camera rays, as for closest rays; shading judged where both hit
+            from harness.agreement import hit_agreement
+            co, cd = sc.camera.pixel_centre_rays()
+            a = hit_agreement(sc, co, cd, ref.t.ravel(), fr.t.ravel(), rel=T_REL_PEER)
+            cmp["mismatches"], cmp["cracks_excused"] = a["disagree"], a["excused"]
+            shaded &= (np.isfinite(fr.t) == np.isfinite(ref.t)).reshape(shaded.shape)
+        cmp["shadow_mismatches"] = int(shaded.sum())
     # Validate against the reference strategy on the same rays before timing anything.
     if peer:
         validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= PEER_MISMATCH_FRACTION * nrays
@@ -259,7 +269,7 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         validated = cmp["mismatches"] == 0 and cmp["shadow_mismatches"] == 0
         validation = f"hits vs {REFERENCE[0]}/{REFERENCE[1]} on the same rays (t within {T_REL:g} relative)"
     row.update(rays=nrays, **cmp, validated=bool(validated), validation=validation)
-    _refuse_unvalidated(strategy, layout, tr, cmp["mismatches"], cmp["shadow_mismatches"], nrays)
+    _refuse_unvalidated(strategy, layout, tr, cmp["mismatches"], cmp["shadow_mismatches"], nrays, exact=not peer)
 
     for _ in range(warmup):
         run(StageTimer(device, enabled=False))

@@ -14,6 +14,7 @@ from engine.traversal import get_strategy
 from engine.traversal.common import STAT_NAMES
 from engine.traversal.local_stack import LocalStack, make_speculative_walk
 from engine.tracer import Tracer
+from harness.measure import PEER_VALIDATION, measure_rays
 
 DYNAMIC = {"max_blocks": 2, "block_dim": 64, "work_fetch": "dynamic"}
 
@@ -133,6 +134,64 @@ def test_leaf_ranges_packed_in_the_leaf_nodes():
     np.testing.assert_array_equal((refs[ok] >> RANGE_BITS) & 127, lb[ids[ok] + 1] - lb[ids[ok]])
 
 
+def test_woop_records_map_the_triangle_to_the_unit_triangle():
+    """Woop's record takes v0, v1, v2 to (1, 0, 0), (0, 1, 0), (0, 0, 0) in unit space (rows 1
+    and 2 give u and v; row 0, its translation negated, the unit-space z, 0 in the plane); a
+    degenerate triangle gets zeros."""
+    from engine.traversal.common import woop_records
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(3, 50, 3)) * 10 + 100
+    v[:, -1] = [[1, 2, 3], [2, 4, 6], [3, 6, 9]]  # collinear
+    rec = woop_records(*v).astype(np.float64)
+    assert rec.shape == (50, 3, 4) and rec.dtype == np.float64
+    for k, (u, w) in enumerate(((1, 0), (0, 1), (0, 0))):
+        p = np.concatenate([v[k, :-1], np.ones((49, 1))], 1)
+        z = rec[:-1, 0, 3] - np.einsum("ij,ij->i", rec[:-1, 0, :3], p[:, :3])
+        np.testing.assert_allclose(np.einsum("ij,ij->i", rec[:-1, 1], p), u, atol=1e-3)
+        np.testing.assert_allclose(np.einsum("ij,ij->i", rec[:-1, 2], p), w, atol=1e-3)
+        np.testing.assert_allclose(z, 0.0, atol=1e-3)
+    assert not rec[-1].any()
+
+
+@pytest.mark.parametrize("algo", ["local-stack", "short-stack", "kd-restart", "ropes"])
+@pytest.mark.parametrize("kind", ["closest", "any"])
+def test_woop_intersection_agrees_with_the_watertight_test(scene, algo, kind):
+    """Woop's test finds the watertight test's hits (t within the peers' 1e-4, rays through
+    edges excused as for the peers); its inline and indexed records, with the leaf range from
+    the node or not, give the same answer bit for bit."""
+    from harness.agreement import hit_agreement
+    tr = Tracer(scene, algo, "cpu")
+    ref = trace(tr, {}, kind)
+    got = trace(tr, {"intersection": "woop"}, kind)
+    o, d = scene.camera.pixel_centre_rays()
+    if kind == "closest":
+        a = hit_agreement(scene, o, d, ref[0], got[0], rel=1e-4)
+        assert a["disagree"] == 0, a
+        same = np.isfinite(ref[0]) & np.isfinite(got[0])
+        assert (got[1][same] == ref[1][same]).mean() > 0.99
+    else:
+        assert ((got[1] >= 0) != (ref[1] >= 0)).sum() <= 2
+    assert (got[1] >= 0).sum() > len(o) // 4  # the scene is in view
+    for extra in ({"triangles": "indexed"}, {"leaf_refs": "node"}, {"vector_loads": False, "triangles": "indexed"}):
+        again = trace(tr, {"intersection": "woop", **extra}, kind)
+        np.testing.assert_array_equal(again[0], got[0])
+        np.testing.assert_array_equal(again[1], got[1])
+
+
+def test_woop_rows_are_validated_by_the_peer_rule():
+    """A kd-tree walk without the watertight test is validated like the peers and says so."""
+    row = measure_rays("cornell-box-point", 24, 24, strategy="ropes", ray_type="closest", device="cpu",
+                       repeats=1, warmup=0, layout_params={"intersection": "woop"})
+    assert row["validated"] and row["validation"] == PEER_VALIDATION
+    exact = measure_rays("cornell-box-point", 24, 24, strategy="ropes", ray_type="closest", device="cpu",
+                         repeats=1, warmup=0)
+    assert exact["validation"] != PEER_VALIDATION and get_layout("uber", {}).watertight
+    assert not get_layout("uber", {"intersection": "woop"}).watertight
+    frame = measure_rays("cornell-box-point", 24, 24, strategy="local-stack", ray_type="primary+shadow",
+                         device="cpu", repeats=1, warmup=0, layout_params={"intersection": "woop"})
+    assert frame["validated"] and frame["validation"] == PEER_VALIDATION and frame["rays"] > 24 * 24
+
+
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
 def test_dynamic_fetch_traces_every_ray_once(scene, n):
     tr = Tracer(scene, "local-stack", "cpu")
@@ -164,6 +223,7 @@ def test_frame_with_every_option(ray_type):
     ({"vector_loads": "yes"}, "vector_loads must be true or false"),
     ({"triangles": "packed"}, "triangles must be one of inline, indexed"),
     ({"leaf_refs": "tree"}, "leaf_refs must be one of array, node"),
+    ({"intersection": "moller"}, "intersection must be one of watertight, woop"),
 ])
 def test_layout_options_checked(params, match):
     with pytest.raises(PhotonbenchError, match=match):

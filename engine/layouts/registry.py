@@ -16,6 +16,12 @@ class Layout:
     name = ""
     Params = None
 
+    @property
+    def watertight(self) -> bool:
+        """Whether its kd-tree walks use the watertight test, so that they must agree with the
+        reference strategy exactly (else they are validated like the peers)."""
+        return getattr(self.params, "intersection", "watertight") == "watertight"
+
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})
 

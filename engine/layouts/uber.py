@@ -13,7 +13,7 @@ import warp as wp
 
 from ..camera import CameraParams
 from ..errors import check_params
-from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, make_side
+from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, ensure_woop4, make_side
 from ..traversal.native import next_work
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
 from .registry import Layout, register
@@ -39,7 +39,11 @@ class UberParams:
     ("inline"): one dependent load more, a quarter of the memory (kd-tree walks only).
     `leaf_refs` = "node" takes a leaf's reference range from the leaf node's second word
     (common.pack_leaf_ranges) instead of leaf_begin, one dependent load fewer per leaf
-    (local-stack, short-stack and ropes; the others load leaf_begin as before)."""
+    (local-stack, short-stack and ropes; the others load leaf_begin as before).
+    `intersection` = "woop" tests each triangle on its precomputed unit-triangle transform
+    (Woop 2004, as in Aila & Laine 2009; common.woop_records, 48 bytes a record like the
+    vertices) instead of the watertight test on its vertices: fewer operations and t first, but
+    not watertight, so its rows are validated by the peers' rule (harness/measure.py)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
@@ -49,6 +53,7 @@ class UberParams:
     work_fetch: str = "static"
     triangles: str = "inline"
     leaf_refs: str = "array"
+    intersection: str = "watertight"
 
     @classmethod
     def from_params(cls, d: dict) -> "UberParams":
@@ -61,7 +66,7 @@ class UberParams:
                 bool(d.pop("fast_math", cls.fast_math)),
                 None if (v := d.pop("vector_loads", cls.vector_loads)) is None else bool(v),
                 str(d.pop("work_fetch", cls.work_fetch)), str(d.pop("triangles", cls.triangles)),
-                str(d.pop("leaf_refs", cls.leaf_refs)))
+                str(d.pop("leaf_refs", cls.leaf_refs)), str(d.pop("intersection", cls.intersection)))
         if p.block_dim < 32 or p.block_dim > 1024 or p.block_dim % 32:
             raise ValueError(f"block_dim must be a multiple of 32 in 32..1024 (got {p.block_dim})")
         if p.max_registers and not 16 <= p.max_registers <= 255:
@@ -76,6 +81,8 @@ class UberParams:
             raise ValueError(f"triangles must be one of {', '.join(TRIANGLES)} (got {p.triangles!r})")
         if p.leaf_refs not in LEAF_REFS:
             raise ValueError(f"leaf_refs must be one of {', '.join(LEAF_REFS)} (got {p.leaf_refs!r})")
+        if p.intersection not in INTERSECTIONS:
+            raise ValueError(f"intersection must be one of {', '.join(INTERSECTIONS)} (got {p.intersection!r})")
         if p.work_fetch == "dynamic" and not p.max_blocks:
             raise ValueError('work_fetch = "dynamic" needs max_blocks (persistent threads)')
         return p
@@ -86,7 +93,7 @@ class UberParams:
 
     def walk(self, strategy, kind: str, stats: bool):
         """The strategy's walk for leaf handler `kind` with these loads and triangle records."""
-        return strategy.walk(kind, stats, self.loads(strategy), self.triangles, self.leaf_refs)
+        return strategy.walk(kind, stats, self.loads(strategy), self.triangles, self.leaf_refs, self.intersection)
 
     def compile_key(self) -> tuple:
         return (self.max_registers, self.grid_stride, self.fast_math)
@@ -109,6 +116,7 @@ class UberParams:
 WORK_FETCH = ("static", "dynamic")
 TRIANGLES = ("inline", "indexed")
 LEAF_REFS = ("array", "node")
+INTERSECTIONS = ("watertight", "woop")
 
 
 def _kernel_options(max_registers: int = 0, grid_stride: bool = True, fast_math: bool = False) -> dict:
@@ -205,7 +213,9 @@ class Uber(Layout):
 
     def _accel(self, tracer):
         if tracer.strategy.uses_kdtree:
-            if self.params.triangles == "indexed":
+            if self.params.intersection == "woop":
+                tracer.accel = ensure_woop4(tracer.accel, tracer.device, self.params.triangles == "indexed")
+            elif self.params.triangles == "indexed":
                 tracer.accel = ensure_tri_verts4(tracer.accel, tracer.device)
             if self.params.loads(tracer.strategy):
                 tracer.accel = ensure_ref_verts4(tracer.accel, tracer.device)

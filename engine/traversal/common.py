@@ -45,6 +45,8 @@ class KdAccel:
     leaf_box: wp.array(dtype=wp.vec3)      # ropes only: (lo, hi) per leaf, else 1 dummy
     leaf_box4: wp.array(dtype=wp.vec4)     # ropes with vector loads only (ensure_ref_verts4): leaf_box as float4
     tri_verts4: wp.array(dtype=wp.vec4)    # indexed triangles only (ensure_tri_verts4): v0, v1, v2 of triangle t at 3t..3t+2
+    ref_woop4: wp.array(dtype=wp.vec4)     # Woop intersection only (ensure_woop4): woop_records of reference q at 3q..3q+2
+    tri_woop4: wp.array(dtype=wp.vec4)     # Woop intersection with indexed triangles: woop_records of triangle t at 3t..3t+2
 
 
 @wp.struct
@@ -134,6 +136,43 @@ def ensure_tri_verts4(accel: KdAccel, device) -> KdAccel:
     return accel
 
 
+def woop_records(v0: np.ndarray, v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
+    """(n, 3, 4) float32: each triangle's world-to-unit-triangle transform (Woop 2004, the
+    record of Aila & Laine 2009's kernels). With M = [v0 - v2, v1 - v2, n, v2] (n the
+    unnormalised normal) taking (u, v, w, 1) to world space, the rows are (M^-1 row 2 with its
+    translation negated), M^-1 row 0 and row 1: the ray's unit-space z gives t, then x and y the
+    barycentrics u and v. Computed in double; a degenerate triangle gets zeros, which never hit
+    (t = 0 * inf is NaN)."""
+    v0, v1, v2 = (np.asarray(a, np.float64).reshape(-1, 3) for a in (v0, v1, v2))
+    c0, c1 = v0 - v2, v1 - v2
+    nrm = np.cross(c0, c1)
+    rec = np.zeros((len(v0), 3, 4), np.float64)
+    ok = np.einsum("ij,ij->i", nrm, nrm) > 0.0
+    m = np.zeros((int(ok.sum()), 4, 4))
+    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = c0[ok], c1[ok], nrm[ok], v2[ok]
+    m[:, 3, 3] = 1.0
+    inv = np.linalg.inv(m) if len(m) else m
+    rec[ok, 0, :3], rec[ok, 0, 3] = inv[:, 2, :3], -inv[:, 2, 3]
+    rec[ok, 1], rec[ok, 2] = inv[:, 0], inv[:, 1]
+    return rec.astype(np.float32)
+
+
+def ensure_woop4(accel: KdAccel, device, indexed: bool) -> KdAccel:
+    """Fill accel.ref_woop4 (per reference, in leaf order) or, for indexed triangles,
+    accel.tri_woop4 (per triangle) with woop_records, once per accelerator."""
+    n = accel.v0.shape[0]
+    if indexed:
+        if accel.tri_woop4.shape[0] != 3 * n:
+            rec = woop_records(accel.v0.numpy(), accel.v1.numpy(), accel.v2.numpy())
+            accel.tri_woop4 = wp.array(rec.reshape(-1, 4), dtype=wp.vec4, device=device)
+        return accel
+    if accel.ref_woop4.shape[0] != accel.ref_verts.shape[0]:
+        rv = accel.ref_verts.numpy().reshape(-1, 3, 3)
+        rec = woop_records(rv[:, 0], rv[:, 1], rv[:, 2])
+        accel.ref_woop4 = wp.array(rec.reshape(-1, 4), dtype=wp.vec4, device=device)
+    return accel
+
+
 @wp.func
 def pick(v: wp.vec3, axis: int) -> float:
     """v[axis] without a run-time index: a run-time index puts the vector in local memory."""
@@ -210,6 +249,8 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.leaf_box = wp.zeros(1, dtype=wp.vec3, device=device)
     a.leaf_box4 = wp.zeros(1, dtype=wp.vec4, device=device)
     a.tri_verts4 = wp.zeros(1, dtype=wp.vec4, device=device)  # filled by ensure_tri_verts4 when used
+    a.ref_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)   # filled by ensure_woop4 when used
+    a.tri_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)
     return a
 
 
@@ -293,9 +334,12 @@ class WatertightRay:
     whose rows are e_kx - Sx e_kz, e_ky - Sy e_kz and Sz e_kz, so a vertex is transformed
     with fixed-index arithmetic (no run-time vector index, hence no local memory). The
     transform is the same for every vertex of a ray, so shared edges still give identical
-    edge functions: the test stays watertight.
+    edge functions: the test stays watertight. `d` is kept for the Woop (2004) test
+    (leaf.woop_hit), which works on the ray itself; a walk with the watertight test never
+    reads it, nor a Woop walk the shear, and the compiler drops what is not read.
     """
     o: wp.vec3
+    d: wp.vec3
     shear: wp.mat33
 
 
@@ -303,6 +347,7 @@ class WatertightRay:
 def watertight_setup(o: wp.vec3, d: wp.vec3) -> WatertightRay:
     r = WatertightRay()
     r.o = o
+    r.d = d
     kz = int(0)
     ax = wp.abs(d[0])
     if wp.abs(d[1]) > ax:

@@ -41,18 +41,19 @@ class TraversalStrategy:
 
     @functools.cache
     def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline",
-             leaf_refs: str = "array"):
+             leaf_refs: str = "array", intersection: str = "watertight"):
         """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
         128-bit loads, `triangles` = "indexed" reads a leaf's triangles through their indices
         (128-bit loads) instead of from per-reference copies, `leaf_refs` = "node" takes a
-        leaf's reference range from its node instead of leaf_begin (kd-tree walks only: other
-        accelerators ignore all three)."""
+        leaf's reference range from its node instead of leaf_begin, `intersection` = "woop"
+        tests Woop's precomputed unit-triangle records instead of the vertices (kd-tree walks
+        only: other accelerators ignore all four)."""
         from .common import NODE_FETCH
         from .leaf import leaf_handlers
         if not self.uses_kdtree:
-            vector_loads, triangles, leaf_refs = False, "inline", "array"
-        return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node")[handler], stats,
-                              NODE_FETCH[vector_loads])
+            vector_loads, triangles, leaf_refs, intersection = False, "inline", "array", "watertight"
+        return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node", intersection)[handler],
+                              stats, NODE_FETCH[vector_loads])
 
     def __hash__(self):
         return hash((self.name, self.params))
