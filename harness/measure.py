@@ -61,11 +61,19 @@ def _tracer(scene_key, strategy: str, params: tuple, device: str, kd: tuple = ()
     return Tracer(_scene(*scene_key), strategy, device, dict(params), KdParams.from_params(dict(kd)))
 
 
+def _reference_kd(kd: tuple) -> tuple:
+    """The kd parameters of the reference walk for rows built with `kd`: the same, but a tree
+    deeper than local-stack's stack (max_depth above 32) is replaced by one at the cap. The
+    watertight walks' hits do not depend on the tree (ties go to the lower triangle index)."""
+    from engine.accel.kdtree import MAX_STACK_DEPTH
+    return tuple((k, min(v, MAX_STACK_DEPTH)) if k == "max_depth" else (k, v) for k, v in kd)
+
+
 @functools.cache
 def _reference_frame(scene_key, ray_type: str, device: str, kd: tuple = ()):
     from engine.layouts import get_layout
     from engine.timing import StageTimer
-    tr = _tracer(scene_key, REFERENCE[0], (), device, kd)
+    tr = _tracer(scene_key, REFERENCE[0], (), device, _reference_kd(kd))
     return get_layout(REFERENCE[1]).frame(tr, ray_type, StageTimer(device, enabled=False))
 
 
@@ -143,7 +151,7 @@ def _frame_rays(scene_key, device: str, kd: tuple = (), order: str = "rows") -> 
     from engine.layouts import get_layout
     from engine.layouts.common import camera_rays, make_shading, shade_primary
     from engine.timing import StageTimer
-    tr = _tracer(scene_key, REFERENCE[0], (), device, kd)
+    tr = _tracer(scene_key, REFERENCE[0], (), device, _reference_kd(kd))
     cam = tr.scene.camera
     n = cam.width * cam.height
     lay = get_layout(REFERENCE[1])

@@ -269,7 +269,7 @@ def test_params_defaults_and_validation():
     assert KdParams.from_params({"intersection_cost": 3, "max_depth": 20}).intersection_cost == 3.0
     with pytest.raises(ValueError, match="unknown"):
         KdParams.from_params({"intersect_cost": 2.0})
-    for bad in ({"empty_bonus": 1.0}, {"empty_bonus": -0.1}, {"max_depth": 33}, {"max_depth": -1},
+    for bad in ({"empty_bonus": 1.0}, {"empty_bonus": -0.1}, {"max_depth": 49}, {"max_depth": -1},
                 {"traversal_cost": 0}, {"intersection_cost": float("nan")}, {"min_leaf_size": -1},
                 {"max_depth": 2.5}, {"perfect_splits": "yes"}, {"threads": -1}):
         with pytest.raises(ValueError):
@@ -278,6 +278,7 @@ def test_params_defaults_and_validation():
     assert p.resolved_max_depth(1024) == 21          # round(8 + 1.3 * 10)
     assert p.resolved_max_depth(10 ** 9) == 32       # capped by the traversal stack
     assert KdParams(max_depth=5).resolved_max_depth(10 ** 6) == 5
+    assert KdParams(max_depth=40).resolved_max_depth(10 ** 6) == 40  # set: deeper than the stack
 
 
 def test_empty_and_single_triangle():

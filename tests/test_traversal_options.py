@@ -192,6 +192,69 @@ def test_woop_rows_are_validated_by_the_peer_rule():
     assert frame["validated"] and frame["validation"] == PEER_VALIDATION and frame["rays"] > 24 * 24
 
 
+def chain_tree(scene, depth: int):
+    """A valid kd-tree `depth` levels deep: a chain of splits, each cutting an eighth off the
+    current box on the next axis (a leaf) and going on into the rest, ending in one leaf. A
+    leaf lists every triangle whose bounding box touches its closed box (a superset of those
+    touching it, which the walks allow)."""
+    from engine.accel.kdtree import LEAF, KdTree
+    tris = np.stack([scene.v0, scene.v1, scene.v2], 1).astype(np.float32)
+    t_lo, t_hi = tris.min(1), tris.max(1)
+    lo, hi = t_lo.min(0), t_hi.max(0)
+    cur_lo, cur_hi = lo.copy(), hi.copy()
+    info, split, boxes = [], [], []
+    for k in range(depth):
+        a = k % 3
+        s = np.float32(cur_lo[a] + (cur_hi[a] - cur_lo[a]) / 8)
+        info += [((2 * k + 1) << 2) | a, (k << 2) | LEAF]
+        split += [s, 0.0]
+        b_hi = cur_hi.copy()
+        b_hi[a] = s
+        boxes.append((cur_lo.copy(), b_hi))
+        cur_lo[a] = s
+    info.append((depth << 2) | LEAF)
+    split.append(0.0)
+    boxes.append((cur_lo.copy(), cur_hi.copy()))
+    lists = [np.flatnonzero(((t_lo <= b[1]) & (t_hi >= b[0])).all(1)) for b in boxes]
+    return KdTree(node_split=np.array(split, np.float32), node_info=np.array(info, np.int32),
+                  leaf_begin=np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int32),
+                  leaf_tris=np.concatenate(lists).astype(np.int32),
+                  leaf_bounds=np.array(boxes, np.float32), bounds=np.stack([lo, hi]).astype(np.float32),
+                  stats={"max_depth": depth})
+
+
+@pytest.mark.parametrize("layout", ["uber", "split", "multipass"])
+def test_trees_deeper_than_the_stack(scene, layout, monkeypatch):
+    """The walks without a full stack (ropes, short-stack, kd-restart) find on a 40-level tree
+    exactly local-stack's hits on the default tree; local-stack refuses it in one line. The
+    builder accepts max_depth up to 48 (the automatic depth stays within 32)."""
+    import engine.tracer
+    from engine.accel.kdtree import KdParams, structure_problems
+    deep = chain_tree(scene, 40)
+    assert structure_problems(deep, len(scene.v0), KdParams(max_depth=40)) == []
+    ref = Tracer(scene, "local-stack", "cpu")
+    monkeypatch.setattr(engine.tracer, "kdtree_for", lambda *a, **k: deep)
+    o, d = scene.camera.pixel_centre_rays()
+    arr = lambda a, dt: wp.array(np.ascontiguousarray(a), dtype=dt, device="cpu")  # noqa: E731
+    rays = (arr(o, wp.vec3), arr(d, wp.vec3), arr(np.full(len(o), 3e38, np.float32), wp.float32))
+
+    def run(tr, kind):
+        t, p = get_layout(layout).trace(tr, *rays, kind, StageTimer("cpu", enabled=False))
+        return t.numpy(), p.numpy()
+    want = {kind: run(ref, kind) for kind in ("closest", "any")}
+    for algo in ("ropes", "short-stack", "kd-restart"):
+        if layout not in get_strategy(algo).layouts:
+            continue
+        tr = Tracer(scene, algo, "cpu")
+        t, p = run(tr, "closest")
+        np.testing.assert_array_equal(p, want["closest"][1], err_msg=algo)
+        np.testing.assert_array_equal(t, want["closest"][0], err_msg=algo)
+        np.testing.assert_array_equal(run(tr, "any")[1] >= 0, want["any"][1] >= 0, err_msg=algo)
+    assert (want["closest"][1] >= 0).sum() > 100
+    with pytest.raises(PhotonbenchError, match=r"local-stack: the kd-tree is 40 levels deep .* max_depth <= 32"):
+        Tracer(scene, "local-stack", "cpu")
+
+
 @pytest.mark.parametrize("n", [1, 31, 33, 400])
 def test_dynamic_fetch_traces_every_ray_once(scene, n):
     tr = Tracer(scene, "local-stack", "cpu")

@@ -60,7 +60,8 @@ __all__ = ["KdParams", "KdTree", "build_kdtree", "build_tree", "sah_cost", "stru
 
 LEAF = 3                      # low two bits of node_info for a leaf
 NODE_ORDERS = ("bfs", "dfs")
-MAX_STACK_DEPTH = 32          # traversal kernels keep a 32-entry stack
+MAX_STACK_DEPTH = 32          # local-stack keeps a 32-entry stack: the automatic depth stays within it
+MAX_TREE_DEPTH = 48           # an explicit max_depth may go deeper, for the walks without a full stack
 _FORMAT_VERSION = 3           # bump when the .npz layout or the builder's output changes: load()
                               # then refuses old files, and callers' caches rebuild them
 _EPS_REL = 2.0 ** -36         # clip tolerance relative to the triangle's largest |coordinate|
@@ -96,7 +97,8 @@ class KdParams:
     traversal_cost: float = 1.0      # C_T: cost of visiting one inner node
     intersection_cost: float = 1.5   # C_I: cost of one ray/triangle test
     empty_bonus: float = 0.2         # 1 - lambda: W&H scale the cost of a split with an empty side by lambda = 0.8
-    max_depth: int = 0               # 0 -> round(8 + 1.3 log2 N) (pbrt), always capped at 32 (traversal stack)
+    max_depth: int = 0               # 0 -> round(8 + 1.3 log2 N) (pbrt) capped at 32 (local-stack's stack);
+                                     # set, up to 48: deeper trees for ropes, short-stack and kd-restart
     min_cell: float = 2.0 ** -17     # thinnest cell a split may make, relative to the scene diagonal
     min_leaf_size: int = 1           # nodes with <= this many references become leaves without an SAH test;
                                      # 1 stops W&H's lambda from carving empty space around lone triangles
@@ -126,8 +128,8 @@ class KdParams:
             raise ValueError("KdParams: traversal_cost and intersection_cost must be > 0")
         if not 0.0 <= self.empty_bonus < 1.0:
             raise ValueError(f"KdParams.empty_bonus must be in [0, 1), got {self.empty_bonus}")
-        if not 0 <= self.max_depth <= MAX_STACK_DEPTH:
-            raise ValueError(f"KdParams.max_depth must be in [0, {MAX_STACK_DEPTH}] (0 = automatic), "
+        if not 0 <= self.max_depth <= MAX_TREE_DEPTH:
+            raise ValueError(f"KdParams.max_depth must be in [0, {MAX_TREE_DEPTH}] (0 = automatic), "
                              f"got {self.max_depth}")
         if not 0.0 <= self.min_cell < 0.5:
             raise ValueError(f"KdParams.min_cell must be in [0, 0.5), got {self.min_cell}")
@@ -248,7 +250,7 @@ def structure_problems(tree: KdTree, num_tris: int, params: KdParams | None = No
     validating a build before timing it: every node but the root has one parent, children follow
     their parent, planes lie strictly inside their node's box, leaf ids are 0..L-1, leaf boxes are
     the boxes the planes make, the leaves tile the root box, leaf lists are in range without
-    duplicates, and the depth is within the limit (and the traversal stacks' 32). The closed-box
+    duplicates, and the depth is within the limit. The closed-box
     invariant (every triangle touching a leaf is listed) costs O(leaves x triangles): the tests
     check it (tests/test_kdtree.py), not this."""
     p = KdParams() if params is None else params
@@ -285,9 +287,16 @@ def structure_problems(tree: KdTree, num_tris: int, params: KdParams | None = No
         pairs = np.repeat(np.arange(L, dtype=np.int64), np.diff(lb)) * max(num_tris, 1) + tris
         if np.unique(pairs).size != pairs.size:
             problems.append("a triangle is listed twice in one leaf")
-    if depth.max() > min(p.resolved_max_depth(num_tris), MAX_STACK_DEPTH):
+    if depth.max() > p.resolved_max_depth(num_tris):
         problems.append(f"depth {depth.max()} beyond the limit {p.resolved_max_depth(num_tris)}")
     return problems
+
+
+def tree_depth(tree: KdTree) -> int:
+    """Depth of the deepest leaf (the root is 0): the build's stats, else from the nodes."""
+    if "max_depth" in tree.stats:
+        return int(tree.stats["max_depth"])
+    return int(node_boxes(tree)[2].max())
 
 
 def depth_first_order(tree: KdTree) -> KdTree:

@@ -3,7 +3,8 @@
 The paper's main algorithm (section 1): descend to a leaf, pushing the far child with
 (t_split, t_far) whenever the ray crosses the split plane inside [t_near, t_far]; at a leaf,
 hand over to the leaf handler; pop on the way back. The stack holds 32 entries, the
-builder's maximum depth, so it cannot overflow.
+builder's automatic maximum depth, so it cannot overflow; a deeper tree (an explicit
+kd max_depth above 32, for the stackless walks) is refused.
 
 With `speculative` (Aila & Laine 2009's speculative traversal, for a kd-tree): a lane that
 reaches its first leaf postpones it and goes on descending into the next stack entry
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..errors import check_params
-from .common import (KdAccel, LEAF, NO_RANGE, Side, ray_span, write_counters,
+from .common import (STACK_SIZE, KdAccel, LEAF, NO_RANGE, Side, ray_span, write_counters,
                      fetch_node, plane_children, stack_float, stack_int, watertight_setup)
 from .native import warp_any
 from .registry import TraversalStrategy, register
@@ -213,6 +214,14 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
 class LocalStack(TraversalStrategy):
     name = "local-stack"
     Params = LocalStackParams
+
+    def prepare_tree(self, tree, accel, device):
+        from ..accel.kdtree import tree_depth
+        from ..errors import PhotonbenchError
+        if (depth := tree_depth(tree)) > STACK_SIZE:
+            raise PhotonbenchError(f"local-stack: the kd-tree is {depth} levels deep and the stack holds "
+                                   f"{STACK_SIZE}: build it with max_depth <= {STACK_SIZE}")
+        return accel
 
     def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
         if self.params.speculative:
