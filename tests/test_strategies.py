@@ -33,6 +33,8 @@ OPTIONS = {
     "indexed": ({}, {"triangles": "indexed"}, KD_UBER),
     "leaf_refs": ({}, {"leaf_refs": "node"}, KD_UBER),
     "indexed+refs+dynamic": ({}, {"triangles": "indexed", "leaf_refs": "node", **DYNAMIC}, KD_UBER),
+    "prefetch": ({"prefetch": True}, {}, [("ropes", "uber"), ("ropes", "split")]),
+    "prefetch+refs": ({"prefetch": True}, {"leaf_refs": "node"}, [("ropes", "uber")]),
 }
 # (algorithm, layout, option): every pair with its defaults, and the options above.
 PAIRS = ([(*p, "") for p in valid_pairs() if p != ("local-stack", "uber")]

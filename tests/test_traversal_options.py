@@ -293,6 +293,12 @@ def test_layout_options_checked(params, match):
         get_layout("uber", params)
 
 
+def test_ropes_prefetch_checked():
+    assert get_strategy("ropes", {"prefetch": True}).params.prefetch
+    with pytest.raises(PhotonbenchError, match="prefetch must be true or false"):
+        get_strategy("ropes", {"prefetch": "soon"})
+
+
 def test_speculative_checked():
     with pytest.raises(PhotonbenchError, match="speculative must be true or false"):
         get_strategy("local-stack", {"speculative": "maybe"})

@@ -15,17 +15,31 @@ the side it leaves, so every step goes on in front-to-back order: no leaf twice,
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, NoParams, Side, fetch_node, pick, plane_children, ray_span,
+from ..errors import check_params
+from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, Side, fetch_node, pick, plane_children, ray_span,
                      split_distance, watertight_setup, write_counters)
 from .registry import TraversalStrategy, register
 
 
-class RopesParams(NoParams):
-    pass
+@dataclass(frozen=True)
+class RopesParams:
+    # Load the exit face's rope before the leaf's triangles are tested, not after: its latency
+    # then overlaps the tests instead of adding to each step (a rope the walk then does not
+    # follow, because of a hit or the segment's end, is a wasted 4-byte load).
+    prefetch: bool = False
+
+    @classmethod
+    def from_params(cls, d: dict) -> "RopesParams":
+        d = check_params(cls, d)
+        v = d.pop("prefetch", cls.prefetch)
+        if v not in (True, False, 0, 1):
+            raise ValueError(f"prefetch must be true or false (got {v!r})")
+        return cls(bool(v))
 
 
 @wp.func
@@ -96,7 +110,7 @@ def make_rope_step(fetch_node):
 rope_step = make_rope_step(fetch_node)
 
 
-def make_walk(handle, stats: bool, fetch_node=fetch_node):
+def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False):
     rope_step = make_rope_step(fetch_node)
 
     @wp.func
@@ -116,6 +130,9 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
         # once: more steps than leaves can only be a bug, and must not hang the kernel.
         for _step in range(accel.leaf_begin.shape[0]):
             node, leaf, refs, t_far, face, steps = rope_step(accel, node, o, d, inv_d, t_near, t_end)
+            rope = int(-1)
+            if wp.static(prefetch):
+                rope = accel.ropes[6 * leaf + wp.max(face, 0)]
             best_t, best_prim, done, tested = handle(accel, side, ray, wray, leaf, refs, t_near, t_far, t_max, best_t,
                                                      best_prim)
             if wp.static(stats):
@@ -125,7 +142,10 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
             if done or face < 0 or t_far > best_t:
                 capped = 0
                 break
-            node = accel.ropes[6 * leaf + face]
+            if wp.static(prefetch):
+                node = rope
+            else:
+                node = accel.ropes[6 * leaf + face]
             if node < 0:  # the scene box
                 capped = 0
                 break
@@ -153,7 +173,7 @@ class Ropes(TraversalStrategy):
     Params = RopesParams
 
     def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
-        return make_walk(handle, stats, fetch_node)
+        return make_walk(handle, stats, fetch_node, self.params.prefetch)
 
     def prepare_tree(self, tree, accel: KdAccel, device):
         return upload_ropes(tree, accel, device)
