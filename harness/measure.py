@@ -206,6 +206,16 @@ def _refuse_unvalidated(strategy, layout, tr, mismatches: int, shadow: int, rays
                                f"{mismatches} primary and {shadow} shaded rays: not timed")
 
 
+def _kernel_resources(lay, tr, ray_type: str, device) -> dict:
+    """registers and local_bytes (the most of any kernel) and occupancy (the least) of the
+    kernels the row timed, from the CUDA driver (NaN on the CPU)."""
+    from engine.kernel_info import kernel_attributes
+    ks = (lay.trace_kernels(tr, ray_type) if ray_type in TRAVERSAL_RAY_TYPES else lay.kernels(tr, ray_type))
+    att = [kernel_attributes(k, device, lay.block_dim) for k in ks]
+    return {"registers": max(a["registers"] for a in att), "local_bytes": max(a["local_bytes"] for a in att),
+            "occupancy": min(a["occupancy"] for a in att)}
+
+
 def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: str = "local-stack",
                  layout: str = "uber", ray_type: str = "primary", device: str = "best", repeats: int = 10,
                  warmup: int = 3, strategy_params: dict | None = None, layout_params: dict | None = None,
@@ -294,6 +304,7 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         vals = [st.get(s) for st in stages if s in st]
         row[f"{s}_ms"] = statistics.median(vals) if vals else float("nan")
 
+    row.update(_kernel_resources(lay, tr, ray_type, device))
     # Work counters, from the instrumented walk of the same algorithm (layout independent).
     if tr.strategy.uses_kdtree:
         from engine.traversal.common import STAT_NAMES

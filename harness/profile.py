@@ -9,6 +9,9 @@ local-stack/uber, then `--launches` times. Only those timed launches run inside 
 profiler range (cuProfilerStart / cuProfilerStop), so `--profile-from-start off` profiles the
 strategy's own warm kernel, never the reference walks that make the rays. It prints one line
 per strategy and ray type (CUDA events, median of the launches, and the mismatches).
+`--offline-arch 90` instead compiles each strategy's trace kernels ahead of time for that
+architecture and prints their registers and local memory (engine.kernel_info.offline_attributes:
+no GPU needed, nothing traced).
 """
 from __future__ import annotations
 
@@ -62,7 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--launches", type=int, default=5)
     ap.add_argument("--ray-types", default="closest,any")
     ap.add_argument("--ray-order", default="tiles", choices=("rows", "tiles"))
+    ap.add_argument("--offline-arch", type=int, default=0, metavar="SM",
+                    help="print the trace kernels' registers and local memory from a compile for sm_SM")
     args = ap.parse_args(argv)
+    if args.offline_arch:
+        return offline(args)
 
     from engine.layouts import get_layout
     from engine.timing import StageTimer
@@ -90,6 +97,25 @@ def main(argv: list[str] | None = None) -> int:
             med = statistics.median(times)
             print(f"{spec:40s} {kind:8s} {len(tm):9d} rays  {med:8.3f} ms  {len(tm) / med / 1e3:9.1f} Mrays/s  "
                   f"{cmp['mismatches']} mismatches vs local-stack/uber", flush=True)
+    return 0
+
+
+def offline(args) -> int:
+    """--offline-arch: registers and local bytes of each strategy's trace kernels, compiled for
+    sm_<arch> on the CPU device (the scene only has to build a tracer)."""
+    from engine.kernel_info import offline_attributes
+    from engine.layouts import get_layout
+    from harness.measure import _tracer, cache_key
+    key = (args.scene, args.width, args.height)
+    for spec in args.strategies:
+        algo, layout, params, lp, kd = parse_spec(spec)
+        tr = _tracer(key, algo, cache_key(params), "cpu", cache_key(kd))
+        lay = get_layout(layout, lp)
+        for kind in args.ray_types.split(","):
+            for k in lay.trace_kernels(tr, kind):
+                a = offline_attributes(k, args.offline_arch)
+                print(f"{spec:40s} {kind:8s} {a['kernel'][:40]:40s} sm_{args.offline_arch} {a['registers']:4d} registers "
+                      f"{a['local_bytes']:5d} B local", flush=True)
     return 0
 
 

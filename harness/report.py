@@ -99,7 +99,7 @@ HIGHER_IS_BETTER = ("fps", "mrays_per_s")
 STAGES = (("traversal", "traversal_ms"), ("intersection", "intersection_ms"), ("rest", "shading_ms"))
 PHOTON_STAGES = ("eye_ms", "emit_ms", "trace_ms", "index_ms", "gather_ms")
 DETAIL_COLUMNS = ("triangles", "rays", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "nodes", "leaves",
-                  "triangles_tested", "restarts", "overflows", "max_depth")
+                  "triangles_tested", "restarts", "overflows", "max_depth", "registers", "local_bytes", "occupancy")
 # Counts: shown as integers even where a missing value made the CSV column float.
 INT_COLUMNS = ("triangles", "rays", "shadow_rays", "photons", "passes", "photons_stored", "leaf_parts", "mismatches",
                "shadow_mismatches", "ties", "misses_vs_reference", "overflows", "registers", "local_bytes",

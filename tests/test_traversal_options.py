@@ -306,6 +306,20 @@ def test_speculative_checked():
         get_strategy("short-stack", {"speculative": True})
 
 
+def test_offline_registers_without_a_gpu(capsys):
+    """harness.profile --offline-arch compiles the trace kernels for sm_90 here and reads their
+    registers and local memory from the cubin: local-stack's 32-entry stack is 256 bytes of
+    local memory, ropes needs none."""
+    from harness.profile import main
+    assert main(["cornell-box", "local-stack", "ropes", "--width", "8", "--height", "8", "--ray-types", "closest",
+                 "--offline-arch", "90"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    got = {ln.split()[0]: (int(ln.split()[-5]), int(ln.split()[-3])) for ln in lines if "sm_90" in ln}
+    assert set(got) == {"local-stack", "ropes"}
+    assert got["local-stack"][1] == 256 and got["ropes"][1] == 0
+    assert all(16 <= regs <= 255 for regs, _ in got.values())
+
+
 def test_profile_spec_takes_the_options():
     from harness.profile import parse_spec
     algo, layout, sp, lp, kd = parse_spec("local-stack/uber:speculative=true,layout.vector_loads=true,"

@@ -54,6 +54,20 @@ def test_traversal_ray_types_validate_and_time(strategy, layout, ray_type):
     assert row["mismatches"] == 0 and row["validated"]
     assert row["median_ms"] > 0 and row["mrays_per_s"] > 0
     assert "same rays" in row["validation"]
+    # the timed kernels' registers, local memory and occupancy (from the CUDA driver: NaN here)
+    assert all(np.isnan(row[k]) for k in ("registers", "local_bytes", "occupancy"))
+
+
+def test_trace_kernels_are_the_launched_ones():
+    """uber's trace launches exactly trace_kernels' kernel (one per ray kind and option), whose
+    registers the rows report."""
+    from engine.layouts import get_layout
+    lay = get_layout("uber", {"intersection": "woop"})
+    tr = measure._tracer(SCENE, "ropes", (), "cpu")
+    closest, = lay.trace_kernels(tr, "closest")
+    assert closest is lay.trace_kernels(tr, "closest")[0] and closest is not lay.trace_kernels(tr, "any")[0]
+    assert closest is not get_layout("uber").trace_kernels(tr, "closest")[0]
+    assert lay.block_dim == 256 and get_layout("uber", {"block_dim": 64}).block_dim == 64
 
 
 def test_any_needs_shadow_rays():

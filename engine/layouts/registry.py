@@ -25,6 +25,16 @@ class Layout:
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})
 
+    def trace_kernels(self, tracer, kind: str, stats: bool = False) -> list:
+        """The kernels `trace` launches for rays of `kind` (closest / any), for their registers
+        and occupancy: by default the frame's kernels without shadows (a layout whose trace
+        kernels differ says so)."""
+        return self.kernels(tracer, "primary", stats)
+
+    @property
+    def block_dim(self) -> int:
+        return getattr(self.params, "block_dim", 256)
+
 
 def register(cls):
     LAYOUTS[cls.name] = cls

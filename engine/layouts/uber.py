@@ -211,6 +211,10 @@ class Uber(Layout):
         return [frame_kernel(p.walk(s, "closest", stats), p.walk(s, "any", stats),
                              ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
 
+    def trace_kernels(self, tracer, kind: str, stats: bool = False):
+        p = self.params
+        return [rays_kernel(p.walk(tracer.strategy, kind, stats), p.compile_key(), p.dynamic)]
+
     def _accel(self, tracer):
         if tracer.strategy.uses_kdtree:
             if self.params.intersection == "woop":
@@ -236,8 +240,7 @@ class Uber(Layout):
         accel = self._accel(tracer)
         counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(rays_kernel(p.walk(tracer.strategy, kind, stats), p.compile_key(), p.dynamic),
-                      p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
+            wp.launch(self.trace_kernels(tracer, kind, stats)[0], p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
                       **p.launch_options())
         return t, prim
 
