@@ -26,6 +26,13 @@ def check_params(cls, given: dict | None, what: str = "") -> dict:
     return d
 
 
+def check_bool(name: str, value) -> bool:
+    """A true/false parameter (TOML booleans, or 0 and 1), else a one-line ValueError."""
+    if value not in (True, False, 0, 1) or isinstance(value, float):
+        raise ValueError(f"{name} must be true or false (got {value!r})")
+    return bool(value)
+
+
 def unknown(kind: str, name: str, known) -> UnknownNameError:
     """pbrt-v4 style: '"foo": strategy unknown.' plus the list of known names."""
     return UnknownNameError(f'"{name}": {kind} unknown (known: {", ".join(sorted(known))})')

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..camera import CameraParams
-from ..errors import check_params
+from ..errors import check_bool, check_params
 from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, ensure_woop4, make_side
 from ..traversal.native import next_work
 from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
@@ -59,8 +59,8 @@ class UberParams:
     def from_params(cls, d: dict) -> "UberParams":
         d = check_params(cls, d)
         for k in ("grid_stride", "fast_math", "vector_loads"):
-            if k in d and d[k] not in (True, False, 0, 1):
-                raise ValueError(f"{k} must be true or false (got {d[k]!r})")
+            if k in d:
+                check_bool(k, d[k])
         p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)),
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
                 bool(d.pop("fast_math", cls.fast_math)),

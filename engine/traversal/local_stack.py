@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..errors import check_params
+from ..errors import check_bool, check_params
 from .common import (STACK_SIZE, KdAccel, LEAF, NO_RANGE, Side, ray_span, write_counters,
                      fetch_node, plane_children, stack_float, stack_int, watertight_setup)
 from .native import warp_any
@@ -33,10 +33,7 @@ class LocalStackParams:
     @classmethod
     def from_params(cls, d: dict) -> "LocalStackParams":
         d = check_params(cls, d)
-        spec = d.pop("speculative", cls.speculative)
-        if spec not in (True, False, 0, 1):
-            raise ValueError(f"speculative must be true or false (got {spec!r})")
-        return cls(bool(spec))
+        return cls(check_bool("speculative", d.pop("speculative", cls.speculative)))
 
 
 def make_walk(handle, stats: bool, fetch_node=fetch_node):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ..errors import check_params
+from ..errors import check_bool, check_params
 from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, Side, fetch_node, pick, plane_children, ray_span,
                      split_distance, watertight_setup, write_counters)
 from .registry import TraversalStrategy, register
@@ -36,10 +36,7 @@ class RopesParams:
     @classmethod
     def from_params(cls, d: dict) -> "RopesParams":
         d = check_params(cls, d)
-        v = d.pop("prefetch", cls.prefetch)
-        if v not in (True, False, 0, 1):
-            raise ValueError(f"prefetch must be true or false (got {v!r})")
-        return cls(bool(v))
+        return cls(check_bool("prefetch", d.pop("prefetch", cls.prefetch)))
 
 
 @wp.func

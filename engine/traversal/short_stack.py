@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..errors import check_params
+from ..errors import check_bool, check_params
 from .common import KdAccel, LEAF, Side, fetch_node, plane_children, ray_span, watertight_setup, write_counters
 from .kd_restart import make_restart_descend
 from .registry import TraversalStrategy, register
@@ -33,12 +33,10 @@ class ShortStackParams:
     def from_params(cls, d: dict) -> "ShortStackParams":
         d = check_params(cls, d)
         depth = int(d.pop("depth", cls.depth))
-        push = d.pop("push_down", cls.push_down)
+        push = check_bool("push_down", d.pop("push_down", cls.push_down))
         if not 1 <= depth <= MAX_DEPTH:
             raise ValueError(f"depth must be in 1..{MAX_DEPTH} (got {depth})")
-        if push not in (True, False, 0, 1):
-            raise ValueError(f"push_down must be true or false (got {push!r})")
-        return cls(depth, bool(push))
+        return cls(depth, push)
 
 
 def make_walk(handle, stats: bool, depth: int, push_down: bool = True, fetch_node=fetch_node):
