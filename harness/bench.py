@@ -1020,6 +1020,8 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         return _run_on_cluster(exp, cluster, todo, measures if measures_given else None, out, env, new_rows,
                                table, progress, lambda: log and log(summary))
 
+    if not measures_given:
+        _preload([p for _, p in todo], log)
     bar = tqdm(todo, desc=exp.name, unit="pt", disable=None if progress else True, file=sys.stderr)
     try:
         for trial, p in bar:
@@ -1045,6 +1047,21 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     if not out.exists():  # nothing to run and no file yet: still leave an (empty) table
         write_atomic_text(out, result.to_csv(index=False))
     return result
+
+
+def _preload(points: list, log: Callable[[str], None] | None = None):
+    """Compile the kernels of the points to run in parallel first, where their kind has a
+    preload (harness.measure.PRELOADS); a failure here is left to the points themselves."""
+    import harness.measure
+    t0 = time.perf_counter()
+    n = 0
+    for kind, fn in getattr(harness.measure, "PRELOADS", {}).items():
+        params = [dict(p.params) for p in points if p.kind == kind]
+        if params:
+            with contextlib.suppress(Exception):
+                n += fn(params)
+    if n and log:
+        log(f"compiled {n} kernel modules in parallel in {time.perf_counter() - t0:.1f} s")
 
 
 def _run_on_cluster(exp: Experiment, address: str, todo: list, measures: dict | None, out: Path, env: dict,

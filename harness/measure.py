@@ -659,5 +659,39 @@ def _mitsuba_build(sc, device: str):
     return build, {"variant": variant, "structure": structure}
 
 
+def preload_kernels(points: list[dict], workers: int | None = None) -> int:
+    """Compile the uber kernels of a list of `rays` points (their parameters) before any runs,
+    in parallel (wp.force_load, `workers` threads; default one per CPU): one at a time, as each
+    point first launches, they take most of a traversal experiment's first trial on the GPU.
+    Per device and block size; the instrumented walk of each strategy (the counters) too.
+    -> the number of modules. CPU points are left to compile as they run."""
+    import os
+
+    import warp as wp
+
+    from engine.layouts import get_layout
+    from engine.tracer import _primary_kernel, resolve_device
+    from engine.traversal import get_strategy
+    groups: dict = {}
+    for q in points:
+        if q.get("layout", "uber") != "uber" or q.get("strategy", "local-stack") == "warp-bvh":
+            continue
+        device = resolve_device(q.get("device", "best"))
+        if not str(device).startswith("cuda"):
+            continue
+        strategy = get_strategy(q.get("strategy", "local-stack"), q.get("strategy_params"))
+        lay = get_layout("uber", q.get("layout_params"))
+        ks = lay.kernels_for(strategy, q.get("ray_type", "primary")) + [_primary_kernel(strategy.walk("closest", True))]
+        mods = groups.setdefault((device, lay.block_dim), {})
+        for k in ks:
+            mods[id(k.module)] = k.module
+    for (device, block_dim), mods in groups.items():
+        wp.force_load(device=device, modules=list(mods.values()), block_dim=block_dim,
+                      max_workers=workers or os.cpu_count() or 1)
+    return sum(len(m) for m in groups.values())
+
+
+PRELOADS = {"rays": preload_kernels}  # by point kind: bench.run_experiment calls it before the points run
+
 MEASURES = {"rays": measure_rays, "photons": measure_photons, "mitsuba-rays": measure_mitsuba_rays,
             "kernels": measure_kernels, "build": measure_build}

@@ -177,3 +177,35 @@ def test_photon_rows_are_validated_and_can_fail():
     ref, _ = measure._path_reference("cornell-box", 32, 32, 3)
     bad = measure.validate_photon_image(2.0 * ref, "cornell-box", 32, 32, 3, 4096)
     assert not bad["validated"] and bad["validation_mean_ratio"] == pytest.approx(2.0, rel=1e-6)
+
+
+def test_preload_compiles_the_kernels_the_points_launch(monkeypatch):
+    """bench's parallel preload collects, per device and block size, exactly the uber kernels
+    the rays points will launch (and each strategy's instrumented walk); CPU points and other
+    layouts are left to compile as they run."""
+    import warp as wp
+
+    import engine.tracer
+    from engine.layouts import get_layout
+    from engine.tracer import _primary_kernel
+    from engine.traversal import get_strategy
+    assert measure.preload_kernels([{"strategy": "ropes", "ray_type": "closest", "device": "cpu"}]) == 0
+    tr = measure._tracer(SCENE, "ropes", (), "cpu")
+    woop = get_layout("uber", {"intersection": "woop"})
+    want = {id(k.module) for kind in ("closest", "any") for k in woop.trace_kernels(tr, kind)}
+    want.add(id(_primary_kernel(get_strategy("ropes").walk("closest", True)).module))
+    calls = []
+    monkeypatch.setattr(engine.tracer, "resolve_device", lambda d: "cuda:0")
+    monkeypatch.setattr(wp, "force_load", lambda **kw: calls.append(kw))
+    points = [{"strategy": "ropes", "ray_type": "closest", "layout_params": {"intersection": "woop"}},
+              {"strategy": "ropes", "ray_type": "any", "layout_params": {"intersection": "woop"}},
+              {"strategy": "short-stack", "ray_type": "primary+shadow", "layout_params": {"block_dim": 64}},
+              {"strategy": "local-stack", "layout": "split", "ray_type": "closest"},
+              {"strategy": "warp-bvh", "ray_type": "closest"}]
+    assert measure.preload_kernels(points, workers=3) == 3 + 2
+    by_block = {c["block_dim"]: {id(m) for m in c["modules"]} for c in calls}
+    assert set(by_block) == {256, 64} and all(c["max_workers"] == 3 and c["device"] == "cuda:0" for c in calls)
+    assert by_block[256] == want
+    ss = get_strategy("short-stack")
+    assert by_block[64] == {id(get_layout("uber", {"block_dim": 64}).kernels_for(ss, "primary+shadow")[0].module),
+                            id(_primary_kernel(ss.walk("closest", True)).module)}

@@ -207,13 +207,20 @@ class Uber(Layout):
     Params = UberParams
 
     def kernels(self, tracer, ray_type: str, stats: bool = False):
-        s, p = tracer.strategy, self.params
-        return [frame_kernel(p.walk(s, "closest", stats), p.walk(s, "any", stats),
-                             ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
+        return self.kernels_for(tracer.strategy, ray_type, stats)
 
     def trace_kernels(self, tracer, kind: str, stats: bool = False):
+        return self.kernels_for(tracer.strategy, kind, stats)
+
+    def kernels_for(self, strategy, ray_type: str, stats: bool = False) -> list:
+        """The kernel for `ray_type` (a frame's, or the traversal-only closest / any) of a
+        strategy: they depend on nothing else, so they can be compiled before any scene exists
+        (harness.measure.preload_kernels)."""
         p = self.params
-        return [rays_kernel(p.walk(tracer.strategy, kind, stats), p.compile_key(), p.dynamic)]
+        if ray_type in ("closest", "any"):
+            return [rays_kernel(p.walk(strategy, ray_type, stats), p.compile_key(), p.dynamic)]
+        return [frame_kernel(p.walk(strategy, "closest", stats), p.walk(strategy, "any", stats),
+                             ray_type == "primary+shadow", p.compile_key(), p.dynamic)]
 
     def _accel(self, tracer):
         if tracer.strategy.uses_kdtree:
