@@ -28,7 +28,7 @@ def check_params(cls, given: dict | None, what: str = "") -> dict:
 
 def check_bool(name: str, value) -> bool:
     """A true/false parameter (TOML booleans, or 0 and 1), else a one-line ValueError."""
-    if value not in (True, False, 0, 1) or isinstance(value, float):
+    if value not in (True, False, 0, 1):
         raise ValueError(f"{name} must be true or false (got {value!r})")
     return bool(value)
 

@@ -247,8 +247,8 @@ class Uber(Layout):
         accel = self._accel(tracer)
         counter = self._counter(dev)
         with timer.stage("trace"):
-            wp.launch(self.trace_kernels(tracer, kind, stats)[0], p.launch_dim(n), inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev,
-                      **p.launch_options())
+            wp.launch(self.trace_kernels(tracer, kind, stats)[0], p.launch_dim(n),
+                      inputs=[accel, side, o, d, t_max, t, prim, *counter], device=dev, **p.launch_options())
         return t, prim
 
     def frame(self, tracer, ray_type: str, timer, stats: bool = False, buffers=None) -> FrameResult:

@@ -159,17 +159,20 @@ def woop_records(v0: np.ndarray, v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
 
 def ensure_woop4(accel: KdAccel, device, indexed: bool) -> KdAccel:
     """Fill accel.ref_woop4 (per reference, in leaf order) or, for indexed triangles,
-    accel.tri_woop4 (per triangle) with woop_records, once per accelerator."""
-    n = accel.v0.shape[0]
-    if indexed:
-        if accel.tri_woop4.shape[0] != 3 * n:
-            rec = woop_records(accel.v0.numpy(), accel.v1.numpy(), accel.v2.numpy())
-            accel.tri_woop4 = wp.array(rec.reshape(-1, 4), dtype=wp.vec4, device=device)
+    accel.tri_woop4 (per triangle) with woop_records, once per accelerator. Each triangle's
+    record is computed once; the per-reference copies are gathered through leaf_tris."""
+    target = accel.tri_woop4 if indexed else accel.ref_woop4
+    n = 3 * accel.v0.shape[0] if indexed else accel.ref_verts.shape[0]
+    if target.shape[0] == n:
         return accel
-    if accel.ref_woop4.shape[0] != accel.ref_verts.shape[0]:
-        rv = accel.ref_verts.numpy().reshape(-1, 3, 3)
-        rec = woop_records(rv[:, 0], rv[:, 1], rv[:, 2])
-        accel.ref_woop4 = wp.array(rec.reshape(-1, 4), dtype=wp.vec4, device=device)
+    rec = woop_records(accel.v0.numpy(), accel.v1.numpy(), accel.v2.numpy())
+    if not indexed:
+        rec = rec[accel.leaf_tris.numpy()[: n // 3]]
+    arr = wp.array(rec.reshape(-1, 4), dtype=wp.vec4, device=device)
+    if indexed:
+        accel.tri_woop4 = arr
+    else:
+        accel.ref_woop4 = arr
     return accel
 
 
