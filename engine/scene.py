@@ -214,6 +214,29 @@ def _convert_bsdf(mi, bsdf, source: str):
     return kind, one, np.full(3, eta, np.float32), zero, twosided, None
 
 
+# Interpolated normals more than this far from a face's own are "smooth shading" (flat meshes
+# written with vertex normals stay quiet).
+SMOOTH_NORMAL_DEG = 1.0
+
+
+def _warn_smooth_normals(shape, source: str, tri: np.ndarray, faces: np.ndarray):
+    """photonbench shades with face normals; Mitsuba interpolates a mesh's vertex normals (its
+    own, or ones it computes when face_normals is false). Say so where the two differ."""
+    vn = np.array(shape.vertex_normals_buffer(), dtype=np.float64).reshape(-1, 3)
+    if len(vn) == 0:
+        return
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ok = np.linalg.norm(fn, axis=1) > 0
+    fn = fn[ok] / np.linalg.norm(fn[ok], axis=1, keepdims=True)
+    cos = np.abs(np.einsum("fj,fkj->fk", fn, vn[faces[ok]]))
+    worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))) if cos.size else 0.0
+    if worst > SMOOTH_NORMAL_DEG:
+        log.warning("shape %s: Mitsuba interpolates its vertex normals (up to %.1f degrees from the "
+                    "faces) where photonbench shades with face normals, so the two renderers differ on "
+                    "it; give the shape face_normals=true to compare like with like",
+                    _where(shape, source), worst)
+
+
 def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                           tessellation: float | None = None) -> Scene:
     """Mitsuba scene (scalar variant) -> Scene of numpy arrays; analytic shapes are tessellated
@@ -249,6 +272,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                 bad = int((~np.isfinite(pos)).any(1).sum())
                 raise SceneError(f"shape {_where(shape, source)}: {bad} vertices are NaN or infinite")
             tri = pos[faces]
+            if shape.has_vertex_normals():
+                _warn_smooth_normals(shape, source, tri, faces)
             if textured and not shape.has_vertex_texcoords():
                 raise SceneError(f"shape {_where(shape, source)}: its BSDF has a bitmap texture but the "
                                  f"mesh has no texture coordinates")

@@ -211,7 +211,9 @@ def cornell_glass() -> dict:
         write_ply(path, v * radius + centre, f)
     d = cornell_box()
     del d["small-box"]
-    d["glass-sphere"] = {"type": "ply", "filename": str(path),
+    # face_normals: Mitsuba would interpolate normals it computes for the PLY, a smooth sphere
+    # whose caustic and highlights differ from the faceted one photonbench renders.
+    d["glass-sphere"] = {"type": "ply", "filename": str(path), "face_normals": True,
                          "bsdf": {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}}
     return d
 
@@ -227,7 +229,7 @@ def cornell_chair() -> dict:
         write_ply(path, v, f)
     d = cornell_box()
     del d["small-box"], d["large-box"]
-    d["chair"] = {"type": "ply", "filename": str(path), "bsdf": {"type": "ref", "id": "white"}}
+    d["chair"] = {"type": "ply", "filename": str(path), "face_normals": True, "bsdf": {"type": "ref", "id": "white"}}
     return d
 
 
@@ -256,7 +258,7 @@ def chairs(n: int, width: int = 1024, height: int = 1024) -> dict:
     return {"type": "scene",
             "integrator": {"type": "path", "max_depth": 8},
             "sensor": _perspective(origin, target, [0, 1, 0], 50.0, width, height),
-            "chairs": {"type": "ply", "filename": str(path), "bsdf": _diffuse([0.6, 0.5, 0.4])},
+            "chairs": {"type": "ply", "filename": str(path), "face_normals": True, "bsdf": _diffuse([0.6, 0.5, 0.4])},
             "light": _point(origin + np.array([0, extent, 0]), [extent ** 2 * 2] * 3)}
 
 

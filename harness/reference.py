@@ -76,6 +76,17 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def _cpu_simd() -> str:
+    """The widest x86 vector extension here: Dr.Jit's LLVM backend sizes its packets by it (16
+    lanes with AVX-512, 8 with AVX2), which moves the last bits of llvm_ad_rgb renders."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                return next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), "none")
+    return platform.machine()
+
+
 def _gpu_name() -> str | None:
     with contextlib.suppress(Exception):
         r = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader", "-i", "0"],
@@ -202,7 +213,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "drjit_version": dr.__version__,
             "photonbench_version": photonbench_version(),
             "git_commit": _git_commit(),
-            "host": {"cpu": _cpu_name(), "machine": platform.machine(),
+            "host": {"cpu": _cpu_name(), "simd": _cpu_simd(), "machine": platform.machine(),
                      "gpu": _gpu_name() if variant.startswith("cuda") else None},
             "render_seconds": round(render_s, 3),
             "load_seconds": round(load_s, 3),

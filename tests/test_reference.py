@@ -276,9 +276,12 @@ def check_regenerates(scene, name, tmp_path):
     new = json.loads(store.sidecar_path(exr).read_text())
     new_img, new_var = read_exr(paths["image"]), read_exr(paths["variance"])
     same = np.array_equal(new_img, img) and np.array_equal(new_var, var)
-    if not same and (new["host"]["cpu"], new["mitsuba_version"]) != (meta["host"]["cpu"], meta["mitsuba_version"]):
-        pytest.skip(f"not comparable bit for bit: rendered on {meta['host']['cpu']} / Mitsuba "
-                    f"{meta['mitsuba_version']}, this is {new['host']['cpu']} / Mitsuba {new['mitsuba_version']}")
+    # Dr.Jit's LLVM packet width follows the CPU's vector extension (host.simd; sidecars written
+    # before it was recorded say nothing, so they compare only where the renders agree).
+    key = lambda m: (m["host"]["cpu"], m["host"].get("simd", "unrecorded"), m["mitsuba_version"])
+    if not same and key(new) != key(meta):
+        pytest.skip(f"not comparable bit for bit: rendered on {' / '.join(key(meta))}, this is "
+                    f"{' / '.join(key(new))} (CPU / vector extension / Mitsuba)")
     assert same, (f"{scene}/{name} did not regenerate bit for bit: {meta['command']}; "  # what differs, for a rare failure
                   f"{int((new_img != img).any(-1).sum())} pixels differ (max {float(np.abs(new_img - img).max()):.3g}), "
                   f"variance in {int((new_var != var).any(-1).sum())}")

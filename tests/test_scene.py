@@ -109,6 +109,38 @@ def test_degenerate_dropped_with_count(tmp_path, caplog):
     assert "dropped 1 degenerate" in caplog.text
 
 
+def test_smooth_vertex_normals_warned(tmp_path, caplog):
+    """Mitsuba interpolates the normals it computes for a curved PLY; photonbench shades with face
+    normals, so the loader says so, and is quiet with face_normals=true or on a flat mesh."""
+    from engine.scenes import icosphere
+    v, f = icosphere(2)
+    ply = tmp_path / "ball.ply"
+    scenes.write_ply(ply, v, f)
+    flat = tmp_path / "quad.ply"
+    scenes.write_ply(flat, np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32),
+                     np.array([[0, 1, 2], [0, 2, 3]]))
+    with caplog.at_level(logging.WARNING, logger="photonbench"):
+        scene_from_dict(_base(m={"type": "ply", "filename": str(ply)}), "t", "test.py")
+    assert "interpolates its vertex normals" in caplog.text and "'m'" in caplog.text
+    for shape in ({"type": "ply", "filename": str(ply), "face_normals": True},
+                  {"type": "ply", "filename": str(flat)}):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="photonbench"):
+            scene_from_dict(_base(m=shape), "t", "test.py")
+        assert "vertex normals" not in caplog.text
+
+
+def test_builtin_meshes_render_faceted_in_mitsuba_too(caplog):
+    """The generated meshes (glass sphere, chairs) carry face_normals, so Mitsuba's references see
+    the facets photonbench renders."""
+    from engine.mitsuba_util import set_variant
+    set_variant("scalar_rgb")
+    for name in ("cornell-glass", "cornell-chair", "chairs-4"):
+        with caplog.at_level(logging.WARNING, logger="photonbench"):
+            scene_from_dict(scenes.scene_dict(name), name, name)
+    assert "vertex normals" not in caplog.text
+
+
 def test_nan_vertices(tmp_path):
     ply = tmp_path / "nan.ply"
     scenes.write_ply(ply, np.array([[0, 0, 0], [1, 0, np.nan], [0, 1, 0]], np.float32), np.array([[0, 1, 2]]))
