@@ -10,6 +10,7 @@ row, so the eye needs 64 spp there (its coverage noise alone moves the mean by ~
 """
 import argparse
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -339,3 +340,31 @@ def test_warp_bvh_photons_only_in_uber():
     scene = load_scene("cornell-box", 8, 8)
     with pytest.raises(PhotonbenchError, match="does not run in the split layout"):
         pm(Tracer(scene, "warp-bvh", "cpu"), photons=1000, layout="split")
+
+
+@pytest.mark.parametrize("spp", [2, 3, 4, 5, 8, 9, 12, 32])
+def test_eye_samples_stratified_in_each_axis(spp):
+    """A pixel's spp eye samples: one in each of the spp columns and rows of the pixel (jittered
+    grid for squares, rank-1 lattice otherwise, any per-pixel shift), so an emitter's edge is
+    covered with far less noise than by independent samples."""
+    import warp as wp
+    from engine.photon.eye import pixel_strata, subpixel
+
+    @wp.kernel
+    def place(spp: int, strata: int, shift: int, out: wp.array(dtype=wp.vec2)):
+        k = wp.tid()
+        rng = wp.rand_init(7, k)
+        out[k] = subpixel(k, spp, strata, shift, wp.randf(rng), wp.randf(rng))
+
+    strata = pixel_strata(spp)
+    m = math.isqrt(spp)
+    for shift in (0, 1, spp - 1):
+        out = wp.empty(spp, dtype=wp.vec2, device="cpu")
+        wp.launch(place, spp, inputs=[spp, strata, shift, out], device="cpu")
+        xy = out.numpy()
+        assert ((xy >= 0) & (xy < 1)).all()
+        cells = np.floor(xy * (m if m * m == spp else spp)).astype(int)
+        if m * m == spp:  # one sample per cell of the m x m grid
+            assert len({tuple(c) for c in cells}) == spp
+        else:  # N-rooks: every column and every row once
+            assert sorted(cells[:, 0]) == list(range(spp)) and sorted(cells[:, 1]) == list(range(spp))

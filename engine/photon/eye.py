@@ -11,7 +11,9 @@ tiles, so the 32 threads of a warp trace and gather neighbouring pixels.
 from __future__ import annotations
 
 import functools
+import math
 
+import numpy as np
 import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
@@ -80,9 +82,39 @@ class EyePath:
     max_seg: int
 
 
+def pixel_strata(spp: int) -> int:
+    """eye_start's `strata` for spp samples a pixel: sqrt(spp) where spp is a square, else minus
+    the generator g of the rank-1 lattice {(k/spp, g k/spp mod 1)} whose points lie farthest
+    apart on the unit torus (each axis then holds one sample per 1/spp, N-rooks style; 0 for 1)."""
+    m = math.isqrt(spp)
+    if m * m == spp:
+        return m if spp > 1 else 0
+    k = np.arange(1, spp)
+
+    def spread(g):
+        dx = k / spp
+        dy = (g * k % spp) / spp
+        return np.min(np.minimum(dx, 1 - dx) ** 2 + np.minimum(dy, 1 - dy) ** 2)
+
+    return -max((g for g in range(1, spp) if math.gcd(g, spp) == 1), key=spread)
+
+
+@wp.func
+def subpixel(k: int, spp: int, strata: int, shift: int, jx: float, jy: float) -> wp.vec2:
+    """Where in its pixel sample k of spp falls, for jitter (jx, jy) in [0, 1)^2: in its cell
+    of a jittered sqrt(spp) grid (strata > 0; an edge or a small emitter is covered with far less
+    noise), of a rank-1 lattice with generator -strata shifted by `shift` (strata < 0), or
+    anywhere (strata = 0)."""
+    if strata > 0:
+        return wp.vec2((float(k % strata) + jx) / float(strata), (float(k // strata) + jy) / float(strata))
+    if strata < 0:
+        return wp.vec2((float(k) + jx) / float(spp), (float((-strata * k + shift) % spp) + jy) / float(spp))
+    return wp.vec2(jx, jy)
+
+
 @wp.func
 def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> EyePath:
-    """Sample i: its pixel slot's camera ray (box filter, jittered strata when spp is a square)."""
+    """Sample i: its pixel slot's camera ray (box filter), placed by subpixel (strata: pixel_strata)."""
     s = EyePath()
     s.w = wp.vec3(1.0)
     s.e = 1
@@ -96,13 +128,13 @@ def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> Ey
     rng = wp.rand_init(seed, i)
     jx = wp.randf(rng)
     jy = wp.randf(rng)
-    if strata > 0:  # jittered strata: an edge or a small emitter is covered with far less noise
-        k = i - pix * spp
-        jx = (float(k % strata) + jx) / float(strata)
-        jy = (float(k // strata) + jy) / float(strata)
+    shift = 0
+    if strata < 0:
+        shift = (wp.randi(wp.rand_init(seed, -1 - pix)) & 0x7FFFFFFF) % spp
+    j = subpixel(i - pix * spp, spp, strata, shift, jx, jy)
     s.rng = rng
     s.o = cam.origin
-    s.d = camera_ray_dir(cam, (float(x) + jx) / float(cam.width), (float(y) + jy) / float(cam.height))
+    s.d = camera_ray_dir(cam, (float(x) + j[0]) / float(cam.width), (float(y) + j[1]) / float(cam.height))
     return s
 
 

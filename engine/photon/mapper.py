@@ -38,7 +38,7 @@ from ..traversal.common import make_side
 from .bsdf import upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
 from .estimators import ESTIMATORS, estimator_params, get_estimator
-from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
+from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, pixel_strata, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_vec4
@@ -274,8 +274,7 @@ class _PassRunner:
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
-        m = math.isqrt(params.spp)
-        self.strata = m if m * m == params.spp else 0
+        self.strata = pixel_strata(params.spp)
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
