@@ -1553,7 +1553,7 @@ PHOTON_TARGETS = (              # issue 4: whole-frame times on an H100, coheren
     ({"scene": "cornell-box", "photons": 1 << 20, "passes": 1}, 3.3),
     ({"scene": "conference", "photons": 1 << 21, "passes": 1}, 100.0),
 )
-HEADLINE_ORDER = ("table1", "traversal", "traversal-scenes", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling",
+HEADLINE_ORDER = ("table1", "traversal", "traversal-goal", "traversal-scenes", "stages", "split-vs-multipass", "stack-depth", "registers", "scaling",
                   "build", "photons",
                   "photon-cells")
 
@@ -1922,8 +1922,8 @@ def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
     return _wrap(_head(exp.name, raw, ok) + " fastest frame of each index, validated rows: " + "; ".join(parts) + ".")
 
 
-PEER_HEADLINES = ("table1", "traversal", "traversal-scenes")  # headlines that compare with Mitsuba (other experiments' runs too)
-_HEADLINES = {"table1": _h_table1, "traversal": _h_traversal, "traversal-scenes": _h_traversal, "stages": _h_stages, "split-vs-multipass": _h_baseline,
+PEER_HEADLINES = ("table1", "traversal", "traversal-goal", "traversal-scenes")  # headlines that compare with Mitsuba (other experiments' runs too)
+_HEADLINES = {"table1": _h_table1, "traversal": _h_traversal, "traversal-goal": _h_traversal, "traversal-scenes": _h_traversal, "stages": _h_stages, "split-vs-multipass": _h_baseline,
               "stack-depth": _h_baseline, "registers": _h_registers, "scaling": _h_scaling,
               "photons": _h_photons, "photon-cells": _h_photon_cells, "build": _h_build}
 
