@@ -223,12 +223,10 @@ def _warn_smooth_normals(shape, source: str, tri: np.ndarray, faces: np.ndarray)
     """photonbench shades with face normals; Mitsuba interpolates a mesh's vertex normals (its
     own, or ones it computes when face_normals is false). Say so where the two differ."""
     vn = np.array(shape.vertex_normals_buffer(), dtype=np.float64).reshape(-1, 3)
-    if len(vn) == 0:
-        return
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ok = np.linalg.norm(fn, axis=1) > 0
-    fn = fn[ok] / np.linalg.norm(fn[ok], axis=1, keepdims=True)
-    cos = np.abs(np.einsum("fj,fkj->fk", fn, vn[faces[ok]]))
+    length = np.linalg.norm(fn, axis=1)
+    ok = length > 0
+    cos = np.abs(np.einsum("fj,fkj->fk", fn[ok] / length[ok, None], vn[faces[ok]]))
     worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))) if cos.size else 0.0
     if worst > SMOOTH_NORMAL_DEG:
         log.warning("shape %s: Mitsuba interpolates its vertex normals (up to %.1f degrees from the "

@@ -68,23 +68,26 @@ def _git_commit() -> str | None:
     return git_commit(required=False)
 
 
-def _cpu_name() -> str:
+def _cpuinfo(field: str) -> str | None:
+    """The first /proc/cpuinfo line of `field` (its value), or None where there is none."""
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith(field):
                 return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
+    return None
+
+
+def _cpu_name() -> str:
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def _cpu_simd() -> str:
     """The widest x86 vector extension here: Dr.Jit's LLVM backend sizes its packets by it (16
     lanes with AVX-512, 8 with AVX2), which moves the last bits of llvm_ad_rgb renders."""
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                return next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), "none")
-    return platform.machine()
+    flags = _cpuinfo("flags")
+    if flags is None:
+        return platform.machine()
+    return next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags.split()), "none")
 
 
 def _gpu_name() -> str | None:
