@@ -146,7 +146,7 @@ class Tracer:
         with wp.ScopedDevice(self.device):
             self.geom = DeviceGeometry.upload(scene, self.device)
             self.accel = upload_kdtree(self.tree, self.geom, self.device, scene)
-            self.accel = self.strategy.prepare_tree(self.tree, self.accel, self.device)
+            self.accel = self.strategy.prepare_tree(self.tree, self.accel, self.device, scene)
             self.accel = self.strategy.prepare(scene, self.accel, self.device)
             wp.synchronize_device(self.device)
         self.timings["upload_s" if self.strategy.uses_kdtree else "bvh_build_s"] = time.perf_counter() - t0

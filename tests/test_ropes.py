@@ -346,3 +346,98 @@ def test_ropes_agree_on_adversarial_trees(scene):
     t_max = np.full(len(o), 3e38, np.float32)
     check_ropes_agree(tracers, o, d, t_max, "adversarial tree")
     assert capped_rays(tracers["ropes"], o, d, t_max) == 0
+
+
+# ----------------------------------------------------------------------------- origin leaf
+
+def test_leaf_holding_finds_the_leaf_or_none(adv):
+    from engine.traversal.common import leaf_holding
+    tree = adv["ropes"].tree
+    rng = np.random.default_rng(11)
+    box = tree.leaf_bounds
+    for leaf in rng.integers(0, len(tree.leaf_begin) - 1, 40):
+        lo, hi = box[leaf].astype(np.float64)
+        if not (hi > lo).all():
+            continue  # a flat leaf holds no point strictly inside
+        p = (lo + (0.25 + 0.5 * rng.random(3)) * (hi - lo)).astype(np.float32)
+        node, blo, bhi = leaf_holding(tree, p)
+        assert (tree.node_info[node] & 3) == LEAF and tree.node_info[node] >> 2 == leaf
+        np.testing.assert_array_equal(np.stack([blo, bhi]), box[leaf])
+        q = p.copy()
+        q[0] = box[leaf, 0, 0]  # on the leaf's face: no leaf holds it strictly inside
+        assert leaf_holding(tree, q) is None
+    assert leaf_holding(tree, tree.bounds[1] + 1.0) is None
+    inner = np.flatnonzero((tree.node_info & 3) != LEAF)[0]
+    p = tree.bounds.mean(0).astype(np.float32)
+    p[tree.node_info[inner] & 3] = tree.node_split[inner]  # on the root's split plane
+    assert leaf_holding(tree, p) is None
+
+
+@pytest.fixture(scope="module")
+def adv_origin_leaf():
+    """The adversarial scene seen by a camera inside its box (as Conference's is), not outside."""
+    import dataclasses
+
+    from engine.camera import Camera, look_at
+    scene = adversarial_scene()
+    lo, hi = scene.bounds
+    eye = lo + np.array([0.413, 0.377, 0.561]) * (hi - lo)
+    scene = dataclasses.replace(scene, camera=Camera(look_at(eye, eye + [0.3, -0.2, -1.0], [0, 1, 0]), 70.0, 32, 32))
+    return {"local-stack": Tracer(scene, "local-stack", "cpu"), "ropes": Tracer(scene, "ropes", "cpu"),
+            "ropes-origin": Tracer(scene, "ropes", "cpu", strategy_params={"origin_leaf": True})}
+
+
+def test_origin_leaf_none_for_a_camera_outside_the_scene(adv):
+    tr = Tracer(adv["ropes"].scene, "ropes", "cpu", strategy_params={"origin_leaf": True})
+    assert tr.accel.origin_node == -1
+
+
+def test_origin_leaf_is_the_cameras_and_saves_the_descent(adv_origin_leaf):
+    """The camera's rays start in its leaf: the same hits bit for bit, fewer node steps, the same leaves."""
+    tr, plain = adv_origin_leaf["ropes-origin"], adv_origin_leaf["ropes"]
+    node = tr.accel.origin_node
+    assert node >= 0 and plain.accel.origin_node == -1 and (tr.tree.node_info[node] & 3) == LEAF
+    a, b = tr.trace_primary(stats=True), plain.trace_primary(stats=True)
+    np.testing.assert_array_equal(a["t"], b["t"])
+    np.testing.assert_array_equal(a["prim"], b["prim"])
+    np.testing.assert_array_equal(a["counters"][:, 1], b["counters"][:, 1])  # leaves
+    assert a["counters"][:, 0].mean() < b["counters"][:, 0].mean()            # node steps
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_origin_leaf_rays_agree_in_every_layout(adv_origin_leaf, seed):
+    """Rays from points strictly inside (and on the faces of) a chosen origin leaf, in random,
+    axis-parallel and corner directions, closest and any hit, with t_max infinite and random: the
+    walk that starts in the leaf agrees with ropes from the root bit for bit, and with local-stack."""
+    from engine.traversal.common import set_origin_leaf
+    tracers = adv_origin_leaf
+    tr = tracers["ropes-origin"]
+    tree, rng = tr.tree, np.random.default_rng(seed)
+    box = tree.leaf_bounds.astype(np.float64)
+    open_leaves = np.flatnonzero((box[:, 1] > box[:, 0]).all(1))
+    saved = tr.accel.origin_node, tr.accel.origin_lo, tr.accel.origin_hi
+    try:
+        for leaf in rng.choice(open_leaves, 3):
+            lo, hi = box[leaf]
+            p = lo + (0.1 + 0.8 * rng.random(3)) * (hi - lo)
+            set_origin_leaf(tree, tr.accel, p.astype(np.float32))
+            assert tr.accel.origin_node >= 0
+            n = 64
+            o = np.repeat(p[None], 3 * n, 0)
+            o[n:2 * n] = lo + (0.001 + 0.998 * rng.random((n, 3))) * (hi - lo)    # anywhere inside
+            o[2 * n:] = np.where(rng.random((n, 3)) < 0.5, lo, hi)                 # corners: the root
+            corner = np.where(rng.random((3 * n, 3)) < 0.5, lo, hi)
+            d = np.concatenate([rng.standard_normal((n, 3)), corner[n:2 * n] - o[n:2 * n],
+                                np.eye(3)[rng.integers(0, 3, n)] * rng.choice([-1.0, 1.0], (n, 1))])
+            o, d = o.astype(np.float32), _unit(d)
+            diag = float(np.linalg.norm(tree.bounds[1] - tree.bounds[0]))
+            for t_max in (np.full(len(o), 3e38, np.float32), (rng.random(len(o)) * diag).astype(np.float32)):
+                for kind in ("closest", "any"):
+                    for layout in LAYOUTS:
+                        t, prim = trace(tr, layout, o, d, t_max, kind)
+                        t_ref, p_ref = trace(tracers["ropes"], layout, o, d, t_max, kind)
+                        np.testing.assert_array_equal(prim, p_ref, err_msg=f"{layout} {kind}")
+                        np.testing.assert_array_equal(t, t_ref, err_msg=f"{layout} {kind}")
+                check_ropes_agree({"local-stack": tracers["local-stack"], "ropes": tr}, o, d, t_max, "origin leaf")
+    finally:
+        tr.accel.origin_node, tr.accel.origin_lo, tr.accel.origin_hi = saved

@@ -47,6 +47,9 @@ class KdAccel:
     tri_verts4: wp.array(dtype=wp.vec4)    # indexed triangles only (ensure_tri_verts4): v0, v1, v2 of triangle t at 3t..3t+2
     ref_woop4: wp.array(dtype=wp.vec4)     # Woop intersection only (ensure_woop4): woop_records of reference q at 3q..3q+2
     tri_woop4: wp.array(dtype=wp.vec4)     # Woop intersection with indexed triangles: woop_records of triangle t at 3t..3t+2
+    origin_node: int                       # ropes with origin_leaf only (set_origin_leaf): the leaf node holding
+    origin_lo: wp.vec3                     # the camera and its box; rays starting strictly inside the box start
+    origin_hi: wp.vec3                     # their walk there instead of at the root; -1: none
 
 
 @wp.struct
@@ -254,7 +257,53 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.tri_verts4 = wp.zeros(1, dtype=wp.vec4, device=device)  # filled by ensure_tri_verts4 when used
     a.ref_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)   # filled by ensure_woop4 when used
     a.tri_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)
+    a.origin_node = -1
     return a
+
+
+def leaf_holding(tree, point) -> tuple[int, np.ndarray, np.ndarray] | None:
+    """(node, lo, hi): the leaf node whose box holds `point` (float32) strictly inside, and that
+    box; None where the point lies on a split plane or a leaf face, or outside the tree."""
+    p = np.asarray(point, np.float32)
+    lo, hi = (np.asarray(b, np.float32) for b in tree.bounds)
+    if not ((lo < p) & (p < hi)).all():
+        return None
+    info, split = np.asarray(tree.node_info), np.asarray(tree.node_split, np.float32)
+    node = 0
+    while (info[node] & 3) != 3:
+        axis, child, s = int(info[node] & 3), int(info[node] >> 2), split[node]
+        if p[axis] == s:
+            return None
+        node = child if p[axis] < s else child + 1
+    box = np.asarray(tree.leaf_bounds, np.float32)[int(info[node] >> 2)]
+    if not ((box[0] < p) & (p < box[1])).all():
+        return None
+    return node, box[0], box[1]
+
+
+def set_origin_leaf(tree, accel: KdAccel, point) -> KdAccel:
+    """Point KdAccel.origin_* at the leaf holding `point` (none where leaf_holding finds none)."""
+    found = leaf_holding(tree, point)
+    accel.origin_node = -1 if found is None else int(found[0])
+    if found is not None:
+        accel.origin_lo = wp.vec3(*found[1].astype(float))
+        accel.origin_hi = wp.vec3(*found[2].astype(float))
+    return accel
+
+
+@wp.func
+def start_node(accel: KdAccel, o: wp.vec3) -> int:
+    """Where a walk that goes on by ropes starts: the origin leaf (set_origin_leaf) for a ray whose
+    origin lies strictly inside its box, else the root. No plane on the root's way to that leaf
+    passes through o, so for a segment that starts in the box (t_min 0, as camera rays) the
+    descent ends there and the walk visits the same leaves with the same t values; one that
+    starts beyond it steps through the leaves before it with empty segments, hits unchanged."""
+    if accel.origin_node >= 0:
+        lo = accel.origin_lo
+        hi = accel.origin_hi
+        if (o[0] > lo[0] and o[0] < hi[0] and o[1] > lo[1] and o[1] < hi[1] and o[2] > lo[2] and o[2] < hi[2]):
+            return accel.origin_node
+    return 0
 
 
 @wp.func

@@ -212,7 +212,7 @@ class LocalStack(TraversalStrategy):
     name = "local-stack"
     Params = LocalStackParams
 
-    def prepare_tree(self, tree, accel, device):
+    def prepare_tree(self, tree, accel, device, scene=None):
         from ..accel.kdtree import tree_depth
         from ..errors import PhotonbenchError
         if (depth := tree_depth(tree)) > STACK_SIZE:

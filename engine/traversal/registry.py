@@ -27,10 +27,11 @@ class TraversalStrategy:
         """Hook for strategies with their own device data (warp-bvh builds its wp.Mesh)."""
         return accel
 
-    def prepare_tree(self, tree, accel, device):
+    def prepare_tree(self, tree, accel, device, scene=None):
         """Hook for strategies with their own per-tree device data (ropes: the leaves' ropes and
-        boxes); called after upload_kdtree, before prepare. A separate hook, not a `tree`
-        argument of prepare, so existing overrides of prepare keep their signature."""
+        boxes, and the camera's leaf from `scene`); called after upload_kdtree, before prepare. A
+        separate hook, not a `tree` argument of prepare, so existing overrides of prepare keep
+        their signature."""
         return accel
 
     def __init__(self, params=None):

@@ -22,7 +22,7 @@ import warp as wp
 
 from ..errors import check_bool, check_params
 from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, Side, fetch_node, pick, plane_children, ray_span,
-                     split_distance, watertight_setup, write_counters)
+                     set_origin_leaf, split_distance, start_node, watertight_setup, write_counters)
 from .registry import TraversalStrategy, register
 
 
@@ -32,11 +32,17 @@ class RopesParams:
     # then overlaps the tests instead of adding to each step (a rope the walk then does not
     # follow, because of a hit or the segment's end, is a wasted 4-byte load).
     prefetch: bool = False
+    # Start rays whose origin lies strictly inside the camera's leaf in that leaf instead of at
+    # the root, as rope trees allow (Havran, Bittner & Zara 1998, "Ray Tracing with Rope
+    # Trees"): a pinhole camera's rays skip the whole first descent, the same two dozen node
+    # steps for every ray.
+    origin_leaf: bool = False
 
     @classmethod
     def from_params(cls, d: dict) -> "RopesParams":
         d = check_params(cls, d)
-        return cls(check_bool("prefetch", d.pop("prefetch", cls.prefetch)))
+        return cls(check_bool("prefetch", d.pop("prefetch", cls.prefetch)),
+                   check_bool("origin_leaf", d.pop("origin_leaf", cls.origin_leaf)))
 
 
 @wp.func
@@ -107,7 +113,7 @@ def make_rope_step(fetch_node):
 rope_step = make_rope_step(fetch_node)
 
 
-def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False):
+def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False, origin_leaf: bool = False):
     rope_step = make_rope_step(fetch_node)
 
     @wp.func
@@ -119,6 +125,8 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False
             return best_t, best_prim
         wray = watertight_setup(o, d)
         node = int(0)
+        if wp.static(origin_leaf):
+            node = start_node(accel, o)
         n_nodes = int(0)
         n_leaves = int(0)
         n_tris = int(0)
@@ -170,10 +178,13 @@ class Ropes(TraversalStrategy):
     Params = RopesParams
 
     def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
-        return make_walk(handle, stats, fetch_node, self.params.prefetch)
+        return make_walk(handle, stats, fetch_node, self.params.prefetch, self.params.origin_leaf)
 
-    def prepare_tree(self, tree, accel: KdAccel, device):
-        return upload_ropes(tree, accel, device)
+    def prepare_tree(self, tree, accel: KdAccel, device, scene=None):
+        accel = upload_ropes(tree, accel, device)
+        if self.params.origin_leaf and scene is not None:
+            accel = set_origin_leaf(tree, accel, scene.camera.origin)
+        return accel
 
 
 register(Ropes)
