@@ -241,8 +241,10 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
     row = {"triangles": sc.num_triangles, "kd_nodes": int(len(tr.tree.node_info)),
            "kd_sah_cost": float(tr.tree.stats.get("sah_cost", float("nan"))), **environment(device)}
 
-    # warp-bvh, and kd-tree walks with a test that is not watertight: validated by the peer rule
-    peer = not tr.strategy.uses_kdtree or not lay.watertight
+    # warp-bvh, kd-tree walks with a test that is not watertight, and shadow rays walked another
+    # way than as given: validated by the peer rule
+    peer = (not tr.strategy.uses_kdtree or not lay.watertight
+            or (ray_type in ("any", "primary+shadow") and not tr.strategy.exact_any_hit))
     if ray_type in TRAVERSAL_RAY_TYPES:
         fr_rays = _frame_rays(key, device, kd, ray_order)
         o, d, tm = device_rays(fr_rays["rays"][ray_type], device)

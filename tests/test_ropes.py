@@ -375,14 +375,17 @@ def test_leaf_holding_finds_the_leaf_or_none(adv):
 
 @pytest.fixture(scope="module")
 def adv_origin_leaf():
-    """The adversarial scene seen by a camera inside its box (as Conference's is), not outside."""
+    """The adversarial scene seen by a camera inside its box (as Conference's is), not outside, and
+    its point light moved inside as well."""
     import dataclasses
 
     from engine.camera import Camera, look_at
     scene = adversarial_scene()
     lo, hi = scene.bounds
     eye = lo + np.array([0.413, 0.377, 0.561]) * (hi - lo)
-    scene = dataclasses.replace(scene, camera=Camera(look_at(eye, eye + [0.3, -0.2, -1.0], [0, 1, 0]), 70.0, 32, 32))
+    light = (lo + np.array([0.587, 0.823, 0.419]) * (hi - lo)).astype(np.float32)
+    scene = dataclasses.replace(scene, camera=Camera(look_at(eye, eye + [0.3, -0.2, -1.0], [0, 1, 0]), 70.0, 32, 32),
+                                point_pos=light[None])
     return {"local-stack": Tracer(scene, "local-stack", "cpu"), "ropes": Tracer(scene, "ropes", "cpu"),
             "ropes-origin": Tracer(scene, "ropes", "cpu", strategy_params={"origin_leaf": True})}
 
@@ -441,3 +444,49 @@ def test_origin_leaf_rays_agree_in_every_layout(adv_origin_leaf, seed):
                 check_ropes_agree({"local-stack": tracers["local-stack"], "ropes": tr}, o, d, t_max, "origin leaf")
     finally:
         tr.accel.origin_node, tr.accel.origin_lo, tr.accel.origin_hi = saved
+
+
+def test_light_leaf_shadow_rays_agree(adv_origin_leaf):
+    """Any-hit segments that end inside the point light's leaf, walked backwards from there: the
+    same occluded/free answer as local-stack on shadow rays to the light and on random segments
+    ending anywhere in that leaf or on its faces; hits keep t along the ray as given. Closest-hit
+    rays and the split layout's recording walk are not reversed (same answers bit for bit)."""
+    scene = adv_origin_leaf["local-stack"].scene
+    ref = adv_origin_leaf["local-stack"]
+    tr = Tracer(scene, "ropes", "cpu", strategy_params={"light_leaf": True, "origin_leaf": True})
+    assert tr.accel.light_node >= 0 and not tr.strategy.exact_any_hit
+    lo, hi = (np.asarray(v, np.float64) for v in (tr.accel.light_lo, tr.accel.light_hi))
+    rng = np.random.default_rng(5)
+    o, d = scene.camera.pixel_centre_rays()
+    t, _ = trace(ref, "uber", o, d, np.full(len(o), 3e38, np.float32), "closest")
+    hit = np.isfinite(t)
+    p = (o[hit] + d[hit] * t[hit, None] * 0.999).astype(np.float32)
+    n = 300
+    start = scene.bounds[0] + rng.random((n, 3)) * (scene.bounds[1] - scene.bounds[0])
+    end = lo + rng.random((n, 3)) * (hi - lo)
+    end[: n // 4, 0] = lo[0]  # on a face of the light's leaf: walked forwards
+    starts = np.concatenate([p, start]).astype(np.float64)
+    ends = np.concatenate([np.repeat(scene.point_pos[:1], len(p), 0), end])
+    seg = ends - starts
+    dist = np.linalg.norm(seg, axis=1)
+    so, sd, st = starts.astype(np.float32), (seg / dist[:, None]).astype(np.float32), dist.astype(np.float32)
+    t_ref, p_ref = trace(ref, "uber", so, sd, st, "any")
+    assert 0 < (p_ref >= 0).sum() < len(so)  # some occluded, some free
+    for layout in LAYOUTS:
+        ta, pa = trace(tr, layout, so, sd, st, "any")
+        np.testing.assert_array_equal(pa >= 0, p_ref >= 0, err_msg=layout)
+        assert ((ta > 0) & (ta <= st))[pa >= 0].all() and np.isinf(ta[pa < 0]).all()
+        tc, pc = trace(tr, layout, so, sd, st, "closest")
+        tcr, pcr = trace(ref, layout, so, sd, st, "closest")
+        np.testing.assert_array_equal(pc, pcr, err_msg=layout)
+        np.testing.assert_array_equal(tc, tcr, err_msg=layout)
+
+
+def test_light_leaf_rows_validate_by_the_peer_rule():
+    from harness.measure import measure_rays
+    row = measure_rays("cornell-box-point", 16, 16, "ropes", "uber", "any", "cpu", repeats=1, warmup=0,
+                       strategy_params={"light_leaf": True})
+    assert row["validated"] and row["validation"].startswith("hits vs") and "at most" in row["validation"]
+    row = measure_rays("cornell-box-point", 16, 16, "ropes", "uber", "closest", "cpu", repeats=1, warmup=0,
+                       strategy_params={"light_leaf": True})
+    assert row["validated"] and "at most" not in row["validation"]

@@ -45,7 +45,7 @@ def always(pred: bool) -> bool:
 
 
 class SpeculateAlways(LocalStack):
-    def make_walk(self, handle, stats, fetch_node=None):
+    def make_walk(self, handle, stats, fetch_node=None, kind=""):
         from engine.traversal.common import fetch_node as scalar
         return make_speculative_walk(handle, stats, fetch_node or scalar, vote=always)
 

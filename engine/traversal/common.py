@@ -47,9 +47,12 @@ class KdAccel:
     tri_verts4: wp.array(dtype=wp.vec4)    # indexed triangles only (ensure_tri_verts4): v0, v1, v2 of triangle t at 3t..3t+2
     ref_woop4: wp.array(dtype=wp.vec4)     # Woop intersection only (ensure_woop4): woop_records of reference q at 3q..3q+2
     tri_woop4: wp.array(dtype=wp.vec4)     # Woop intersection with indexed triangles: woop_records of triangle t at 3t..3t+2
-    origin_node: int                       # ropes with origin_leaf only (set_origin_leaf): the leaf node holding
+    origin_node: int                       # ropes with origin_leaf only (entry_leaf): the leaf node holding
     origin_lo: wp.vec3                     # the camera and its box; rays starting strictly inside the box start
     origin_hi: wp.vec3                     # their walk there instead of at the root; -1: none
+    light_node: int                        # ropes with light_leaf only: the same for the point light, where
+    light_lo: wp.vec3                      # any-hit segments that end inside its box start, walked backwards
+    light_hi: wp.vec3
 
 
 @wp.struct
@@ -258,6 +261,7 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.ref_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)   # filled by ensure_woop4 when used
     a.tri_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)
     a.origin_node = -1
+    a.light_node = -1
     return a
 
 
@@ -281,14 +285,24 @@ def leaf_holding(tree, point) -> tuple[int, np.ndarray, np.ndarray] | None:
     return node, box[0], box[1]
 
 
+def entry_leaf(tree, point) -> tuple[int, wp.vec3, wp.vec3]:
+    """(node, lo, hi) of leaf_holding(tree, point) for KdAccel's origin_* or light_* fields;
+    node -1 (no entry leaf) where it finds none."""
+    found = None if point is None else leaf_holding(tree, point)
+    if found is None:
+        return -1, wp.vec3(0.0), wp.vec3(0.0)
+    return int(found[0]), wp.vec3(*found[1].astype(float)), wp.vec3(*found[2].astype(float))
+
+
 def set_origin_leaf(tree, accel: KdAccel, point) -> KdAccel:
     """Point KdAccel.origin_* at the leaf holding `point` (none where leaf_holding finds none)."""
-    found = leaf_holding(tree, point)
-    accel.origin_node = -1 if found is None else int(found[0])
-    if found is not None:
-        accel.origin_lo = wp.vec3(*found[1].astype(float))
-        accel.origin_hi = wp.vec3(*found[2].astype(float))
+    accel.origin_node, accel.origin_lo, accel.origin_hi = entry_leaf(tree, point)
     return accel
+
+
+@wp.func
+def strictly_inside(p: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> bool:
+    return p[0] > lo[0] and p[0] < hi[0] and p[1] > lo[1] and p[1] < hi[1] and p[2] > lo[2] and p[2] < hi[2]
 
 
 @wp.func
@@ -298,11 +312,8 @@ def start_node(accel: KdAccel, o: wp.vec3) -> int:
     passes through o, so for a segment that starts in the box (t_min 0, as camera rays) the
     descent ends there and the walk visits the same leaves with the same t values; one that
     starts beyond it steps through the leaves before it with empty segments, hits unchanged."""
-    if accel.origin_node >= 0:
-        lo = accel.origin_lo
-        hi = accel.origin_hi
-        if (o[0] > lo[0] and o[0] < hi[0] and o[1] > lo[1] and o[1] < hi[1] and o[2] > lo[2] and o[2] < hi[2]):
-            return accel.origin_node
+    if accel.origin_node >= 0 and strictly_inside(o, accel.origin_lo, accel.origin_hi):
+        return accel.origin_node
     return 0
 
 

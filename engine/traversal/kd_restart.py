@@ -89,7 +89,7 @@ class KdRestart(TraversalStrategy):
     name = "kd-restart"
     Params = KdRestartParams
 
-    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node, kind: str = ""):
         return make_walk(handle, stats, fetch_node)
 
 

@@ -220,7 +220,7 @@ class LocalStack(TraversalStrategy):
                                    f"{STACK_SIZE}: build it with max_depth <= {STACK_SIZE}")
         return accel
 
-    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node, kind: str = ""):
         if self.params.speculative:
             return make_speculative_walk(handle, stats, fetch_node)
         return make_walk(handle, stats, fetch_node)

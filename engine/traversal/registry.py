@@ -13,15 +13,22 @@ class TraversalStrategy:
 
     Subclasses set `name` and `Params` (a frozen dataclass with `from_params(dict)` that owns
     the defaults and rejects unknown keys), and build the device walk function with
-    `make_walk(handle, stats, fetch_node)`: `walk(accel, o, d, t_max, counters, ray) -> (t, prim)`,
-    calling the leaf handler (engine/traversal/leaf.py) at each leaf, front to back, and
-    reading nodes with `fetch_node` (engine/traversal/common.py: scalar or vector loads).
+    `make_walk(handle, stats, fetch_node, kind)`: `walk(accel, side, ray, o, d, t_min, t_max) ->
+    (t, prim)`, calling the leaf handler (engine/traversal/leaf.py) at each leaf, front to back,
+    and reading nodes with `fetch_node` (engine/traversal/common.py: scalar or vector loads);
+    `kind` names the handler ("closest", "any", "record") for walks that treat one differently.
     """
     name = ""
     Params = None
     uses_kdtree = True
     vector_loads_default = True  # the uber layout's vector loads when its params leave them unset
     layouts = ("uber", "split", "multipass")  # kernel layouts it can run in
+
+    @property
+    def exact_any_hit(self) -> bool:
+        """Whether its any-hit walk traces the ray as given (ropes' light_leaf walks it backwards,
+        so those rows are validated by the peers' rule)."""
+        return True
 
     def prepare(self, scene, accel, device):
         """Hook for strategies with their own device data (warp-bvh builds its wp.Mesh)."""
@@ -37,7 +44,7 @@ class TraversalStrategy:
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})
 
-    def make_walk(self, handle, stats: bool, fetch_node):
+    def make_walk(self, handle, stats: bool, fetch_node, kind: str = ""):
         raise NotImplementedError
 
     @functools.cache
@@ -54,7 +61,7 @@ class TraversalStrategy:
         if not self.uses_kdtree:
             vector_loads, triangles, leaf_refs, intersection = False, "inline", "array", "watertight"
         return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node", intersection)[handler],
-                              stats, NODE_FETCH[vector_loads])
+                              stats, NODE_FETCH[vector_loads], handler)
 
     def __hash__(self):
         return hash((self.name, self.params))

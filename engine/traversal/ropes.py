@@ -22,8 +22,12 @@ import warp as wp
 
 from ..errors import check_bool, check_params
 from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, Side, fetch_node, pick, plane_children, ray_span,
-                     set_origin_leaf, split_distance, start_node, watertight_setup, write_counters)
+                     entry_leaf, set_origin_leaf, split_distance, start_node, strictly_inside, watertight_setup,
+                     write_counters)
 from .registry import TraversalStrategy, register
+
+
+END_MARGIN = wp.constant(1.0 - 1.0e-6)  # light_leaf: the share of a backwards segment walked (8 ulps short)
 
 
 @dataclass(frozen=True)
@@ -37,12 +41,16 @@ class RopesParams:
     # Trees"): a pinhole camera's rays skip the whole first descent, the same two dozen node
     # steps for every ray.
     origin_leaf: bool = False
+    # Any-hit segments (shadow rays) that end strictly inside the point light's leaf are walked
+    # from that end backwards (visibility is symmetric), so they too start in one leaf for every
+    # ray and skip the first descent. Not the same ray, so the rows are validated by the peers'
+    # rule (a triangle within rounding of a segment's end can count on one side only).
+    light_leaf: bool = False
 
     @classmethod
     def from_params(cls, d: dict) -> "RopesParams":
         d = check_params(cls, d)
-        return cls(check_bool("prefetch", d.pop("prefetch", cls.prefetch)),
-                   check_bool("origin_leaf", d.pop("origin_leaf", cls.origin_leaf)))
+        return cls(*(check_bool(k, d.pop(k, getattr(cls, k))) for k in ("prefetch", "origin_leaf", "light_leaf")))
 
 
 @wp.func
@@ -113,20 +121,41 @@ def make_rope_step(fetch_node):
 rope_step = make_rope_step(fetch_node)
 
 
-def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False, origin_leaf: bool = False):
+def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False, origin_leaf: bool = False,
+              light_leaf: bool = False):
+    """light_leaf: only for the any-hit handler (the caller's choice: the split layout's recording
+    walk must keep the ray's own direction)."""
     rope_step = make_rope_step(fetch_node)
 
     @wp.func
-    def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
+    def walk(accel: KdAccel, side: Side, ray: int, o_in: wp.vec3, d_in: wp.vec3, t_min_in: float, t_max_in: float):
+        o = o_in
+        d = d_in
+        t_min = t_min_in
+        t_max = t_max_in
+        node = int(0)
+        backwards = bool(False)
+        if wp.static(light_leaf):
+            end = o_in + d_in * t_max_in
+            if accel.light_node >= 0 and strictly_inside(end, accel.light_lo, accel.light_hi):
+                o = end
+                d = -d_in
+                t_min = 0.0
+                # stop a few ulps short of the ray's origin: o + d t_max carries rounding, and a
+                # surface within it behind the origin (a shadow ray leaving a concave corner)
+                # must not count, as it does not for the ray as given (t > 0)
+                t_max = (t_max_in - t_min_in) * END_MARGIN
+                node = accel.light_node
+                backwards = True
+        if wp.static(origin_leaf):
+            if not backwards:
+                node = start_node(accel, o)
         best_t = t_max
         best_prim = int(-1)
         inv_d, t_near, t_end = ray_span(accel, o, d, t_min, t_max)
         if t_near > t_end:
-            return best_t, best_prim
+            return t_max_in, best_prim
         wray = watertight_setup(o, d)
-        node = int(0)
-        if wp.static(origin_leaf):
-            node = start_node(accel, o)
         n_nodes = int(0)
         n_leaves = int(0)
         n_tris = int(0)
@@ -158,6 +187,12 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node, prefetch: bool = False
         if wp.static(stats):
             # overflows: rays cut off by the step cap (always 0 unless the ropes are wrong)
             write_counters(side, ray, n_nodes, n_leaves, n_tris, 0, capped, 0)
+        if wp.static(light_leaf):
+            if backwards:  # t along the ray as given
+                if best_prim >= 0:
+                    best_t = t_max_in - best_t
+                else:
+                    best_t = t_max_in
         return best_t, best_prim
 
     return walk
@@ -177,13 +212,21 @@ class Ropes(TraversalStrategy):
     name = "ropes"
     Params = RopesParams
 
-    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
-        return make_walk(handle, stats, fetch_node, self.params.prefetch, self.params.origin_leaf)
+    @property
+    def exact_any_hit(self) -> bool:
+        return not self.params.light_leaf
+
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node, kind: str = ""):
+        return make_walk(handle, stats, fetch_node, self.params.prefetch, self.params.origin_leaf,
+                         self.params.light_leaf and kind == "any")
 
     def prepare_tree(self, tree, accel: KdAccel, device, scene=None):
         accel = upload_ropes(tree, accel, device)
-        if self.params.origin_leaf and scene is not None:
-            accel = set_origin_leaf(tree, accel, scene.camera.origin)
+        if scene is not None:
+            if self.params.origin_leaf:
+                accel = set_origin_leaf(tree, accel, scene.camera.origin)
+            if self.params.light_leaf and len(scene.point_pos):
+                accel.light_node, accel.light_lo, accel.light_hi = entry_leaf(tree, scene.point_pos[0])
         return accel
 
 

@@ -152,7 +152,7 @@ class ShortStack(TraversalStrategy):
     # chairs-1024 -24%, Conference and Sponza -1%; reports/traversal, reports/traversal-scenes).
     vector_loads_default = False
 
-    def make_walk(self, handle, stats: bool, fetch_node=fetch_node):
+    def make_walk(self, handle, stats: bool, fetch_node=fetch_node, kind: str = ""):
         return make_walk(handle, stats, self.params.depth, self.params.push_down, fetch_node)
 
 

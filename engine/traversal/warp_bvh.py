@@ -58,7 +58,7 @@ class WarpBvh(TraversalStrategy):
     uses_kdtree = False
     layouts = ("uber",)
 
-    def make_walk(self, handle, stats: bool, fetch_node=None):
+    def make_walk(self, handle, stats: bool, fetch_node=None, kind: str = ""):
         from .leaf import HANDLERS
         if handle is HANDLERS["closest"]:
             return bvh_closest
