@@ -26,7 +26,7 @@ def _triangles(scene: str) -> int:
 
 
 def fake_rays(scene, width, height, strategy, layout, ray_type, device="best", repeats=1, warmup=0,
-              strategy_params=None, kd_params=None, leaf_parts=1):
+              strategy_params=None, kd_params=None, leaf_parts=1, layout_params=None):
     n = _triangles(scene)
     fps = 200.0 / math.log(n) / (2.0 if ray_type == "primary+shadow" else 1.0) / leaf_parts
     ms = 1000.0 / fps
