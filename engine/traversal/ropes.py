@@ -11,6 +11,9 @@ edge or corner leaves by one of the tied faces and makes zero-length steps throu
 neighbours, which local-stack visits too. A rope's target lies across the face, and the
 plane between the two leaves splits their lowest common ancestor with the ray's origin on
 the side it leaves, so every step goes on in front-to-back order: no leaf twice, no cycle.
+Because a walk can go on from any leaf, it need not begin at the root: `origin_leaf` starts
+rays from inside the camera's leaf there, and `light_leaf` walks shadow segments that end in
+the point light's leaf backwards from there (RopesParams).
 """
 from __future__ import annotations
 
