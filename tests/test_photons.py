@@ -10,7 +10,6 @@ row, so the eye needs 64 spp there (its coverage noise alone moves the mean by ~
 """
 import argparse
 import copy
-import math
 
 import numpy as np
 import pytest
@@ -342,29 +341,30 @@ def test_warp_bvh_photons_only_in_uber():
         pm(Tracer(scene, "warp-bvh", "cpu"), photons=1000, layout="split")
 
 
-@pytest.mark.parametrize("spp", [2, 3, 4, 5, 8, 9, 12, 32])
-def test_eye_samples_stratified_in_each_axis(spp):
-    """A pixel's spp eye samples: one in each of the spp columns and rows of the pixel (jittered
-    grid for squares, rank-1 lattice otherwise, any per-pixel shift), so an emitter's edge is
-    covered with far less noise than by independent samples."""
+def test_one_sample_passes_cover_the_pixel_evenly():
+    """spp = 1: pass k's sample of a pixel is point k of the pixel's shifted R2 sequence, the same
+    shift in every pass: N passes put about N/64 samples in each of 64 cells (independent points
+    leave cells empty: 64 points miss about a third of 64 cells), every point lies in the pixel,
+    and pixels are shifted apart."""
     import warp as wp
-    from engine.photon.eye import pixel_strata, subpixel
+    from engine.photon.eye import pass_sample
 
     @wp.kernel
-    def place(spp: int, strata: int, shift: int, out: wp.array(dtype=wp.vec2)):
-        k = wp.tid()
-        rng = wp.rand_init(7, k)
-        out[k] = subpixel(k, spp, strata, shift, wp.randf(rng), wp.randf(rng))
+    def place(n: int, seq_seed: int, out: wp.array(dtype=wp.vec2)):
+        i = wp.tid()
+        out[i] = pass_sample(i % n, seq_seed, i // n)
 
-    strata = pixel_strata(spp)
-    m = math.isqrt(spp)
-    for shift in (0, 1, spp - 1):
-        out = wp.empty(spp, dtype=wp.vec2, device="cpu")
-        wp.launch(place, spp, inputs=[spp, strata, shift, out], device="cpu")
-        xy = out.numpy()
-        assert ((xy >= 0) & (xy < 1)).all()
-        cells = np.floor(xy * (m if m * m == spp else spp)).astype(int)
-        if m * m == spp:  # one sample per cell of the m x m grid
-            assert len({tuple(c) for c in cells}) == spp
-        else:  # N-rooks: every column and every row once
-            assert sorted(cells[:, 0]) == list(range(spp)) and sorted(cells[:, 1]) == list(range(spp))
+    n, pixels = 256, 3
+    out = wp.empty(n * pixels, dtype=wp.vec2, device="cpu")
+    wp.launch(place, n * pixels, inputs=[n, 12345, out], device="cpu")
+    xy = out.numpy().reshape(pixels, n, 2)
+    assert ((xy >= 0) & (xy < 1)).all()
+    for p in range(pixels):
+        for k in (64, 256):
+            cells = np.floor(xy[p, :k] * 8).astype(int)
+            per_cell = np.bincount(cells[:, 0] * 8 + cells[:, 1], minlength=64)
+            assert per_cell.min() >= k // 64 - 2 and per_cell.max() <= k // 64 + 2, per_cell
+    assert len({tuple(np.round(xy[p, 0], 6)) for p in range(pixels)}) == pixels
+    again = wp.empty(n * pixels, dtype=wp.vec2, device="cpu")
+    wp.launch(place, n * pixels, inputs=[n, 12345, again], device="cpu")
+    np.testing.assert_array_equal(again.numpy(), out.numpy())

@@ -1,7 +1,7 @@
 """Eye points (visible points): eye rays through specular chains to the first diffuse hit.
 
-`spp` samples per pixel (box filter, as engine/direct.py; jittered on a
-sqrt(spp) x sqrt(spp) grid when spp is a square, new jitter every pass) follow specular chains
+`spp` samples per pixel and pass (box filter, as engine/direct.py; the render's samples of a
+pixel are consecutive points of one shifted R2 sequence over every pass, pass_sample) follow specular chains
 (mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible point* with
 the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
 the largest photon depth that keeps the whole path within max_depth (engine/photon/record.py);
@@ -11,9 +11,7 @@ tiles, so the 32 threads of a warp trace and gather neighbouring pixels.
 from __future__ import annotations
 
 import functools
-import math
 
-import numpy as np
 import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
@@ -82,39 +80,34 @@ class EyePath:
     max_seg: int
 
 
-def pixel_strata(spp: int) -> int:
-    """eye_start's `strata` for spp samples a pixel: sqrt(spp) where spp is a square, else minus
-    the generator g of the rank-1 lattice {(k/spp, g k/spp mod 1)} whose points lie farthest
-    apart on the unit torus (each axis then holds one sample per 1/spp, N-rooks style; 0 for 1)."""
-    m = math.isqrt(spp)
-    if m * m == spp:
-        return m if spp > 1 else 0
-    k = np.arange(1, spp)
-
-    def spread(g):
-        dx = k / spp
-        dy = (g * k % spp) / spp
-        return np.min(np.minimum(dx, 1 - dx) ** 2 + np.minimum(dy, 1 - dy) ** 2)
-
-    return -max((g for g in range(1, spp) if math.gcd(g, spp) == 1), key=spread)
+# The R2 sequence (Roberts 2018: x_k = frac(s + k (1/p, 1/p^2)), p the plastic number) in 32-bit
+# fixed point, so that k (a pass index) may grow without float rounding.
+R2_STEP_X = wp.constant(wp.uint32(3242174889))  # round(2^32 / p)
+R2_STEP_Y = wp.constant(wp.uint32(2447445414))  # round(2^32 / p^2)
 
 
 @wp.func
-def subpixel(k: int, spp: int, strata: int, shift: int, jx: float, jy: float) -> wp.vec2:
-    """Where in its pixel sample k of spp falls, for jitter (jx, jy) in [0, 1)^2: in its cell
-    of a jittered sqrt(spp) grid (strata > 0; an edge or a small emitter is covered with far less
-    noise), of a rank-1 lattice with generator -strata shifted by `shift` (strata < 0), or
-    anywhere (strata = 0)."""
-    if strata > 0:
-        return wp.vec2((float(k % strata) + jx) / float(strata), (float(k // strata) + jy) / float(strata))
-    if strata < 0:
-        return wp.vec2((float(k) + jx) / float(spp), (float((-strata * k + shift) % spp) + jy) / float(spp))
-    return wp.vec2(jx, jy)
+def pass_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
+    """Where in its pixel the pixel's k-th eye sample of the render falls (pass p's slot j of spp:
+    k = p spp + j): point k of the R2 sequence, shifted per pixel (Cranley-Patterson) by a shift
+    that stays the same in every pass, so that all the render's samples together cover the pixel
+    evenly, not only one pass's (random points leave clumps and gaps: the noise at an edge or a
+    small light falls as 1/N in variance instead of faster). Each point is still uniform over the
+    pixel, the shift being uniform, so the estimate stays unbiased; an SPPM slot's samples (stride
+    spp) are a Kronecker sequence of their own and cover the pixel too."""
+    rng = wp.rand_init(seq_seed, pix)
+    sx = wp.uint32(wp.randi(rng))
+    sy = wp.uint32(wp.randi(rng))
+    kk = wp.uint32(k)
+    x = sx + kk * R2_STEP_X
+    y = sy + kk * R2_STEP_Y
+    return wp.vec2(float(x >> wp.uint32(8)) * (1.0 / 16777216.0), float(y >> wp.uint32(8)) * (1.0 / 16777216.0))
 
 
 @wp.func
-def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> EyePath:
-    """Sample i: its pixel slot's camera ray (box filter), placed by subpixel (strata: pixel_strata)."""
+def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_seed: int) -> EyePath:
+    """Sample i of pass pass_k: its pixel slot's camera ray (box filter), placed by pass_sample
+    (seq_seed: the same in every pass; seed: this pass's, for the path's own choices)."""
     s = EyePath()
     s.w = wp.vec3(1.0)
     s.e = 1
@@ -125,14 +118,8 @@ def eye_start(cam: CameraParams, i: int, spp: int, strata: int, seed: int) -> Ey
     if x >= cam.width or y >= cam.height:  # padding of the last tiles
         s.done = 1
         return s
-    rng = wp.rand_init(seed, i)
-    jx = wp.randf(rng)
-    jy = wp.randf(rng)
-    shift = 0
-    if strata < 0:
-        shift = (wp.randi(wp.rand_init(seed, -1 - pix)) & 0x7FFFFFFF) % spp
-    j = subpixel(i - pix * spp, spp, strata, shift, jx, jy)
-    s.rng = rng
+    j = pass_sample(pass_k * spp + i - pix * spp, seq_seed, pix)
+    s.rng = wp.rand_init(seed, i)
     s.o = cam.origin
     s.d = camera_ray_dir(cam, (float(x) + j[0]) / float(cam.width), (float(y) + j[1]) / float(cam.height))
     return s
@@ -210,12 +197,12 @@ def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_
 def eye_kernel(walk):
     """The uber layout: a sample's whole specular chain in one kernel."""
     @wp.kernel(module="unique")
-    def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, strata: int, seed: int,
-                  max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+    def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, seed: int, pass_k: int,
+                  seq_seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                   vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                   vp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        s = eye_start(cam, i, spp, strata, seed)
+        s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
                 break
@@ -227,11 +214,11 @@ def eye_kernel(walk):
 
 
 @wp.kernel
-def eye_begin(cam: CameraParams, spp: int, strata: int, seed: int, paths: wp.array(dtype=EyePath),
+def eye_begin(cam: CameraParams, spp: int, seed: int, pass_k: int, seq_seed: int, paths: wp.array(dtype=EyePath),
               o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
     """Split and multipass layouts: start every path; its first segment as a ray."""
     i = wp.tid()
-    s = eye_start(cam, i, spp, strata, seed)
+    s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
     paths[i] = s
     o[i] = s.o
     d[i] = s.d

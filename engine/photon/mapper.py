@@ -38,11 +38,11 @@ from ..traversal.common import make_side
 from .bsdf import upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
 from .estimators import ESTIMATORS, estimator_params, get_estimator
-from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, pixel_strata, resolve_pixels, tiled_pixels
+from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_vec4
-from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_GROUP, EYE, mix as _mix
+from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_GROUP, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
 log = logging.getLogger("photonbench")
@@ -274,7 +274,6 @@ class _PassRunner:
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
-        self.strata = pixel_strata(params.spp)
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
@@ -314,15 +313,16 @@ class _PassRunner:
     def trace_eye(self, pass_seed: int):
         """The pass's eye samples to their visible points (self.vp), in the runner's layout."""
         vp, seed = self.vp, _mix(pass_seed, EYE)
+        k, seq_seed = self.pass_info[0], _mix(self.params.seed, WHOLE_RENDER, EYE_SEQUENCE)
         if self.layout is None:
             wp.launch(self.k_eye, vp.n, device=self.device, inputs=[
-                self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, self.strata, seed, self.max_depth,
-                vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
+                self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,
+                self.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
         else:
             n = vp.n
             o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
-            wp.launch(eye_begin, n, device=self.device, inputs=[self.cam, self.params.spp, self.strata, seed,
-                                                                self.eye_paths, o, d, tm])
+            wp.launch(eye_begin, n, device=self.device, inputs=[self.cam, self.params.spp, seed, k,
+                                                                seq_seed, self.eye_paths, o, d, tm])
             self.follow_in_layout(self.eye_paths, o, d, tm, vp)
 
     def follow_in_layout(self, paths, o, d, tm, points):
