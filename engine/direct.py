@@ -95,13 +95,14 @@ def light_slots(sh: SceneShading, light_samples: int) -> int:
 
 
 @wp.func
-def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
-                 rng: wp.uint32):
-    """Shadow-ray sample `slot` of the shading point po (already offset) with normal n:
-    (direction, t_max of its shadow ray (0: no contribution), radiance term le and scalar
-    weight w, the random state). The point receives f * le * w if the shadow ray is
-    unoccluded. Slots: point light k, then area-light samples (a triangle by area, a point
-    uniformly on it), then environment samples (cosine-weighted: f cos / pdf = albedo)."""
+def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
+                    u: wp.vec3):
+    """Shadow-ray sample `slot` of the shading point po (already offset) with normal n, from the
+    uniforms u in [0, 1)^3: (direction, t_max of its shadow ray (0: no contribution), radiance
+    term le and scalar weight w). The point receives f * le * w if the shadow ray is
+    unoccluded. Slots: point light k (u unused), then area-light samples (a triangle by area
+    from u[0], a point uniformly on it from u[1], u[2]), then environment samples
+    (cosine-weighted from u[0], u[1]: f cos / pdf = albedo)."""
     wi = wp.vec3(0.0, 0.0, 1.0)
     t_max = float(0.0)
     le = wp.vec3(0.0)
@@ -120,11 +121,11 @@ def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int
             le = sh.point_intensity[slot]
             w = cos_s / dist2
     elif slot < sh.num_points + n_area:
-        e = sh.emit_tris[sample_cdf(sh.emit_cdf, sh.num_emit, wp.randf(rng))]
+        e = sh.emit_tris[sample_cdf(sh.emit_cdf, sh.num_emit, u[0])]
         q0 = accel.v0[e]
         q1 = accel.v1[e]
         q2 = accel.v2[e]
-        q = sample_triangle(q0, q1, q2, wp.randf(rng), wp.randf(rng))
+        q = sample_triangle(q0, q1, q2, u[1], u[2])
         nl = geometric_normal(q0, q1, q2)
         to_l = q - po
         dist2 = wp.dot(to_l, to_l)
@@ -137,10 +138,21 @@ def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int
             le = sh.tri_emission[e]
             w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
     else:
-        wi = wp.normalize(onb_from(n, cosine_hemisphere(wp.randf(rng), wp.randf(rng))))
+        wi = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
         t_max = 3.0e38
         le = sh.env
         w = wp.pi / float(light_samples)
+    return wi, t_max, le, w
+
+
+@wp.func
+def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
+                 rng: wp.uint32):
+    """light_sample_at with its uniforms from rng: (direction, t_max, le, w, the random state)."""
+    u = wp.vec3(0.0)
+    if slot >= sh.num_points:
+        u = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
+    wi, t_max, le, w = light_sample_at(accel, sh, slot, light_samples, po, n, u)
     return wi, t_max, le, w, rng
 
 

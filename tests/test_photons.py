@@ -368,3 +368,28 @@ def test_one_sample_passes_cover_the_pixel_evenly():
     again = wp.empty(n * pixels, dtype=wp.vec2, device="cpu")
     wp.launch(place, n * pixels, inputs=[n, 12345, again], device="cpu")
     np.testing.assert_array_equal(again.numpy(), out.numpy())
+
+
+def test_light_sample_sequence_covers_the_cube_evenly():
+    """nee's light samples (engine/photon/qmc.py, r3_sample): 4096 points of a pixel's shifted R3
+    sequence put 3 to 13 in each of 512 cells (independent points: Poisson(8), some cell outside
+    that range with probability 1 - 1e-11), all in [0, 1)^3, the same again for the same seed."""
+    import warp as wp
+    from engine.photon.qmc import r3_sample
+
+    @wp.kernel
+    def place(seq_seed: int, pix: int, out: wp.array(dtype=wp.vec3)):
+        k = wp.tid()
+        out[k] = r3_sample(k, seq_seed, pix)
+
+    for pix in (0, 7):
+        out = wp.empty(4096, dtype=wp.vec3, device="cpu")
+        wp.launch(place, 4096, inputs=[99, pix, out], device="cpu")
+        u = out.numpy()
+        assert ((u >= 0) & (u < 1)).all()
+        c = np.floor(u * 8).astype(int)
+        per_cell = np.bincount(c[:, 0] * 64 + c[:, 1] * 8 + c[:, 2], minlength=512)
+        assert per_cell.min() >= 3 and per_cell.max() <= 13, (per_cell.min(), per_cell.max())
+        again = wp.empty(4096, dtype=wp.vec3, device="cpu")
+        wp.launch(place, 4096, inputs=[99, pix, again], device="cpu")
+        np.testing.assert_array_equal(again.numpy(), u)

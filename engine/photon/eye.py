@@ -19,6 +19,7 @@ from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
+from .qmc import r2_sample
 
 EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
 
@@ -80,12 +81,6 @@ class EyePath:
     max_seg: int
 
 
-# The R2 sequence (Roberts 2018: x_k = frac(s + k (1/p, 1/p^2)), p the plastic number) in 32-bit
-# fixed point, so that k (a pass index) may grow without float rounding.
-R2_STEP_X = wp.constant(wp.uint32(3242174889))  # round(2^32 / p)
-R2_STEP_Y = wp.constant(wp.uint32(2447445414))  # round(2^32 / p^2)
-
-
 @wp.func
 def pass_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
     """Where in its pixel the pixel's k-th eye sample of the render falls (pass p's slot j of spp:
@@ -95,13 +90,7 @@ def pass_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
     small light falls as 1/N in variance instead of faster). Each point is still uniform over the
     pixel, the shift being uniform, so the estimate stays unbiased; an SPPM slot's samples (stride
     spp) are a Kronecker sequence of their own and cover the pixel too."""
-    rng = wp.rand_init(seq_seed, pix)
-    sx = wp.uint32(wp.randi(rng))
-    sy = wp.uint32(wp.randi(rng))
-    kk = wp.uint32(k)
-    x = sx + kk * R2_STEP_X
-    y = sy + kk * R2_STEP_Y
-    return wp.vec2(float(x >> wp.uint32(8)) * (1.0 / 16777216.0), float(y >> wp.uint32(8)) * (1.0 / 16777216.0))
+    return r2_sample(k, seq_seed, pix)
 
 
 @wp.func

@@ -27,7 +27,7 @@ from ..bsdf import Surfaces, cosine_hemisphere, onb_from
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import class_mask
-from ..seeds import GATHER_RAYS, SHADOW, mix
+from ..seeds import GATHER_RAYS, mix
 from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
@@ -151,7 +151,7 @@ class FinalGather(Estimator):
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)
         vp, gp, dev, n = runner.vp, self.gp, runner.device, self.params.gather_rays
-        self.shadow.add_direct(vp, mix(seed, SHADOW))
+        self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
         common = [n, self.strata, mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
         if runner.layout is None:

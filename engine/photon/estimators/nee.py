@@ -3,8 +3,9 @@
 At the eye's first diffuse hit, direct light comes from next-event estimation: shadow rays
 to the point lights (one each) and to sampled points of the area lights (`light_samples`,
 triangles by area, uniform on the triangle) and, under a constant environment, cosine-
-weighted shadow rays to it, exactly engine/direct.py's light sampling (Mitsuba's path tracer
-samples the same lights; it adds BSDF sampling with MIS, which changes the noise, not the
+weighted shadow rays to it, engine/direct.py's light sampling (light_sample_at) with its
+uniforms from the pixel's R3 sequence over the render (engine/photon/qmc.py). Mitsuba's path tracer
+samples the same lights (it adds BSDF sampling with MIS, which changes the noise, not the
 mean). The photons stored at their first hit from a light (the direct photons) are left out
 of every map, so nothing is counted twice; the rest is gathered from the photon maps:
 
@@ -23,24 +24,28 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ...direct import light_sample, light_slots, upload_shading
+from ...direct import light_sample_at, light_slots, upload_shading
 from ...direct import SceneShading
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import class_mask
-from ..seeds import SHADOW, mix
+from ..qmc import r3_sample
+from ..seeds import LIGHT_SEQUENCE, WHOLE_RENDER, mix
 from .registry import Estimator, EstimatorParams, register
 
 MAX_LIGHT_SAMPLES = 1024
 
 
 @wp.kernel
-def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, seed: int,
-                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
+                      seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                       vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                       o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
                       contrib: wp.array(dtype=wp.vec3)):
-    """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings."""
+    """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings.
+    Point i is eye sample i of pass pass_k (slot i % spp of pixel i // spp); its light samples
+    are points of the pixel's R3 sequence over the render (engine/photon/qmc.py), one per
+    (eye sample, slot), as its position is a point of the pixel's R2 sequence."""
     i = wp.tid()
     base = i * slots
     if vp_max_seg[i] <= 0:  # no visible point, or no segment left for the light
@@ -51,9 +56,10 @@ def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_sample
     n = vp_nrm[i]
     po = vp_pos[i] + n * sh.eps
     fw = vp_weight[i]  # path weight * f
-    rng = wp.rand_init(seed, i)
+    pix = i // spp
+    first = (pass_k * spp + i - pix * spp) * slots
     for s in range(slots):
-        wi, tm, le, w, rng = light_sample(accel, sh, s, light_samples, po, n, rng)
+        wi, tm, le, w = light_sample_at(accel, sh, s, light_samples, po, n, r3_sample(first + s, seq_seed, pix))
         o[base + s] = po
         d[base + s] = wi
         t_max[base + s] = tm
@@ -98,14 +104,15 @@ class ShadowRays:
         self.t_max = wp.empty(n, dtype=wp.float32, device=dev)
         self.contrib = wp.empty(n, dtype=wp.vec3, device=dev)
 
-    def add_direct(self, points, seed: int):
+    def add_direct(self, points):
         """points.acc += direct light (points.weight = path weight * f at each point)."""
         if self.slots == 0:
             return
         r = self.runner
+        seq_seed = mix(r.params.seed, WHOLE_RENDER, LIGHT_SEQUENCE)
         wp.launch(shadow_rays_setup, points.n, device=r.device, inputs=[
-            r.tracer.accel, self.sh, self.slots, self.light_samples, seed, points.pos, points.nrm, points.weight,
-            points.max_seg, self.o, self.d, self.t_max, self.contrib])
+            r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0], seq_seed,
+            points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d, self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         wp.launch(shadow_rays_apply, points.n, device=r.device,
                   inputs=[self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
@@ -152,7 +159,7 @@ class Nee(Estimator):
 
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)
-        self.shadow.add_direct(runner.vp, mix(seed, SHADOW))
+        self.shadow.add_direct(runner.vp)
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         if self.params.caustic_map:

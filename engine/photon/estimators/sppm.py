@@ -31,7 +31,6 @@ from ...errors import PhotonbenchError
 from ..eye import pixel_slot
 from ..index.base import MapSpec
 from ..record import ALL_CLASSES, class_mask
-from ..seeds import SHADOW, mix
 from .nee import ShadowRays, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
@@ -130,7 +129,7 @@ class Sppm(Estimator):
             self.emitted = 0
         runner.trace_eye(seed)
         if self.shadow is not None:
-            self.shadow.add_direct(runner.vp, mix(seed, SHADOW))
+            self.shadow.add_direct(runner.vp)
         self.found.zero_()
         self.flux.zero_()
 

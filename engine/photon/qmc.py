@@ -1,0 +1,48 @@
+"""Per-pixel low-discrepancy sequences over a whole render (all passes), for the eye side.
+
+Roberts' R_d sequences (2018, "The unreasonable effectiveness of quasirandom sequences"):
+x_k = frac(s + k (1/q, 1/q^2, ..., 1/q^d)), q the unique positive root of x^(d+1) = x + 1 (the
+plastic number for d = 2). Each pixel gets its own random shift s (Cranley-Patterson), the same
+in every pass, so the samples of all passes together fill the domain evenly while each one stays
+uniform (unbiased). Sample index k counts a pixel's samples over the render (pass p, slot j of
+spp: k = p spp + j). The arithmetic is 32-bit fixed point, so k may grow without float rounding.
+Two sequences of different d (the eye's position, a light sample) share k: their generators lie
+in fields of coprime degree (3 and 4), so the joint 5-D Kronecker sequence is not degenerate.
+"""
+from __future__ import annotations
+
+import warp as wp
+
+R2_STEP_X = wp.constant(wp.uint32(3242174889))  # round(2^32 / q), q = 1.3247179572 (x^3 = x + 1)
+R2_STEP_Y = wp.constant(wp.uint32(2447445414))  # round(2^32 / q^2)
+R3_STEP_X = wp.constant(wp.uint32(3518319155))  # round(2^32 / q), q = 1.2207440846 (x^4 = x + 1)
+R3_STEP_Y = wp.constant(wp.uint32(2882110345))
+R3_STEP_Z = wp.constant(wp.uint32(2360945575))
+INV_2_24 = wp.constant(1.0 / 16777216.0)
+
+
+@wp.func
+def unit(x: wp.uint32) -> float:
+    """A 32-bit fixed-point fraction as a float in [0, 1) (its top 24 bits: exact in float32)."""
+    return float(x >> wp.uint32(8)) * INV_2_24
+
+
+@wp.func
+def r2_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
+    """Point k of pixel pix's shifted R2 sequence."""
+    rng = wp.rand_init(seq_seed, pix)
+    kk = wp.uint32(k)
+    x = wp.uint32(wp.randi(rng)) + kk * R2_STEP_X
+    y = wp.uint32(wp.randi(rng)) + kk * R2_STEP_Y
+    return wp.vec2(unit(x), unit(y))
+
+
+@wp.func
+def r3_sample(k: int, seq_seed: int, pix: int) -> wp.vec3:
+    """Point k of pixel pix's shifted R3 sequence."""
+    rng = wp.rand_init(seq_seed, pix)
+    kk = wp.uint32(k)
+    x = wp.uint32(wp.randi(rng)) + kk * R3_STEP_X
+    y = wp.uint32(wp.randi(rng)) + kk * R3_STEP_Y
+    z = wp.uint32(wp.randi(rng)) + kk * R3_STEP_Z
+    return wp.vec3(unit(x), unit(y), unit(z))
