@@ -28,21 +28,19 @@ def unit(x: wp.uint32) -> float:
 
 
 @wp.func
+def coordinate(k: int, step: wp.uint32, seq_seed: int, stream: int) -> float:
+    """Coordinate k of a Kronecker sequence with this step, shifted by stream's random offset."""
+    return unit(wp.uint32(wp.randi(wp.rand_init(seq_seed, stream))) + wp.uint32(k) * step)
+
+
+@wp.func
 def r2_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
     """Point k of pixel pix's shifted R2 sequence."""
-    rng = wp.rand_init(seq_seed, pix)
-    kk = wp.uint32(k)
-    x = wp.uint32(wp.randi(rng)) + kk * R2_STEP_X
-    y = wp.uint32(wp.randi(rng)) + kk * R2_STEP_Y
-    return wp.vec2(unit(x), unit(y))
+    return wp.vec2(coordinate(k, R2_STEP_X, seq_seed, 4 * pix), coordinate(k, R2_STEP_Y, seq_seed, 4 * pix + 1))
 
 
 @wp.func
 def r3_sample(k: int, seq_seed: int, pix: int) -> wp.vec3:
     """Point k of pixel pix's shifted R3 sequence."""
-    rng = wp.rand_init(seq_seed, pix)
-    kk = wp.uint32(k)
-    x = wp.uint32(wp.randi(rng)) + kk * R3_STEP_X
-    y = wp.uint32(wp.randi(rng)) + kk * R3_STEP_Y
-    z = wp.uint32(wp.randi(rng)) + kk * R3_STEP_Z
-    return wp.vec3(unit(x), unit(y), unit(z))
+    return wp.vec3(coordinate(k, R3_STEP_X, seq_seed, 4 * pix), coordinate(k, R3_STEP_Y, seq_seed, 4 * pix + 1),
+                   coordinate(k, R3_STEP_Z, seq_seed, 4 * pix + 2))
