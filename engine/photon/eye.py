@@ -1,8 +1,8 @@
 """Eye points (visible points): eye rays through specular chains to the first diffuse hit.
 
 `spp` samples per pixel and pass (box filter, as engine/direct.py; the render's samples of a
-pixel are consecutive points of one shifted R2 sequence over every pass, pass_sample) follow specular chains
-(mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible point* with
+pixel are consecutive points of one shifted R2 sequence over every pass, pass_sample) follow
+specular chains (mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible point* with
 the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
 the largest photon depth that keeps the whole path within max_depth (engine/photon/record.py);
 emission seen on an emitter's front side is added on the way. Samples run through 8x4 pixel

@@ -4,9 +4,9 @@ At the eye's first diffuse hit, direct light comes from next-event estimation: s
 to the point lights (one each) and to sampled points of the area lights (`light_samples`,
 triangles by area, uniform on the triangle) and, under a constant environment, cosine-
 weighted shadow rays to it, engine/direct.py's light sampling (light_sample_at) with its
-uniforms from the pixel's R3 sequence over the render (engine/photon/qmc.py). Mitsuba's path tracer
-samples the same lights (it adds BSDF sampling with MIS, which changes the noise, not the
-mean). The photons stored at their first hit from a light (the direct photons) are left out
+uniforms from the pixel's R3 sequence over the render (engine/photon/qmc.py). Mitsuba's path
+tracer samples the same lights (it adds BSDF sampling with MIS, which changes the noise, not
+the mean). The photons stored at their first hit from a light (the direct photons) are left out
 of every map, so nothing is counted twice; the rest is gathered from the photon maps:
 
   caustic_map = true (default)   a caustic map (light -> one or more specular bounces ->
