@@ -2,8 +2,8 @@
 
 `spp` samples per pixel and pass (box filter, as engine/direct.py; the render's samples of a
 pixel are consecutive points of one shifted R2 sequence over every pass, pass_sample) follow
-specular chains (mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible point* with
-the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
+specular chains (mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible
+point* with the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
 the largest photon depth that keeps the whole path within max_depth (engine/photon/record.py);
 emission seen on an emitter's front side is added on the way. Samples run through 8x4 pixel
 tiles, so the 32 threads of a warp trace and gather neighbouring pixels.
