@@ -412,7 +412,7 @@ def test_origin_leaf_rays_agree_in_every_layout(adv_origin_leaf, seed):
     """Rays from points strictly inside (and on the faces of) a chosen origin leaf, in random,
     axis-parallel and corner directions, closest and any hit, with t_max infinite and random: the
     walk that starts in the leaf agrees with ropes from the root bit for bit, and with local-stack."""
-    from engine.traversal.common import set_origin_leaf
+    from engine.traversal.common import entry_leaf
     tracers = adv_origin_leaf
     tr = tracers["ropes-origin"]
     tree, rng = tr.tree, np.random.default_rng(seed)
@@ -423,7 +423,7 @@ def test_origin_leaf_rays_agree_in_every_layout(adv_origin_leaf, seed):
         for leaf in rng.choice(open_leaves, 3):
             lo, hi = box[leaf]
             p = lo + (0.1 + 0.8 * rng.random(3)) * (hi - lo)
-            set_origin_leaf(tree, tr.accel, p.astype(np.float32))
+            tr.accel.origin_node, tr.accel.origin_lo, tr.accel.origin_hi = entry_leaf(tree, p.astype(np.float32))
             assert tr.accel.origin_node >= 0
             n = 64
             o = np.repeat(p[None], 3 * n, 0)

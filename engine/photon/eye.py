@@ -19,7 +19,7 @@ from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
-from .qmc import r2_sample
+from .qmc import r2_sample, render_sample
 
 EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
 
@@ -107,7 +107,7 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
     if x >= cam.width or y >= cam.height:  # padding of the last tiles
         s.done = 1
         return s
-    j = pass_sample(pass_k * spp + i - pix * spp, seq_seed, pix)
+    j = pass_sample(render_sample(i, spp, pass_k), seq_seed, pix)
     s.rng = wp.rand_init(seed, i)
     s.o = cam.origin
     s.d = camera_ray_dir(cam, (float(x) + j[0]) / float(cam.width), (float(y) + j[1]) / float(cam.height))

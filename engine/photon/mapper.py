@@ -274,6 +274,7 @@ class _PassRunner:
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
+        self.eye_seq_seed = _mix(params.seed, WHOLE_RENDER, EYE_SEQUENCE)  # the same in every pass
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
@@ -313,7 +314,7 @@ class _PassRunner:
     def trace_eye(self, pass_seed: int):
         """The pass's eye samples to their visible points (self.vp), in the runner's layout."""
         vp, seed = self.vp, _mix(pass_seed, EYE)
-        k, seq_seed = self.pass_info[0], _mix(self.params.seed, WHOLE_RENDER, EYE_SEQUENCE)
+        k, seq_seed = self.pass_info[0], self.eye_seq_seed
         if self.layout is None:
             wp.launch(self.k_eye, vp.n, device=self.device, inputs=[
                 self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,

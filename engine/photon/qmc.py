@@ -22,6 +22,12 @@ INV_2_24 = wp.constant(1.0 / 16777216.0)
 
 
 @wp.func
+def render_sample(i: int, spp: int, pass_k: int) -> int:
+    """k of sample i of pass pass_k (slot i % spp of pixel i // spp): p spp + j."""
+    return pass_k * spp + i % spp
+
+
+@wp.func
 def unit(x: wp.uint32) -> float:
     """A 32-bit fixed-point fraction as a float in [0, 1) (its top 24 bits: exact in float32)."""
     return float(x >> wp.uint32(8)) * INV_2_24

@@ -267,18 +267,13 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
 
 def leaf_holding(tree, point) -> tuple[int, np.ndarray, np.ndarray] | None:
     """(node, lo, hi): the leaf node whose box holds `point` (float32) strictly inside, and that
-    box; None where the point lies on a split plane or a leaf face, or outside the tree."""
+    box; None where the point lies on a split plane or a leaf face, or outside the tree (the
+    descent then ends in a leaf whose box has the point on its face or outside)."""
     p = np.asarray(point, np.float32)
-    lo, hi = (np.asarray(b, np.float32) for b in tree.bounds)
-    if not ((lo < p) & (p < hi)).all():
-        return None
     info, split = np.asarray(tree.node_info), np.asarray(tree.node_split, np.float32)
     node = 0
     while (info[node] & 3) != 3:
-        axis, child, s = int(info[node] & 3), int(info[node] >> 2), split[node]
-        if p[axis] == s:
-            return None
-        node = child if p[axis] < s else child + 1
+        node = int(info[node] >> 2) + int(p[info[node] & 3] >= split[node])
     box = np.asarray(tree.leaf_bounds, np.float32)[int(info[node] >> 2)]
     if not ((box[0] < p) & (p < box[1])).all():
         return None
@@ -288,16 +283,10 @@ def leaf_holding(tree, point) -> tuple[int, np.ndarray, np.ndarray] | None:
 def entry_leaf(tree, point) -> tuple[int, wp.vec3, wp.vec3]:
     """(node, lo, hi) of leaf_holding(tree, point) for KdAccel's origin_* or light_* fields;
     node -1 (no entry leaf) where it finds none."""
-    found = None if point is None else leaf_holding(tree, point)
+    found = leaf_holding(tree, point)
     if found is None:
         return -1, wp.vec3(0.0), wp.vec3(0.0)
     return int(found[0]), wp.vec3(*found[1].astype(float)), wp.vec3(*found[2].astype(float))
-
-
-def set_origin_leaf(tree, accel: KdAccel, point) -> KdAccel:
-    """Point KdAccel.origin_* at the leaf holding `point` (none where leaf_holding finds none)."""
-    accel.origin_node, accel.origin_lo, accel.origin_hi = entry_leaf(tree, point)
-    return accel
 
 
 @wp.func
@@ -307,7 +296,7 @@ def strictly_inside(p: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> bool:
 
 @wp.func
 def start_node(accel: KdAccel, o: wp.vec3) -> int:
-    """Where a walk that goes on by ropes starts: the origin leaf (set_origin_leaf) for a ray whose
+    """Where a walk that goes on by ropes starts: the origin leaf (entry_leaf) for a ray whose
     origin lies strictly inside its box, else the root. No plane on the root's way to that leaf
     passes through o, so for a segment that starts in the box (t_min 0, as camera rays) the
     descent ends there and the walk visits the same leaves with the same t values; one that

@@ -25,7 +25,7 @@ import warp as wp
 
 from ..errors import check_bool, check_params
 from .common import (LEAF_BOX_FETCH, KdAccel, LEAF, Side, fetch_node, pick, plane_children, ray_span,
-                     entry_leaf, set_origin_leaf, split_distance, start_node, strictly_inside, watertight_setup,
+                     entry_leaf, split_distance, start_node, strictly_inside, watertight_setup,
                      write_counters)
 from .registry import TraversalStrategy, register
 
@@ -227,7 +227,7 @@ class Ropes(TraversalStrategy):
         accel = upload_ropes(tree, accel, device)
         if scene is not None:
             if self.params.origin_leaf:
-                accel = set_origin_leaf(tree, accel, scene.camera.origin)
+                accel.origin_node, accel.origin_lo, accel.origin_hi = entry_leaf(tree, scene.camera.origin)
             if self.params.light_leaf and len(scene.point_pos):
                 accel.light_node, accel.light_lo, accel.light_hi = entry_leaf(tree, scene.point_pos[0])
         return accel

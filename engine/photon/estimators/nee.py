@@ -29,7 +29,7 @@ from ...direct import SceneShading
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import class_mask
-from ..qmc import r3_sample
+from ..qmc import r3_sample, render_sample
 from ..seeds import LIGHT_SEQUENCE, WHOLE_RENDER, mix
 from .registry import Estimator, EstimatorParams, register
 
@@ -56,10 +56,9 @@ def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_sample
     n = vp_nrm[i]
     po = vp_pos[i] + n * sh.eps
     fw = vp_weight[i]  # path weight * f
-    pix = i // spp
-    first = (pass_k * spp + i - pix * spp) * slots
+    first = render_sample(i, spp, pass_k) * slots
     for s in range(slots):
-        wi, tm, le, w = light_sample_at(accel, sh, s, light_samples, po, n, r3_sample(first + s, seq_seed, pix))
+        wi, tm, le, w = light_sample_at(accel, sh, s, light_samples, po, n, r3_sample(first + s, seq_seed, i // spp))
         o[base + s] = po
         d[base + s] = wi
         t_max[base + s] = tm
@@ -97,6 +96,7 @@ class ShadowRays:
         self.sh = upload_shading(runner.tracer.scene, runner.device)
         self.light_samples = int(light_samples)
         self.slots = light_slots(self.sh, self.light_samples)
+        self.seq_seed = mix(runner.params.seed, WHOLE_RENDER, LIGHT_SEQUENCE)  # the same in every pass
         n = n_points * self.slots
         dev = runner.device
         self.o = wp.empty(n, dtype=wp.vec3, device=dev)
@@ -109,9 +109,8 @@ class ShadowRays:
         if self.slots == 0:
             return
         r = self.runner
-        seq_seed = mix(r.params.seed, WHOLE_RENDER, LIGHT_SEQUENCE)
         wp.launch(shadow_rays_setup, points.n, device=r.device, inputs=[
-            r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0], seq_seed,
+            r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0], self.seq_seed,
             points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d, self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         wp.launch(shadow_rays_apply, points.n, device=r.device,
