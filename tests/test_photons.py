@@ -393,3 +393,34 @@ def test_light_sample_sequence_covers_the_cube_evenly():
         again = wp.empty(4096, dtype=wp.vec3, device="cpu")
         wp.launch(place, 4096, inputs=[99, pix, again], device="cpu")
         np.testing.assert_array_equal(again.numpy(), u)
+
+
+def test_gather_sequence_fills_the_square_and_is_independent_of_the_eye_sequence():
+    """final-gather's directions (engine/photon/qmc.py, r4_pair): 4096 points of a pixel's shifted
+    sequence put 61 to 67 in each of 64 cells (independent points: all 64 cells in that range
+    with probability 7e-31); joined with the eye's R2 points of the same index k, the 4-D points
+    leave none of 256 cells empty (independent points leave one empty with probability 3e-5; an
+    R2 sequence there, differing from the eye's by a constant shift, leaves half of them empty:
+    the joint sequence would be degenerate)."""
+    import warp as wp
+    from engine.photon.eye import pass_sample
+    from engine.photon.qmc import r4_pair
+
+    @wp.kernel
+    def place(eye_seed: int, seq_seed: int, pix: int, out: wp.array(dtype=wp.vec4)):
+        k = wp.tid()
+        a = pass_sample(k, eye_seed, pix)
+        b = r4_pair(k, seq_seed, pix)
+        out[k] = wp.vec4(a[0], a[1], b[0], b[1])
+
+    for pix in (0, 7, 1000):
+        out = wp.empty(4096, dtype=wp.vec4, device="cpu")
+        wp.launch(place, 4096, inputs=[5, 77, pix, out], device="cpu")
+        u = out.numpy()
+        assert ((u >= 0) & (u < 1)).all()
+        c = np.floor(u[:, 2:] * 8).astype(int)
+        per_cell = np.bincount(c[:, 0] * 8 + c[:, 1], minlength=64)
+        assert per_cell.min() >= 61 and per_cell.max() <= 67, (per_cell.min(), per_cell.max())
+        c = np.floor(u * 4).astype(int)
+        joint = np.bincount(((c[:, 0] * 4 + c[:, 1]) * 4 + c[:, 2]) * 4 + c[:, 3], minlength=256)
+        assert joint.min() > 0, joint.min()

@@ -6,8 +6,10 @@ plastic number for d = 2). Each pixel gets its own random shift s (Cranley-Patte
 in every pass, so the samples of all passes together fill the domain evenly while each one stays
 uniform (unbiased). Sample index k counts a pixel's samples over the render (pass p, slot j of
 spp: k = p spp + j). The arithmetic is 32-bit fixed point, so k may grow without float rounding.
-Two sequences of different d (the eye's position, a light sample) share k: their generators lie
-in fields of coprime degree (3 and 4), so the joint 5-D Kronecker sequence is not degenerate.
+Sequences of different d (the eye's position R2, a light sample R3, a gather direction: R4's
+first two coordinates) share k: their generators lie in fields of pairwise coprime degree (3, 4
+and 5: x^(d+1) - x - 1 is irreducible, Selmer 1956), so the joint Kronecker sequence is not
+degenerate (two R2 sequences of one k would differ by a constant shift: fully correlated).
 """
 from __future__ import annotations
 
@@ -18,6 +20,8 @@ R2_STEP_Y = wp.constant(wp.uint32(2447445414))  # round(2^32 / q^2)
 R3_STEP_X = wp.constant(wp.uint32(3518319155))  # round(2^32 / q), q = 1.2207440846 (x^4 = x + 1)
 R3_STEP_Y = wp.constant(wp.uint32(2882110345))
 R3_STEP_Z = wp.constant(wp.uint32(2360945575))
+R4_STEP_X = wp.constant(wp.uint32(3679390609))  # round(2^32 / q), q = 1.1673039783 (x^5 = x + 1)
+R4_STEP_Y = wp.constant(wp.uint32(3152041523))
 INV_2_24 = wp.constant(1.0 / 16777216.0)
 
 
@@ -50,3 +54,10 @@ def r3_sample(k: int, seq_seed: int, pix: int) -> wp.vec3:
     """Point k of pixel pix's shifted R3 sequence."""
     return wp.vec3(coordinate(k, R3_STEP_X, seq_seed, 4 * pix), coordinate(k, R3_STEP_Y, seq_seed, 4 * pix + 1),
                    coordinate(k, R3_STEP_Z, seq_seed, 4 * pix + 2))
+
+
+@wp.func
+def r4_pair(k: int, seq_seed: int, pix: int) -> wp.vec2:
+    """The first two coordinates of point k of pixel pix's shifted R4 sequence: a 2-D sequence
+    independent of R2 and R3 of the same k."""
+    return wp.vec2(coordinate(k, R4_STEP_X, seq_seed, 4 * pix), coordinate(k, R4_STEP_Y, seq_seed, 4 * pix + 1))

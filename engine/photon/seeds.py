@@ -18,3 +18,4 @@ EYE, EMIT, EMIT_GROUP, BOUNCE, BOUNCE_GROUP, SHADOW, GATHER_RAYS = range(7)  # S
 WHOLE_RENDER = -1
 EYE_SEQUENCE = 0    # the per-pixel shifts of the eye samples' sequence over passes (eye.pass_sample)
 LIGHT_SEQUENCE = 1  # ... and of their light samples' (estimators/nee.py, shadow_rays_setup)
+GATHER_SEQUENCE = 2  # ... and of their gather rays' directions (estimators/final_gather.py)

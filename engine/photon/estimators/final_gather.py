@@ -4,10 +4,13 @@ At the eye's first diffuse hit x (through specular chains, as the visible points
   direct light    next-event estimation (shadow rays; estimators/nee.py);
   caustics        the caustic map (light -> specular bounces -> diffuse) at caustic_radius x
                   the global radius;
-  indirect light  `gather_rays` cosine-distributed rays from x (stratified on a sqrt(N) x sqrt(N)
-                  grid when N is a square), each followed through specular chains to its
-                  diffuse hit y, where the global map (every stored photon: the caustic map's
-                  and the rest) gives the radiance towards x at the global radius.
+  indirect light  `gather_rays` cosine-distributed rays from x, each followed through specular
+                  chains to its diffuse hit y, where the global map (every stored photon: the
+                  caustic map's and the rest) gives the radiance towards x at the global radius.
+                  Their directions are consecutive points of the pixel's gather sequence over
+                  the whole render (engine/photon/qmc.py), N per eye sample, as the eye samples
+                  and their light samples follow theirs: spread over the hemisphere within a
+                  pass and across passes.
 Each gather ray carries weight albedo(x) / N of the eye path (f cos / pdf = albedo); emission
 it meets is not counted (direct light and caustics at x come from the shadow rays and the
 caustic map), and the photons it can use keep the whole path within max_depth. The photon
@@ -17,7 +20,6 @@ Cost: N gather points per visible point, each gathering after every photon gener
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import warp as wp
@@ -27,7 +29,8 @@ from ..bsdf import Surfaces, cosine_hemisphere, onb_from
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import class_mask
-from ..seeds import GATHER_RAYS, mix
+from ..qmc import r4_pair, render_sample
+from ..seeds import GATHER_RAYS, GATHER_SEQUENCE, WHOLE_RENDER, mix
 from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
@@ -35,10 +38,11 @@ MAX_GATHER_RAYS = 4096
 
 
 @wp.func
-def gather_start(i: int, rays: int, strata: int, seed: int, eps: float, max_depth: int,
+def gather_start(i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, eps: float, max_depth: int,
                  vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                  vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
-    """Gather ray i: ray i % rays of visible point i // rays, cosine-distributed about its normal."""
+    """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
+    v % spp of pixel slot v // spp), cosine-distributed about its normal."""
     s = EyePath()
     v = i // rays
     ms = vp_max_seg[v]
@@ -46,18 +50,13 @@ def gather_start(i: int, rays: int, strata: int, seed: int, eps: float, max_dept
         s.done = 1
         return s
     k = i - v * rays
-    rng = wp.rand_init(seed, i)
-    u1 = wp.randf(rng)
-    u2 = wp.randf(rng)
-    if strata > 0:
-        u1 = (float(k % strata) + u1) / float(strata)
-        u2 = (float(k // strata) + u2) / float(strata)
+    u = r4_pair(render_sample(v, spp, pass_k) * rays + k, seq_seed, v // spp)
     n = vp_nrm[v]
-    s.d = wp.normalize(onb_from(n, cosine_hemisphere(u1, u2)))
+    s.d = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
     s.o = vp_pos[v] + n * eps
     s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
     s.e = max_depth - ms + 1                    # the eye's segments to x, and this one
-    s.rng = rng
+    s.rng = wp.rand_init(seed, i)  # the path's own choices beyond the gather ray
     return s
 
 
@@ -65,14 +64,16 @@ def gather_start(i: int, rays: int, strata: int, seed: int, eps: float, max_dept
 def gather_rays_kernel(walk):
     """The uber layout: start, follow and end every gather ray in one kernel."""
     @wp.kernel(module="unique")
-    def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, strata: int, seed: int,
-                          max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+    def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
+                          seq_seed: int, seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3),
+                          vp_nrm: wp.array(dtype=wp.vec3),
                           vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                           gp_pos: wp.array(dtype=wp.vec3), gp_nrm: wp.array(dtype=wp.vec3),
                           gp_weight: wp.array(dtype=wp.vec3), gp_max_seg: wp.array(dtype=wp.int32),
                           gp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        s = gather_start(i, rays, strata, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
+        s = gather_start(i, rays, spp, pass_k, seq_seed, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight,
+                         vp_max_seg)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
                 break
@@ -85,14 +86,14 @@ def gather_rays_kernel(walk):
 
 
 @wp.kernel
-def gather_rays_begin(sf: Surfaces, rays: int, strata: int, seed: int, max_depth: int,
+def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                       vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                       vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                       paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                       t_max: wp.array(dtype=wp.float32)):
     """Split and multipass layouts: start every gather ray; its first segment as a ray."""
     i = wp.tid()
-    s = gather_start(i, rays, strata, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
+    s = gather_start(i, rays, spp, pass_k, seq_seed, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
     paths[i] = s
     o[i] = s.o
     d[i] = s.d
@@ -139,8 +140,7 @@ class FinalGather(Estimator):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
         self.gp = VisiblePoints(runner.vp.n * n, runner.device)
-        m = math.isqrt(n)
-        self.strata = m if m * m == n else 0
+        self.seq_seed = mix(runner.params.seed, WHOLE_RENDER, GATHER_SEQUENCE)  # the same in every pass
         if runner.layout is not None:
             dev = runner.device
             self.paths = wp.empty(self.gp.n, dtype=EyePath, device=dev)
@@ -153,7 +153,8 @@ class FinalGather(Estimator):
         vp, gp, dev, n = runner.vp, self.gp, runner.device, self.params.gather_rays
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
-        common = [n, self.strata, mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
+        common = [n, runner.params.spp, runner.pass_info[0], self.seq_seed, mix(seed, GATHER_RAYS), runner.max_depth,
+                  vp.pos, vp.nrm, vp.weight, vp.max_seg]
         if runner.layout is None:
             wp.launch(gather_rays_kernel(runner.walk), gp.n, device=dev, inputs=[
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.weight, gp.max_seg, gp.acc])
