@@ -2,15 +2,16 @@
 
 Issue 14's Conference goal: "Conference 1024x1024 within 1 s of GPU time: relMSE <= 0.002 and
 HDR-FLIP <= 0.05 against the committed reference; the soft shadow edges visible", shown "side by
-side with the reference and the error maps". For each estimator (engine/photon/estimators) the
-study renders the scene at the committed reference's resolution and max_depth with the per-pass
-settings of PASS_SETTINGS, chooses the number of passes by a calibration (one pass timed after a
-warm-up render; passes = budget x SAFETY / that time), renders, and reports the measured GPU time
-of that final render (the sum of the photon mapper's stage times, CUDA events on a GPU; a render
-over the budget, or far under it, is redone once with the passes scaled by its measured time). Each image is compared with the reference
+side with the reference and the error maps". For each estimator variant (an estimator of
+engine/photon/estimators and its per-pass settings, PASS_SETTINGS) the study renders the scene
+at the committed reference's resolution and max_depth, chooses the number of passes by a
+calibration (one pass timed after a warm-up render; passes = budget x SAFETY / that time),
+renders, and reports the measured GPU time of that final render (the sum of the photon mapper's
+stage times, CUDA events on a GPU; a render over the budget, or far under it, is redone once
+with the passes scaled by its measured time). Each image is compared with the reference
 (relMSE, HDR-FLIP, SSIM, mean ratio; harness/metrics.py). Writes atomically into --out-dir
-(default reports/estimators): results.csv (one row per estimator, with device, versions, commit
-and date), <scene>-<estimator>.exr/.png, <scene>-panel.png (reference and estimators, a crop, the
+(default reports/estimators): results.csv (one row per variant, with device, versions, commit
+and date), <scene>-<variant>.exr/.png, <scene>-panel.png (reference and variants, a crop, the
 relative-error and HDR-FLIP maps) and README.md (table, goal verdicts, panel, stale banner).
 
     python -m harness estimator-study conference --device cuda:0 --budget 1.0
@@ -32,19 +33,28 @@ DEFAULT_OUT = ROOT / "reports" / "estimators"
 GOAL = {"relMSE": 0.002, "FLIP": 0.05}
 SAFETY = 0.9          # passes chosen to fill this fraction of the budget (pass times vary)
 MAX_PASSES = 100_000
-# What one pass is, per estimator (calibration picks the number of passes): photons per pass,
-# eye samples per pixel per pass, radius over the default for that many photons per pass (the
-# equal-time study's progressive series start at 2x), and the estimator's own parameters.
-# direct-vis, nee and final-gather shrink one global radius per pass (Knaus & Zwicker 2011);
-# sppm keeps per-pixel radii of its own.
+# What one pass is, per variant (calibration picks the number of passes): the estimator,
+# photons per pass, eye samples per pixel per pass, radius over the default for that many
+# photons per pass (the equal-time study's progressive series start at 2x), and the
+# estimator's own parameters. direct-vis, nee and final-gather shrink one global radius per
+# pass (Knaus & Zwicker 2011); sppm keeps per-pixel radii of its own. Each estimator's own
+# name runs 1M photons x 1 eye sample a pass; the `-4spp` variants trade photons for eye
+# samples (256K x 4), as the equal-time study's eye series do (its best cornell-box curves),
+# and final gathering with one gather ray is path tracing's first bounce ending in the map.
+_ONE = dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0)
+_EYE = dict(photons_per_pass=1 << 18, spp=4, radius_scale=2.0)
 PASS_SETTINGS = {
-    "direct-vis": dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0, progressive=True),
-    "nee": dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0, progressive=True),
-    "final-gather": dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0, progressive=True),
-    "sppm": dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0, progressive=False),
+    "direct-vis": dict(_ONE, estimator="direct-vis", progressive=True),
+    "nee": dict(_ONE, estimator="nee", progressive=True),
+    "final-gather": dict(_ONE, estimator="final-gather", progressive=True),
+    "sppm": dict(_ONE, estimator="sppm", progressive=False),
+    "nee-4spp": dict(_EYE, estimator="nee", progressive=True),
+    "sppm-4spp": dict(_EYE, estimator="sppm", progressive=False),
+    "final-gather-1ray-4spp": dict(_EYE, estimator="final-gather", progressive=True,
+                                   estimator_params={"gather_rays": 1}),
 }
 TINY = dict(photons_per_pass=4096, budget=0.4, max_passes=16)  # --tiny: CPU, a small reference
-COLUMNS = ("scene", "estimator", "settings", "photons", "passes", "spp", "seconds", "wall_seconds",
+COLUMNS = ("scene", "variant", "estimator", "settings", "photons", "passes", "spp", "seconds", "wall_seconds",
            "pass_seconds", "budget", "relMSE", "FLIP", "SSIM", "mean_ratio", "goal_met", "verdict",
            "reference", "reference_noise_relMSE", "width", "height", "max_depth", "strategy", "tiny", "device",
            "device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
@@ -91,17 +101,18 @@ def _gpu_seconds(stats: dict) -> float:
     return float(sum(stats.get(k, 0.0) for k in STAGES))
 
 
-def study_params(estimator: str, tracer, max_depth: int, passes: int, photons_per_pass: int | None = None,
+def study_params(variant: str, tracer, max_depth: int, passes: int, photons_per_pass: int | None = None,
                  seed: int = 0):
-    """PhotonParams of `passes` passes of the estimator's PASS_SETTINGS."""
+    """PhotonParams of `passes` passes of the variant's PASS_SETTINGS."""
     from engine.photon import PhotonParams
-    s = PASS_SETTINGS[estimator]
+    s = PASS_SETTINGS[variant]
     per_pass = photons_per_pass or s["photons_per_pass"]
     base = PhotonParams.from_params(dict(photons=per_pass, max_depth=max_depth))
     r0 = base.default_radius(tracer.scene) * s["radius_scale"]
     return PhotonParams.from_params(dict(
         photons=per_pass * passes, passes=passes, radius=r0, max_depth=max_depth, spp=s["spp"],
-        progressive=s["progressive"], estimator=estimator, estimator_params=s.get("estimator_params"), seed=seed))
+        progressive=s["progressive"], estimator=s["estimator"], estimator_params=s.get("estimator_params"),
+        seed=seed))
 
 
 def settings_text(p) -> str:
@@ -115,25 +126,25 @@ def settings_text(p) -> str:
     return "; ".join(bits)
 
 
-def calibrate_and_render(tracer, estimator: str, budget: float, max_depth: int, photons_per_pass=None,
+def calibrate_and_render(tracer, variant: str, budget: float, max_depth: int, photons_per_pass=None,
                          max_passes: int = MAX_PASSES, progress: bool = True):
     """-> (image, params, stats, GPU seconds of one calibration pass). Warm-up (compiles), one
     pass timed, the passes that fill SAFETY x budget rendered; over the budget (or under 80% of
     SAFETY x budget) once more with the passes scaled by the measured time; the image, settings
     and stats returned are those of one render (the larger one only where it fit the budget)."""
     from engine.photon import render_photonmap
-    one = study_params(estimator, tracer, max_depth, 1, photons_per_pass)
+    one = study_params(variant, tracer, max_depth, 1, photons_per_pass)
     render_photonmap(tracer, one, progress=False)  # warm-up: compile, buffers, index layout
     _, st = render_photonmap(tracer, one, progress=False)
     t1 = max(_gpu_seconds(st), 1e-6)
     passes = int(min(max_passes, max(1, math.floor(budget * SAFETY / t1))))
     kept = None
     for attempt in range(2):
-        p = study_params(estimator, tracer, max_depth, passes, photons_per_pass)
+        p = study_params(variant, tracer, max_depth, passes, photons_per_pass)
         img, st = render_photonmap(tracer, p, progress=False)
         secs = _gpu_seconds(st)
         if progress:
-            print(f"  {estimator}: one pass {t1 * 1e3:.2f} ms -> {passes} passes: {secs * 1e3:.1f} ms GPU",
+            print(f"  {variant}: one pass {t1 * 1e3:.2f} ms -> {passes} passes: {secs * 1e3:.1f} ms GPU",
                   file=sys.stderr)
         if kept is not None and secs > budget:  # the larger render overran: report the one that fit
             img, p, st = kept
@@ -152,13 +163,12 @@ def calibrate_and_render(tracer, estimator: str, budget: float, max_depth: int, 
     return img, p, st, t1
 
 
-def run_study(scene: str, device: str = "best", budget: float = 1.0, estimators=None, out_dir=None,
+def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=None, out_dir=None,
               tiny: bool = False, strategy: str = "local-stack", crop=None, progress: bool = True):
     import pandas as pd
     import warp as wp
 
     from engine.errors import unknown
-    from engine.photon.estimators import ESTIMATORS, names
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
     from harness.bench import git_commit
@@ -167,10 +177,10 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, estimators=
     from harness.metrics import compute_all
     from reference.store import load_reference
 
-    estimators = list(dict.fromkeys(estimators or names()))
-    for e in estimators:
-        if e not in ESTIMATORS or e not in PASS_SETTINGS:
-            raise unknown("estimator", e, PASS_SETTINGS)
+    variants = list(dict.fromkeys(variants or PASS_SETTINGS))
+    for v in variants:
+        if v not in PASS_SETTINGS:
+            raise unknown("estimator variant", v, PASS_SETTINGS)
     commit = git_commit()  # refuses before anything runs when no commit can be told
     want = pick_reference(scene, tiny)
     ref, var, meta = load_reference(scene, max_depth=want.max_depth, width=want.width, height=want.height,
@@ -181,16 +191,17 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, estimators=
     tracer = Tracer(load_scene(scene, want.width, want.height), strategy, device)
     rows, images = [], {}
     out_dir = Path(out_dir or DEFAULT_OUT)
-    for est in estimators:
+    for var_name in variants:
         img, p, st, t1 = calibrate_and_render(
-            tracer, est, budget, want.max_depth, TINY["photons_per_pass"] if tiny else None,
+            tracer, var_name, budget, want.max_depth, TINY["photons_per_pass"] if tiny else None,
             TINY["max_passes"] if tiny else MAX_PASSES, progress)
         secs = _gpu_seconds(st)
         m = compute_all(img, ref, ("relMSE", "FLIP", "SSIM", "mean_ratio"))
         met, text = goal_verdict(m["relMSE"], m["FLIP"], secs, budget)
-        write_image(out_dir / f"{scene}-{est}.exr", img)
-        images[est] = img
-        rows.append(dict(scene=scene, estimator=est, settings=settings_text(p), photons=p.photons, passes=p.passes,
+        write_image(out_dir / f"{scene}-{var_name}.exr", img)
+        images[var_name] = img
+        rows.append(dict(scene=scene, variant=var_name, estimator=p.estimator, settings=settings_text(p),
+                         photons=p.photons, passes=p.passes,
                          spp=p.spp * p.passes, seconds=secs, wall_seconds=float(st["frame_s"]), pass_seconds=t1,
                          budget=budget, **m, goal_met=met, verdict=text, reference=want.string(),
                          reference_noise_relMSE=noise, width=want.width, height=want.height,
@@ -198,7 +209,7 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, estimators=
                          device_name=wp.get_device(device).name, **env, git_commit=commit,
                          date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
         if progress:
-            print(f"{scene} {est:12s} {p.passes:5d} passes {secs * 1e3:9.1f} ms  relMSE {m['relMSE']:.5f}  "
+            print(f"{scene} {var_name:22s} {p.passes:5d} passes {secs * 1e3:9.1f} ms  relMSE {m['relMSE']:.5f}  "
                   f"FLIP {m['FLIP']:.4f}  SSIM {m['SSIM']:.3f}  mean {m['mean_ratio']:.4f}  goal "
                   f"{'met' if met else 'not met'}")
     df = pd.DataFrame(rows, columns=list(COLUMNS))
@@ -240,7 +251,7 @@ def write_panel(ref: np.ndarray, images: dict, rows: list[dict], path: Path, cro
         ax.set_xticks([])
         ax.set_yticks([])
     norm = colors.LogNorm(vmin=1e-5, vmax=1e-1, clip=True)
-    by_est = {r["estimator"]: r for r in rows}
+    by_est = {r["variant"]: r for r in rows}
     entries = [("reference", ref, None)] + [(e, img, by_est.get(e)) for e, img in images.items()]
     ims = (None, None)
     for i, (name, img, r) in enumerate(entries):
@@ -284,12 +295,12 @@ def read_results(out_dir) -> "pd.DataFrame":
 def headline(df) -> str:
     """One paragraph: the budget, each estimator's errors and time, and the goal's verdict."""
     sc, r0 = df.scene.iloc[0], df.iloc[0]
-    parts = [f"{r.estimator} relMSE {r.relMSE:.4f}, HDR-FLIP {r.FLIP:.3f}, SSIM {r.SSIM:.2f} in "
+    parts = [f"{r.variant} relMSE {r.relMSE:.4f}, HDR-FLIP {r.FLIP:.3f}, SSIM {r.SSIM:.2f} in "
              f"{r.seconds * 1e3:.0f} ms ({r.passes} passes)" for _, r in df.iterrows()]
-    met = [r.estimator for _, r in df.iterrows() if bool(r.goal_met)]
+    met = [r.variant for _, r in df.iterrows() if bool(r.goal_met)]
     best = df.loc[(df.relMSE / GOAL["relMSE"]).combine(df.FLIP / GOAL["FLIP"], max).idxmin()]
     goal = (f"met by {', '.join(met)}" if met else
-            f"not met by any estimator (closest: {best.estimator}, relMSE {best.relMSE / GOAL['relMSE']:.1f}x and "
+            f"not met by any estimator (closest: {best.variant}, relMSE {best.relMSE / GOAL['relMSE']:.1f}x and "
             f"HDR-FLIP {best.FLIP / GOAL['FLIP']:.1f}x the goal)")
     return (f"{sc} {r0.width}x{r0.height}, max_depth {r0.max_depth}, {r0.budget:g} s of GPU time per estimator, "
             f"against the committed reference {r0.reference}: " + "; ".join(parts)
@@ -324,10 +335,10 @@ def write_readme(out_dir) -> Path:
               "| estimator | settings | photons | passes | spp | ms | wall ms | relMSE | HDR-FLIP | SSIM | mean ratio "
               "| goal |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in df.iterrows():
-        lines.append(f"| {r.estimator} | {r.settings} | {r.photons:,} | {r.passes} | {r.spp} | {r.seconds * 1e3:.1f} "
+        lines.append(f"| {r.variant} | {r.settings} | {r.photons:,} | {r.passes} | {r.spp} | {r.seconds * 1e3:.1f} "
                      f"| {r.wall_seconds * 1e3:.1f} | {r.relMSE:.5f} | {r.FLIP:.4f} | {r.SSIM:.3f} | "
                      f"{r.mean_ratio:.4f} | {'met' if bool(r.goal_met) else 'not met'} |")
-    lines += ["", "Verdicts:", ""] + [f"- **{r.estimator}**: {r.verdict}." for _, r in df.iterrows()]
+    lines += ["", "Verdicts:", ""] + [f"- **{r.variant}**: {r.verdict}." for _, r in df.iterrows()]
     lines += ["", headline(df), "",
               f"The reference's own noise: a noise-free image would score relMSE {r0.reference_noise_relMSE:.2g} "
               f"against it (the mean of its variance map over r²+0.01), {r0.reference_noise_relMSE / GOAL['relMSE']:.0%} "
@@ -347,7 +358,8 @@ def add_parser(subparsers):
     p.add_argument("--device", default="best", help="cpu, cuda:0, ... or best (--tiny: cpu unless given)")
     p.add_argument("--budget", type=float, default=None,
                    help=f"GPU seconds per estimator (default 1.0; --tiny {TINY['budget']})")
-    p.add_argument("--estimators", default="all", help="comma-separated estimators, or all (default)")
+    p.add_argument("--estimators", default="all",
+                   help=f"comma-separated variants ({', '.join(PASS_SETTINGS)}), or all (default)")
     p.add_argument("--strategy", default="local-stack", help="traversal algorithm of the photon and eye rays")
     p.add_argument("--crop", default=None, metavar="X0,Y0,X1,Y1",
                    help="the panel's zoomed crop as fractions of the image (default 0.30,0.58,0.62,0.90)")
@@ -362,11 +374,11 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     from engine.errors import PhotonbenchError
-    from engine.photon.estimators import names
     if args.report_only:
         write_readme(Path(args.out_dir or DEFAULT_OUT))
         return 0
-    ests = names() if args.estimators.strip() == "all" else [e.strip() for e in args.estimators.split(",") if e.strip()]
+    ests = (list(PASS_SETTINGS) if args.estimators.strip() == "all"
+            else [e.strip() for e in args.estimators.split(",") if e.strip()])
     budget = args.budget if args.budget is not None else (TINY["budget"] if args.tiny else 1.0)
     if not (budget > 0 and math.isfinite(budget)):
         raise PhotonbenchError(f"--budget must be > 0 seconds (got {budget:g})")

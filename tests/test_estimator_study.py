@@ -19,7 +19,10 @@ def test_tiny_files_and_columns(tiny_run):
     from engine.photon.estimators import names
     df = es.read_results(tiny_run)
     assert list(df.columns) == list(es.COLUMNS)
-    assert list(df.estimator) == names() and set(df.scene) == {"cornell-box"}
+    assert list(df.variant) == list(es.PASS_SETTINGS) and set(df.estimator) == set(names())
+    per_pass = [es.PASS_SETTINGS[v]["spp"] for v in df.variant]
+    assert set(df.scene) == {"cornell-box"} and (df.spp == df.passes * per_pass).all()
+    assert "gather_rays=1" in df.settings[df.variant == "final-gather-1ray-4spp"].iloc[0]
     assert set(df.reference) == {"path_d8_64x64_spp16384_s0"} and set(df.width) == {64} and set(df.max_depth) == {8}
     assert df.tiny.all() and set(df.device) == {"cpu"} and df.git_commit.notna().all() and df.date.notna().all()
     assert (df.passes >= 1).all() and (df.passes <= es.TINY["max_passes"]).all() and (df.seconds > 0).all()
@@ -28,12 +31,12 @@ def test_tiny_files_and_columns(tiny_run):
     for _, r in df.iterrows():  # the recorded verdict is the goal's, from the recorded numbers
         met, text = es.goal_verdict(r.relMSE, r.FLIP, r.seconds, r.budget)
         assert bool(r.goal_met) == met and r.verdict == text
-        for f in (f"cornell-box-{r.estimator}.exr", f"cornell-box-{r.estimator}.png"):
+        for f in (f"cornell-box-{r.variant}.exr", f"cornell-box-{r.variant}.png"):
             assert (tiny_run / f).stat().st_size > 100
     assert (tiny_run / "cornell-box-panel.png").stat().st_size > 10_000
     text = (tiny_run / "README.md").read_text()
     assert "| estimator | settings |" in text and "![cornell-box](cornell-box-panel.png)" in text
-    assert all(f"- **{e}**: " in text for e in df.estimator) and "Issue 14's goal (relMSE <= 0.002" in text
+    assert all(f"- **{v}**: " in text for v in df.variant) and "Issue 14's goal (relMSE <= 0.002" in text
     assert not list(tiny_run.glob("*.tmp*"))  # atomic writes leave nothing behind
 
 
@@ -67,7 +70,7 @@ def test_verdict_fails_a_wrong_image_and_an_overrun():
 def test_unknown_estimator_and_bad_budget(tmp_path, capsys):
     assert main(["estimator-study", "cornell-box", "--tiny", "--out-dir", str(tmp_path), "--estimators", "nee,beams"]) == 2
     err = capsys.readouterr().err
-    assert '"beams": estimator unknown' in err and "sppm" in err
+    assert '"beams": estimator variant unknown' in err and "sppm-4spp" in err
     assert main(["estimator-study", "cornell-box", "--tiny", "--out-dir", str(tmp_path), "--budget", "0"]) == 2
     assert main(["estimator-study", "bunny", "--tiny", "--out-dir", str(tmp_path)]) == 2
     assert "no committed path reference" in capsys.readouterr().err
