@@ -7,7 +7,8 @@ radiance estimators (engine/photon/estimators: nee, final-gather, sppm), over th
 first progressive series (nee and final-gather with the progressive global radius, sppm with
 its per-pixel radii), of each eye series (fewer photons, more eye samples per pass), and of
 the estimator's own series (ESTIMATOR_SERIES: final gathering with one gather ray per eye
-sample, path tracing's one bounce ending in the photon map); every row says its estimator (empty for the path tracer). The reference is an independent high-spp
+sample, path tracing's one bounce ending in the photon map); every row says its estimator
+(empty for the path tracer). The reference is an independent high-spp
 Mitsuba render (its own seed). Writes reports/equal-time/<scene>.csv (atomically; every row
 carries the device name, Warp / Mitsuba / driver versions, the git commit and the date; without a
 commit the study refuses to run) and a log-log plot of relMSE against seconds, and prints the
@@ -32,7 +33,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
               spps=(1, 4, 16, 64, 256, 1024, 4096), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
               out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",),
-              eye_series=((1 << 18, 8, (1, 4, 16, 64, 192)),), estimator_series=None):
+              eye_series=None, estimator_series=None):
     import drjit as dr
     import pandas as pd
 
@@ -91,7 +92,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
             img, _ = render_photonmap(tr, PhotonParams.from_params(dict(base, photons=n)), progress=False)
             add("photon map (fixed r)", n, time.perf_counter() - t0, img, "direct-vis")
         for per_pass, passes in progressive:  # (photons per pass, pass counts): each series its own curve
-            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * RADIUS_SCALE
             for k in passes:
                 p = PhotonParams.from_params(dict(base, photons=per_pass * k, passes=k, progressive=True, radius=r0))
                 t0 = time.perf_counter()
@@ -101,19 +102,20 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     # each eye series (fewer photons, more eye samples per pass: the estimators' direct light and
     # first hits are eye-side work, which one sample per pass leaves noisy while the photons cost
     # most of the pass).
-    series = [(progressive[0][0], 1, progressive[0][1], None), *((*s, None) for s in eye_series)]
+    eye_series = EYE_SERIES if eye_series is None else eye_series
+    series = [(progressive[0][0], 1, progressive[0][1], RADIUS_SCALE, None), *((*s, None) for s in eye_series)]
     own = ESTIMATOR_SERIES if estimator_series is None else estimator_series
     for e in [e for e in estimators if e != "direct-vis"]:
         shrink = {} if ESTIMATORS[e].stateful else {"progressive": True}  # sppm shrinks its own radii
-        for per_pass, spp, passes, ep in series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series]:
-            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * 2
+        for per_pass, spp, passes, scale, ep in series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series]:
+            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * scale
             est = dict(base, estimator=e, radius=r0, spp=spp, **shrink, **({"estimator_params": ep} if ep else {}))
             render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
             for k in passes:
                 p = PhotonParams.from_params(dict(est, photons=per_pass * k, passes=k))
                 t0 = time.perf_counter()
                 img, _ = render_photonmap(tr, p, progress=False)
-                add(estimator_method(e, per_pass, spp, ep), k, time.perf_counter() - t0, img, e)
+                add(estimator_method(e, per_pass, spp, ep, scale), k, time.perf_counter() - t0, img, e)
                 if rows[-1]["seconds"] > SERIES_STOP_S:  # past the longest budget compared: more passes say nothing
                     break
 
@@ -135,6 +137,15 @@ def mean_render(ms, n: int, spp: int, seed: int) -> np.ndarray:
 
 PROGRESSIVE = "photon map (progressive)"
 PATH_CHUNK = 1024  # the path tracer's most samples per pixel in one render
+RADIUS_SCALE = 2.0  # the progressive series' first radius over the default for their photons per pass
+# The estimators' eye series: (photons per pass, eye samples per pixel per pass, pass counts,
+# first radius over the default). Two first radii: the bias falls with the radius and the
+# noise grows, so the best radius shrinks with the budget; measured on the CPU (64x64, 64K
+# photons x 8 spp a pass, mean relMSE over 2-4 seeds, radius x1 against x2): cornell-box nee 4
+# passes 0.0021 / 0.0017, 64 passes 0.00026 / 0.00035; cornell-glass SPPM 4 passes 0.0039 /
+# 0.0049, 64 passes 0.00047 / 0.00104; final-gather (one gather ray) cornell-box 4 passes
+# 0.0028 / 0.0025, 64 passes 0.000115 / 0.000136.
+EYE_SERIES = ((1 << 18, 8, (1, 4, 16, 64, 192), RADIUS_SCALE), (1 << 18, 8, (1, 4, 16, 64, 192), 1.0))
 # An estimator's own curves beside the shared series, over the eye series: parameters that
 # change its cost per sample. Final gathering with one gather ray per eye sample (instead of
 # 16) is a path tracer's first bounce ending in the photon map: as cheap per sample as nee
@@ -142,11 +153,14 @@ PATH_CHUNK = 1024  # the path tracer's most samples per pixel in one render
 ESTIMATOR_SERIES = {"final-gather": ({"gather_rays": 1},)}
 
 
-def estimator_method(estimator: str, per_pass: int, spp: int = 1, params: dict | None = None) -> str:
+def estimator_method(estimator: str, per_pass: int, spp: int = 1, params: dict | None = None,
+                     radius_scale: float = RADIUS_SCALE) -> str:
     """The method (curve) name of an estimator's rows: its name, photons per pass and, where
-    more than one, eye samples per pixel per pass; then its own parameters where set."""
+    more than one, eye samples per pixel per pass; then its own parameters where set, and its
+    first radius where it is not the shared series' (RADIUS_SCALE x the default)."""
     return (f"{estimator} {_count(per_pass)}/pass" + (f", {spp} spp" if spp != 1 else "")
-            + "".join(f", {k}={v}" for k, v in (params or {}).items()))
+            + "".join(f", {k}={v}" for k, v in (params or {}).items())
+            + (f", radius x{radius_scale:g}" if radius_scale != RADIUS_SCALE else ""))
 TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the path tracer's relMSE
 # Issue 14's goals: an estimator's relMSE over the path tracer's at every budget from 10 ms to 1 s.
 ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
@@ -306,7 +320,8 @@ def write_readme(out_dir: Path):
              "(fixed radius) and progressively (Knaus & Zwicker 2011, alpha 2/3, 1M or 256K photons per pass, "
              "1 eye sample per pixel per pass), and, where the study ran them (`--estimators`), the other "
              "radiance estimators (nee, final-gather, sppm) over the passes of the 1M-photon series (1 eye "
-             "sample per pixel per pass) and of a 256K-photon series with 8 eye samples per pixel per pass"
+             "sample per pixel per pass) and of two 256K-photon series with 8 eye samples per pixel per pass (the "
+             "first radius twice the default, as in the other series, or the default: `radius x1`)"
              + (", and final gathering also with one gather ray per eye sample (`gather_rays=1`: a path "
                 "tracer's first bounce ending in the photon map) beside its default 16" if own else "")
              + ". Same GPU, same resolution, timed after a warm-up render. Regenerate with "
@@ -396,7 +411,8 @@ def run(args) -> int:
     for sc in args.scene:
         if args.tiny:
             run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
-                      out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2)),))
+                      out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2), RADIUS_SCALE),
+                                                                          (1024, 4, (1, 2), 1.0)))
         else:
             run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests)
     return 0

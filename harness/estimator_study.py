@@ -40,7 +40,8 @@ MAX_PASSES = 100_000
 # pass (Knaus & Zwicker 2011); sppm keeps per-pixel radii of its own. Each estimator's own
 # name runs 1M photons x 1 eye sample a pass; the `-4spp` variants trade photons for eye
 # samples (256K x 4), as the equal-time study's eye series do (its best cornell-box curves),
-# and final gathering with one gather ray is path tracing's first bounce ending in the map.
+# and final gathering with one gather ray is path tracing's first bounce ending in the map,
+# from the default radius (harness/equal_time.py, ESTIMATOR_SERIES, says why).
 _ONE = dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0)
 _EYE = dict(photons_per_pass=1 << 18, spp=4, radius_scale=2.0)
 PASS_SETTINGS = {
@@ -50,7 +51,7 @@ PASS_SETTINGS = {
     "sppm": dict(_ONE, estimator="sppm", progressive=False),
     "nee-4spp": dict(_EYE, estimator="nee", progressive=True),
     "sppm-4spp": dict(_EYE, estimator="sppm", progressive=False),
-    "final-gather-1ray-4spp": dict(_EYE, estimator="final-gather", progressive=True,
+    "final-gather-1ray-4spp": dict(_EYE, estimator="final-gather", progressive=True, radius_scale=1.0,
                                    estimator_params={"gather_rays": 1}),
 }
 TINY = dict(photons_per_pass=4096, budget=0.4, max_passes=16)  # --tiny: CPU, a small reference

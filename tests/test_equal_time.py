@@ -31,9 +31,11 @@ def test_equal_time_every_estimator(tmp_path):
         rows = df[df.estimator == est]
         # the 1-eye-sample series, then the eye series (fewer photons, more eye samples per pass),
         # then final gathering's own: one gather ray per eye sample
-        own = [f"{est} 1K/pass, 4 spp, gather_rays=1"] if est == "final-gather" else []
-        assert list(rows.method.unique()) == [f"{est} 4K/pass", f"{est} 1K/pass, 4 spp", *own]
-        assert list(rows.setting) == [1, 2] * (2 + len(own))
+        own = ([f"{est} 1K/pass, 4 spp, gather_rays=1", f"{est} 1K/pass, 4 spp, gather_rays=1, radius x1"]
+               if est == "final-gather" else [])
+        assert list(rows.method.unique()) == [f"{est} 4K/pass", f"{est} 1K/pass, 4 spp", f"{est} 1K/pass, 4 spp, radius x1",
+                                              *own]
+        assert list(rows.setting) == [1, 2] * (3 + len(own))
         assert (rows.relMSE > 0).all() and (rows.seconds > 0).all()
     assert (tmp_path / "cornell-glass.png").stat().st_size > 1000
     text = (tmp_path / "README.md").read_text()
@@ -77,6 +79,8 @@ def test_goal_verdict_says_where_and_by_how_much():
     assert equal_time.estimator_method("nee", 1 << 18, 8) == "nee 256K/pass, 8 spp"
     assert equal_time.estimator_method("final-gather", 1 << 18, 8, {"gather_rays": 1}) == \
         "final-gather 256K/pass, 8 spp, gather_rays=1"
+    assert equal_time.estimator_method("final-gather", 1 << 18, 8, {"gather_rays": 1}, 1.0) == \
+        "final-gather 256K/pass, 8 spp, gather_rays=1, radius x1"
 
 
 def test_goal_verdict_compares_at_the_path_tracers_points_too():
