@@ -143,7 +143,7 @@ RADIUS_SCALE = 2.0  # the progressive series' first radius over the default for 
 # noise grows, so the best radius shrinks with the budget; measured on the CPU (64x64, 64K
 # photons x 8 spp a pass, mean relMSE over 2-4 seeds, radius x1 against x2): cornell-box nee 4
 # passes 0.0021 / 0.0017, 64 passes 0.00026 / 0.00035; cornell-glass SPPM 4 passes 0.0039 /
-# 0.0049, 64 passes 0.00047 / 0.00104; final-gather (one gather ray) cornell-box 4 passes
+# 0.0049, 64 passes 0.00047 / 0.00103; final-gather (one gather ray) cornell-box 4 passes
 # 0.0028 / 0.0025, 64 passes 0.000115 / 0.000136.
 EYE_SERIES = ((1 << 18, 8, (1, 4, 16, 64, 192), RADIUS_SCALE), (1 << 18, 8, (1, 4, 16, 64, 192), 1.0))
 # An estimator's own curves beside the shared series, over the eye series: parameters that
