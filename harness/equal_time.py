@@ -360,12 +360,37 @@ def write_readme(out_dir: Path):
     write_atomic_text(Path(out_dir) / "README.md", "\n".join(lines) + "\n")
 
 
+# Curve styles: a colour per estimator (the path tracer black; the direct visualisation's
+# fixed-radius and progressive curves each their own), a line per series (1 eye sample a pass
+# solid, more dashed, the default first radius dotted), final gathering's one-ray curves in
+# triangles.
+COLOURS = {"path": "black", "nee": "tab:green", "final-gather": "tab:purple", "sppm": "tab:blue"}
+DIRECT_VIS_COLOURS = ("tab:brown", "tab:orange", "tab:red", "tab:pink")
+
+
+def curve_style(method: str, estimator, direct_vis_seen: int = 0) -> dict:
+    est = estimator if isinstance(estimator, str) and estimator else "path"
+    colour = (DIRECT_VIS_COLOURS[direct_vis_seen % len(DIRECT_VIS_COLOURS)] if est == "direct-vis"
+              else COLOURS.get(est, "tab:gray"))
+    style = dict(color=colour, ls="-", marker="o", ms=4)
+    if " spp" in method:
+        style["ls"] = "--"
+    if "radius x" in method:
+        style["ls"] = ":"
+    if "gather_rays=1" in method:
+        style["marker"] = "^"
+    return style
+
+
 def plot(df, path: Path):
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(6, 4.2), layout="constrained")
+    fig = Figure(figsize=(9, 5), layout="constrained")
     ax = fig.subplots()
+    seen = 0
     for method, g in df.groupby("method", sort=False):
-        ax.loglog(g.seconds, g.relMSE, "o-", label=method)
+        est = g.estimator.iloc[0] if "estimator" in g else None
+        ax.loglog(g.seconds, g.relMSE, label=method, **curve_style(method, est, seen))
+        seen += est == "direct-vis"
         for _, r in g.iterrows():
             ax.annotate(str(r.setting), (r.seconds, r.relMSE), fontsize=6, xytext=(3, 3), textcoords="offset points")
     sc = df.scene.iloc[0]
@@ -374,7 +399,7 @@ def plot(df, path: Path):
     ax.set_title(textwrap.fill(f"{sc}: error against time ({dev}, {df.width.iloc[0]}x{df.height.iloc[0]})", 48),
                  fontsize=9)
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     from harness.imageio import atomic_output
     with atomic_output(path) as f:
         fig.savefig(f, format="png", dpi=130)

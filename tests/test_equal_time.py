@@ -1,6 +1,7 @@
 """The equal-time study runs end to end at a tiny size and writes its table and plot."""
 import pandas as pd
 
+from harness import equal_time
 from harness.cli import main
 
 
@@ -38,6 +39,14 @@ def test_equal_time_every_estimator(tmp_path):
         assert list(rows.setting) == [1, 2] * (3 + len(own))
         assert (rows.relMSE > 0).all() and (rows.seconds > 0).all()
     assert (tmp_path / "cornell-glass.png").stat().st_size > 1000
+    # every curve of the chart drawn apart: colour per estimator, line per series, marker per variant
+    styles, seen = [], 0
+    for method, g in df.groupby("method", sort=False):
+        est = g.estimator.iloc[0]
+        st = equal_time.curve_style(method, est, seen)
+        styles.append((st["color"], st["ls"], st["marker"]))
+        seen += est == "direct-vis"
+    assert len(set(styles)) == len(styles) == df.method.nunique()
     text = (tmp_path / "README.md").read_text()
     assert "Estimator sppm over the path tracer at equal time" in text
     assert "one gather ray per eye sample (`gather_rays=1`" in text
@@ -55,7 +64,6 @@ def test_goal_verdict_says_where_and_by_how_much():
     slopes that explain the trend."""
     import pandas as pd
 
-    from harness import equal_time
     rows = [dict(scene="cornell-glass", method="mitsuba path", setting=s, seconds=t, relMSE=e)
             for s, t, e in ((1, 0.01, 0.1), (4, 0.04, 0.025), (16, 0.16, 0.00625))]
     rows += [dict(scene="cornell-glass", method="nee 1M/pass", setting=s, seconds=t, relMSE=e)
@@ -90,7 +98,6 @@ def test_goal_verdict_compares_at_the_path_tracers_points_too():
     the next at 402 ms, past the path tracer's last point (380 ms), where the two had met."""
     import pandas as pd
 
-    from harness import equal_time
     rows = [dict(scene="cornell-glass", method="mitsuba path", setting=s, seconds=t, relMSE=e)
             for s, t, e in ((16, 0.01, 0.1), (64, 0.03, 0.03), (256, 0.1, 0.008), (1024, 0.38, 0.0025))]
     rows += [dict(scene="cornell-glass", method="nee 256K/pass, 8 spp", setting=s, seconds=t, relMSE=e)
