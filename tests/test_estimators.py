@@ -150,7 +150,29 @@ def test_caustic_and_global_maps_equal_the_single_map(tracers):
     assert abs(mr - 1) < 0.005
     assert not np.array_equal(half, one)  # the caustics are gathered at their own radius
     _, sb = pm(tracers["cornell-box"], photons=50_000, radius=0.03, spp=1, estimator="nee")
-    assert sb["maps"]["caustic"]["photons_stored"] == 0  # no specular surface, no caustic photon
+    assert set(sb["maps"]) == {"global"}  # no specular surface, no caustic photon: no caustic map
+
+
+@pytest.mark.parametrize("estimator", ["nee", "final-gather"])
+def test_no_caustic_map_without_a_specular_surface(monkeypatch, estimator):
+    """A scene without mirrors or glass (cornell-box) has no caustic photon, so nee and
+    final-gather leave the caustic map and its gathers out: the same image as with the (empty)
+    map kept, and as many photons stored."""
+    from engine.photon import record
+    from engine.photon.estimators import final_gather, nee
+    scene = load_scene("cornell-box", 12, 12)
+    assert not record.caustics_possible(scene) and record.caustics_possible(load_scene("cornell-glass", 4, 4))
+    p = dict(photons=20_000, passes=2, progressive=True, radius=0.05, spp=2, seed=3, estimator=estimator,
+             estimator_params={"gather_rays": 2} if estimator == "final-gather" else None)
+    without, s0 = pm(Tracer(scene, "local-stack", "cpu"), **p)
+    for module in (nee, final_gather):
+        monkeypatch.setattr(module, "caustics_possible", lambda scene: True)
+    kept, s1 = pm(Tracer(scene, "local-stack", "cpu"), **p)
+    assert set(s0["maps"]) == {"global"} and set(s1["maps"]) == {"global", "caustic"}
+    assert s1["maps"]["caustic"]["photons_stored"] == 0
+    assert s0["maps"]["global"]["photons_stored"] == s1["maps"]["global"]["photons_stored"] > 0
+    assert without.max() > 0
+    np.testing.assert_array_equal(without, kept)
 
 
 def test_maps_hold_the_same_photons_for_every_estimator(tracers):

@@ -59,6 +59,17 @@ ALL_CLASSES = 7             # class mask of a map of every stored photon
 CLASS_NAMES = ("direct", "caustic", "indirect")
 
 
+def caustics_possible(scene) -> bool:
+    """Whether a photon can be a CAUSTIC_PHOTON: only if some triangle is specular (a mirror or
+    glass). Without one the caustic map is empty in every pass, and the estimators leave it out
+    (its gathers would find nothing, at the cost of a cell search per gather point)."""
+    import numpy as np
+
+    from ..scene import DIFFUSE
+    used = np.unique(scene.tri_material)
+    return bool(len(used)) and bool(np.any(scene.materials.kind[used] != DIFFUSE))
+
+
 @wp.func
 def photon_state(flags: int) -> int:
     return (flags >> STATE_SHIFT) & 3

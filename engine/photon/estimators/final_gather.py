@@ -28,7 +28,7 @@ from ...traversal.common import KdAccel, Side
 from ..bsdf import Surfaces, cosine_hemisphere, onb_from
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
 from ..index.base import MapSpec
-from ..record import class_mask
+from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
 from ..seeds import GATHER_RAYS, GATHER_SEQUENCE, WHOLE_RENDER, mix
 from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
@@ -141,6 +141,7 @@ class FinalGather(Estimator):
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
         self.gp = VisiblePoints(runner.vp.n * n, runner.device)
         self.seq_seed = mix(runner.params.seed, WHOLE_RENDER, GATHER_SEQUENCE)  # the same in every pass
+        self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
             dev = runner.device
             self.paths = wp.empty(self.gp.n, dtype=EyePath, device=dev)
@@ -170,14 +171,17 @@ class FinalGather(Estimator):
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         f = self.params.caustic_radius
+        if not self.caustic_map:  # no specular surface: every stored photon is direct or indirect
+            return [MapSpec("global", class_mask("direct", "indirect"), radius, base)]
         return [MapSpec("global", class_mask("direct", "indirect"), radius, base),
                 MapSpec("caustic", class_mask("caustic"), f * radius, f * base)]
 
     def gather(self, runner, radius: float):
         index, block = runner.index, runner.block
-        index.gather(runner.vp, block, self.params.caustic_radius * radius, 1)  # caustics at x
-        index.gather(self.gp, block, radius, 0)   # the global map at the gather rays' hits:
-        index.gather(self.gp, block, radius, 1)   # every photon, the caustic map's included
+        index.gather(self.gp, block, radius, 0)       # the global map at the gather rays' hits:
+        if self.caustic_map:
+            index.gather(runner.vp, block, self.params.caustic_radius * radius, 1)  # caustics at x
+            index.gather(self.gp, block, radius, 1)   # every photon, the caustic map's included
 
     def resolve(self, runner):
         cam = runner.tracer.scene.camera

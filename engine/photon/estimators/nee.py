@@ -28,7 +28,7 @@ from ...direct import light_sample_at, light_slots, upload_shading
 from ...direct import SceneShading
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
-from ..record import class_mask
+from ..record import caustics_possible, class_mask
 from ..qmc import r3_sample, render_sample
 from ..seeds import LIGHT_SEQUENCE, WHOLE_RENDER, mix
 from .registry import Estimator, EstimatorParams, register
@@ -152,6 +152,7 @@ class Nee(Estimator):
 
     def setup(self, runner):
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
+        self.caustic_map = self.params.caustic_map and caustics_possible(runner.tracer.scene)
 
     def kernels(self, runner) -> list:
         return [shadow_rays_setup, *runner.ray_kernels("any")]
@@ -161,11 +162,11 @@ class Nee(Estimator):
         self.shadow.add_direct(runner.vp)
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
-        if self.params.caustic_map:
+        if self.caustic_map:
             return global_and_caustic(radius, base, self.params.caustic_radius)
         return [MapSpec("global", class_mask("caustic", "indirect"), radius, base)]
 
     def gather(self, runner, radius: float):
         runner.index.gather(runner.vp, runner.block, radius, 0)
-        if self.params.caustic_map:
+        if self.caustic_map:
             runner.index.gather(runner.vp, runner.block, self.params.caustic_radius * radius, 1)
