@@ -191,8 +191,8 @@ def test_emitted_power_is_the_lights_power(tracers):
         for coherent in (0, 1):
             blk = PhotonBlock(n, "cpu")
             wp.launch(emit_photons, n, device="cpu", inputs=[
-                upload_lights(scene, "cpu"), t.accel, upload_surfaces(scene, "cpu"), 0, 1, 2, coherent, 0.05,
-                1.0 / n, blk.pos, blk.dir, blk.power, blk.prim, blk.flags, blk.id])
+                upload_lights(scene, "cpu"), t.accel, upload_surfaces(scene, "cpu"), 0, 1, wp.uint32(0), 2, coherent,
+                0.05, 1.0 / n, blk.pos, blk.dir, blk.power, blk.prim, blk.flags, blk.id])
             rec = blk.numpy(n)
             np.testing.assert_allclose(rec["power"].astype(np.float64).sum(0), power.sum(0), rtol=1e-4)
             d = rec["dir"]
@@ -201,6 +201,13 @@ def test_emitted_power_is_the_lights_power(tracers):
                 assert (d[:, 1] < 0).all()  # the ceiling light emits downwards (its front side)
                 # cosine-weighted: E[cos] = 2/3
                 assert abs(-d[:, 1].mean() - 2 / 3) < 0.03
+                if not coherent:
+                    # the photons' direction samples are points of the render's R3 sequence:
+                    # u1 = sin^2 theta puts 58 to 70 of them in each of 64 bins (independent
+                    # photons: Poisson(64), all 64 bins in that range with probability 1e-15)
+                    per_bin = np.bincount(np.minimum((1 - d[:, 1].astype(np.float64) ** 2) * 64, 63).astype(int),
+                                          minlength=64)
+                    assert per_bin.min() >= 58 and per_bin.max() <= 70, (per_bin.min(), per_bin.max())
             else:
                 assert np.abs(d.mean(0)).max() < 0.05  # uniform sphere
 

@@ -16,6 +16,14 @@ the sum over photons has the right expectation; the group only correlates the ph
 photons", engine/photon/tracing.py): a group draws a fresh base point per generation,
 independent of the photons' state, and each photon maps its shifted sample in its own
 surface frame.
+
+Emission samples over the render: a group's light sample and base point (coherent), or a
+photon's light sample and direction sample (independent), are one point of the render's R3
+sequence (engine/photon/qmc.py) with one random shift per render, pass k's units taking points
+k x (units per pass) onwards, so the groups of all passes together spread over the lights
+and their directions rather than only those of one pass. Each point stays uniform (the shift):
+unbiased as before. The photon's own offset, its position on a triangle and every bounce
+stay random.
 """
 from __future__ import annotations
 
@@ -26,6 +34,7 @@ from ..direct import sample_cdf, sample_triangle
 from ..errors import PhotonbenchError
 from ..traversal.common import KdAccel, geometric_normal
 from .bsdf import Surfaces, cosine_hemisphere, onb_from, uniform_sphere
+from .qmc import r3_point
 from .record import FLIGHT, GROUP, make_flags, with_segments
 
 
@@ -122,25 +131,31 @@ def square_sample(coherent: int, u0: float, v0: float, cone: float, xi1: float, 
 
 
 @wp.kernel
-def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, seed: int, group_seed: int,
-                 coherent: int, cone: float, inv_count: float,
+def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, seed: int, seq_first: wp.uint32,
+                 seq_seed: int, coherent: int, cone: float, inv_count: float,
                  pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3),
                  prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
     i = wp.tid()
     pid = id0 + i
-    group = pid // GROUP
     rng = wp.rand_init(seed, pid)
-    # The emitter and the direction's base point: the group's (coherent) or the photon's own.
-    ul = wp.randf(rng)
+    # The emitter and the direction's sample: point seq_first + unit of the render's R3 sequence,
+    # the unit being the photon's group (coherent: the group's base point; the photon's own
+    # offset xi) or the photon itself (independent).
+    unit = pid
+    if coherent != 0:
+        unit = pid // GROUP
+    u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
+    ul = u[0]
     xi1 = wp.randf(rng)
     xi2 = wp.randf(rng)
     u0 = float(0.0)
     v0 = float(0.0)
     if coherent != 0:
-        g = wp.rand_init(group_seed, group)
-        ul = wp.randf(g)
-        u0 = wp.randf(g)
-        v0 = wp.randf(g)
+        u0 = u[1]
+        v0 = u[2]
+    else:
+        xi1 = u[1]
+        xi2 = u[2]
     e = sample_cdf(lights.cdf, lights.count, ul)
     code = lights.prim[e]
     uv = square_sample(coherent, u0, v0, cone, xi1, xi2)

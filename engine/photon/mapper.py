@@ -42,7 +42,7 @@ from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begi
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_vec4
-from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_GROUP, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
+from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
 log = logging.getLogger("photonbench")
@@ -275,6 +275,7 @@ class _PassRunner:
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
         self.eye_seq_seed = _mix(params.seed, WHOLE_RENDER, EYE_SEQUENCE)  # the same in every pass
+        self.emit_seq_seed = _mix(params.seed, WHOLE_RENDER, EMIT_SEQUENCE)
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
@@ -384,6 +385,11 @@ class _PassRunner:
         self.pass_info = (k, n_photons, radius, radius_base)
         seed = _mix(p.seed, k)
         coherent = int(p.photon_groups == "coherent")
+        # Emission samples: pass k's units (groups, or photons) are points k * stride ... of the
+        # render's R3 sequence (engine/photon/emission.py), so the passes together spread them.
+        per_pass = -(-p.photons // p.passes)
+        stride = -(-per_pass // GROUP_SIZE) if coherent else per_pass
+        seq_first = wp.uint32((k * stride) % (1 << 32))
         max_seg = self.photon_segments()  # a photon path leaves at least one segment to the eye
         block, index, sf, accel = self.block, self.index, self.sf, self.tracer.accel
         # Every launch names its device: wp.ScopedDevice sets a process-wide default, and the
@@ -399,7 +405,7 @@ class _PassRunner:
             self.counts["photons_emitted"] += n
             with self._stage("emit_s"):
                 wp.launch(emit_photons, n, device=dev, inputs=[
-                    self.lights, accel, sf, start, _mix(seed, EMIT), _mix(seed, EMIT_GROUP), coherent,
+                    self.lights, accel, sf, start, _mix(seed, EMIT), seq_first, self.emit_seq_seed, coherent,
                     p.cone_angle, 1.0 / n_photons, block.pos, block.dir, block.power, block.prim, block.flags,
                     block.id])
             seg = 1

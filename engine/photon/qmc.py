@@ -1,4 +1,5 @@
-"""Per-pixel low-discrepancy sequences over a whole render (all passes), for the eye side.
+"""Low-discrepancy sequences over a whole render (all passes): per pixel for the eye side (eye
+samples, light samples, gather directions), and one for the photons' emission (emission.py).
 
 Roberts' R_d sequences (2018, "The unreasonable effectiveness of quasirandom sequences"):
 x_k = frac(s + k (1/q, 1/q^2, ..., 1/q^d)), q the unique positive root of x^(d+1) = x + 1 (the
@@ -38,9 +39,15 @@ def unit(x: wp.uint32) -> float:
 
 
 @wp.func
+def kronecker(k: wp.uint32, step: wp.uint32, seq_seed: int, stream: int) -> float:
+    """Coordinate k of a Kronecker sequence with this step, shifted by stream's random offset
+    (k modulo 2^32: the sequence repeats after 2^32 points)."""
+    return unit(wp.uint32(wp.randi(wp.rand_init(seq_seed, stream))) + k * step)
+
+
+@wp.func
 def coordinate(k: int, step: wp.uint32, seq_seed: int, stream: int) -> float:
-    """Coordinate k of a Kronecker sequence with this step, shifted by stream's random offset."""
-    return unit(wp.uint32(wp.randi(wp.rand_init(seq_seed, stream))) + wp.uint32(k) * step)
+    return kronecker(wp.uint32(k), step, seq_seed, stream)
 
 
 @wp.func
@@ -50,10 +57,16 @@ def r2_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
 
 
 @wp.func
+def r3_point(k: wp.uint32, seq_seed: int, stream: int) -> wp.vec3:
+    """Point k of the R3 sequence shifted by streams stream .. stream + 2."""
+    return wp.vec3(kronecker(k, R3_STEP_X, seq_seed, stream), kronecker(k, R3_STEP_Y, seq_seed, stream + 1),
+                   kronecker(k, R3_STEP_Z, seq_seed, stream + 2))
+
+
+@wp.func
 def r3_sample(k: int, seq_seed: int, pix: int) -> wp.vec3:
     """Point k of pixel pix's shifted R3 sequence."""
-    return wp.vec3(coordinate(k, R3_STEP_X, seq_seed, 4 * pix), coordinate(k, R3_STEP_Y, seq_seed, 4 * pix + 1),
-                   coordinate(k, R3_STEP_Z, seq_seed, 4 * pix + 2))
+    return r3_point(wp.uint32(k), seq_seed, 4 * pix)
 
 
 @wp.func

@@ -13,9 +13,11 @@ def mix(*xs: int) -> int:
 
 
 # Purposes of a pass's streams (mix(pass seed, purpose)).
-EYE, EMIT, EMIT_GROUP, BOUNCE, BOUNCE_GROUP, SHADOW, GATHER_RAYS = range(7)  # SHADOW: retired (LIGHT_SEQUENCE)
+# SHADOW: retired (LIGHT_SEQUENCE); EMIT_GROUP: retired (EMIT_SEQUENCE).
+EYE, EMIT, EMIT_GROUP, BOUNCE, BOUNCE_GROUP, SHADOW, GATHER_RAYS = range(7)
 # A stream of the whole render, the same in every pass: mix(seed, -1, purpose).
 WHOLE_RENDER = -1
 EYE_SEQUENCE = 0    # the per-pixel shifts of the eye samples' sequence over passes (eye.pass_sample)
 LIGHT_SEQUENCE = 1  # ... and of their light samples' (estimators/nee.py, shadow_rays_setup)
 GATHER_SEQUENCE = 2  # ... and of their gather rays' directions (estimators/final_gather.py)
+EMIT_SEQUENCE = 3    # the photons' emission samples over passes (emission.py: emitter, direction)
