@@ -41,7 +41,7 @@ from .estimators import ESTIMATORS, estimator_params, get_estimator
 from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
-from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_vec4
+from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_records
 from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
 from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
 
@@ -287,7 +287,7 @@ class _PassRunner:
     def compile(self) -> float:
         """Load (compile) every module a pass uses, so that no stage of the first frame times a compile."""
         t0 = time.perf_counter()
-        kernels = (self.k_trace, self.k_eye, emit_photons, bounce_photons, permute_vec4, resolve_pixels,
+        kernels = (self.k_trace, self.k_eye, emit_photons, bounce_photons, permute_records, resolve_pixels,
                    accumulate_image, *self.index.kernels, *self.estimator.kernels(self))
         for k in kernels:
             wp.load_module(k.module, device=self.device)

@@ -114,16 +114,26 @@ class PhotonBlock:
 
     def permute(self, n: int, names=None):
         """Reorder the first n records by sort_vals[:n] (new slot j <- old slot sort_vals[j]):
-        one copy per array into the scratch buffer, then the two swap roles. names: only
-        these fields (the others are left in the old order: stale until the next emission)."""
-        order = self.sort_vals
+        each array copied into its type's scratch buffer, then the two swap roles. names: only
+        these fields (the others are left in the old order: stale until the next emission).
+        One launch copies one field of each type (pos, dir and prim; then power and flags;
+        then id): three launches a generation instead of six, each reading the order once."""
+        by_type = {wp.vec4: [], wp.vec3: [], wp.int32: []}
         for name, dtype in PHOTON_FIELDS:
-            if name == "cell" or (names is not None and name not in names):
-                continue  # the sorted keys are the cells: copied by the index
-            src, dst = getattr(self, name), self.scratch[dtype]
-            wp.launch(PERMUTE[dtype], n, inputs=[order, src, dst], device=self.device)
-            self.scratch[dtype] = src
-            setattr(self, name, dst)
+            if name != "cell" and (names is None or name in names):  # the sorted keys are the cells: the index's
+                by_type[dtype].append(name)
+        for r in range(max(len(v) for v in by_type.values())):
+            args, mask = [self.sort_vals], 0
+            for bit, dtype in enumerate((wp.vec4, wp.vec3, wp.int32)):
+                fields = by_type[dtype]
+                src = getattr(self, fields[r]) if r < len(fields) else None
+                dst = self.scratch[dtype] if src is not None else None
+                args += [src, dst]
+                if src is not None:
+                    mask |= 1 << bit
+                    self.scratch[dtype] = src
+                    setattr(self, fields[r], dst)
+            wp.launch(permute_records, n, inputs=[*args, mask], device=self.device)
 
     def numpy(self, n: int) -> dict:
         """The first n records on the host (tests, debugging)."""
@@ -131,24 +141,18 @@ class PhotonBlock:
 
 
 @wp.kernel
-def permute_vec3(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec3), dst: wp.array(dtype=wp.vec3)):
+def permute_records(order: wp.array(dtype=wp.int32), s4: wp.array(dtype=wp.vec4), d4: wp.array(dtype=wp.vec4),
+                    s3: wp.array(dtype=wp.vec3), d3: wp.array(dtype=wp.vec3), si: wp.array(dtype=wp.int32),
+                    di: wp.array(dtype=wp.int32), mask: int):
+    """dst[j] = src[order[j]] for each array pair that mask names (1: vec4, 2: vec3, 4: int)."""
     j = wp.tid()
-    dst[j] = src[order[j]]
-
-
-@wp.kernel
-def permute_int(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
-    j = wp.tid()
-    dst[j] = src[order[j]]
-
-
-@wp.kernel
-def permute_vec4(order: wp.array(dtype=wp.int32), src: wp.array(dtype=wp.vec4), dst: wp.array(dtype=wp.vec4)):
-    j = wp.tid()
-    dst[j] = src[order[j]]
-
-
-PERMUTE = {wp.vec4: permute_vec4, wp.vec3: permute_vec3, wp.int32: permute_int}
+    o = order[j]
+    if mask & 1:
+        d4[j] = s4[o]
+    if mask & 2:
+        d3[j] = s3[o]
+    if mask & 4:
+        di[j] = si[o]
 
 
 @wp.func
