@@ -56,14 +56,10 @@ def names() -> list[str]:
 
 
 @wp.kernel
-def count_keys(keys: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+def count_keys(keys: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32)):
+    """counts[key] += 1 for every photon, and its sort value: its slot."""
     i = wp.tid()
     wp.atomic_add(counts, keys[i], 1)
-
-
-@wp.kernel
-def iota(vals: wp.array(dtype=wp.int32)):
-    i = wp.tid()
     vals[i] = i
 
 
@@ -172,8 +168,7 @@ class PhotonIndex:
         wp.launch(default_keys, n, inputs=[block.flags, self.num_keys, keys], device=self.device)
         self.write_keys(block, n)
         self.counts.zero_()
-        wp.launch(count_keys, n, inputs=[keys, self.counts], device=self.device)
-        wp.launch(iota, n, inputs=[block.sort_vals], device=self.device)
+        wp.launch(count_keys, n, inputs=[keys, self.counts, block.sort_vals], device=self.device)
         end_bit = max(1, int(self.num_keys + 1).bit_length())
         wp.utils.radix_sort_pairs(keys, block.sort_vals, n, 0, end_bit)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
