@@ -146,16 +146,15 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         unit = pid // GROUP
     u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
     ul = u[0]
-    xi1 = wp.randf(rng)
-    xi2 = wp.randf(rng)
+    xi1 = u[1]
+    xi2 = u[2]
     u0 = float(0.0)
     v0 = float(0.0)
     if coherent != 0:
-        u0 = u[1]
-        v0 = u[2]
-    else:
-        xi1 = u[1]
-        xi2 = u[2]
+        u0 = xi1
+        v0 = xi2
+        xi1 = wp.randf(rng)
+        xi2 = wp.randf(rng)
     e = sample_cdf(lights.cdf, lights.count, ul)
     code = lights.prim[e]
     uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
