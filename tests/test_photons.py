@@ -431,3 +431,23 @@ def test_gather_sequence_fills_the_square_and_is_independent_of_the_eye_sequence
         c = np.floor(u * 4).astype(int)
         joint = np.bincount(((c[:, 0] * 4 + c[:, 1]) * 4 + c[:, 2]) * 4 + c[:, 3], minlength=256)
         assert joint.min() > 0, joint.min()
+
+
+@pytest.mark.parametrize("estimator, groups", [("direct-vis", "coherent"), ("direct-vis", "independent"),
+                                               ("nee", "coherent"), ("final-gather", "coherent")])
+def test_a_reused_pass_runner_takes_each_renders_seed(estimator, groups):
+    """The tracer keeps its pass runner across renders (buffers, uploads): a render's streams
+    over the whole render (the eye, light and gather sequences' shifts, the emission sequence
+    and its stride) come from that render's parameters, not the first render's. Seed 5 after a
+    render of seed 4 (10 photons a pass fewer: the same runner) is the image of seed 5 on a
+    fresh tracer."""
+    scene = load_scene("cornell-glass", 12, 12)
+    p = dict(photons=6000, passes=3, spp=2, radius=0.06, progressive=True, estimator=estimator,
+             photon_groups=groups, estimator_params={"gather_rays": 2} if estimator == "final-gather" else None)
+    reused = Tracer(scene, "local-stack", "cpu")
+    pm(reused, **dict(p, seed=4, photons=5970))
+    again, _ = pm(reused, **dict(p, seed=5))
+    assert len(reused.__dict__["_photon_runners"]) == 1  # both renders ran on one runner
+    fresh, _ = pm(Tracer(scene, "local-stack", "cpu"), **dict(p, seed=5))
+    assert fresh.max() > 0
+    np.testing.assert_array_equal(again, fresh)

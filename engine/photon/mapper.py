@@ -274,8 +274,6 @@ class _PassRunner:
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
-        self.eye_seq_seed = _mix(params.seed, WHOLE_RENDER, EYE_SEQUENCE)  # the same in every pass
-        self.emit_seq_seed = _mix(params.seed, WHOLE_RENDER, EMIT_SEQUENCE)
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
@@ -312,10 +310,15 @@ class _PassRunner:
         return self.img
 
     # -- what the estimators call (engine/photon/estimators) ---------------------------------
+    def render_seed(self, purpose: int) -> int:
+        """The seed of a stream of the whole render (the same in every pass): from this render's
+        parameters, as the runner serves every render of its configuration (_runner)."""
+        return _mix(self.params.seed, WHOLE_RENDER, purpose)
+
     def trace_eye(self, pass_seed: int):
         """The pass's eye samples to their visible points (self.vp), in the runner's layout."""
         vp, seed = self.vp, _mix(pass_seed, EYE)
-        k, seq_seed = self.pass_info[0], self.eye_seq_seed
+        k, seq_seed = self.pass_info[0], self.render_seed(EYE_SEQUENCE)
         if self.layout is None:
             wp.launch(self.k_eye, vp.n, device=self.device, inputs=[
                 self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,
@@ -386,10 +389,10 @@ class _PassRunner:
         seed = _mix(p.seed, k)
         coherent = int(p.photon_groups == "coherent")
         # Emission samples: pass k's units (groups, or photons) are points k * stride ... of the
-        # render's R3 sequence (engine/photon/emission.py), so the passes together spread them.
-        per_pass = -(-p.photons // p.passes)
-        stride = -(-per_pass // GROUP_SIZE) if coherent else per_pass
-        seq_first = wp.uint32((k * stride) % (1 << 32))
+        # render's R3 sequence (engine/photon/emission.py), so the passes together spread them;
+        # the stride is the largest pass's units (the first passes carry the remainder).
+        most = -(-p.photons // p.passes)
+        seq_first = wp.uint32((k * (-(-most // GROUP_SIZE) if coherent else most)) % (1 << 32))
         max_seg = self.photon_segments()  # a photon path leaves at least one segment to the eye
         block, index, sf, accel = self.block, self.index, self.sf, self.tracer.accel
         # Every launch names its device: wp.ScopedDevice sets a process-wide default, and the
@@ -405,8 +408,8 @@ class _PassRunner:
             self.counts["photons_emitted"] += n
             with self._stage("emit_s"):
                 wp.launch(emit_photons, n, device=dev, inputs=[
-                    self.lights, accel, sf, start, _mix(seed, EMIT), seq_first, self.emit_seq_seed, coherent,
-                    p.cone_angle, 1.0 / n_photons, block.pos, block.dir, block.power, block.prim, block.flags,
+                    self.lights, accel, sf, start, _mix(seed, EMIT), seq_first, self.render_seed(EMIT_SEQUENCE),
+                    coherent, p.cone_angle, 1.0 / n_photons, block.pos, block.dir, block.power, block.prim, block.flags,
                     block.id])
             seg = 1
             while True:  # one generation: trace a segment, index, gather, bounce the survivors

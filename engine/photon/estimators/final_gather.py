@@ -30,7 +30,7 @@ from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot,
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
-from ..seeds import GATHER_RAYS, GATHER_SEQUENCE, WHOLE_RENDER, mix
+from ..seeds import GATHER_RAYS, GATHER_SEQUENCE, mix
 from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
 from .registry import Estimator, EstimatorParams, register
 
@@ -140,7 +140,6 @@ class FinalGather(Estimator):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
         self.gp = VisiblePoints(runner.vp.n * n, runner.device)
-        self.seq_seed = mix(runner.params.seed, WHOLE_RENDER, GATHER_SEQUENCE)  # the same in every pass
         self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
             dev = runner.device
@@ -154,8 +153,8 @@ class FinalGather(Estimator):
         vp, gp, dev, n = runner.vp, self.gp, runner.device, self.params.gather_rays
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
-        common = [n, runner.params.spp, runner.pass_info[0], self.seq_seed, mix(seed, GATHER_RAYS), runner.max_depth,
-                  vp.pos, vp.nrm, vp.weight, vp.max_seg]
+        common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
+                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
         if runner.layout is None:
             wp.launch(gather_rays_kernel(runner.walk), gp.n, device=dev, inputs=[
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.weight, gp.max_seg, gp.acc])

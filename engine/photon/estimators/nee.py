@@ -30,7 +30,7 @@ from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r3_sample, render_sample
-from ..seeds import LIGHT_SEQUENCE, WHOLE_RENDER, mix
+from ..seeds import LIGHT_SEQUENCE
 from .registry import Estimator, EstimatorParams, register
 
 MAX_LIGHT_SAMPLES = 1024
@@ -96,7 +96,6 @@ class ShadowRays:
         self.sh = upload_shading(runner.tracer.scene, runner.device)
         self.light_samples = int(light_samples)
         self.slots = light_slots(self.sh, self.light_samples)
-        self.seq_seed = mix(runner.params.seed, WHOLE_RENDER, LIGHT_SEQUENCE)  # the same in every pass
         n = n_points * self.slots
         dev = runner.device
         self.o = wp.empty(n, dtype=wp.vec3, device=dev)
@@ -110,8 +109,9 @@ class ShadowRays:
             return
         r = self.runner
         wp.launch(shadow_rays_setup, points.n, device=r.device, inputs=[
-            r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0], self.seq_seed,
-            points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d, self.t_max, self.contrib])
+            r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
+            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d,
+            self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         wp.launch(shadow_rays_apply, points.n, device=r.device,
                   inputs=[self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
