@@ -51,9 +51,16 @@ def coordinate(k: int, step: wp.uint32, seq_seed: int, stream: int) -> float:
 
 
 @wp.func
+def pixel_pair(k: int, step_x: wp.uint32, step_y: wp.uint32, seq_seed: int, pix: int) -> wp.vec2:
+    """Point k of pixel pix's shifted 2-D Kronecker sequence with these steps (pixel pix owns the
+    shift streams 4 pix ... 4 pix + 3)."""
+    return wp.vec2(coordinate(k, step_x, seq_seed, 4 * pix), coordinate(k, step_y, seq_seed, 4 * pix + 1))
+
+
+@wp.func
 def r2_sample(k: int, seq_seed: int, pix: int) -> wp.vec2:
     """Point k of pixel pix's shifted R2 sequence."""
-    return wp.vec2(coordinate(k, R2_STEP_X, seq_seed, 4 * pix), coordinate(k, R2_STEP_Y, seq_seed, 4 * pix + 1))
+    return pixel_pair(k, R2_STEP_X, R2_STEP_Y, seq_seed, pix)
 
 
 @wp.func
@@ -73,4 +80,4 @@ def r3_sample(k: int, seq_seed: int, pix: int) -> wp.vec3:
 def r4_pair(k: int, seq_seed: int, pix: int) -> wp.vec2:
     """The first two coordinates of point k of pixel pix's shifted R4 sequence: a 2-D sequence
     independent of R2 and R3 of the same k."""
-    return wp.vec2(coordinate(k, R4_STEP_X, seq_seed, 4 * pix), coordinate(k, R4_STEP_Y, seq_seed, 4 * pix + 1))
+    return pixel_pair(k, R4_STEP_X, R4_STEP_Y, seq_seed, pix)

@@ -170,10 +170,10 @@ class FinalGather(Estimator):
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         f = self.params.caustic_radius
-        if not self.caustic_map:  # no specular surface: every stored photon is direct or indirect
-            return [MapSpec("global", class_mask("direct", "indirect"), radius, base)]
-        return [MapSpec("global", class_mask("direct", "indirect"), radius, base),
-                MapSpec("caustic", class_mask("caustic"), f * radius, f * base)]
+        maps = [MapSpec("global", class_mask("direct", "indirect"), radius, base)]
+        if self.caustic_map:  # without a specular surface every stored photon is direct or indirect
+            maps.append(MapSpec("caustic", class_mask("caustic"), f * radius, f * base))
+        return maps
 
     def gather(self, runner, radius: float):
         index, block = runner.index, runner.block
