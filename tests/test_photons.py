@@ -451,3 +451,26 @@ def test_a_reused_pass_runner_takes_each_renders_seed(estimator, groups):
     fresh, _ = pm(Tracer(scene, "local-stack", "cpu"), **dict(p, seed=5))
     assert fresh.max() > 0
     np.testing.assert_array_equal(again, fresh)
+
+
+@pytest.mark.parametrize("index", ["kd-cells", "hashgrid"])
+def test_tally_reads_each_builds_own_counts(index, monkeypatch):
+    """tally() (the generation's host round trip) reads its build's (stored, alive) from the
+    copy the build queued, not from the offsets when asked: the same numbers as the offsets
+    read then, generation after generation, and every generation that bounces asks."""
+    from engine.photon.index.base import PhotonIndex
+    seen = []
+
+    def checked(self):
+        got = original(self)
+        tail = self.offsets.numpy()[self.num_keys:]
+        assert got == (int(tail[0]), int(tail[1]))
+        seen.append(got)
+        return got
+
+    original = PhotonIndex.tally
+    monkeypatch.setattr(PhotonIndex, "tally", checked)
+    t = Tracer(load_scene("cornell-glass", 12, 12), "local-stack", "cpu")
+    pm(t, photons=4000, passes=2, radius=0.06, photon_index=index, seed=3)
+    assert len(seen) >= 2 * 4 and all(0 < alive <= 4000 for _, alive in seen)
+    assert len({alive for _, alive in seen}) > 2  # survivors shrink generation after generation

@@ -108,6 +108,12 @@ class PhotonIndex:
         self.maps: tuple[MapSpec, ...] = ()
         self.bounds = [0, 1]
         self._bounds_dev = None
+        # tally()'s (stored, alive), copied after each build into page-locked host memory: an
+        # asynchronous copy, so that tally() waits for the build alone, not for the gather
+        # launched after it (the GPU keeps that to run while the host sizes the next launch).
+        dev = wp.get_device(self.device)
+        self._tail = wp.zeros(2, dtype=wp.int32, device="cpu", pinned=dev.is_cuda)
+        self._tail_ready = wp.Event(dev) if dev.is_cuda else None
 
     # -- maps ---------------------------------------------------------------------------------
     def set_maps(self, maps):
@@ -172,6 +178,10 @@ class PhotonIndex:
         end_bit = max(1, int(self.num_keys + 1).bit_length())
         wp.utils.radix_sort_pairs(keys, block.sort_vals, n, 0, end_bit)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
+        if not last:  # a bounce may follow: tally() may be asked
+            wp.copy(self._tail, self.offsets, 0, self.num_keys, 2)
+            if self._tail_ready is not None:
+                wp.get_device(self.device).stream.record_event(self._tail_ready)
         block.permute(n, GATHER_FIELDS if last else None)
         wp.copy(block.cell, keys, 0, 0, n)
         wp.launch(add_stored, 1, inputs=[self.offsets, self._bounds_dev, len(self.maps), stored_total],
@@ -179,6 +189,8 @@ class PhotonIndex:
         self.finish(block)
 
     def tally(self) -> tuple[int, int]:
-        """(stored in a map, alive) of the last build: synchronises with the device."""
-        tail = self.offsets[self.num_keys:].numpy()
+        """(stored in a map, alive) of the last build not marked last: waits for that build alone."""
+        if self._tail_ready is not None:
+            wp.synchronize_event(self._tail_ready)
+        tail = self._tail.numpy()
         return int(tail[0]), int(tail[1])
