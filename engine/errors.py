@@ -26,11 +26,17 @@ def check_params(cls, given: dict | None, what: str = "") -> dict:
     return d
 
 
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
 def check_bool(name: str, value) -> bool:
-    """A true/false parameter (TOML booleans, or 0 and 1), else a one-line ValueError."""
-    if value not in (True, False, 0, 1):
-        raise ValueError(f"{name} must be true or false (got {value!r})")
-    return bool(value)
+    """A true/false parameter: a TOML boolean, 0 or 1, or a command line's word for one
+    ("true", "false", "1", "0", "yes", "no", "on", "off"); else a one-line ValueError."""
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        return value.strip().lower() in _TRUE
+    if value in (True, False, 0, 1) and not isinstance(value, float):
+        return bool(value)
+    raise ValueError(f"{name} must be true or false (got {value!r})")
 
 
 def unknown(kind: str, name: str, known) -> UnknownNameError:

@@ -31,6 +31,17 @@ def test_trace_writes_npz(tmp_path, capsys):
     assert "Mrays/s" in text and "nodes" in text
 
 
+def test_trace_takes_true_false_parameters(tmp_path, capsys):
+    """--param values are strings: a true/false parameter takes the command line's words (the
+    same hits bit for bit: prefetch and origin_leaf change the walk, not the leaves it visits)."""
+    base = ["trace", "cornell-box", "--device", "cpu", "--width", 16, "--height", 16, "--strategy", "ropes"]
+    assert run_cli(*base, "--out", tmp_path / "a.npz") == 0
+    assert run_cli(*base, "--param", "prefetch=true", "--param", "origin_leaf=off", "--out", tmp_path / "b.npz") == 0
+    a, b = np.load(tmp_path / "a.npz"), np.load(tmp_path / "b.npz")
+    np.testing.assert_array_equal(a["prim"], b["prim"])
+    np.testing.assert_array_equal(a["t"], b["t"])
+
+
 def test_render_writes_exr_and_png(tmp_path, capsys):
     out = tmp_path / "img.exr"
     assert run_cli("render", "cornell-box-point", "--device", "cpu", "--width", 16, "--height", 16, "--spp", 2, "--out", out) == 0
@@ -65,6 +76,8 @@ BAD = [
     (["render", "cornell-box", "--device", "cpu", "--width", "8", "--height", "8", "--memory-budget", "100", "--out", "{o}.exr"], "too small for one block"),
     (["render", "{d}/dark.py", "--device", "cpu", "--out", "{o}.exr"], "no lights"),
     (["trace", "cornell-box", "--strategy", "warp-bvh/split", "--out", "{o}.npz"], "does not run in the split layout"),
+    (["trace", "cornell-box", "--strategy", "ropes", "--param", "prefetch=maybe", "--out", "{o}.npz"],
+     "prefetch must be true or false"),
 ]
 
 

@@ -283,7 +283,7 @@ def test_frame_with_every_option(ray_type):
 @pytest.mark.parametrize("params, match", [
     ({"work_fetch": "dynamic"}, "needs max_blocks"),
     ({"max_blocks": 4, "work_fetch": "stealing"}, "work_fetch must be one of"),
-    ({"vector_loads": "yes"}, "vector_loads must be true or false"),
+    ({"vector_loads": "maybe"}, "vector_loads must be true or false"),
     ({"triangles": "packed"}, "triangles must be one of inline, indexed"),
     ({"leaf_refs": "tree"}, "leaf_refs must be one of array, node"),
     ({"intersection": "moller"}, "intersection must be one of watertight, woop"),
@@ -342,4 +342,4 @@ def test_vector_loads_default_follows_the_strategy():
         s = get_strategy(name)
         assert unset.loads(s) is default and on.loads(s) is True and off.loads(s) is False, name
     with pytest.raises(ValueError, match="vector_loads must be true or false"):
-        UberParams.from_params({"vector_loads": "yes"})
+        UberParams.from_params({"vector_loads": "maybe"})

@@ -60,7 +60,7 @@ class UberParams:
         d = check_params(cls, d)
         for k in ("grid_stride", "fast_math", "vector_loads"):
             if k in d:
-                check_bool(k, d[k])
+                d[k] = check_bool(k, d[k])
         p = cls(int(d.pop("block_dim", cls.block_dim)), int(d.pop("max_registers", cls.max_registers)),
                 int(d.pop("max_blocks", cls.max_blocks)), bool(d.pop("grid_stride", cls.grid_stride)),
                 bool(d.pop("fast_math", cls.fast_math)),

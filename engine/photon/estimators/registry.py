@@ -17,7 +17,7 @@ import dataclasses
 import typing
 from dataclasses import dataclass
 
-from ...errors import PhotonbenchError, check_params, unknown
+from ...errors import PhotonbenchError, check_bool, check_params, unknown
 from ..index.base import MapSpec
 from ..record import ALL_CLASSES
 
@@ -27,11 +27,7 @@ ESTIMATORS: dict[str, type] = {}
 def _coerce(name: str, value, kind):
     """A parameter from a TOML value or a CLI string ("16", "0.5", "true")."""
     if kind is bool:
-        if isinstance(value, str) and value.strip().lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
-            return value.strip().lower() in ("true", "1", "yes", "on")
-        if value in (True, False, 0, 1) and not isinstance(value, float):
-            return bool(value)
-        raise ValueError(f"{name} must be true or false (got {value!r})")
+        return check_bool(name, value)
     try:
         if kind is int:
             if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
