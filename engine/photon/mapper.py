@@ -33,6 +33,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError, check_params, unknown
+from ..launcher import Launcher
 from ..timing import StageTimer
 from ..traversal.common import make_side
 from .bsdf import upload_surfaces
@@ -277,6 +278,7 @@ class _PassRunner:
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
+        self.launch = Launcher(dev)  # the generation loop's launches, recorded (engine/launcher.py)
         self.counts = dict(photons_emitted=0, blocks=0, generations=0)
         self.pass_info = (0, 0, 0.0, 0.0)  # (pass, photons, radius, first radius) of the pass being rendered
         self.estimator = get_estimator(params.estimator, params.estimator_params)
@@ -416,8 +418,8 @@ class _PassRunner:
                 self.counts["generations"] += 1
                 with self._stage("trace_s"):
                     if self.layout is None:
-                        wp.launch(self.k_trace, n, device=dev, inputs=[
-                            accel, sf, self.side, block.pos, block.dir, block.prim, block.flags])
+                        self.launch(self.k_trace, n, [accel, sf, self.side, block.pos, block.dir, block.prim,
+                                                      block.flags])
                     else:
                         self._photons_in_layout(n)
                 last = seg + 1 > max_seg
@@ -434,7 +436,7 @@ class _PassRunner:
                     if n_alive == 0:
                         break
                 with self._stage("trace_s"):
-                    wp.launch(bounce_photons, n_alive, device=dev, inputs=[
+                    self.launch(bounce_photons, n_alive, [
                         accel, sf, _mix(seed, BOUNCE, seg), _mix(seed, BOUNCE_GROUP, seg), coherent,
                         p.cone_angle, p.rr_depth, rr_power, block.pos, block.dir, block.power, block.prim,
                         block.flags, block.id])

@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..launcher import Launcher
+
 PHOTON_FIELDS = (("pos", wp.vec4), ("dir", wp.vec3), ("power", wp.vec3), ("cell", wp.int32),
                  ("prim", wp.int32), ("flags", wp.int32), ("id", wp.int32))
 PHOTON_BYTES = 56
@@ -111,6 +113,7 @@ class PhotonBlock:
         self.scratch = {dt: wp.empty(self.capacity, dtype=dt, device=device) for dt in (wp.vec4, wp.vec3, wp.int32)}
         self.sort_keys = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
         self.sort_vals = wp.empty(2 * self.capacity, dtype=wp.int32, device=device)
+        self.launch = Launcher(device)  # recorded launches: the permutes run every generation
 
     def permute(self, n: int, names=None):
         """Reorder the first n records by sort_vals[:n] (new slot j <- old slot sort_vals[j]):
@@ -133,7 +136,7 @@ class PhotonBlock:
                     mask |= 1 << bit
                     self.scratch[dtype] = src
                     setattr(self, fields[r], dst)
-            wp.launch(permute_records, n, inputs=[*args, mask], device=self.device)
+            self.launch(permute_records, n, [*args, mask])
 
     def numpy(self, n: int) -> dict:
         """The first n records on the host (tests, debugging)."""

@@ -23,6 +23,7 @@ import numpy as np
 import warp as wp
 
 from ...errors import unknown
+from ...launcher import Launcher
 from ..gather import GATHER_FIELDS
 from ..record import ALL_CLASSES, DEAD, photon_state
 
@@ -108,6 +109,7 @@ class PhotonIndex:
         self.maps: tuple[MapSpec, ...] = ()
         self.bounds = [0, 1]
         self._bounds_dev = None
+        self.launch = Launcher(self.device)  # a build's and a gather's launches, recorded
         # tally()'s (stored, alive), copied after each build into page-locked host memory: an
         # asynchronous copy, so that tally() waits for the build alone, not for the gather
         # launched after it (the GPU keeps that to run while the host sizes the next launch).
@@ -171,10 +173,10 @@ class PhotonIndex:
         gather reads are permuted."""
         self._count_buffers()
         keys = block.sort_keys
-        wp.launch(default_keys, n, inputs=[block.flags, self.num_keys, keys], device=self.device)
+        self.launch(default_keys, n, [block.flags, self.num_keys, keys])
         self.write_keys(block, n)
         self.counts.zero_()
-        wp.launch(count_keys, n, inputs=[keys, self.counts, block.sort_vals], device=self.device)
+        self.launch(count_keys, n, [keys, self.counts, block.sort_vals])
         end_bit = max(1, int(self.num_keys + 1).bit_length())
         wp.utils.radix_sort_pairs(keys, block.sort_vals, n, 0, end_bit)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
@@ -184,8 +186,7 @@ class PhotonIndex:
                 wp.get_device(self.device).stream.record_event(self._tail_ready)
         block.permute(n, GATHER_FIELDS if last else None)
         wp.copy(block.cell, keys, 0, 0, n)
-        wp.launch(add_stored, 1, inputs=[self.offsets, self._bounds_dev, len(self.maps), stored_total],
-                  device=self.device)
+        self.launch(add_stored, 1, [self.offsets, self._bounds_dev, len(self.maps), stored_total])
         self.finish(block)
 
     def tally(self) -> tuple[int, int]:

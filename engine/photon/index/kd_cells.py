@@ -297,18 +297,17 @@ class KdCellsIndex(PhotonIndex):
 
     def write_keys(self, block, n: int):
         for c, m in zip(self.map_cells, self.maps):
-            wp.launch(kd_cells_keys, n, inputs=[c, int(m.classes), block.pos, block.flags, block.sort_keys],
-                      device=self.device)
+            self.launch(kd_cells_keys, n, [c, int(m.classes), block.pos, block.flags, block.sort_keys])
 
     def gather(self, points, block, radius: float, m: int = 0):
-        wp.launch(gather_kd_cells, points.n, device=self.device,
-                  inputs=[self.map_cells[m], points.pos, points.nrm, points.weight, points.max_seg, points.acc,
-                          block.pos, block.dir, block.power, float(radius), 1.0 / (math.pi * radius * radius)])
+        self.launch(gather_kd_cells, points.n, [self.map_cells[m], points.pos, points.nrm, points.weight,
+                                                 points.max_seg, points.acc, block.pos, block.dir, block.power,
+                                                 float(radius), 1.0 / (math.pi * radius * radius)])
 
     def gather_counted(self, points, radii, count, flux, block, m: int = 0):
-        wp.launch(gather_kd_cells_counted, points.n, device=self.device,
-                  inputs=[self.map_cells[m], points.pos, points.nrm, points.weight, points.max_seg, radii, count,
-                          flux, block.pos, block.dir, block.power])
+        self.launch(gather_kd_cells_counted, points.n, [self.map_cells[m], points.pos, points.nrm, points.weight,
+                                                         points.max_seg, radii, count, flux, block.pos, block.dir,
+                                                         block.power])
 
     def stats(self) -> dict:
         out = dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
