@@ -278,7 +278,7 @@ class _PassRunner:
         self.acc = None  # float64 sum of the pass images (one device, several passes)
         self.stored = wp.zeros(1 + MAX_MAPS, dtype=wp.int64, device=dev)  # photons stored (in any map, per map), on the device
         self.timer = StageTimer(dev)  # CUDA events on a GPU: no host synchronisation between stages
-        self.launch = Launcher(dev)  # the generation loop's launches, recorded (engine/launcher.py)
+        self.launch = Launcher(dev)  # every launch of a pass, recorded (engine/launcher.py)
         self.counts = dict(photons_emitted=0, blocks=0, generations=0)
         self.pass_info = (0, 0, 0.0, 0.0)  # (pass, photons, radius, first radius) of the pass being rendered
         self.estimator = get_estimator(params.estimator, params.estimator_params)
@@ -305,10 +305,10 @@ class _PassRunner:
         """acc (+)= img in float64, on the device: the host's pass-order sum, bit for bit."""
         if self.acc is None:
             self.acc = wp.empty(self.pixels, dtype=wp.vec3d, device=self.device)
-        wp.launch(accumulate_image, self.pixels, device=self.device, inputs=[self.img, self.acc, int(first)])
+        self.launch(accumulate_image, self.pixels, [self.img, self.acc, int(first)])
 
     def mean_of_sum(self, passes: int) -> wp.array:
-        wp.launch(mean_image, self.pixels, device=self.device, inputs=[self.acc, float(passes), self.img])
+        self.launch(mean_image, self.pixels, [self.acc, float(passes), self.img])
         return self.img
 
     # -- what the estimators call (engine/photon/estimators) ---------------------------------
@@ -322,29 +322,27 @@ class _PassRunner:
         vp, seed = self.vp, _mix(pass_seed, EYE)
         k, seq_seed = self.pass_info[0], self.render_seed(EYE_SEQUENCE)
         if self.layout is None:
-            wp.launch(self.k_eye, vp.n, device=self.device, inputs=[
+            self.launch(self.k_eye, vp.n, [
                 self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,
                 self.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
         else:
             n = vp.n
             o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
-            wp.launch(eye_begin, n, device=self.device, inputs=[self.cam, self.params.spp, seed, k,
-                                                                seq_seed, self.eye_paths, o, d, tm])
+            self.launch(eye_begin, n, [self.cam, self.params.spp, seed, k, seq_seed, self.eye_paths, o, d, tm])
             self.follow_in_layout(self.eye_paths, o, d, tm, vp)
 
     def follow_in_layout(self, paths, o, d, tm, points):
         """Split and multipass: paths (EyePath, first rays in o, d, tm) through their specular
         chains, segment by segment in the layout's kernels, to the diffuse hits in points."""
-        n, dev = points.n, self.device
+        n = points.n
         for _ in range(EYE_MAX_SEGMENTS):
             t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
             self.eye_active.zero_()
-            wp.launch(eye_advance, n, device=dev, inputs=[self.tracer.accel, self.sf, self.side, self.max_depth,
-                                                          paths, t, prim, o, d, tm, self.eye_active])
+            self.launch(eye_advance, n, [self.tracer.accel, self.sf, self.side, self.max_depth, paths, t, prim, o,
+                                         d, tm, self.eye_active])
             if int(self.eye_active.numpy()[0]) == 0:
                 break
-        wp.launch(eye_end, n, device=dev, inputs=[paths, points.pos, points.nrm, points.weight, points.max_seg,
-                                                  points.acc])
+        self.launch(eye_end, n, [paths, points.pos, points.nrm, points.weight, points.max_seg, points.acc])
 
     def trace_rays(self, o, d, tm, kind: str):
         """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""
@@ -367,25 +365,24 @@ class _PassRunner:
 
     def resolve_visible_points(self):
         """self.img = the mean of every pixel's visible points' acc."""
-        wp.launch(resolve_pixels, self.pixels, device=self.device,
-                  inputs=[self.vp.acc, self.params.spp, self.tracer.scene.camera.width, self.img])
+        self.launch(resolve_pixels, self.pixels, [self.vp.acc, self.params.spp, self.tracer.scene.camera.width,
+                                                  self.img])
 
     def photon_segments(self) -> int:
         """The most segments a photon path may have (0: no photons at this max_depth)."""
         return self.max_depth - 1
 
     def _photons_in_layout(self, n: int):
-        b, dev = self.block, self.device
+        b = self.block
         o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
-        wp.launch(photon_rays, n, device=dev, inputs=[b.pos, b.dir, b.flags, o, d, tm])
+        self.launch(photon_rays, n, [b.pos, b.dir, b.flags, o, d, tm])
         t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
-        wp.launch(apply_photon_hits, n, device=dev, inputs=[self.tracer.accel, self.sf, self.side, o, d, t, prim,
-                                                            b.pos, b.prim, b.flags])
+        self.launch(apply_photon_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.prim,
+                                           b.flags])
 
     def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> wp.array:
         """Render pass k into self.img (on the device)."""
         p = self.params
-        dev = self.device
         est = self.estimator
         self.pass_info = (k, n_photons, radius, radius_base)
         seed = _mix(p.seed, k)
@@ -394,7 +391,7 @@ class _PassRunner:
         # render's R3 sequence (engine/photon/emission.py), so the passes together spread them;
         # the stride is the largest pass's units (the first passes carry the remainder).
         most = -(-p.photons // p.passes)
-        seq_first = wp.uint32((k * (-(-most // GROUP_SIZE) if coherent else most)) % (1 << 32))
+        seq_first = (k * (-(-most // GROUP_SIZE) if coherent else most)) % (1 << 32)  # a uint32
         max_seg = self.photon_segments()  # a photon path leaves at least one segment to the eye
         block, index, sf, accel = self.block, self.index, self.sf, self.tracer.accel
         # Every launch names its device: wp.ScopedDevice sets a process-wide default, and the
@@ -409,7 +406,7 @@ class _PassRunner:
             self.counts["blocks"] += 1
             self.counts["photons_emitted"] += n
             with self._stage("emit_s"):
-                wp.launch(emit_photons, n, device=dev, inputs=[
+                self.launch(emit_photons, n, [
                     self.lights, accel, sf, start, _mix(seed, EMIT), seq_first, self.render_seed(EMIT_SEQUENCE),
                     coherent, p.cone_angle, 1.0 / n_photons, block.pos, block.dir, block.power, block.prim, block.flags,
                     block.id])

@@ -150,16 +150,16 @@ class FinalGather(Estimator):
 
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)
-        vp, gp, dev, n = runner.vp, self.gp, runner.device, self.params.gather_rays
+        vp, gp, n = runner.vp, self.gp, self.params.gather_rays
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
         common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
                   mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
         if runner.layout is None:
-            wp.launch(gather_rays_kernel(runner.walk), gp.n, device=dev, inputs=[
+            runner.launch(gather_rays_kernel(runner.walk), gp.n, [
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.weight, gp.max_seg, gp.acc])
         else:
-            wp.launch(gather_rays_begin, gp.n, device=dev, inputs=[
+            runner.launch(gather_rays_begin, gp.n, [
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])
             runner.follow_in_layout(self.paths, self.ray_o, self.ray_d, self.ray_tmax, gp)
             gp.acc.zero_()
@@ -184,6 +184,5 @@ class FinalGather(Estimator):
 
     def resolve(self, runner):
         cam = runner.tracer.scene.camera
-        wp.launch(resolve_final_gather, runner.pixels, device=runner.device,
-                  inputs=[runner.vp.acc, self.gp.acc, runner.params.spp, self.params.gather_rays, cam.width,
-                          runner.img])
+        runner.launch(resolve_final_gather, runner.pixels, [runner.vp.acc, self.gp.acc, runner.params.spp,
+                                                            self.params.gather_rays, cam.width, runner.img])

@@ -108,13 +108,12 @@ class ShadowRays:
         if self.slots == 0:
             return
         r = self.runner
-        wp.launch(shadow_rays_setup, points.n, device=r.device, inputs=[
+        r.launch(shadow_rays_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
             r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d,
             self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
-        wp.launch(shadow_rays_apply, points.n, device=r.device,
-                  inputs=[self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
+        r.launch(shadow_rays_apply, points.n, [self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
 
 
 def check_light_samples(n: int):

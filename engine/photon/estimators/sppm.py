@@ -123,8 +123,7 @@ class Sppm(Estimator):
     def eye(self, runner, seed: int):
         k, _, _, r0 = runner.pass_info
         if k == 0:  # a new frame: fresh statistics
-            wp.launch(sppm_reset, runner.vp.n, device=runner.device,
-                      inputs=[float(r0), self.radius, self.count, self.tau, self.direct])
+            runner.launch(sppm_reset, runner.vp.n, [float(r0), self.radius, self.count, self.tau, self.direct])
             self.passes = 0
             self.emitted = 0
         runner.trace_eye(seed)
@@ -146,7 +145,7 @@ class Sppm(Estimator):
     def resolve(self, runner):
         _, n_photons, _, _ = runner.pass_info
         emitted = n_photons if runner.photon_segments() >= 1 else 0
-        wp.launch(sppm_update, runner.vp.n, device=runner.device, inputs=[
+        runner.launch(sppm_update, runner.vp.n, [
             float(runner.params.alpha), float(n_photons), runner.vp.acc, self.found, self.flux, self.radius,
             self.count, self.tau, self.direct])
         self.passes += 1
@@ -154,7 +153,7 @@ class Sppm(Estimator):
 
     def final_image(self, runner):
         cam = runner.tracer.scene.camera
-        wp.launch(resolve_sppm, runner.pixels, device=runner.device, inputs=[
+        runner.launch(resolve_sppm, runner.pixels, [
             self.direct, self.tau, self.radius, runner.params.spp, cam.width, float(self.passes),
             float(self.emitted), runner.img])
 
