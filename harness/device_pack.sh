@@ -9,7 +9,14 @@
 # call carries which part). Pack again whenever the tree grows past the margin: the parts are cut
 # for the tree's size now. Downloads are cached in ~/.cache/device-pack/ (warp and mitsuba
 # tarballs: ../shared/device/pack.sh's, run first where they are missing).
+# BUNDLES picks the bundles (default: all five). BUNDLES="warp scenes mitsuba" is what the ray
+# experiments (traversal-goal, table1, ...) need: four parts instead of five, one call fewer.
 set -euo pipefail
+BUNDLES=${BUNDLES:-warp ray scenes mitsuba metrics}
+want() { [[ " $BUNDLES " == *" $1 "* ]]; }
+for b in $BUNDLES; do
+  case $b in warp|ray|scenes|mitsuba|metrics) ;; *) echo "device_pack.sh: unknown bundle '$b' (warp ray scenes mitsuba metrics)" >&2; exit 2;; esac
+done
 WARP=${WARP_VERSION:-1.19.0}; MI=${MITSUBA_VERSION:-3.9.1}; DRJIT=${DRJIT_VERSION:-1.5.0}; RAY=${RAY_VERSION:-2.40.0}
 EXR=${OPENEXR_VERSION:-3.5.3}; FLIP=${FLIP_VERSION:-1.7}; COLOUR=${COLOUR_VERSION:-0.4.7}
 root=$(git rev-parse --show-toplevel); cd "$root"
@@ -25,7 +32,7 @@ grep -qx '/.device-parts/' "$exclude" 2>/dev/null || echo '/.device-parts/' >> "
 
 # ray[client] and every dependency, at the versions the local .venv runs (pip freeze)
 rc=$cache/ray$RAY
-if [ ! -f "$rc/ray.tar.xz" ]; then
+if want ray && [ ! -f "$rc/ray.tar.xz" ]; then
   mkdir -p "$rc/whl"
   "$venv_py" -m pip freeze > "$rc/pins.txt" 2>/dev/null || : > "$rc/pins.txt"
   $py harness/device_pack.py wheels "ray[client]==$RAY" --dest "$rc/whl" --pins "$rc/pins.txt" --json "$rc/wheels.json"
@@ -37,13 +44,15 @@ fi
 # the external meshes the experiments read (not in the repository), for $HOME/scenes there:
 # Conference, the chair of chairs-N and cornell-chair, Sponza, the Cornell-box OBJs (~1.8 MB)
 sc=$cache/scenes-v2.tar.xz
-[ -f "$sc" ] || { tar -C ../shared/scenes --dereference -cf - conference chair sponza cornell-box README.md \
-                  | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"; }
+if want scenes && [ ! -f "$sc" ]; then
+  tar -C ../shared/scenes --dereference -cf - conference chair sponza cornell-box README.md \
+    | xz -T0 -9 > "$sc.tmp" && mv "$sc.tmp" "$sc"
+fi
 
 # the estimator study's metric libraries, which the machine lacks (it has scipy and scikit-image):
 # OpenEXR, flip-evaluator and colour-science at the .venv's versions, unpacked flat into the site
 mt=$cache/metrics-exr$EXR-flip$FLIP-colour$COLOUR.tar.xz
-if [ ! -f "$mt" ]; then
+if want metrics && [ ! -f "$mt" ]; then
   rm -rf "$cache/mw" "$cache/mx" && mkdir -p "$cache/mw" "$cache/mx"
   $py -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
       --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
@@ -57,6 +66,7 @@ tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-fr
 # MARGIN_MIB: room for the tree to grow (new reports) before the parts must be cut again
 part=$(( 64 * 1024 * 1024 - tree - ${MARGIN_MIB:-7} * 1024 * 1024 ))
 echo "tree $tree bytes -> part size $part bytes"
-$py harness/device_pack.py split --out .device-parts --part-size "$part" \
-    warp="$wm/warp.tar.xz" ray="$rc/ray.tar.xz:$rc/wheels.json" scenes="$sc@scenes" mitsuba="$wm/mitsuba.tar.xz" \
-    metrics="$mt"
+declare -A spec=([warp]="$wm/warp.tar.xz" [ray]="$rc/ray.tar.xz:$rc/wheels.json" [scenes]="$sc@scenes"
+                 [mitsuba]="$wm/mitsuba.tar.xz" [metrics]="$mt")
+args=(); for b in warp ray scenes mitsuba metrics; do want $b && args+=("$b=${spec[$b]}"); done
+$py harness/device_pack.py split --out .device-parts --part-size "$part" "${args[@]}"
