@@ -129,3 +129,12 @@ def test_corrupt_chunk_caught(packed, capsys):
     (cache / "warp.000").unlink()
     assert dp.main(["setup", "--here", str(here), "--site", str(tmp / "site"), "--cache", str(cache), "warp"]) == 2
     assert "stash.sh" in capsys.readouterr().err
+
+
+def test_pack_script_refuses_unknown_bundle():
+    """BUNDLES names only known bundles: anything else is one line and exit 2, before any download."""
+    r = subprocess.run(["bash", str(ROOT / "harness/device_pack.sh")], cwd=ROOT, capture_output=True, text=True,
+                       env={**os.environ, "BUNDLES": "warp rays"}, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "device_pack.sh: unknown bundle 'rays' (warp ray scenes mitsuba metrics)"
+    assert r.stdout == ""
