@@ -86,15 +86,27 @@ def cubin_resources(data: bytes) -> dict:
     return out
 
 
+def cubin_static_shared(data: bytes) -> int:
+    """Bytes of static shared memory in a cubin: the sizes of its .nv.shared.* sections (one per
+    kernel that declares __shared__ data, NOBITS, so they take no room in the file)."""
+    shoff = struct.unpack_from("<Q", data, 0x28)[0]
+    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x3A)
+    secs = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
+    names = secs[shstrndx][4]
+    return sum(size for name, _, _, _, _, size, *_ in secs
+               if data[names + name:data.index(b"\0", names + name)].startswith(b".nv.shared."))
+
+
 def offline_attributes(kernel, arch: int = 90) -> dict:
-    """{'kernel', 'registers', 'local_bytes'} of a Warp kernel compiled ahead of time for
-    sm_<arch> (no GPU needed: Warp's bundled NVRTC). The kernel must be alone in its module
-    (module="unique", as every traversal kernel here), so the cubin's one kernel is this one."""
+    """{'kernel', 'registers', 'local_bytes', 'shared_bytes'} of a Warp kernel compiled ahead of
+    time for sm_<arch> (no GPU needed: Warp's bundled NVRTC). The kernel must be alone in its
+    module (module="unique", as every traversal kernel here), so the cubin's one kernel is this one."""
     with tempfile.TemporaryDirectory() as d:
         wp.compile_aot_module(kernel.module, arch=arch, module_dir=d, use_ptx=False)
         cubin, = Path(d).glob("*.cubin")
-        res = cubin_resources(cubin.read_bytes())
+        data = cubin.read_bytes()
+    res = cubin_resources(data)
     kernels = [v for v in res.values() if v["registers"]]
     if len(kernels) != 1:
         raise ValueError(f"{kernel.key}: expected one kernel in its module's cubin, found {len(kernels)}")
-    return {"kernel": kernel.key.split(".")[-1], **kernels[0]}
+    return {"kernel": kernel.key.split(".")[-1], **kernels[0], "shared_bytes": cubin_static_shared(data)}

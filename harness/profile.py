@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def offline(args) -> int:
-    """--offline-arch: registers and local bytes of each strategy's trace kernels, compiled for
+    """--offline-arch: registers, local and static shared bytes of each strategy's trace kernels, compiled for
     sm_<arch> on the CPU device (the scene only has to build a tracer)."""
     from engine.kernel_info import offline_attributes
     from engine.layouts import get_layout
@@ -115,7 +115,7 @@ def offline(args) -> int:
             for k in lay.trace_kernels(tr, kind):
                 a = offline_attributes(k, args.offline_arch)
                 print(f"{spec:40s} {kind:8s} {a['kernel'][:40]:40s} sm_{args.offline_arch} {a['registers']:4d} registers "
-                      f"{a['local_bytes']:5d} B local", flush=True)
+                      f"{a['local_bytes']:5d} B local {a['shared_bytes']:6d} B shared", flush=True)
     return 0
 
 

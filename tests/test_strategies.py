@@ -29,6 +29,10 @@ OPTIONS = {
     "dynamic": ({}, DYNAMIC, KD_UBER + [("warp-bvh", "uber")]),
     "speculative": ({"speculative": True}, {}, [("local-stack", "uber"), ("local-stack", "split")]),
     "all": ({"speculative": True}, {"vector_loads": True, **DYNAMIC}, [("local-stack", "uber")]),
+    # 4 (2) entries in shared memory: these trees are deeper, so the local stack below is used too
+    "shared_stack": ({"shared_stack": 4}, {}, [("local-stack", "uber"), ("local-stack", "split")]),
+    "shared+speculative": ({"shared_stack": 2, "speculative": True}, {"vector_loads": True, **DYNAMIC},
+                           [("local-stack", "uber")]),
     "vector+dynamic": ({}, {"vector_loads": True, **DYNAMIC}, [("short-stack", "uber"), ("ropes", "uber")]),
     "indexed": ({}, {"triangles": "indexed"}, KD_UBER),
     "leaf_refs": ({}, {"leaf_refs": "node"}, KD_UBER),

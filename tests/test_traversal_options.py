@@ -306,18 +306,33 @@ def test_speculative_checked():
         get_strategy("short-stack", {"speculative": True})
 
 
+def test_shared_stack_checked():
+    """An entry count from a TOML integer or the command line's word for one, in 0..16 (16 entries
+    of 256 threads take 32 KiB of a block's 48 KiB of static shared memory; 24 do not fit beside
+    Warp's own use); anything else is a one-line error."""
+    assert get_strategy("local-stack", {"shared_stack": "8"}).params.shared_stack == 8
+    assert get_strategy("local-stack", {"shared_stack": 16, "speculative": True}).params.shared_stack == 16
+    assert get_strategy("local-stack").params.shared_stack == 0
+    for bad in (17, -1, "x", True, 2.5, "1.5"):
+        with pytest.raises(PhotonbenchError, match=r"shared_stack must be an entry count in 0\.\.16"):
+            get_strategy("local-stack", {"shared_stack": bad})
+
+
 def test_offline_registers_without_a_gpu(capsys):
     """harness.profile --offline-arch compiles the trace kernels for sm_90 here and reads their
-    registers and local memory from the cubin: local-stack's 32-entry stack is 256 bytes of
-    local memory, ropes needs none."""
+    registers, local and static shared memory from the cubin: local-stack's 32-entry stack is
+    256 bytes of local memory, ropes needs none; shared_stack=8 adds 8 entries x 256 threads x
+    8 bytes of shared memory to local-stack's kernel."""
+    import re
     from harness.profile import main
-    assert main(["cornell-box", "local-stack", "ropes", "--width", "8", "--height", "8", "--ray-types", "closest",
-                 "--offline-arch", "90"]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    got = {ln.split()[0]: (int(ln.split()[-5]), int(ln.split()[-3])) for ln in lines if "sm_90" in ln}
-    assert set(got) == {"local-stack", "ropes"}
+    assert main(["cornell-box", "local-stack", "ropes", "local-stack:shared_stack=8", "--width", "8", "--height", "8",
+                 "--ray-types", "closest", "--offline-arch", "90"]) == 0
+    row = re.compile(r"^(\S+) .* sm_90\s+(\d+) registers\s+(\d+) B local\s+(\d+) B shared$")
+    got = {m[1]: tuple(map(int, m.groups()[1:])) for m in map(row.match, capsys.readouterr().out.splitlines()) if m}
+    assert set(got) == {"local-stack", "ropes", "local-stack:shared_stack=8"}
     assert got["local-stack"][1] == 256 and got["ropes"][1] == 0
-    assert all(16 <= regs <= 255 for regs, _ in got.values())
+    assert all(16 <= regs <= 255 for regs, _, _ in got.values())
+    assert got["local-stack:shared_stack=8"][2] - got["local-stack"][2] == 8 * 256 * 8
 
 
 def test_profile_spec_takes_the_options():

@@ -12,6 +12,12 @@ until no lane of its warp is still looking for a first leaf; then the postponed 
 the leaf (if any) it has reached since are intersected in ray order. The leaf phase then
 runs with more lanes active, at the price of some descents that a hit in the postponed
 leaf makes useless. The leaves visited and the answers are local-stack's.
+
+With `shared_stack = N` (1..16), the first N entries of each thread's stack live in shared
+memory instead (engine/traversal/native.py: slots interleaved by thread, so conflict-free), the
+deeper ones in the local stack: the issue's "stack in shared memory", to set against the L1
+traffic of the local stack on a given GPU. The multipass layout keeps its stacks in global
+memory and ignores both options.
 """
 from __future__ import annotations
 
@@ -22,22 +28,30 @@ import warp as wp
 from ..errors import check_bool, check_params
 from .common import (STACK_SIZE, KdAccel, LEAF, NO_RANGE, Side, ray_span, write_counters,
                      fetch_node, plane_children, stack_float, stack_int, watertight_setup)
-from .native import warp_any
+from .native import SHARED_STACK_MAX, shared_stack, warp_any
 from .registry import TraversalStrategy, register
 
 
 @dataclass(frozen=True)
 class LocalStackParams:
     speculative: bool = False  # postpone the first leaf while the warp still descends
+    shared_stack: int = 0      # stack entries per thread in shared memory (0: all in local memory)
 
     @classmethod
     def from_params(cls, d: dict) -> "LocalStackParams":
         d = check_params(cls, d)
-        return cls(check_bool("speculative", d.pop("speculative", cls.speculative)))
+        spec = check_bool("speculative", d.pop("speculative", cls.speculative))
+        n = d.pop("shared_stack", cls.shared_stack)
+        if isinstance(n, bool) or not isinstance(n, (int, str)) or not str(n).strip().isdigit() \
+                or not 0 <= int(n) <= SHARED_STACK_MAX:
+            raise ValueError(f"shared_stack must be an entry count in 0..{SHARED_STACK_MAX} (got {n!r})")
+        return cls(spec, int(n))
 
 
-def make_walk(handle, stats: bool, fetch_node=fetch_node):
-    """Build the traversal function for one leaf handler; `stats` compiles counters in."""
+def make_walk(handle, stats: bool, fetch_node=fetch_node, shared: int = 0):
+    """Build the traversal function for one leaf handler; `stats` compiles counters in;
+    `shared`: stack entries per thread in shared memory."""
+    sh_holds, sh_push, sh_pop = shared_stack(max(shared, 1))
 
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
@@ -69,8 +83,11 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
                 elif t_split < t_near:
                     node = second
                 else:
-                    st_node[sp] = second
-                    st_far[sp] = t_far
+                    if wp.static(shared > 0) and sh_holds(sp):
+                        sh_push(sp, second, t_far)
+                    else:
+                        st_node[sp] = second
+                        st_far[sp] = t_far
                     sp += 1
                     if wp.static(stats):
                         max_sp = wp.max(max_sp, sp)
@@ -86,9 +103,12 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
             if done or sp == 0:
                 break
             sp -= 1
-            node = st_node[sp]
+            if wp.static(shared > 0) and sh_holds(sp):
+                node, far = sh_pop(sp)
+            else:
+                node, far = st_node[sp], st_far[sp]
             t_near = t_far
-            t_far = wp.min(st_far[sp], best_t)
+            t_far = wp.min(far, best_t)
             if t_near > t_far:  # the rest of the stack lies beyond the hit found so far
                 break
         if wp.static(stats):
@@ -98,9 +118,10 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node):
     return walk
 
 
-def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_any):
+def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_any, shared: int = 0):
     """make_walk with speculative descent; `vote(searching)`: is any lane of the warp still
     looking for its first leaf (native.warp_any; one lane on the CPU)."""
+    sh_holds, sh_push, sh_pop = shared_stack(max(shared, 1))
 
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
@@ -136,8 +157,11 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                 elif t_split < t_near:
                     node = second
                 else:
-                    st_node[sp] = second
-                    st_far[sp] = t_far
+                    if wp.static(shared > 0) and sh_holds(sp):
+                        sh_push(sp, second, t_far)
+                    else:
+                        st_node[sp] = second
+                        st_far[sp] = t_far
                     sp += 1
                     if wp.static(stats):
                         max_sp = wp.max(max_sp, sp)
@@ -152,9 +176,11 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                         live = False
                     else:
                         sp -= 1
-                        node = st_node[sp]
                         t_near = t_far
-                        t_far = st_far[sp]
+                        if wp.static(shared > 0) and sh_holds(sp):
+                            node, t_far = sh_pop(sp)
+                        else:
+                            node, t_far = st_node[sp], st_far[sp]
                         info, split = fetch_node(accel, node)
                 if not vote(p_leaf < 0):
                     break
@@ -192,9 +218,12 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                         finished = True
                         break
                     sp -= 1
-                    node = st_node[sp]
+                    if wp.static(shared > 0) and sh_holds(sp):
+                        node, far = sh_pop(sp)
+                    else:
+                        node, far = st_node[sp], st_far[sp]
                     t_near = t_far
-                    t_far = wp.min(st_far[sp], best_t)
+                    t_far = wp.min(far, best_t)
                     if t_near > t_far:  # the rest of the stack lies beyond the hit found so far
                         finished = True
                         break
@@ -222,8 +251,8 @@ class LocalStack(TraversalStrategy):
 
     def make_walk(self, handle, stats: bool, fetch_node=fetch_node, kind: str = ""):
         if self.params.speculative:
-            return make_speculative_walk(handle, stats, fetch_node)
-        return make_walk(handle, stats, fetch_node)
+            return make_speculative_walk(handle, stats, fetch_node, shared=self.params.shared_stack)
+        return make_walk(handle, stats, fetch_node, shared=self.params.shared_stack)
 
 
 register(LocalStack)

@@ -11,6 +11,8 @@ tells the compiler the address is 8- / 16-byte aligned (Warp's allocations are 2
 aligned, and the element size keeps every element aligned), giving one ld.global.nc.v2 /
 .v4 through the read-only data cache. The arrays must stay unchanged while a kernel runs.
 """
+import functools
+
 import warp as wp
 
 _LDG_NODE = """
@@ -99,3 +101,81 @@ _NEXT_WORK = """
 def next_work(counter: wp.array(dtype=wp.int32)) -> int:
     """The next unclaimed work item (ray or pixel index) from a global counter."""
     ...
+
+
+# A stack in shared memory (Aila & Laine 2009 kept theirs in local memory; whether shared memory
+# is faster on a given GPU is a measurement): `entries` slots for each of the first SHARED_THREADS
+# threads of a block, slot (sp, thread) at sp * SHARED_THREADS + threadIdx.x, so that the lanes
+# of a warp hit 32 different banks whatever their sp. The walk keeps deeper entries, and those of
+# threads beyond SHARED_THREADS (wider blocks), in its local stack. The CPU runs one thread at a
+# time and one walk per thread: there a static array of `entries` is the block's.
+SHARED_THREADS = 256
+SHARED_STACK_MAX = 16  # 16 entries x 256 threads x (int + float) = 32 KiB of a block's 48 KiB of static shared
+# memory (Warp's kernels take 1 KiB of it; 24 entries do not fit: ptxas refuses 0xc400 bytes)
+
+_SHARED_HOLDS = """
+#if defined(__CUDA_ARCH__)
+    return sp < {n} && threadIdx.x < {threads};
+#else
+    return sp < {n};
+#endif
+"""
+
+_SHARED_SLOT = """
+#if defined(__CUDA_ARCH__)
+    __shared__ {t} s[{n} * {threads}];
+    {t}* e = s + sp * {threads} + threadIdx.x;
+#else
+    static {t} s[{n}];
+    {t}* e = s + sp;
+#endif
+    if (store)
+        *e = v;
+    return *e;
+"""
+
+
+class _Named:
+    """`@_Named(name).func_native(snippet)`: wp.func_native under a name of its own. Warp keys
+    functions by qualified name (each entry count below is a different snippet, so each needs its
+    own) and recognises a native stub by its decorator's attribute name, func_native."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def func_native(self, snippet: str):
+        def decorate(stub):
+            stub.__name__ = stub.__qualname__ = self.name
+            return wp.func_native(snippet)(stub)
+        return decorate
+
+
+@functools.cache
+def shared_stack(entries: int):
+    """(holds(sp), push(sp, node, far), pop(sp) -> (node, far)) for a shared-memory stack of
+    `entries` entries per thread: holds says whether slot sp is in shared memory for this thread.
+    One native function per array, so that each array is one __shared__ variable of the block."""
+    fmt = {"n": entries, "threads": SHARED_THREADS}
+
+    @_Named(f"shared_stack_holds_{entries}").func_native(_SHARED_HOLDS.format(**fmt))
+    def holds(sp: int) -> bool:
+        ...
+
+    @_Named(f"shared_stack_node_{entries}").func_native(_SHARED_SLOT.format(t="int", **fmt))
+    def slot_node(sp: int, v: int, store: bool) -> int:
+        ...
+
+    @_Named(f"shared_stack_far_{entries}").func_native(_SHARED_SLOT.format(t="float", **fmt))
+    def slot_far(sp: int, v: float, store: bool) -> float:
+        ...
+
+    @wp.func
+    def push(sp: int, node: int, far: float):
+        slot_node(sp, node, True)
+        slot_far(sp, far, True)
+
+    @wp.func
+    def pop(sp: int):
+        return slot_node(sp, 0, False), slot_far(sp, 0.0, False)
+
+    return holds, push, pop
