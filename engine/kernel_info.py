@@ -3,7 +3,8 @@
 Read from the CUDA driver (cuFuncGetAttribute, cuOccupancyMaxActiveBlocksPerMultiprocessor)
 on the CUfunction that Warp loaded, so the numbers are those of the code that ran; or, with no
 GPU, from an ahead-of-time compile for a given architecture (offline_attributes: Warp's NVRTC
-writes the cubin, whose .nv.info section holds each function's register count and frame size).
+writes the cubin, whose .nv.info section holds each function's register count and frame size,
+and whose .nv.shared.<function> sections the sizes of their static shared memory).
 """
 from __future__ import annotations
 
@@ -61,15 +62,35 @@ EIATTR_REGCOUNT = 0x2F
 _EIFMT_SVAL = 4
 
 
-def cubin_resources(data: bytes) -> dict:
-    """{function symbol index: {'registers', 'local_bytes'}} from a cubin's .nv.info section."""
+def _sections(data: bytes):
+    """[(name, sh_type, offset, size, link)] of an ELF64 file's sections."""
     shoff = struct.unpack_from("<Q", data, 0x28)[0]
     shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x3A)
     secs = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
     names = secs[shstrndx][4]
+    return [(data[names + nm:data.index(b"\0", names + nm)].decode(), typ, off, size, link)
+            for nm, typ, _, _, off, size, link, *_ in secs]
+
+
+def _symbol_names(data: bytes, secs) -> dict:
+    """{symbol index: name} from the ELF's symbol table (SHT_SYMTAB, 24-byte Elf64_Sym)."""
+    for _, typ, off, size, link in secs:
+        if typ == 2:
+            strtab = secs[link][2]
+            firsts = (struct.unpack_from("<I", data, off + 24 * k)[0] for k in range(size // 24))
+            return {k: data[strtab + nm:data.index(b"\0", strtab + nm)].decode() for k, nm in enumerate(firsts)}
+    return {}
+
+
+def cubin_resources(data: bytes) -> dict:
+    """{kernel symbol: {'registers', 'local_bytes', 'shared_bytes'}} from a cubin: registers and
+    frame (local) size from its .nv.info section, static shared memory from the size of its
+    .nv.shared.<symbol> section (NOBITS: no room in the file; absent when it declares none)."""
+    secs = _sections(data)
+    syms = _symbol_names(data, secs)
     out: dict = {}
-    for name, _, _, _, off, size, *_ in secs:
-        if data[names + name:data.index(b"\0", names + name)] != b".nv.info":
+    for name, _, off, size, _ in secs:
+        if name != ".nv.info":
             continue
         p = off
         while p < off + size:
@@ -80,33 +101,24 @@ def cubin_resources(data: bytes) -> dict:
             n = struct.unpack_from("<H", data, p + 2)[0]
             if n >= 8 and attr in (EIATTR_REGCOUNT, EIATTR_FRAME_SIZE):
                 sym, val = struct.unpack_from("<II", data, p + 4)
-                out.setdefault(sym, {"registers": 0, "local_bytes": 0})[
+                out.setdefault(syms.get(sym, str(sym)), {"registers": 0, "local_bytes": 0, "shared_bytes": 0})[
                     "registers" if attr == EIATTR_REGCOUNT else "local_bytes"] = val
             p += 4 + n
+    for name, _, _, size, _ in secs:
+        if name.startswith(".nv.shared.") and name[len(".nv.shared."):] in out:
+            out[name[len(".nv.shared."):]]["shared_bytes"] = size
     return out
-
-
-def cubin_static_shared(data: bytes) -> int:
-    """Bytes of static shared memory in a cubin: the sizes of its .nv.shared.* sections (one per
-    kernel that declares __shared__ data, NOBITS, so they take no room in the file)."""
-    shoff = struct.unpack_from("<Q", data, 0x28)[0]
-    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x3A)
-    secs = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
-    names = secs[shstrndx][4]
-    return sum(size for name, _, _, _, _, size, *_ in secs
-               if data[names + name:data.index(b"\0", names + name)].startswith(b".nv.shared."))
 
 
 def offline_attributes(kernel, arch: int = 90) -> dict:
     """{'kernel', 'registers', 'local_bytes', 'shared_bytes'} of a Warp kernel compiled ahead of
-    time for sm_<arch> (no GPU needed: Warp's bundled NVRTC). The kernel must be alone in its
-    module (module="unique", as every traversal kernel here), so the cubin's one kernel is this one."""
+    time for sm_<arch> (no GPU needed: Warp's bundled NVRTC): its forward entry point among those
+    of its module's cubin."""
     with tempfile.TemporaryDirectory() as d:
         wp.compile_aot_module(kernel.module, arch=arch, module_dir=d, use_ptx=False)
         cubin, = Path(d).glob("*.cubin")
-        data = cubin.read_bytes()
-    res = cubin_resources(data)
-    kernels = [v for v in res.values() if v["registers"]]
-    if len(kernels) != 1:
-        raise ValueError(f"{kernel.key}: expected one kernel in its module's cubin, found {len(kernels)}")
-    return {"kernel": kernel.key.split(".")[-1], **kernels[0], "shared_bytes": cubin_static_shared(data)}
+        res = cubin_resources(cubin.read_bytes())
+    entry = f"{kernel.get_mangled_name()}_cuda_kernel_forward"
+    if entry not in res:
+        raise ValueError(f"{kernel.key}: no entry point {entry} in its module's cubin (found {', '.join(sorted(res))})")
+    return {"kernel": kernel.key.split(".")[-1], **res[entry]}

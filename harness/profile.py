@@ -10,8 +10,8 @@ profiler range (cuProfilerStart / cuProfilerStop), so `--profile-from-start off`
 strategy's own warm kernel, never the reference walks that make the rays. It prints one line
 per strategy and ray type (CUDA events, median of the launches, and the mismatches).
 `--offline-arch 90` instead compiles each strategy's trace kernels ahead of time for that
-architecture and prints their registers and local memory (engine.kernel_info.offline_attributes:
-no GPU needed, nothing traced).
+architecture and prints their registers, local and static shared memory
+(engine.kernel_info.offline_attributes: no GPU needed, nothing traced).
 """
 from __future__ import annotations
 

@@ -335,6 +335,17 @@ def test_offline_registers_without_a_gpu(capsys):
     assert got["local-stack:shared_stack=8"][2] - got["local-stack"][2] == 8 * 256 * 8
 
 
+def test_offline_registers_of_a_module_with_several_kernels(capsys):
+    """The split layout's shading kernel shares its module with others: each kernel's entry point
+    is found by its name in the cubin, and every kernel of the layout gets its line."""
+    from harness.profile import main
+    assert main(["cornell-box", "local-stack/split", "--width", "8", "--height", "8", "--ray-types", "closest",
+                 "--offline-arch", "90"]) == 0
+    kernels = [ln.split()[2] for ln in capsys.readouterr().out.splitlines() if "sm_90" in ln]
+    assert len(kernels) == 3 and "shade_primary" in kernels
+    assert any(k.startswith("traverse_kernel") for k in kernels)
+
+
 def test_profile_spec_takes_the_options():
     from harness.profile import parse_spec
     algo, layout, sp, lp, kd = parse_spec("local-stack/uber:speculative=true,layout.vector_loads=true,"
