@@ -105,8 +105,8 @@ def cubin_resources(data: bytes) -> dict:
                     "registers" if attr == EIATTR_REGCOUNT else "local_bytes"] = val
             p += 4 + n
     for name, _, _, size, _ in secs:
-        if name.startswith(".nv.shared.") and name[len(".nv.shared."):] in out:
-            out[name[len(".nv.shared."):]]["shared_bytes"] = size
+        if (sym := name.removeprefix(".nv.shared.")) in out:
+            out[sym]["shared_bytes"] = size
     return out
 
 

@@ -51,7 +51,7 @@ class LocalStackParams:
 def make_walk(handle, stats: bool, fetch_node=fetch_node, shared: int = 0):
     """Build the traversal function for one leaf handler; `stats` compiles counters in;
     `shared`: stack entries per thread in shared memory."""
-    sh_holds, sh_push, sh_pop = shared_stack(max(shared, 1))
+    sh_holds, sh_push, sh_pop = shared_stack(shared)
 
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
@@ -83,7 +83,7 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node, shared: int = 0):
                 elif t_split < t_near:
                     node = second
                 else:
-                    if wp.static(shared > 0) and sh_holds(sp):
+                    if sh_holds(sp):
                         sh_push(sp, second, t_far)
                     else:
                         st_node[sp] = second
@@ -103,7 +103,7 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node, shared: int = 0):
             if done or sp == 0:
                 break
             sp -= 1
-            if wp.static(shared > 0) and sh_holds(sp):
+            if sh_holds(sp):
                 node, far = sh_pop(sp)
             else:
                 node, far = st_node[sp], st_far[sp]
@@ -121,7 +121,7 @@ def make_walk(handle, stats: bool, fetch_node=fetch_node, shared: int = 0):
 def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_any, shared: int = 0):
     """make_walk with speculative descent; `vote(searching)`: is any lane of the warp still
     looking for its first leaf (native.warp_any; one lane on the CPU)."""
-    sh_holds, sh_push, sh_pop = shared_stack(max(shared, 1))
+    sh_holds, sh_push, sh_pop = shared_stack(shared)
 
     @wp.func
     def walk(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float):
@@ -157,7 +157,7 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                 elif t_split < t_near:
                     node = second
                 else:
-                    if wp.static(shared > 0) and sh_holds(sp):
+                    if sh_holds(sp):
                         sh_push(sp, second, t_far)
                     else:
                         st_node[sp] = second
@@ -177,7 +177,7 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                     else:
                         sp -= 1
                         t_near = t_far
-                        if wp.static(shared > 0) and sh_holds(sp):
+                        if sh_holds(sp):
                             node, t_far = sh_pop(sp)
                         else:
                             node, t_far = st_node[sp], st_far[sp]
@@ -218,7 +218,7 @@ def make_speculative_walk(handle, stats: bool, fetch_node=fetch_node, vote=warp_
                         finished = True
                         break
                     sp -= 1
-                    if wp.static(shared > 0) and sh_holds(sp):
+                    if sh_holds(sp):
                         node, far = sh_pop(sp)
                     else:
                         node, far = st_node[sp], st_far[sp]

@@ -110,8 +110,10 @@ def next_work(counter: wp.array(dtype=wp.int32)) -> int:
 # threads beyond SHARED_THREADS (wider blocks), in its local stack. The CPU runs one thread at a
 # time and one walk per thread: there a static array of `entries` is the block's.
 SHARED_THREADS = 256
-SHARED_STACK_MAX = 16  # 16 entries x 256 threads x (int + float) = 32 KiB of a block's 48 KiB of static shared
-# memory (Warp's kernels take 1 KiB of it; 24 entries do not fit: ptxas refuses 0xc400 bytes)
+# 16 entries x 256 threads x (int + float) = 32 KiB of a block's 48 KiB of static shared memory,
+# beside the 1-2 KiB that Warp's kernels hold already (24 entries do not fit: ptxas refuses
+# 0xc400 bytes)
+SHARED_STACK_MAX = 16
 
 _SHARED_HOLDS = """
 #if defined(__CUDA_ARCH__)
@@ -150,11 +152,29 @@ class _Named:
         return decorate
 
 
+@wp.func
+def _never_holds(sp: int) -> bool:
+    return False
+
+
+@wp.func
+def _no_push(sp: int, node: int, far: float):
+    pass
+
+
+@wp.func
+def _no_pop(sp: int):
+    return int(0), float(0.0)
+
+
 @functools.cache
 def shared_stack(entries: int):
     """(holds(sp), push(sp, node, far), pop(sp) -> (node, far)) for a shared-memory stack of
     `entries` entries per thread: holds says whether slot sp is in shared memory for this thread.
-    One native function per array, so that each array is one __shared__ variable of the block."""
+    One native function per array, so that each array is one __shared__ variable of the block.
+    With 0 entries holds is constant false (the compiler drops the branch) and nothing is shared."""
+    if entries == 0:
+        return _never_holds, _no_push, _no_pop
     fmt = {"n": entries, "threads": SHARED_THREADS}
 
     @_Named(f"shared_stack_holds_{entries}").func_native(_SHARED_HOLDS.format(**fmt))
