@@ -60,6 +60,11 @@ parameters except ``repeats`` / ``warmup``; a table without ``trial`` is trial 0
 failed are run again). A measure that raises records ``error`` (one line) and the run goes
 on; KeyboardInterrupt stops it.
 
+``--baseline OLD.csv`` (harness.baseline) then compares the run's configurations with those
+of an older results file and exits 1 when any got slower beyond the noise band or stopped
+validating; ``--baseline OLD.csv --against NEW.csv`` compares two files and runs nothing. A
+baseline that cannot be used is refused (exit 2) before anything is measured.
+
 Library use::
 
     from harness.bench import load_experiment, run_experiment
@@ -1093,7 +1098,7 @@ def _run_on_cluster(exp: Experiment, address: str, todo: list, measures: dict | 
 # -- CLI ---------------------------------------------------------------------------------
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``bench EXPERIMENT [--tiny] [--resume] [--overwrite] [--out CSV] [--device D]
-    [--repeats N] [--list]``."""
+    [--repeats N] [--list] [--baseline OLD.csv]`` and ``bench --baseline OLD.csv --against NEW.csv``."""
     p = subparsers.add_parser(
         "bench", help="run an experiment (experiments/<name>.toml) over its grid -> results.csv",
         description="Run an experiment's grid of measurements. Rows go to reports/<name>/results.csv "
@@ -1118,11 +1123,43 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="run the points as Ray tasks: local (a Ray instance on this host), auto, ray://HOST:PORT "
                         "or HOST:PORT (see README, 'Running on a Ray cluster')")
+    p.add_argument("--baseline", metavar="OLD.csv", default=None,
+                   help="after the run, compare every configuration with OLD.csv (a results file): exit 1 when "
+                        "one got slower beyond the noise band (min-max over trials, or p10-p90 of one trial) or "
+                        "validated there and fails now; checked before anything is measured")
+    p.add_argument("--against", metavar="NEW.csv", default=None,
+                   help="with --baseline and no EXPERIMENT: compare NEW.csv with OLD.csv, run nothing")
     p.set_defaults(func=run)
     return p
 
 
+def _baseline_first(args: argparse.Namespace):
+    """--baseline / --against checked and the baseline read before anything runs (None without one)."""
+    baseline, against = getattr(args, "baseline", None), getattr(args, "against", None)
+    if baseline is None and against is None:
+        return None
+    if baseline is None:
+        raise PhotonbenchError("--against NEW.csv needs --baseline OLD.csv, the file to compare it with")
+    if against is not None and args.experiment:
+        raise PhotonbenchError("--against compares two existing files: give no EXPERIMENT (or leave out --against "
+                               "to run the experiment and compare its results)")
+    if against is None and not args.experiment:
+        raise PhotonbenchError("--baseline needs an EXPERIMENT to run, or --against NEW.csv to compare with")
+    from harness.baseline import read_table
+    return read_table(baseline, "--baseline")
+
+
+def _baseline_verdict(args: argparse.Namespace, old, new, new_name: str) -> int:
+    from harness.baseline import compare_tables, print_report
+    verdicts, info = compare_tables(old, new)
+    return print_report(verdicts, info, old_name=str(args.baseline), new_name=new_name)
+
+
 def run(args: argparse.Namespace) -> int:
+    old = _baseline_first(args)
+    if old is not None and args.against is not None:
+        from harness.baseline import read_table
+        return _baseline_verdict(args, old, read_table(args.against, "--against", required=False), str(args.against))
     if not args.experiment:
         for name in list_experiments():
             print(name)
@@ -1142,6 +1179,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_results_path(exp, args.tiny)
     errors = int(table["error"].notna().sum()) if "error" in table.columns else 0
     print(f"{exp.name}: {len(table)} rows ({errors} with errors) -> {out}")
+    if old is not None:
+        return _baseline_verdict(args, old, table, str(out))
     return 0
 
 

@@ -128,20 +128,33 @@ def _timed(df):
 
 
 def headline(df) -> str:
-    """The overhead of `--cluster local` over one device (median wall times), the photon passes'
-    own ratio and whether every image was bit-identical; empty without rows of both modes."""
+    """The overhead of `--cluster local` over one device, the photon passes' own ratio and
+    whether every image was bit-identical (each row's check), under the report's ratio rule:
+    medians of the timed repeats with their min–max, ≈ where the ranges overlap, no plain ratio
+    for a mode whose images differ. Empty without timed rows of both modes."""
+    from harness.report import Q, ratio, truthy
     timed = _timed(df)
     d, c = timed[timed["mode"] == "device"], timed[timed["mode"] == "cluster"]
     if d.empty or c.empty:
         return ""
-    over = c["wall_s"].median() - d["wall_s"].median()
-    return (f"**Overhead of `--cluster local`: {over:+.3f} s per render** "
-            f"({c['wall_s'].median() / d['wall_s'].median():.2f}x the device's wall time); "
-            f"the photon passes themselves: {c['photon_pass_s'].median():.3f} s against "
-            f"{d['photon_pass_s'].median():.3f} s "
-            f"({c['photon_pass_s'].median() / max(d['photon_pass_s'].median(), 1e-12):.2f}x). "
-            f"Images: {'bit-identical in every run' if df['identical'].astype(bool).all() else 'NOT all bit-identical'} "
-            "(each against the first device image).")
+
+    def q(g, col, name) -> Q:
+        v = g[col].astype(float).dropna()
+        state = ("unchecked" if "identical" not in g else "ok" if g["identical"].map(truthy).all() else "failed")
+        lo, hi = (float(v.min()), float(v.max())) if len(v) > 1 else (float("nan"), float("nan"))
+        return Q(float(v.median()), lo, hi, state, name)
+
+    def secs(x: Q) -> str:
+        return f"{x.value:.3f}" + (f" ({x.lo:.3f}–{x.hi:.3f})" if x.has_spread and x.lo < x.hi else "") + " s"
+    wd, wc = q(d, "wall_s", "device"), q(c, "wall_s", "cluster")
+    pd_, pc = q(d, "photon_pass_s", "device"), q(c, "photon_pass_s", "cluster")
+    ident = df["identical"].map(truthy).all() if "identical" in df else None
+    return (f"**Overhead of `--cluster local`: {wc.value - wd.value:+.3f} s per render** ({ratio(wc, wd).times()} "
+            f"the device's wall time: {secs(wc)} against {secs(wd)}); the photon passes themselves: {secs(pc)} "
+            f"against {secs(pd_)} ({ratio(pc, pd_).times()}); medians (min–max) of {min(len(d), len(c))} timed "
+            "repeat(s) per mode. Images: " + ("not compared" if ident is None else "bit-identical in every run"
+                                              if ident else "NOT all bit-identical")
+            + " (each against the first device image).")
 
 
 def report(csv: Path, out_dir: Path) -> Path:

@@ -67,8 +67,10 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     rows = []
 
     def add(method, setting, secs, img, estimator=None):
-        rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=relmse(img, ref),
-                         mean_ratio=mean_ratio(img, ref), estimator=estimator, device=device, device_name=device_name,
+        e, m = relmse(img, ref), mean_ratio(img, ref)
+        ok, how = check_point(e, m)
+        rows.append(dict(scene=scene, method=method, setting=setting, seconds=secs, relMSE=e, mean_ratio=m,
+                         validated=ok, validation=how, estimator=estimator, device=device, device_name=device_name,
                          git_commit=commit, **env, variant=variant, width=width, height=height, max_depth=max_depth,
                          ref_spp=ref_spp, date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
         if progress:
@@ -166,6 +168,29 @@ TARGET = 0.5  # the equal-time target (issue 5): progressive PM at most half the
 ESTIMATOR_GOALS = {"cornell-glass": 0.5, "cornell-box": 1.0}
 GOAL_BUDGETS = (0.010, 1.0)
 SERIES_STOP_S = 2 * GOAL_BUDGETS[1]  # an estimator series stops after its first point beyond this
+# Each point is checked before it is compared (a check that can fail): a finite relMSE and the
+# image's mean within MEAN_TOLERANCE of the reference's. Measured at cb6999e on the H100, every
+# point's mean was within 1.1% (the photon maps' bias and the path tracer's noise at 1 spp): a
+# wrong emission, power or gather moves it by far more.
+MEAN_TOLERANCE = 0.03
+
+
+def check_point(relmse: float, mean_ratio: float, tolerance: float = MEAN_TOLERANCE) -> tuple[bool, str]:
+    """(validated, validation) of one point of the study."""
+    ok = bool(np.isfinite(relmse) and np.isfinite(mean_ratio) and abs(mean_ratio - 1.0) <= tolerance)
+    return ok, f"finite relMSE and the image's mean within {tolerance:.0%} of the reference's"
+
+
+def checked(df):
+    """The study's rows with `validated` (check_point, computed for rows written before the study
+    recorded it) -> (all rows, the validated ones)."""
+    df = df.copy()
+    if "validated" not in df or df["validated"].isna().any():
+        df["validated"] = [check_point(e, m)[0] for e, m in zip(df.relMSE, df.mean_ratio)]
+    df["validated"] = df["validated"].astype(str).str.lower().isin(("true", "1", "1.0"))
+    return df, df[df["validated"]]
+
+
 PROVENANCE = ("device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
 
 
@@ -343,9 +368,14 @@ def write_readme(out_dir: Path):
         if missing:
             info.append(f"not recorded in {csv.name}: {', '.join(missing)}")
         lines += ["; ".join(info) + ".", ""]
-        lines += ["| method | setting | ms | relMSE | mean ratio |", "|---|---|---|---|---|"]
+        df, good = checked(df)
+        lines += [f"Every point is checked before it is compared: {check_point(0, 1)[1]} "
+                  f"({len(good)} of {len(df)} points pass; ✗ marks the others, left out of every ratio).", ""]
+        lines += ["| method | setting | ms | relMSE | mean ratio | check |", "|---|---|---|---|---|---|"]
         for _, r in df.iterrows():
-            lines.append(f"| {r.method} | {r.setting} | {r.seconds * 1e3:.2f} | {r.relMSE:.5f} | {r.mean_ratio:.4f} |")
+            lines.append(f"| {r.method} | {r.setting} | {r.seconds * 1e3:.2f} | {r.relMSE:.5f} | {r.mean_ratio:.4f} | "
+                         f"{'ok' if r.validated else '✗'} |")
+        df = good
         rs = ratios(df)
         lines += ["", "Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
                   + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in rs) + ". " if rs else "")

@@ -18,4 +18,8 @@ if [ -f "$dir/estimators.tar.gz" ]; then
   tar xzf "$dir/estimators.tar.gz" -C reports
   "$py" -m harness estimator-study conference --report-only --out-dir reports/estimators
 fi
+if [ -f "$dir/cluster.tar.gz" ]; then
+  tar xzf "$dir/cluster.tar.gz" -C reports
+  "$py" -m harness.cluster_overhead report reports/cluster/results.csv
+fi
 "$py" -m harness report --readme

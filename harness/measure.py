@@ -8,6 +8,7 @@ are counted exactly (primary rays plus the shadow rays actually cast).
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import platform
 import statistics
@@ -190,11 +191,32 @@ def compare_any(prim, prim_ref) -> dict:
     return {"mismatches": int(bad.sum()), "ties": 0, "misses_vs_reference": int((bad & (np.asarray(prim_ref) >= 0)).sum())}
 
 
-def _timing(times: list[float], rays: int) -> dict:
+# How a row's median_ms was taken: the same way for us and for every peer, the kernels' own GPU
+# time (CUDA events around our launches and Warp's; Dr.Jit's kernel history for Mitsuba), with
+# the host clock from launch to synchronisation beside it as wall_*_ms (the Python overhead a
+# user of each library pays on top).
+TIMING_METHODS = {
+    "cuda-events": "GPU time of the kernels, CUDA events around the launches",
+    "kernel-history": "GPU time of the kernels, summed from Dr.Jit's kernel history (JitFlag.KernelHistory)",
+    "host-clock": "host clock from launch to synchronisation (CPU device: no kernel timer)",
+}
+
+
+def _timing_method(device, events: bool) -> str:
+    import warp as wp
+    return "cuda-events" if events and wp.get_device(device).is_cuda else "host-clock"
+
+
+def _timing(times: list[float], rays: int, walls: list[float] | None = None) -> dict:
+    """median_ms, spread and rates of the kernel times; wall_*_ms of the host clock beside them."""
     med = statistics.median(times)
-    return dict(median_ms=med, min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
-                p90_ms=float(np.percentile(times, 90)), fps=1e3 / med, mrays_per_s=rays / med / 1e3,
-                repeats_measured=len(times))
+    out = dict(median_ms=med, min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
+               p90_ms=float(np.percentile(times, 90)), fps=1e3 / med, mrays_per_s=rays / med / 1e3,
+               repeats_measured=len(times))
+    if walls:
+        out.update(wall_median_ms=statistics.median(walls), wall_min_ms=min(walls),
+                   wall_p10_ms=float(np.percentile(walls, 10)), wall_p90_ms=float(np.percentile(walls, 90)))
+    return out
 
 
 def _refuse_unvalidated(strategy, layout, tr, mismatches: int, shadow: int, rays: int, exact: bool = True):
@@ -293,15 +315,16 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
 
     for _ in range(warmup):
         run(StageTimer(device, enabled=False))
-    times, stages = [], []
+    times, walls, stages = [], [], []
     for _ in range(repeats):
         timer = StageTimer(device)
         t0 = time.perf_counter()
         run(timer)
-        ms = timer.ms()
+        ms = timer.ms()                       # synchronises: the host clock stops after the kernels
+        walls.append((time.perf_counter() - t0) * 1e3)
         stages.append(ms)
-        times.append(sum(ms.values()) if ms else (time.perf_counter() - t0) * 1e3)
-    row.update(_timing(times, nrays))
+        times.append(sum(ms.values()) if ms else walls[-1])
+    row.update(_timing(times, nrays, walls), timing=_timing_method(device, bool(stages[-1])))
     for s in ("traversal", "intersection", "shading"):
         vals = [st.get(s) for st in stages if s in st]
         row[f"{s}_ms"] = statistics.median(vals) if vals else float("nan")
@@ -387,15 +410,41 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
     validated = cmp["mismatches"] + cmp["shadow_mismatches"] <= PEER_MISMATCH_FRACTION * rays
     for _ in range(warmup):
         frame()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        frame()
-        times.append((time.perf_counter() - t0) * 1e3)
+    times, walls, kernels = [], [], 0
+    with _kernel_history(dr):
+        for _ in range(repeats):
+            dr.kernel_history()               # reading the history clears it
+            t0 = time.perf_counter()
+            frame()
+            walls.append((time.perf_counter() - t0) * 1e3)
+            ks = _traced_kernels(dr, dr.kernel_history())
+            kernels = len(ks)
+            times.append(sum(float(k["execution_time"]) for k in ks))
+    if not kernels:
+        raise PhotonbenchError(f"Mitsuba ({variant}) launched no kernel for the {ray_type} rays: nothing to time")
     return {"triangles": sc.num_triangles, "rays": rays, "shadow_rays": shadow_count, "variant": variant,
             **cmp, "validated": bool(validated),
-            "validation": PEER_VALIDATION,
-            **_timing(times, rays), **environment(ours)}
+            "validation": PEER_VALIDATION, "timing": "kernel-history", "kernels_timed": kernels,
+            **_timing(times, rays, walls), **environment(ours)}
+
+
+@contextlib.contextmanager
+def _kernel_history(dr):
+    """Dr.Jit's kernel history on for the timed frames (each launch then records its own GPU time
+    with CUDA events, or its execution time on the LLVM backend), restored afterwards."""
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        yield
+    finally:
+        dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+
+
+def _traced_kernels(dr, history: list[dict]) -> list[dict]:
+    """The ray kernels of one frame: Dr.Jit's JIT kernels (OptiX launches among them); its
+    reductions and copies (KernelType.Reduce/Other) are not part of tracing."""
+    return [k for k in history if k.get("type") == dr.KernelType.JIT]
 
 
 def measure_kernels(strategy: str = "local-stack", layout: str = "uber", device: str = "best",
@@ -525,7 +574,12 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
 # KD_BUILDERS), Warp's BVH constructors (wp.Mesh(bvh_constructor=...), default leaf size) and
 # Mitsuba's scene construction (its acceleration structure over one mesh of the same triangles).
 BUILD_STRUCTURES = ("kd-cpu", "kd-gpu", "bvh-sah", "bvh-lbvh", "bvh-median", "mitsuba")
-MITSUBA_BUILD_RAYS = 32    # the Mitsuba row is validated on a 32x32 frame of camera rays
+MITSUBA_BUILD_RAYS = 32    # the Mitsuba and Warp BVH rows are validated on a 32x32 frame of camera rays
+# Where each builder's input is when its clock starts (the row's `timed_from`): our kd-tree
+# builders take host arrays (kd-gpu uploads them inside the timed build: ~0.2 GB for 6M
+# triangles, a few ms of its seconds), Warp's and Mitsuba's get arrays already on the device.
+BUILD_TIMED_FROM = {"kd": "host arrays (upload inside the timed build)", "bvh": "device arrays",
+                    "mitsuba": "device arrays"}
 SAH_TOLERANCE = 1.05   # a gpu-built kd-tree validates at most 5% above the cpu builder's SAH cost (issue 13)
 
 
@@ -543,15 +597,16 @@ def _kd_build_row(tree, sc, kd) -> dict:
 
 def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", repeats: int = 3, warmup: int = 1,
                   kd_params: dict | None = None, compare_cpu: bool = True, **_ignored) -> dict:
-    """Build time of one acceleration structure on one scene (the triangles already on the
-    device for the device builders; the kd-trees end in host memory, as the tracer takes them).
+    """Build time of one acceleration structure on one scene (from where BUILD_TIMED_FROM says
+    the triangles are; the kd-trees end in host memory, as the tracer takes them).
 
     kd-tree rows carry the tree's SAH cost, nodes, leaves, depth, references and memory (the
     arrays of engine.accel.KdTree) and are validated by their structure (structure_problems);
     kd-gpu also against the cpu builder's tree of the same scene and parameters (from the tree
     cache): SAH cost at most SAH_TOLERANCE times its, unless `compare_cpu` is false (scenes
     whose numpy build takes minutes: the structure alone, and the row says so). Warp keeps its
-    BVH nodes in native memory: BVH rows have the time only."""
+    BVH nodes in native memory: BVH rows, like Mitsuba's, are validated by the built structure's
+    closest hits on a small frame against the reference strategy's."""
     import warp as wp
 
     from engine.accel import KD_BUILDERS, KdParams
@@ -564,7 +619,8 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         raise PhotonbenchError("kind build: the builder is the `builder` parameter (kd-cpu, kd-gpu), "
                                "not kd_params.builder")
     sc = _scene(scene, 16, 16)
-    row = {"triangles": sc.num_triangles, "builder": builder, **environment(device)}
+    row = {"triangles": sc.num_triangles, "builder": builder, "timed_from": BUILD_TIMED_FROM[builder.partition("-")[0]],
+           **environment(device)}
     family, _, name = builder.partition("-")
     if family == "mitsuba":
         fr = _frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # before the variant: see below
@@ -580,6 +636,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         if wp.get_device(device).is_cpu and name == "lbvh":
             raise PhotonbenchError("Warp has no LBVH constructor for CPU trees (it falls back to SAH): bvh-lbvh "
                                    "needs a CUDA device")
+        fr = _frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # the check's rays and answers
         pts = wp.array(np.stack([sc.v0, sc.v1, sc.v2], 1).reshape(-1, 3), dtype=wp.vec3, device=device)
         idx = wp.array(np.arange(3 * sc.num_triangles, dtype=np.int32), dtype=wp.int32, device=device)
 
@@ -624,8 +681,15 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
                    validated=bool(a["disagree"] <= PEER_MISMATCH_FRACTION * len(o)),
                    validation=f"the built scene's closest hits on a {MITSUBA_BUILD_RAYS}x{MITSUBA_BUILD_RAYS} frame "
                               f"of camera rays: {PEER_VALIDATION}")
-    else:
-        row["validation"] = "none: Warp's BVH is not readable from Python (time only)"
+    else:  # Warp's BVH: its nodes are not readable from Python, its hits are
+        from harness.agreement import hit_agreement
+        from engine.traversal.warp_bvh import closest_t
+        o, d, tm = fr["rays"]["closest"]
+        a = hit_agreement(sc, o, d, fr["ref"]["closest"][0], closest_t(result, o, d, tm), rel=T_REL_PEER)
+        row.update(rays=len(o), mismatches=a["disagree"], cracks_excused=a["excused"],
+                   validated=bool(a["disagree"] <= PEER_MISMATCH_FRACTION * len(o)),
+                   validation=f"the built BVH's closest hits (mesh_query_ray) on a {MITSUBA_BUILD_RAYS}x"
+                              f"{MITSUBA_BUILD_RAYS} frame of camera rays: {PEER_VALIDATION}")
     return row
 
 

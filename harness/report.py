@@ -50,11 +50,19 @@ Rules every style follows:
   ``1,433 (1,410–1,450)``; a ratio between two configurations whose ranges overlap is
   printed ``≈ 0.96 (within noise)``: it is not a difference. Old tables without ``trial`` are
   one trial, whose spread is unknown (the report says so).
-* Provenance: the README lists the commit(s) of the rows; where a commit's engine/ differs
-  from the working tree (``git diff --name-only COMMIT -- engine/``, plus untracked files
-  there), or git does not know it, a warning block at the top lists the files, and the
-  command prints a one-line warning (``--strict``: refuses, exit 2). With several commits
-  the per-row tables get a ``commit`` column.
+* Provenance: the README lists the commit(s) of the rows; where the code that produced them
+  (:data:`MEASURED_CODE`: engine/ and the measuring code) differs between a commit and the
+  working tree (``git diff --name-only COMMIT -- MEASURED_CODE``, plus untracked files there),
+  or git does not know the commit, a warning block at the top names the commit and the files,
+  and the command prints a one-line warning (``--strict``: refuses, exit 2). With several
+  commits the per-row tables get a ``commit`` column. The top-level README's lines carry the
+  same warning against HEAD (:func:`stale_clause`).
+* Like for like. A rays row's ``median_ms`` (and the fps / mrays_per_s made from it, which
+  every ratio uses) is the kernels' GPU time, ``timing`` says how it was taken (cuda-events,
+  kernel-history, host-clock), ``wall_*_ms`` the host clock beside it; the details tables show
+  both, the headlines say how each side was timed. Mitsuba's rays are compared only on the
+  traversal-only ray types (closest, any), never with our frames (which shade), and "our best"
+  / "best kd-tree" is never a peer (Warp's BVH, Mitsuba).
 
 Every report also lists the environment (GPU, memory, Warp / Mitsuba / driver versions, git
 commit, dates), the rows that failed or lack validation with every validation column, the
@@ -89,7 +97,8 @@ from harness.imageio import write_atomic_bytes, write_atomic_text
 
 __all__ = ["make_report", "default_report_dir", "config_label", "kernel_stage", "paper_matches", "add_parser",
            "run", "main", "Q", "Ratio", "ratio", "within_noise", "validation_state", "validation_columns",
-           "aggregate_trials", "engine_changes", "provenance", "provenance_lines", "readme_results",
+           "aggregate_trials", "MEASURED_CODE", "measured_code_changes", "provenance", "provenance_lines",
+           "stale_clause", "results_commits", "git_cannot_tell", "readme_results",
            "update_readme", "RESULTS_BEGIN", "RESULTS_END"]
 
 THIS_PAPER = "this paper"
@@ -98,8 +107,15 @@ TEXT_KEYS = ("work", "label", "structure", "note", "device", "approx")
 HIGHER_IS_BETTER = ("fps", "mrays_per_s")
 STAGES = (("traversal", "traversal_ms"), ("intersection", "intersection_ms"), ("rest", "shading_ms"))
 PHOTON_STAGES = ("eye_ms", "emit_ms", "trace_ms", "index_ms", "gather_ms")
-DETAIL_COLUMNS = ("triangles", "rays", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "nodes", "leaves",
-                  "triangles_tested", "restarts", "overflows", "max_depth", "registers", "local_bytes", "occupancy")
+DETAIL_COLUMNS = ("triangles", "rays", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "wall_median_ms",
+                  "wall_mrays_per_s", "timing", "nodes", "leaves", "triangles_tested",
+                  "restarts", "overflows", "max_depth", "registers", "local_bytes", "occupancy")
+# How a rays row's median_ms was taken (its `timing`; harness/measure.py writes it): the kernels'
+# GPU time for us and every peer alike, the host clock beside it as wall_*_ms.
+TIMING_WORDS = {"cuda-events": "CUDA events (the kernels' GPU time)",
+                "kernel-history": "Dr.Jit's kernel history (its kernels' GPU time)",
+                "host-clock": "the host clock from launch to synchronisation (no kernel timer on the CPU)"}
+NO_TIMING = "timing method not recorded (older rows: Mitsuba by host clock)"
 # Counts: shown as integers even where a missing value made the CSV column float.
 INT_COLUMNS = ("triangles", "rays", "shadow_rays", "photons", "passes", "photons_stored", "leaf_parts", "mismatches",
                "shadow_mismatches", "ties", "misses_vs_reference", "overflows", "registers", "local_bytes",
@@ -304,6 +320,13 @@ class Ratio:
     def text(self) -> str:
         """For prose: the plain ratio, or the flagged one with its reason."""
         return self.plain() if self.ok else (self.flagged() or "–")
+
+    def times(self) -> str:
+        """For prose as a factor: "1.05x", "≈ 1.05x, within noise" or "(1.05x) ✗ <why>"."""
+        if math.isnan(self.value):
+            return "–"
+        s = f"≈ {self.value:.2f}x, within noise" if self.noise else f"{self.value:.2f}x"
+        return s if self.ok else f"({s}) {'✗' if 'failed' in self.problem else '?'} {self.problem}"
 
 
 def ratio(num: Q, den: Q) -> Ratio:
@@ -530,10 +553,21 @@ def _distinct_kernels(rows: list[dict]) -> list[dict]:
     return out
 
 
+def _wall_rates(r: dict) -> dict:
+    """A rays row's rates by the host clock (wall_fps, wall_mrays_per_s) from its wall_median_ms,
+    as fps and mrays_per_s are from median_ms; per trial, so trials merge them like the others."""
+    w, n = _num(r.get("wall_median_ms")), _num(r.get("rays"))
+    if r.get("kind") in ("rays", "mitsuba-rays") and w > 0:
+        r["wall_fps"] = 1e3 / w
+        if n > 0:
+            r["wall_mrays_per_s"] = n / w / 1e3
+    return r
+
+
 def _prepare(df) -> tuple[list[dict], list[dict], list[dict]]:
     """(raw rows, failed rows, configurations): the rows of the table, those with an error, and
     the successful ones merged over trials (kernel rows: distinct variants)."""
-    rows = _records(_dedupe(df))
+    rows = [_wall_rates(r) for r in _records(_dedupe(df))]
     failed = [r for r in rows if not _missing(r.get("error"))]
     good = [r for r in rows if _missing(r.get("error"))]
     kern = [r for r in good if not _missing(r.get("kernel")) or not _missing(r.get("name"))]
@@ -622,10 +656,11 @@ def _style_table(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
 
     # every paper / peer number with our best configuration
     prows = [p for p in exp.paper_results if metric in p]
-    ours = [r for r in ok if r.get("kind") != "mitsuba-rays"]  # Mitsuba is a peer, not ours
+    ours = [r for r in ok if _is_ours(r)]
     if prows:
         lines += ["### The paper's numbers and its peers, with our best configuration", "",
-                  "Our best: the fastest validated configuration of our own engine (Mitsuba excluded).", ""]
+                  "Our best: the fastest validated kd-tree configuration of our own engine (the peers, Warp's BVH "
+                  "and Mitsuba, excluded).", ""]
         keys = [k for k in dict.fromkeys(k for p in prows for k in p) if k in MATCH_KEYS]
         hdr = ["work", "structure", *keys, f"{metric} (theirs)", "our best configuration", f"{metric} (ours)",
                "ours/theirs", "note"]
@@ -688,26 +723,49 @@ def _slowdown(r, b, metric: str, higher: bool):
     return ratio(q_of(r, metric, "row"), q_of(b, metric, "baseline"))
 
 
+PEER_STRATEGIES = ("warp-bvh",)     # strategies of the engine that run a peer's structure (Warp's BVH)
+PEER_KINDS = ("mitsuba-rays",)
+TRAVERSAL_RAY_TYPES = ("closest", "any")   # traversal only: the work Mitsuba's rays do too (no shading)
+
+
+def _is_ours(r) -> bool:
+    """A row of our own kd-tree engine: never a peer (Warp's BVH, Mitsuba), so "our best" and
+    "best kd-tree" are always ours."""
+    return r.get("kind") not in PEER_KINDS and str(r.get("strategy")) not in PEER_STRATEGIES
+
+
+def _same_work(a, b) -> bool:
+    """Two rows of rays that traced the same rays: scene, resolution, ray type and ray order."""
+    return all(_same(a.get(c), b.get(c)) for c in ("scene", "resolution", "ray_type")) and _order(a) == _order(b)
+
+
+def _order(r) -> str:
+    o = r.get("ray_order")
+    return "tiles" if _missing(o) or o == "" else str(o)
+
+
 def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None,
                 other_peers: list[dict] | None = None):
     """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row or None, Mitsuba row or
     None, Ratio vs the BVH or None, Ratio vs Mitsuba or None)] for each pivot value with a
     validated kd-tree row and at least one peer (a Ratio says if the peer failed validation).
-    Mitsuba is compared on the traversal-only ray types alone (identical work there).
+    Mitsuba is compared on the traversal-only ray types alone (identical work there; its
+    primary(+shadow) rows time intersection alone, our frames shade too), and every peer only
+    with the best kd-tree row's scene, resolution and ray type, whatever the pivot.
     ``other_peers``: Mitsuba rows of other experiments (same rays, same commit): where one of
     them is faster, it is the peer (the conservative choice; its ``_experiment`` says where).
     Ratios are ours over theirs (above 1: the kd-tree is faster) for rates and times alike."""
     higher = metric in HIGHER_IS_BETTER
     def default_order(r):  # peers and kd-tree on the same ray order (the experiment's default)
-        return _missing(r.get("ray_order")) or r.get("ray_order") in ("", "tiles")
+        return _order(r) == "tiles"
     ours = [r for r in ok if r.get("kind") == "rays" and default_order(r)]
-    kd = [r for r in ours if r.get("strategy") != "warp-bvh" and _valid(r) and not math.isnan(_num(r.get(metric)))]
+    kd = [r for r in ours if _is_ours(r) and _valid(r) and not math.isnan(_num(r.get(metric)))]
     bvh = [r for r in ours if r.get("strategy") == "warp-bvh" and _params_of(r).get("builder", "sah") == "sah"]
-    mit = [r for r in ok if r.get("kind") == "mitsuba-rays" and default_order(r)]
+    def traversal_only(r):
+        return r.get("kind") == "mitsuba-rays" and default_order(r) and str(r.get("ray_type")) in TRAVERSAL_RAY_TYPES
+    mit = [r for r in ok if traversal_only(r)]
     commits = {_commit(r) for r in kd}
-    mit += [r for r in (other_peers or []) if r.get("kind") == "mitsuba-rays" and default_order(r)
-            and _valid(r) and _commit(r) in commits
-            and all(_same(r.get(c), k.get(c)) for k in kd[:1] for c in ("scene", "resolution"))]
+    mit += [r for r in (other_peers or []) if traversal_only(r) and _valid(r) and _commit(r) in commits]
     if pvals is None:
         pvals = list(dict.fromkeys(r.get(pivot) for r in ours)) if pivot else [None]
 
@@ -721,13 +779,15 @@ def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_ty
         k = [r for r in kd if pivot is None or _same(r.get(pivot), pv)]
         b = [r for r in bvh if pivot is None or _same(r.get(pivot), pv)]
         m = [r for r in mit if pivot is None or _same(r.get(pivot), pv)]
-        if not k or not (b or m):
+        if not k:
             continue
         best = (max if higher else min)(k, key=lambda r: _num(r.get(metric)))
+        b = [r for r in b if _same_work(r, best)]
+        m = [r for r in m if _same_work(r, best)]
+        if not (b or m):
+            continue
         b0 = b[0] if b else None
         m0 = (max if higher else min)(m, key=lambda r: _num(r.get(metric))) if m else None
-        if pivot == "ray_type" and pv not in ("closest", "any"):
-            m0 = None  # Mitsuba's primary(+shadow) rows time intersection alone, our frames shade too
         out.append((pv, best, b0, m0, vs(best, b0, "warp-bvh"), vs(best, m0, "Mitsuba")))
     return out
 
@@ -1181,6 +1241,28 @@ def _build_pairs(series: dict, a: str, b: str) -> list[tuple[dict, dict]]:
     return [(r, rb[str(r.get("scene"))]) for r in series.get(a, []) if str(r.get("scene")) in rb]
 
 
+# Rows from before `timed_from` was recorded: what the builders did then.
+OLD_TIMED_FROM = {"kd-gpu": "rows measured before the upload was moved out of the clock: the upload is inside "
+                            "the timed build",
+                  "kd-cpu": "host arrays (a CPU build)"}
+
+
+def _timed_from(r) -> str:
+    v = r.get("timed_from")
+    if not _missing(v) and str(v).strip():
+        return str(v)
+    return OLD_TIMED_FROM.get(str(r.get("builder")), "device arrays")   # bvh-* and mitsuba: device arrays
+
+
+def _timed_from_text(rows: list[dict]) -> str:
+    by: dict[str, list[str]] = {}
+    for r in rows:
+        names = by.setdefault(_timed_from(r), [])
+        if _build_label(r) not in names:
+            names.append(_build_label(r))
+    return "; ".join(f"{', '.join(names)}: {w}" for w, names in by.items())
+
+
 def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[str], list[Path]]:
     metric = exp.report.get("metric", "build_ms")
     series = scaling_series(ok, metric)  # config_label names a build row by its builder
@@ -1204,8 +1286,8 @@ def _style_build(exp: Experiment, ok: list[dict], out_dir: Path) -> tuple[list[s
             b = by.get((c, scene))
             line.append(ratio(q_of(g, metric, "kd-gpu"), q_of(b, metric, c)) if g and b else "–")
         body.append(line)
-    lines = [f"{metric} of each builder (median over the repeats; kd-trees end in host memory, the triangles "
-             "were on the device before the clock started).", ""]
+    lines = [f"{metric} of each builder (median over the repeats; kd-trees end in host memory). Where the "
+             f"triangles were when the clock started, as the rows record it: {_timed_from_text(ok)}.", ""]
     lines += _md(hdr, body)
 
     counts = ("nodes", "leaves", "empty_leaves", "depth", "depth_limit", "refs")   # integers here (not for rays rows)
@@ -1270,6 +1352,16 @@ STYLES = {"table": _style_table, "stages": _style_stages, "scaling": _style_scal
 
 
 # -- provenance -----------------------------------------------------------------------------
+# The code that produced a row: the engine and the harness code that measures, checks and times
+# it (a change to any of these can change a number); the report, the CLI and the docs cannot.
+MEASURED_CODE = ("engine/", "harness/measure.py", "harness/bench.py", "harness/agreement.py",
+                 "harness/equal_time.py", "harness/estimator_study.py", "harness/cluster.py",
+                 "harness/cluster_overhead.py", "reference/mitsuba.py")
+# What git says when it cannot check a commit (as opposed to the rows recording none).
+GIT_UNKNOWN = ("git is not available here", "not a git checkout", "commit unknown to git", "git diff failed")
+STALE_FILES_SHOWN = 6   # the README's stale clause names this many files, then "and N more"
+
+
 def _git(args: list[str], root: Path) -> subprocess.CompletedProcess | None:
     try:
         return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=30)
@@ -1277,10 +1369,12 @@ def _git(args: list[str], root: Path) -> subprocess.CompletedProcess | None:
         return None
 
 
-def engine_changes(commit: str, root: str | os.PathLike | None = None) -> tuple[list[str] | None, str]:
-    """(engine/ files that differ between ``commit`` and the working tree of ``root``, ""), or
-    (None, why it cannot be told: no commit recorded, git unavailable, commit unknown to git).
-    Untracked files under engine/ count as changes."""
+def measured_code_changes(commit: str, root: str | os.PathLike | None = None,
+                          against: str | None = None) -> tuple[list[str] | None, str]:
+    """(files of MEASURED_CODE that differ between ``commit`` and ``against`` in ``root``, ""),
+    or (None, why it cannot be told: no commit recorded, git unavailable, commit unknown to git).
+    ``against`` None: the working tree, untracked files there counting as changes (what a report
+    made now stands beside); a revision such as "HEAD": that commit (what is committed)."""
     root = Path(root) if root is not None else ROOT
     if _missing(commit) or str(commit).strip().lower() in NO_COMMIT:
         return None, "no commit recorded"
@@ -1293,26 +1387,37 @@ def engine_changes(commit: str, root: str | os.PathLike | None = None) -> tuple[
         if top is None or top.returncode != 0:
             return None, f"{root} is not a git checkout"
         return None, "commit unknown to git"
-    d = _git(["diff", "--name-only", commit, "--", "engine/"], root)
+    d = _git(["diff", "--name-only", commit, *([against] if against else []), "--", *MEASURED_CODE], root)
     if d is None or d.returncode != 0:
         return None, "git diff failed"
-    u = _git(["ls-files", "--others", "--exclude-standard", "--", "engine/"], root)
     files = [f for f in d.stdout.splitlines() if f.strip()]
-    files += [f"{f} (untracked)" for f in (u.stdout.splitlines() if u and u.returncode == 0 else []) if f.strip()]
+    if against is None:
+        u = _git(["ls-files", "--others", "--exclude-standard", "--", *MEASURED_CODE], root)
+        files += [f"{f} (untracked)" for f in (u.stdout.splitlines() if u and u.returncode == 0 else []) if f.strip()]
     return sorted(dict.fromkeys(files)), ""
 
 
-def provenance(rows: list[dict], root: str | os.PathLike | None = None) -> list[dict]:
-    """Per commit of the rows: {commit, rows, files (engine/ changes) or None, problem, stale}."""
+def provenance(rows: list[dict], root: str | os.PathLike | None = None, against: str | None = None,
+               cache: dict | None = None) -> list[dict]:
+    """Per commit of the rows: {commit, rows, files (MEASURED_CODE changes) or None, problem,
+    stale}; ``against`` as in :func:`measured_code_changes`; ``cache``: a dict to share git's
+    answers between calls (one README asks about the same commit for every experiment)."""
     counts: dict[str, int] = {}
     for r in rows:
         counts[_commit(r)] = counts.get(_commit(r), 0) + 1
+    cache = {} if cache is None else cache
     out = []
     for c, n in counts.items():
-        files, problem = engine_changes(c, root)
+        if (c, against) not in cache:
+            cache[(c, against)] = measured_code_changes(c, root, against)
+        files, problem = cache[(c, against)]
         out.append({"commit": c, "rows": n, "files": files, "problem": problem,
                     "stale": bool(problem) or bool(files)})
     return out
+
+
+def _measured_code_text() -> str:
+    return "engine/ and the measuring code: " + ", ".join(p for p in MEASURED_CODE if p != "engine/")
 
 
 def provenance_lines(prov: list[dict], what: str = "these results") -> list[str]:
@@ -1320,15 +1425,15 @@ def provenance_lines(prov: list[dict], what: str = "these results") -> list[str]
     stale = [p for p in prov if p["stale"]]
     if not stale:
         return []
-    out = [f"> **⚠ Stale: {what} may not match the code.** engine/ in the working tree differs from the "
-           "commit the rows were measured at, or that commit cannot be checked; re-run the experiment "
-           "to make them current.", ">"]
+    out = [f"> **⚠ Stale: {what} may not match the code.** The code that produced the rows "
+           f"({_measured_code_text()}) in the working tree differs from the commit the rows were measured at, "
+           "or that commit cannot be checked; re-run the experiment to make them current.", ">"]
     for p in stale:
         if p["problem"]:
             out.append(f"> - commit {p['commit']} ({p['rows']} rows): {p['problem']}")
         else:
-            out.append(f"> - commit {p['commit']} ({p['rows']} rows): {len(p['files'])} engine/ file(s) changed "
-                       f"since: {', '.join(p['files'])}")
+            out.append(f"> - commit {p['commit']} ({p['rows']} rows): {len(p['files'])} file(s) of the measured "
+                       f"code changed since: {', '.join(p['files'])}")
     return out + [""]
 
 
@@ -1337,8 +1442,38 @@ def provenance_summary(prov: list[dict]) -> str:
     for p in prov:
         if p["stale"]:
             parts.append(f"{p['commit']}: {p['problem']}" if p["problem"]
-                         else f"{p['commit']}: {len(p['files'])} engine/ file(s) changed")
+                         else f"{p['commit']}: {len(p['files'])} file(s) of the measured code changed")
     return "; ".join(parts)
+
+
+def git_cannot_tell(problem: str) -> bool:
+    """True where a provenance problem is git's (no checkout, no git, a commit it lacks: a
+    shallow clone), not the rows' (no commit recorded)."""
+    return any(g in problem for g in GIT_UNKNOWN)
+
+
+def stale_clause(prov: list[dict]) -> str:
+    """One clause for a README line: "" when every commit of its rows matches, else e.g.
+    ``⚠ stale (measured at cb6999e; since changed: engine/a.py, … and 33 more)`` or
+    ``⚠ staleness unknown (measured at abc1234: commit unknown to git)``."""
+    total = sum(p["rows"] for p in prov)
+    several = len(prov) > 1
+    stale, unknown = [], []
+    for p in prov:
+        at = "no commit recorded" if p["commit"] == "unknown" else f"measured at {p['commit']}"
+        if several:
+            at += f", {p['rows']} of {total} rows"
+        if p["problem"]:
+            why = "not a git checkout" if "not a git checkout" in p["problem"] else p["problem"]  # no local path
+            unknown.append(at if p["commit"] == "unknown" else f"{at}: {why}")
+        elif p["files"]:
+            # the measuring code's few files first: engine/'s many would hide them
+            shown = sorted(p["files"], key=lambda f: (f.startswith("engine/"), f))[:STALE_FILES_SHOWN]
+            more = len(p["files"]) - len(shown)
+            stale.append(f"{at}; since changed: {', '.join(shown)}" + (f" and {more} more" if more else ""))
+    parts = ([f"stale ({'; '.join(stale)})"] if stale else []) + \
+        ([f"staleness unknown ({'; '.join(unknown)})"] if unknown else [])
+    return ("⚠ " + "; ".join(parts)) if parts else ""
 
 
 # -- the report -----------------------------------------------------------------------------
@@ -1420,6 +1555,27 @@ def _legend(ok: list[dict], style: str) -> list[str]:
     return [*L, ""] if L else []
 
 
+def _trials_text(rows: list[dict]) -> str:
+    n = len({_trial(r) for r in rows})
+    return f" over {n} trials" if n > 1 else ""
+
+
+def counts_text(rows: list[dict], failed: list[dict], ok: list[dict], style: str = "table") -> str:
+    """What a report measured, each count saying what it counts: configurations (trials merged,
+    aggregate_trials; kernel style: distinct kernels) and the raw rows behind them, e.g.
+    ``**configurations:** 2 (6 rows over 3 trials), 1 failed validation``."""
+    unit = "distinct kernels" if style == "kernels" else "configurations"
+    out = f"**{unit}:** {len(ok)} ({len(rows)} row{'s' if len(rows) != 1 else ''}{_trials_text(rows)})"
+    n_f = sum(validation_state(r) == "failed" for r in ok)
+    n_u = sum(validation_state(r) == "unchecked" for r in ok)
+    out += f", {n_f} failed validation" + (f", {n_u} not validated" if n_u else "")
+    if failed:
+        cfgs = {str(r.get("point_key")) if not _missing(r.get("point_key")) else i for i, r in enumerate(failed)}
+        out += (f"; {len(failed)} row{'s' if len(failed) != 1 else ''} ended in an error ({len(cfgs)} "
+                f"configuration{'s' if len(cfgs) != 1 else ''})")
+    return out
+
+
 def coverage_gap(exp: Experiment, rows: list[dict], tiny: bool = False) -> str:
     """"" when the rows measure every (grid point, trial) of the experiment; else how many are
     missing (a run cut short, or a grid that grew since), so a partial table is never read as
@@ -1444,8 +1600,8 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
                 out_dir: str | os.PathLike | None = None, tiny: bool = False, strict: bool = False,
                 root: str | os.PathLike | None = None) -> dict:
     """Write ``README.md`` and the plots; returns ``{"readme": Path, "plots": [Path, ...],
-    "stale": str}`` (``stale``: "" or a one-line summary of the commits whose engine/ differs
-    from the working tree of ``root``, default the project). ``strict``: stale results are an
+    "stale": str}`` (``stale``: "" or a one-line summary of the commits whose measured code
+    differs from the working tree of ``root``, default the project). ``strict``: stale results are an
     error (nothing is written)."""
     results = Path(results) if results is not None else default_results_path(exp, tiny)
     out_dir = Path(out_dir) if out_dir is not None else default_report_dir(exp, tiny)
@@ -1460,9 +1616,6 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
     if stale and strict:
         raise PhotonbenchError(f"{exp.name}: stale results ({stale}); re-run the experiment, or report without --strict")
     out_dir.mkdir(parents=True, exist_ok=True)
-    invalid = [r for r in ok if validation_state(r) == "failed"]
-    unchecked = [r for r in ok if validation_state(r) == "unchecked"]
-    trials = max((r.get("_trials", 1) for r in ok), default=1)
 
     try:
         res_rel = os.path.relpath(results.resolve(), out_dir.resolve())
@@ -1472,11 +1625,7 @@ def make_report(exp: Experiment, results: str | os.PathLike | None = None,
     L += provenance_lines(prov, "these results")
     L += [exp.description, "",
           f"**Paper:** {exp.reference}.  ", f"**Kind:** {', '.join(exp.kinds)}; "
-          f"**rows:** {len(rows)} ({len(failed)} failed, {len(invalid)} failed validation"
-          + (f", {len(unchecked)} not validated" if unchecked else "") + ")"
-          + (f" in {len(ok)} configurations, up to {trials} trials each" if trials > 1 else
-             f", {len(ok)} distinct" if len(ok) < len(rows) - len(failed) else "")
-          + f"; **results:** [{res_rel}]({res_rel}).", ""]
+          + counts_text(rows, failed, ok, exp.report_style) + f"; **results:** [{res_rel}]({res_rel}).", ""]
     if (gap := coverage_gap(exp, rows, tiny)):
         L += [f"> **Incomplete:** {gap}", ""]
     if tiny:
@@ -1638,6 +1787,44 @@ def _peers_text(ok, metric: str, pivot, pvals, other_peers=None) -> list[str]:
     return out
 
 
+def _timing_text(rows: list[dict]) -> str:
+    """One sentence: how the times of ours, Warp's BVH and Mitsuba were taken (their rows'
+    `timing`), groups timed alike named together."""
+    groups = (("ours", lambda r: r.get("kind") == "rays" and _is_ours(r)),
+              ("Warp's BVH", lambda r: r.get("kind") == "rays" and not _is_ours(r)),
+              ("Mitsuba", lambda r: r.get("kind") == "mitsuba-rays"))
+    how: dict[str, list[str]] = {}
+    recorded = False
+    for name, pred in groups:
+        vals = list(dict.fromkeys(None if _missing(r.get("timing")) or str(r.get("timing")) == "" else str(r["timing"])
+                                  for r in rows if pred(r)))
+        if not vals:
+            continue
+        recorded |= any(v is not None for v in vals)
+        words = [TIMING_WORDS.get(v, v) if v else "not recorded" for v in vals]
+        how.setdefault(" or ".join(words), []).append(name)
+    if not how:
+        return ""
+    if not recorded:
+        return NO_TIMING[0].upper() + NO_TIMING[1:] + "."
+    text = "; ".join(f"{' and '.join(names)} by {w}" if w != "not recorded" else
+                     f"{' and '.join(names)}: not recorded" + (" (older rows: by host clock)" if "Mitsuba" in names else "")
+                     for w, names in how.items())
+    wall = any(r.get("kind") == "mitsuba-rays" and not _missing(r.get("wall_median_ms")) for r in rows)
+    return f"Times: {text}" + ("; Mitsuba's host-clock figure (launch to synchronisation) in brackets" if wall else "") + "."
+
+
+def _wall_metric(metric: str) -> str | None:
+    return {"fps": "wall_fps", "mrays_per_s": "wall_mrays_per_s", "median_ms": "wall_median_ms"}.get(metric)
+
+
+def _peer_figure(r, metric: str, unit: str = "") -> str:
+    """A peer's figure by its kernels' time, with its host-clock figure in brackets where the row has one."""
+    w = _wall_metric(metric)
+    s = _fmt_spread(r, metric) + unit
+    return s + (f" [wall clock {_fmt_spread(r, w)}{unit}]" if w and not _missing(r.get(w)) else "")
+
+
 def _h_traversal(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
     metric = exp.report.get("metric", "mrays_per_s")
     pivot = exp.report.get("columns", "ray_type")
@@ -1649,10 +1836,12 @@ def _h_traversal(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
         if b is not None:
             bits.append(f"Warp's BVH (SAH) {_fmt_spread(b, metric)}" + ("" if _valid(b) else " (failed validation)"))
         if m is not None:
-            bits.append(f"{config_label(m)} {_fmt_spread(m, metric)}" + ("" if _valid(m) else " (failed validation)")
+            bits.append(f"{config_label(m)} {_peer_figure(m, metric)}" + ("" if _valid(m) else " (failed validation)")
                         + (f" (in {m['_experiment']}, faster than this experiment's own Mitsuba rows)"
                            if m.get("_experiment") else ""))
         parts.append(f"{pv}: " + ", ".join(bits) + ".")
+    if (tt := _timing_text(ok)):
+        parts.append(tt)
     parts += _peers_text(ok, metric, pivot, pvals, other_peers)
     return _wrap(_head(exp.name, raw, ok) + " " + " ".join(parts))
 
@@ -1666,7 +1855,7 @@ def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
     parts = [f"`{scene}` at {res}."]
     per = []
     for pv in pvals:
-        uber = sorted([r for r in ok if r.get("kind") == "rays" and r.get("strategy") != "warp-bvh" and _valid(r)
+        uber = sorted([r for r in ok if r.get("kind") == "rays" and _is_ours(r) and _valid(r)
                        and r.get("layout") == "uber" and _same(r.get(pivot), pv)], key=lambda r: -_num(r.get(metric)))
         if uber:
             per.append(f"{pv}: " + ", ".join(
@@ -1674,6 +1863,11 @@ def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
                 for r in uber))
     if per:
         parts.append("Validated uber kernels, fastest first, " + "; ".join(per) + ".")
+    # Mitsuba on the traversal-only rays alone: its primary(+shadow) rows do no shading, our frames do
+    mit = [r for r in ok if r.get("kind") == "mitsuba-rays" and _valid(r) and str(r.get("ray_type")) in TRAVERSAL_RAY_TYPES]
+    if mit:
+        parts.append(f"{config_label(mit[0])}, traversal only: " + ", ".join(
+            f"{r.get('ray_type')} {_peer_figure(r, metric, ' FPS')}" for r in mit) + ".")
     paper = [(p.get(pivot), p[metric]) for p in exp.paper_results if p.get("work") == THIS_PAPER and metric in p]
     if paper:
         parts.append(f"The paper ({exp.paper.get('device', 'its GPU').split(',')[0].split(' (')[0]}): "
@@ -1681,11 +1875,13 @@ def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
     bad = _unvalidated_text([r for r in ok if r.get("kind") in ("rays", "mitsuba-rays")], pivot)
     if bad:
         parts.append(f"Left out of these numbers: {bad}.")
+    if (tt := _timing_text(ok)):
+        parts.append(tt)
     parts += _peers_text(ok, metric, pivot, pvals, other_peers)
     # layouts against the uber kernel, same strategy and ray type, both validated
     by: dict = {}
     for r in ok:
-        if r.get("kind") == "rays" and r.get("strategy") != "warp-bvh":
+        if r.get("kind") == "rays" and _is_ours(r):
             by[(config_label(r, omit="layout"), str(r.get(pivot)), r.get("layout"))] = r
     lay = []
     for layout in ("split", "multipass"):
@@ -1818,14 +2014,23 @@ def _h_build(exp: Experiment, raw, ok) -> list[str]:
     if sah:
         parts.append(f"SAH cost over kd-cpu's {_fmt_range(min(sah), max(sah))}")
     for c in BUILD_PEERS:
-        rs = series.get(c, [])
-        if c == "mitsuba":
-            rs = [r for r in rs if _valid(r)]
+        every = series.get(c, [])
+        states = [validation_state(r) for r in every]
+        rs = [r for r, st in zip(every, states) if st == "ok"]
+        note = ""
+        if not rs and every and all(st == "unchecked" for st in states):
+            rs, note = every, " (time only, not validated)"  # older rows: the build checked nothing
+        elif len(rs) < len(every):
+            bad = [f"{r.get('scene')} {_STATE_WORDS[st]}" for r, st in zip(every, states) if st != "ok"]
+            note = f" (validated scenes only; left out: {', '.join(bad)})"
         if rs:
             who = (f"Mitsuba's scene build ({rs[0].get('structure')}, {rs[0].get('variant')})" if c == "mitsuba" else
-                   f"Warp's {c} (time only, not validated)")
-            parts.append(f"{who} {_fmt(rs[0].get(metric))} → "
+                   f"Warp's {c}")
+            parts.append(f"{who}{note} {_fmt(rs[0].get(metric))} → "
                          f"{_fmt(rs[-1].get(metric))} ms ({rs[0].get('scene')} → {rs[-1].get('scene')})")
+        elif every:
+            parts.append(f"Warp's {c}: no time given, no row passed its validation" if c != "mitsuba" else
+                         "Mitsuba's scene build: no time given, no row passed its validation")
     text = _head(exp.name, raw, ok, noise=False) + " " + "; ".join(parts) + "."
     if gpu and any("h100" in str(r.get("device_name", "")).lower() for r in gpu):
         verdict = []
@@ -1835,13 +2040,13 @@ def _h_build(exp: Experiment, raw, ok) -> list[str]:
                 verdict.append(f"{scene} <= {limit / 1e3:g} s {'met' if _num(r.get(metric)) <= limit else 'not met'}")
         if verdict:
             text += " Issue-13 targets (kd-gpu, H100): " + ", ".join(verdict) + "."
-    return _wrap(text)
+    return _wrap(text + f" Timed from: {_timed_from_text(ok)}.")
 
 
 def _no_validated(exp, raw, ok) -> list[str]:
     n_f = sum(validation_state(r) == "failed" for r in ok)
     n_u = sum(validation_state(r) == "unchecked" for r in ok)
-    return _wrap(_head(exp.name, raw, ok, noise=False) + f" no row of this run passed a validation that could fail "
+    return _wrap(_head(exp.name, raw, ok, noise=False) + f" no configuration of this run passed a validation that could fail "
                  f"({n_u} not validated, {n_f} failed), so no number of it is given here; the report shows them "
                  "marked.")
 
@@ -1933,7 +2138,27 @@ def _h_generic(exp: Experiment, raw, ok) -> list[str]:
     return _wrap(_head(exp.name, raw, ok, noise=False) + f" {len(ok)} configurations ({good} validated); see the report.")
 
 
-def _h_equal_time(reports_dir: Path) -> list[str]:
+def truthy(v) -> bool:
+    """A CSV cell read as a boolean (True, "true", 1, "yes"); missing is False."""
+    return not _missing(v) and str(v).strip().lower() in ("true", "1", "1.0", "yes")
+
+
+def equal_time_checked(df):
+    """(the points of an equal-time CSV that pass the study's check, [what was left out and why],
+    the check in words): harness.equal_time.check_point, the row's own `validated` where the
+    study recorded it (one rule for the study's README and this one)."""
+    from harness.equal_time import check_point, checked
+    every, good = checked(df)
+    left = []
+    for _, r in every[~every["validated"]].iterrows():
+        rel, mr = float(r.relMSE), float(r.mean_ratio)
+        why = ("relMSE not finite" if not np.isfinite(rel) else
+               f"mean ratio {_fmt(mr)}" if not check_point(rel, mr)[0] else "validated false")
+        left.append(f"{r.method} x {r.setting} ({why})")
+    return good, left, check_point(0.0, 1.0)[1]
+
+
+def _h_equal_time(reports_dir: Path, root: str | os.PathLike | None = None, cache: dict | None = None) -> list[str]:
     import pandas as pd
 
     from harness import equal_time
@@ -1943,25 +2168,37 @@ def _h_equal_time(reports_dir: Path) -> list[str]:
         if df.empty:
             continue
         raw = df.to_dict("records")
-        rs = equal_time.ratios(df)
+        good, left, check = equal_time_checked(df)
         sc = df.scene.iloc[0]
         bits = [b for b in (_devices_text(raw), _commits_text(raw) if "git_commit" in df else "commit not recorded") if b]
+        if not check:
+            used = (f"Unchecked: the CSV records no mean ratio, so none of its {len(good)} points passed a check "
+                    "that can fail.")
+        elif left:
+            used = (f"Points used: the {len(good)} of {len(df)} that pass the check ({check}); left out: "
+                    + ", ".join(left) + ".")
+        else:
+            used = f"All {len(df)} points pass the check ({check})."
         text = (f"**equal-time, {sc}** (`reports/equal-time`; {'; '.join(bits)}; {df.width.iloc[0]}x{df.height.iloc[0]}, "
-                f"max_depth {df.max_depth.iloc[0]}; one run per point): relMSE of the progressive photon map over "
-                "the path tracer's at equal time: "
-                + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms" for _, t, v in sorted(rs, key=lambda x: x[1])) + ". "
-                + equal_time.verdict(rs, "The issue-5 target").replace("**", ""))
-        for est in equal_time._other_estimators(df):
-            er = equal_time.ratios(df, f"{est} ")
-            if er:
-                best = min(er, key=lambda x: x[2])
-                text += (f" {est}: best {best[2]:.2f} at {best[1] * 1e3:.0f} ms; "
-                         + equal_time.goal_verdict(df, est, f"{est} ").replace("**", ""))
-        out += _wrap(text)
+                f"max_depth {df.max_depth.iloc[0]}; one run per point): {used}")
+        if good.empty:
+            text += " No point is left to compare."
+        else:
+            rs = equal_time.ratios(good)
+            text += (" relMSE of the progressive photon map over the path tracer's at equal time: "
+                     + ", ".join(f"{v:.2f} at {t * 1e3:.0f} ms" for _, t, v in sorted(rs, key=lambda x: x[1])) + ". "
+                     + equal_time.verdict(rs, "The issue-5 target").replace("**", ""))
+            for est in equal_time._other_estimators(good):
+                er = equal_time.ratios(good, f"{est} ")
+                if er:
+                    best = min(er, key=lambda x: x[2])
+                    text += (f" {est}: best {best[2]:.2f} at {best[1] * 1e3:.0f} ms; "
+                             + equal_time.goal_verdict(good, est, f"{est} ").replace("**", ""))
+        out += _warned(_wrap(text), _readme_stale(raw, root, cache))
     return out
 
 
-def _h_estimator_study(reports_dir: Path) -> list[str]:
+def _h_estimator_study(reports_dir: Path, root: str | os.PathLike | None = None, cache: dict | None = None) -> list[str]:
     """Issue 14's Conference goal per estimator (reports/estimators/results.csv), if it was run."""
     csv = reports_dir / "estimators" / "results.csv"
     if not csv.is_file():
@@ -1974,16 +2211,16 @@ def _h_estimator_study(reports_dir: Path) -> list[str]:
         return []
     raw = df.to_dict("records")
     bits = [b for b in (_devices_text(raw), _commits_text(raw)) if b]
-    return _wrap(f"**estimators** (`reports/estimators`; {'; '.join(bits)}): " + estimator_study.headline(df))
+    return _warned(_wrap(f"**estimators** (`reports/estimators`; {'; '.join(bits)}): " + estimator_study.headline(df)),
+                   _readme_stale(raw, root, cache))
 
 
-def _h_cluster(reports_dir: Path) -> list[str]:
+def _h_cluster(reports_dir: Path, root: str | os.PathLike | None = None, cache: dict | None = None) -> list[str]:
     """Issue 16's overhead of `--cluster local` over one device (reports/cluster/results.csv), if it was run."""
     csv = reports_dir / "cluster" / "results.csv"
     if not csv.is_file():
         return []
     import pandas as pd
-
     from harness import cluster_overhead
     df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
     head = cluster_overhead.headline(df) if not df.empty else ""
@@ -1992,9 +2229,9 @@ def _h_cluster(reports_dir: Path) -> list[str]:
     raw = df.to_dict("records")
     bits = [b for b in (_devices_text(raw), _commits_text(raw)) if b]
     e = df.iloc[0]
-    return _wrap(f"**cluster** (`reports/cluster`; {'; '.join(bits)}): {e['scene']} {e['width']}x{e['height']}, "
-                 f"{int(e['photons']):,} photons in {e['passes']} passes, `--cluster local` (one pass actor per "
-                 f"GPU) against `--device {e['device']}`: " + head.replace("**", ""))
+    return _warned(_wrap(f"**cluster** (`reports/cluster`; {'; '.join(bits)}): {e['scene']} {e['width']}x{e['height']}, "
+                         f"{int(e['photons']):,} photons in {e['passes']} passes, `--cluster local` (one pass actor per "
+                         f"GPU) against `--device {e['device']}`: " + head.replace("**", "")), _readme_stale(raw, root, cache))
 
 
 def _h_reference(reports_dir: Path) -> list[str]:
@@ -2034,19 +2271,58 @@ def _h_reference(reports_dir: Path) -> list[str]:
     return out
 
 
-def readme_results(reports_dir: str | os.PathLike | None = None) -> str:
+def _readme_stale(raw: list[dict], root, cache: dict | None) -> str:
+    """The stale clause of one README line: its rows' commits against HEAD (what is committed,
+    so the section does not follow uncommitted edits)."""
+    return stale_clause(provenance(raw, root, "HEAD", cache))
+
+
+def _warned(lines: list[str], clause: str) -> list[str]:
+    """A README bullet with the stale clause before it (the same paragraph in Markdown)."""
+    if not clause or not lines:
+        return lines
+    return _wrap(clause) + ["  " + lines[0].removeprefix("- "), *lines[1:]]
+
+
+def _readme_csvs(reports_dir: Path) -> list[Path]:
+    """Every CSV the results section reads."""
+    out = [reports_dir / n / "results.csv" for n in list_experiments()]
+    out += sorted((reports_dir / "equal-time").glob("*.csv"))
+    out += [reports_dir / "estimators" / "results.csv", reports_dir / "cluster" / "results.csv"]
+    return [p for p in out if p.is_file()]
+
+
+def results_commits(reports_dir: str | os.PathLike | None = None) -> list[str]:
+    """The commits recorded by the rows behind the results section ("unknown": none recorded)."""
+    import pandas as pd
+    reports_dir = Path(reports_dir) if reports_dir is not None else REPORTS_DIR
+    commits: dict[str, None] = {}
+    for csv in _readme_csvs(reports_dir):
+        df = pd.read_csv(csv, dtype={"git_commit": str}, usecols=lambda c: c == "git_commit")
+        for c in (df["git_commit"] if "git_commit" in df else ["unknown"]):
+            commits[_commit({"git_commit": c})] = None
+    return list(commits)
+
+
+def readme_results(reports_dir: str | os.PathLike | None = None, root: str | os.PathLike | None = None) -> str:
     """The results section of the top-level README, from the committed results: headline
     numbers only from validated rows, ratios and noise under the report's rules, the device and
-    commit of every experiment. Deterministic: the files alone decide it (not git)."""
+    commit of every experiment, and a stale warning on every line whose rows' commit differs
+    from HEAD of ``root`` (default the project) in MEASURED_CODE. The files and git's HEAD decide
+    it (not the working tree)."""
     reports_dir = Path(reports_dir) if reports_dir is not None else REPORTS_DIR
     L = [*_wrap("Generated by `python -m harness report --readme` from `reports/*/results.csv`, "
-         "`reports/equal-time/*.csv`, `reports/cluster/results.csv` and the image metrics in `reports/*/images/` (a test checks that it "
-         "matches them). Numbers come only from rows that passed a validation that can fail; a ratio is a plain "
-         "number only between validated rows; with several trials a ratio whose ranges overlap is marked "
-         "≈ (within noise). Each `reports/<experiment>/README.md` has the full tables beside the paper's "
-         "numbers, the rows that failed or lack validation, the plots, the raw `results.csv` (device, versions, "
-         "commit and date in every row) and a warning at the top where its rows are stale against the working "
-         "tree's engine/.", first="", rest=""), ""]
+         "`reports/equal-time/*.csv`, `reports/cluster/results.csv` and the image metrics in `reports/*/images/`, "
+         "and git (a test checks that it matches them at HEAD). Numbers come only from rows that passed a "
+         "validation that can fail; a ratio is a plain number only between validated rows; with several trials "
+         "a ratio whose ranges overlap is marked ≈ (within noise). A line starts with ⚠ stale where the code "
+         f"that produced its rows ({_measured_code_text()}) changed between the rows' commit and HEAD, naming "
+         "the files, and with ⚠ staleness unknown where git cannot tell (e.g. a shallow clone that lacks the "
+         "commit): re-run that experiment before trusting its numbers. Each `reports/<experiment>/README.md` has "
+         "the full tables beside the paper's numbers, the rows that failed or lack validation, the plots, the "
+         "raw `results.csv` (device, versions, commit and date in every row) and the same warning at the top "
+         "against the working tree.", first="", rest=""), ""]
+    cache: dict = {}
     names = [n for n in HEADLINE_ORDER if n in list_experiments()] + \
         [n for n in list_experiments() if n not in HEADLINE_ORDER]
     loaded = {}
@@ -2064,17 +2340,19 @@ def readme_results(reports_dir: str | os.PathLike | None = None) -> str:
         fn = _HEADLINES.get(name, _h_generic)
         if name in PEER_HEADLINES:
             others = [r for n, rows in mitsuba.items() if n != name for r in rows]
-            L += fn(exp, raw, ok, others)
+            lines = fn(exp, raw, ok, others)
         else:
-            L += fn(exp, raw, ok)
-    L += _h_equal_time(reports_dir)
-    L += _h_estimator_study(reports_dir)
-    L += _h_cluster(reports_dir)
+            lines = fn(exp, raw, ok)
+        L += _warned(lines, _readme_stale(raw, root, cache))
+    L += _h_equal_time(reports_dir, root, cache)
+    L += _h_estimator_study(reports_dir, root, cache)
+    L += _h_cluster(reports_dir, root, cache)
     L += _h_reference(reports_dir)
     return "\n".join(L).rstrip() + "\n"
 
 
-def update_readme(readme: str | os.PathLike | None = None, reports_dir: str | os.PathLike | None = None) -> bool:
+def update_readme(readme: str | os.PathLike | None = None, reports_dir: str | os.PathLike | None = None,
+                  root: str | os.PathLike | None = None) -> bool:
     """Rewrite the text between the results markers of the README; True if it changed."""
     readme = Path(readme) if readme is not None else README
     text = readme.read_text(encoding="utf-8")
@@ -2082,7 +2360,7 @@ def update_readme(readme: str | os.PathLike | None = None, reports_dir: str | os
         raise PhotonbenchError(f"{readme}: needs one {RESULTS_BEGIN} line before one {RESULTS_END} line")
     head, rest = text.split(RESULTS_BEGIN, 1)
     _, tail = rest.split(RESULTS_END, 1)
-    new = f"{head}{RESULTS_BEGIN}\n{readme_results(reports_dir)}{RESULTS_END}{tail}"
+    new = f"{head}{RESULTS_BEGIN}\n{readme_results(reports_dir, root)}{RESULTS_END}{tail}"
     if new == text:
         return False
     write_atomic_text(readme, new)
@@ -2107,7 +2385,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tiny", action="store_true", help="the --tiny run: reports/<name>/tiny/")
     p.add_argument("--out-dir", metavar="DIR", default=None, help="where README.md and plots go (default reports/<name>/)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse results whose commit's engine/ differs from the working tree (default: mark them stale)")
+                   help="refuse results whose commit's measured code (engine/, harness/measure.py, ...) differs "
+                        "from the working tree (default: mark them stale)")
     p.add_argument("--readme", action="store_true",
                    help="rewrite README.md between <!-- results:begin --> and <!-- results:end --> from reports/")
     p.set_defaults(func=run)
@@ -2121,7 +2400,7 @@ def run(args: argparse.Namespace) -> int:
         exp = load_experiment(args.experiment)
         out = make_report(exp, args.results, args.out_dir, tiny=args.tiny, strict=args.strict)
         if out["stale"]:
-            print(f"warning: {exp.name}: stale results, engine/ differs from the rows' commit ({out['stale']}); "
+            print(f"warning: {exp.name}: stale results, the measured code differs from the rows' commit ({out['stale']}); "
                   f"the README says so", file=sys.stderr)
         print(f"{exp.name}: {out['readme']}" + (f" + {len(out['plots'])} plot(s)" if out["plots"] else ""))
     if args.readme:

@@ -42,6 +42,24 @@ def test_headline_from_the_committed_gpu_rows(tmp_path):
     bad = df.copy()
     bad.loc[bad.index[-1], "identical"] = False
     bad.to_csv(tmp_path / "cluster" / "results.csv", index=False)
-    lines = " ".join(report._h_cluster(tmp_path))
+    lines = " ".join(" ".join(report._h_cluster(tmp_path)).split())  # wrapped lines, one space apart
     assert "**cluster** (`reports/cluster`;" in lines and "NOT all bit-identical" in lines
     assert co.headline(df[df["mode"] == "device"]) == ""
+
+
+def test_headline_applies_the_ratio_rule():
+    """Issue 30: overlapping ranges of the photon passes read ≈ (the committed H100 rows: 0.302-0.316 s
+    against 0.308-0.323 s), ranges apart a plain ratio, and a mode with a differing image no ratio."""
+    rows = []
+    for mode, walls, passes in (("device", (1.0, 1.1, 1.2), (0.30, 0.31, 0.32)),
+                                ("cluster", (2.0, 2.1, 2.2), (0.31, 0.32, 0.33))):
+        rows += [dict(mode=mode, warmup=False, wall_s=w, photon_pass_s=p, identical=True) for w, p in zip(walls, passes)]
+    df = pd.DataFrame(rows)
+    head = co.headline(df)
+    assert "(≈ 1.03x, within noise)" in head and "(1.91x the device's wall time" in head
+    far = df.copy()
+    far.loc[far["mode"] == "cluster", "photon_pass_s"] *= 2
+    assert "(2.06x)" in co.headline(far)
+    bad = df.copy()
+    bad.loc[bad.index[-1], "identical"] = False
+    assert "failed validation" in co.headline(bad) and "NOT all bit-identical" in co.headline(bad)

@@ -110,3 +110,25 @@ def test_goal_verdict_compares_at_the_path_tracers_points_too():
     assert all(v <= 0.5 for _, _, v in equal_time.ratios(df, "nee 256K/pass, 8 spp"))
     text = equal_time.goal_verdict(df, "nee", "nee ")
     assert "not met" in text and "at 380 ms" in text and "(29 to 380 ms)" in text
+
+
+def test_points_are_checked_and_the_check_can_fail():
+    """Issue 30: a point counts only with a finite relMSE and its mean within MEAN_TOLERANCE."""
+    from harness.equal_time import MEAN_TOLERANCE, check_point
+    assert check_point(0.01, 1.0 + MEAN_TOLERANCE / 2)[0]
+    assert not check_point(0.01, 1.3)[0]
+    assert not check_point(float("nan"), 1.0)[0] and not check_point(float("inf"), 1.0)[0]
+    assert not check_point(0.01, float("nan"))[0]
+    assert "mean" in check_point(0.01, 1.0)[1]
+
+
+def test_readme_leaves_unchecked_points_out_of_the_ratios(tmp_path):
+    rows = [dict(scene="cornell-box", method="mitsuba path", setting=s, seconds=0.01 * s, relMSE=0.1 / s,
+                 mean_ratio=1.0, width=8, height=8, max_depth=8, device="cpu", device_name="cpu") for s in (1, 4, 16)]
+    rows += [dict(rows[0], method=f"{equal_time.PROGRESSIVE} 4K/pass", setting=k, seconds=0.02 * k, relMSE=0.01,
+                  mean_ratio=m) for k, m in ((1, 1.0), (2, 1.3))]
+    pd.DataFrame(rows).to_csv(tmp_path / "cornell-box.csv", index=False)
+    equal_time.write_readme(tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "4 of 5 points pass" in text and "| 1.3000 | ✗ |" in text
+    assert "x 2 passes" not in text and "x 1 passes" in text   # the failing point is in no ratio

@@ -268,3 +268,29 @@ def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
     monkeypatch.setattr(measure, "_mitsuba_build", moved)
     bad = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
     assert not bad["validated"] and bad["mismatches"] > 0
+
+
+@pytest.mark.parametrize("builder", ["bvh-sah", "bvh-median"])
+def test_warp_bvh_build_row_is_validated_and_can_fail(builder, monkeypatch):
+    """Issue 30: Warp's BVH build rows are checked like Mitsuba's, by the built BVH's closest hits
+    on a small frame against the reference strategy; wrong reference answers fail the row."""
+    from harness import measure
+    row = measure.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
+    assert row["timed_from"] == "device arrays" and "mesh_query_ray" in row["validation"]
+    real = measure._frame_rays.__wrapped__
+
+    def wrong(*a):
+        out = real(*a)
+        t, p = out["ref"]["closest"]
+        out["ref"]["closest"] = (t * 1.01, p)
+        return out
+    monkeypatch.setattr(measure, "_frame_rays", wrong)
+    bad = measure.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
+    assert not bad["validated"] and bad["mismatches"] > 0
+
+
+def test_kd_build_rows_say_the_upload_is_timed():
+    from harness import measure
+    row = measure.measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
+    assert row["timed_from"].startswith("host arrays")

@@ -1,7 +1,8 @@
 """Fits of figure 7 and the report: every experiment's tiny run becomes a README with the
 paper's numbers beside ours and its plots; errors and failed validation are shown; the rules of
 every report: a ratio only between validated rows, every validation column, the noise band of
-trials, stale results against engine/, and the top-level README's generated results section."""
+trials, stale results against the measured code, and the top-level README's generated results
+section (tests/test_report_truth.py: staleness from git, like-for-like timing and peers, counts)."""
 import math
 import re
 import subprocess
@@ -380,7 +381,8 @@ def test_trials_show_median_and_spread_and_overlap_is_not_a_difference(tmp_path)
               "short-stack": [1500.0, 1550.0, 1520.0]}
     run_experiment(exp, out=out, trials=3, measures={"rays": _noisy(values)}, progress=False)
     text = report.make_report(exp, out, tmp_path / "rep")["readme"].read_text()
-    assert "up to 3 trials each" in text and "Trials: 3 per configuration" in text
+    assert "**configurations:** 3 (9 rows over 3 trials), 0 failed validation" in text
+    assert "Trials: 3 per configuration" in text
     assert _lines(text, "| local-stack / uber | 1,050 (1,000–1,100) |")
     kd = _lines(text, "| kd-restart / uber |")[0]
     assert "1,090 (1,080–1,120)" in kd and "≈ 0.96 (within noise)" in kd
@@ -423,20 +425,26 @@ def repo(tmp_path):
     return root, _git(root, "rev-parse", "--short", "HEAD")
 
 
-def test_engine_changes_against_the_working_tree(repo, tmp_path):
+def test_measured_code_changes_against_the_working_tree(repo, tmp_path):
     root, commit = repo
-    assert report.engine_changes(commit, root) == ([], "")
-    (root / "README.md").write_text("changed, but not engine/\n")
-    assert report.engine_changes(commit, root) == ([], "")
+    changes = report.measured_code_changes
+    assert changes(commit, root) == ([], "")
+    (root / "README.md").write_text("changed, but not the measured code\n")
+    (root / "harness").mkdir()
+    (root / "harness" / "report.py").write_text("the report does not measure\n")
+    assert changes(commit, root) == ([], "")
     (root / "engine" / "a.py").write_text("x = 2\n")
     (root / "engine" / "b.py").write_text("new\n")
-    assert report.engine_changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)"], "")
-    assert report.engine_changes("deadbeef", root) == (None, "commit unknown to git")
-    assert report.engine_changes("unknown", root) == (None, "no commit recorded")
+    (root / "harness" / "measure.py").write_text("new\n")
+    assert changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)", "harness/measure.py (untracked)"], "")
+    assert changes(commit, root, against="HEAD") == ([], "")  # nothing committed since
+    assert changes("deadbeef", root) == (None, "commit unknown to git")
+    assert changes("unknown", root) == (None, "no commit recorded")
     plain = tmp_path / "plain"
     plain.mkdir()
-    files, why = report.engine_changes(commit, plain)
-    assert files is None and "not a git checkout" in why
+    files, why = changes(commit, plain)
+    assert files is None and "not a git checkout" in why and report.git_cannot_tell(why)
+    assert not report.git_cannot_tell("no commit recorded")
 
 
 def test_stale_results_are_marked_and_strict_refuses(repo, tmp_path, monkeypatch):
@@ -450,9 +458,10 @@ def test_stale_results_are_marked_and_strict_refuses(repo, tmp_path, monkeypatch
     (root / "engine" / "a.py").write_text("x = 2\n")
     res = report.make_report(exp, out, tmp_path / "stale", root=root)
     text = res["readme"].read_text()
-    assert "1 engine/ file(s) changed" in res["stale"]
+    assert "1 file(s) of the measured code changed" in res["stale"]
     head = text.split("## Environment")[0]
-    assert "⚠ Stale" in head and f"commit {commit} (6 rows): 1 engine/ file(s) changed since: engine/a.py" in head
+    assert "⚠ Stale" in head and "harness/measure.py" in head
+    assert f"commit {commit} (6 rows): 1 file(s) of the measured code changed since: engine/a.py" in head
     with pytest.raises(PhotonbenchError, match="stale"):
         report.make_report(exp, out, tmp_path / "strict", root=root, strict=True)
     assert not (tmp_path / "strict" / "README.md").exists()
@@ -462,11 +471,12 @@ def test_report_cli_warns_on_stale_results_and_strict_exits_2(tmp_path, monkeypa
     exp = load_experiment(write_toml(tmp_path, MINIMAL))
     out = tmp_path / "r.csv"
     run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
-    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: (["engine/tracer.py"], ""))
+    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: (["engine/tracer.py"], ""))
     args = [str(tmp_path / "exp.toml"), "--results", str(out), "--out-dir", str(tmp_path / "rep")]
     assert report.main(args) == 0
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("warning: mini: stale results") and "1 engine/ file(s)" in err
+    assert err.count("\n") == 1 and err.startswith("warning: mini: stale results")
+    assert "1 file(s) of the measured code" in err
     assert report.main(args + ["--strict"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: mini: stale results")
@@ -507,21 +517,27 @@ def test_equal_time_readme_has_provenance_and_a_correct_verdict(tmp_path, monkey
     rows += [dict(rows[0], method=f"{equal_time.PROGRESSIVE} 1M/pass", setting=k, seconds=t, relMSE=e)
              for k, t, e in ((1, 0.01, 0.3), (4, 0.1, 0.08), (16, 1.0, 0.02))]
     pd.DataFrame(rows).to_csv(tmp_path / "box.csv", index=False)
-    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: ([], ""))
+    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: ([], ""))
     equal_time.write_readme(tmp_path)
     text = (tmp_path / "README.md").read_text()
     assert "not recorded in box.csv: warp_version, mitsuba_version, driver_version, date" in text
     assert "At most 0.5 at 10 ms." in text and "Between 0.5 and 1 (the photon mapper ahead" in text
     assert "1 or above (the path tracer ahead) at 1000 ms." in text
-    monkeypatch.setattr(report, "engine_changes", lambda c, root=None: (["engine/gather.py"], ""))
+    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: (["engine/gather.py"], ""))
     equal_time.write_readme(tmp_path)
     assert "⚠ Stale" in (tmp_path / "README.md").read_text().split("## box")[0]
 
 
 # -- the top-level README's results section -----------------------------------------------------
 def test_committed_readme_results_match_the_committed_reports():
-    """README.md's results section is what `report --readme` makes of the committed CSVs: rerun
-    `python -m harness report --readme` after new results."""
+    """README.md's results section is what `report --readme` makes of the committed CSVs and git
+    at HEAD (its stale warnings): rerun `python -m harness report --readme` after new results or
+    a commit that touches the measured code. Skipped where git cannot check the rows' commits
+    (a shallow clone without them): the warnings could not be told there."""
+    for c in report.results_commits():
+        _, why = report.measured_code_changes(c, against="HEAD")
+        if report.git_cannot_tell(why):
+            pytest.skip(f"the rows' commit {c} cannot be checked by git in this checkout ({why})")
     assert report.readme_section() == report.readme_results()
 
 

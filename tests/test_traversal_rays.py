@@ -115,6 +115,27 @@ def test_mitsuba_peer_on_identical_rays(ray_type):
 
 
 @needs_vector
+def test_mitsuba_peer_is_timed_by_its_kernels_below_its_wall_time():
+    """Issue 30: the Mitsuba peer's median_ms is the GPU (here LLVM) time of its own kernels from
+    Dr.Jit's kernel history, the host clock beside it; the kernels take less than the wall."""
+    import drjit as dr
+    row = measure.measure_mitsuba_rays("cornell-box", 128, 128, ray_type="closest", device="cpu",
+                                       repeats=5, warmup=1)
+    assert row["timing"] == "kernel-history" and row["kernels_timed"] >= 1
+    assert 0 < row["median_ms"] < row["wall_median_ms"]
+    assert row["min_ms"] <= row["median_ms"] and row["wall_min_ms"] <= row["wall_median_ms"]
+    assert row["mrays_per_s"] == pytest.approx(row["rays"] / row["median_ms"] / 1e3)
+    assert not dr.flag(dr.JitFlag.KernelHistory)   # restored
+
+
+def test_our_rows_carry_kernel_and_wall_time():
+    row = measure.measure_rays(*SCENE, ray_type="closest", device="cpu", repeats=3, warmup=0)
+    assert row["timing"] == "host-clock"            # the CPU has no kernel timer
+    assert 0 < row["median_ms"] <= row["wall_median_ms"] * (1 + 1e-9)
+    assert {"wall_min_ms", "wall_p10_ms", "wall_p90_ms"} <= set(row)
+
+
+@needs_vector
 def test_mitsuba_peer_validation_can_fail(monkeypatch):
     """Shadow rays with the wrong t_max (the old bug: Ray3f's third argument is the time) are
     caught: Mitsuba then reports occluders beyond the light."""

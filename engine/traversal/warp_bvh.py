@@ -52,6 +52,25 @@ def bvh_any(accel: KdAccel, side: Side, ray: int, o: wp.vec3, d: wp.vec3, t_min:
     return t_max, int(-1)
 
 
+@wp.kernel
+def _closest_t(mesh: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+               t_max: wp.array(dtype=wp.float32), t: wp.array(dtype=wp.float32)):
+    i = wp.tid()
+    q = wp.mesh_query_ray(mesh, o[i], d[i], t_max[i])
+    t[i] = wp.where(q.result, q.t, wp.inf)
+
+
+def closest_t(mesh: wp.Mesh, o, d, t_max) -> np.ndarray:
+    """Closest-hit distances (inf for a miss) of the rays (numpy or Warp arrays) through a
+    built wp.Mesh: how the bench checks a BVH it timed the build of."""
+    dev = mesh.device
+    o, d = (wp.array(np.asarray(a, np.float32), dtype=wp.vec3, device=dev) for a in (o, d))
+    tm = wp.array(np.minimum(np.asarray(t_max, np.float32), 3.0e38), dtype=wp.float32, device=dev)
+    t = wp.empty(len(tm), dtype=wp.float32, device=dev)
+    wp.launch(_closest_t, len(tm), inputs=[mesh.id, o, d, tm, t], device=dev)
+    return t.numpy()
+
+
 class WarpBvh(TraversalStrategy):
     name = "warp-bvh"
     Params = WarpBvhParams
