@@ -42,8 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.imageio import ImageError, read_exr, to_srgb, write_atomic_bytes
-from harness.metrics import (
+from engine.imageio import ImageError, read_exr, to_srgb, write_atomic_bytes
+from harness.report.metrics import (
     MetricError,
     METRICS,
     check_pair,
@@ -143,7 +143,7 @@ def write_panel(
 
 
 def compare_arrays(test: np.ndarray, ref: np.ndarray) -> dict[str, float]:
-    """:func:`harness.metrics.compute_all` (kept here so callers need one import)."""
+    """:func:`harness.report.metrics.compute_all` (kept here so callers need one import)."""
     return compute_all(test, ref)
 
 

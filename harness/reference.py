@@ -139,7 +139,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
     """
     if threads < 0:
         raise PhotonbenchError(f"--threads must be >= 0 (got {threads})")
-    from harness.imageio import write_exr, write_png
+    from engine.imageio import write_exr, write_png
     from reference.mitsuba import load_mitsuba, render_chunked
     from tqdm import tqdm
 
@@ -232,7 +232,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                                                 as_converted=as_converted)
                        + (f" --tessellation {tessellation!r}" if tessellation is not None else ""),
         }
-        from harness.imageio import write_atomic_text
+        from engine.imageio import write_atomic_text
         write_atomic_text(tmp["sidecar"], json.dumps(meta, indent=1) + "\n")
         _commit_files([(tmp[k], paths[k]) for k in ("variance", "image", "preview", "sidecar")])
     except BaseException:

@@ -241,7 +241,7 @@ def load_reference(scene: str, *, root=None, integrator: str = "path",
     command that regenerates the reference) when there is none or it does not match the
     scene's current content hash, the settings, or its own recorded file hashes.
     """
-    from harness.imageio import ImageError, read_exr
+    from engine.imageio import ImageError, read_exr
     want, scene_hash = resolve_settings(scene, integrator=integrator, max_depth=max_depth,
                                         width=width, height=height,
                                         spp=DEFAULT_SPP if spp is None else spp, seed=seed)

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from harness.compare import write_panel
-from harness.imageio import write_image
-from harness.metrics import METRICS, MetricError, check_pair, relative_error_map
+from engine.imageio import write_image
+from harness.report.metrics import METRICS, MetricError, check_pair, relative_error_map
 
 __all__ = ["assert_image_close"]
 

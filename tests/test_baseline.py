@@ -1,4 +1,4 @@
-"""``bench --baseline OLD.csv [--against NEW.csv]`` (harness.baseline, issue 30): a configuration
+"""``bench --baseline OLD.csv [--against NEW.csv]`` (harness.report.baseline, issue 30): a configuration
 that got slower beyond the noise band, or stopped validating, fails (exit 1, named); one within
 noise passes; environment columns are not part of a configuration; a baseline that cannot be
 used is refused (exit 2, one line) before anything is measured. CPU only, CSVs from pandas."""
@@ -9,7 +9,8 @@ import types
 import pandas as pd
 import pytest
 
-from harness import baseline, bench, cli
+from harness import bench, cli
+from harness.report import baseline
 
 # The column layout of reports/table1/results.csv (a local-stack/uber row of commit cb6999e).
 TEMPLATE = {
@@ -215,9 +216,9 @@ def fake_rays_factory(calls, scale=1.0):
 @pytest.fixture
 def fake_measures(monkeypatch):
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "test123")
-    fake = types.ModuleType("harness.measure")
+    fake = types.ModuleType("harness.bench.measure")
     fake.MEASURES = {}
-    monkeypatch.setitem(sys.modules, "harness.measure", fake)
+    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
     return fake
 
 

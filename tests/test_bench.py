@@ -19,7 +19,7 @@ EXPECTED = {"table1", "stages", "scaling", "split-vs-multipass", "stack-depth", 
             "build"}
 
 
-# -- fake measures: deterministic numbers shaped like harness.measure's ------------------------
+# -- fake measures: deterministic numbers shaped like harness.bench.measure's ------------------------
 def _triangles(scene: str) -> int:
     m = re.fullmatch(r"chairs-(\d+)", scene)
     return 1464 * int(m.group(1)) if m else 36
@@ -300,9 +300,9 @@ def test_missing_measure_kind_is_a_clear_error(tmp_path):
 
 
 def test_cli_runs_and_reports_interrupt(tmp_path, monkeypatch, capsys):
-    fake = types.ModuleType("harness.measure")
+    fake = types.ModuleType("harness.bench.measure")
     fake.MEASURES = dict(FAKE_MEASURES)
-    monkeypatch.setitem(sys.modules, "harness.measure", fake)
+    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
     out = tmp_path / "t.csv"
     assert bench.main(["stages", "--tiny", "--out", str(out)]) == 0
     assert "rows" in capsys.readouterr().out
@@ -501,9 +501,9 @@ def test_no_commit_means_no_run(tmp_path, monkeypatch, capsys):
     with pytest.raises(PhotonbenchError, match="PHOTONBENCH_GIT_COMMIT"):
         run_experiment(exp, out=out, measures={"rays": _recording(calls)}, progress=False)
     assert calls == [] and not out.exists()
-    fake = types.ModuleType("harness.measure")
+    fake = types.ModuleType("harness.bench.measure")
     fake.MEASURES = dict(FAKE_MEASURES)
-    monkeypatch.setitem(sys.modules, "harness.measure", fake)
+    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
     assert bench.main([str(tmp_path / "exp.toml"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "PHOTONBENCH_GIT_COMMIT" in err

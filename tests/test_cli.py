@@ -46,7 +46,7 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
     out = tmp_path / "img.exr"
     assert run_cli("render", "cornell-box-point", "--device", "cpu", "--width", 16, "--height", 16, "--spp", 2, "--out", out) == 0
     assert out.exists() and out.with_suffix(".png").exists()
-    from harness.imageio import read_exr
+    from engine.imageio import read_exr
     img = read_exr(out)
     assert img.shape == (16, 16, 3) and img.mean() > 0
 
@@ -56,7 +56,7 @@ def test_render_in_the_split_layout(tmp_path, capsys):
     assert run_cli("render", "cornell-box", "--strategy", "short-stack/split", "--photons", "20K", "--device", "cpu",
                    "--width", 16, "--height", 16, "--out", out) == 0
     assert "short-stack/split" in capsys.readouterr().out
-    from harness.imageio import read_exr
+    from engine.imageio import read_exr
     assert read_exr(out).mean() > 0
 
 

@@ -1,4 +1,4 @@
-"""Ray cluster (harness/cluster.py) on the CPU: a two-node cluster started here (Ray's
+"""Ray cluster (harness/bench/cluster.py) on the CPU: a two-node cluster started here (Ray's
 cluster_utils.Cluster, one CPU a node); photon passes on it equal the single-process image bit
 for bit, with or without a worker killed mid-pass; an experiment through it gives the rows of a
 local run; an unreachable address, a missing GPU and a worker with other package versions each
@@ -15,7 +15,7 @@ from engine.tracer import Tracer  # noqa: E402
 from harness import cluster as hc  # noqa: E402
 from harness.bench import load_experiment, read_results, run_experiment  # noqa: E402
 from harness.cli import main  # noqa: E402
-from harness.imageio import read_exr  # noqa: E402
+from engine.imageio import read_exr  # noqa: E402
 
 RES = 16
 PARAMS = dict(photons=4000, passes=4, spp=1, seed=3, max_depth=4)

@@ -1,4 +1,4 @@
-"""harness/cluster_overhead.py in its tiny mode on the CPU (one local Ray instance per cluster
+"""harness/studies/cluster_overhead.py in its tiny mode on the CPU (one local Ray instance per cluster
 run): the CSV has a device and a cluster row with bit-identical images, and the report writes
 README.md and the plot from it."""
 import pandas as pd

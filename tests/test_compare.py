@@ -11,9 +11,10 @@ import re
 import numpy as np
 import pytest
 
-from harness import compare, imageio
-from harness.imageio import ImageError
-from harness.metrics import METRICS, MetricError
+from harness import compare
+from engine import imageio
+from engine.imageio import ImageError
+from harness.report.metrics import METRICS, MetricError
 
 from imagecheck import assert_image_close
 

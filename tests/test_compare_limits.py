@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from harness import cli, compare, imageio
+from harness import cli, compare
+from engine import imageio
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""harness/device_pack.py on small fake bundles (nothing downloaded): the parts stay under the
+"""harness/gpu_host/device_pack.py on small fake bundles (nothing downloaded): the parts stay under the
 part size, a bundle is reassembled from stashed parts plus the last one, a corrupted chunk is
 caught, and setup.sh installs into a temporary HOME (a 'dists' bundle skipping what the machine
 already has in a version that satisfies the bundled requirements)."""
@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from harness import device_pack as dp
+from harness.gpu_host import device_pack as dp
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = {"device_pack.py": ROOT / "harness/device_pack.py", "setup.sh": ROOT / "harness/device/setup.sh",
-           "stash.sh": ROOT / "harness/device/stash.sh"}
+SCRIPTS = {"device_pack.py": ROOT / "harness/gpu_host/device_pack.py", "setup.sh": ROOT / "harness/gpu_host/device/setup.sh",
+           "stash.sh": ROOT / "harness/gpu_host/device/stash.sh"}
 PART = 256 * 1024
 
 
@@ -133,7 +133,7 @@ def test_corrupt_chunk_caught(packed, capsys):
 
 def test_pack_script_refuses_unknown_bundle():
     """BUNDLES names only known bundles: anything else is one line and exit 2, before any download."""
-    r = subprocess.run(["bash", str(ROOT / "harness/device_pack.sh")], cwd=ROOT, capture_output=True, text=True,
+    r = subprocess.run(["bash", str(ROOT / "harness/gpu_host/device_pack.sh")], cwd=ROOT, capture_output=True, text=True,
                        env={**os.environ, "BUNDLES": "warp rays"}, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip() == "device_pack.sh: unknown bundle 'rays' (warp ray scenes mitsuba metrics)"

@@ -1,7 +1,7 @@
 """The equal-time study runs end to end at a tiny size and writes its table and plot."""
 import pandas as pd
 
-from harness import equal_time
+from harness.studies import equal_time
 from harness.cli import main
 
 
@@ -114,7 +114,7 @@ def test_goal_verdict_compares_at_the_path_tracers_points_too():
 
 def test_points_are_checked_and_the_check_can_fail():
     """Issue 30: a point counts only with a finite relMSE and its mean within MEAN_TOLERANCE."""
-    from harness.equal_time import MEAN_TOLERANCE, check_point
+    from harness.studies.equal_time import MEAN_TOLERANCE, check_point
     assert check_point(0.01, 1.0 + MEAN_TOLERANCE / 2)[0]
     assert not check_point(0.01, 1.3)[0]
     assert not check_point(float("nan"), 1.0)[0] and not check_point(float("inf"), 1.0)[0]

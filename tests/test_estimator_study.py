@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness import estimator_study as es
+from harness.studies import estimator_study as es
 from harness.cli import main
 
 
@@ -52,8 +52,8 @@ def test_headline_in_readme_results_only_with_csv(tiny_run, tmp_path):
 def test_verdict_fails_a_wrong_image_and_an_overrun():
     """The goal from real metrics: the reference itself meets it, a 30% too bright copy does not
     (and the verdict says by how much), nor does a perfect image over the budget."""
-    from harness.imageio import read_exr
-    from harness.metrics import compute_all
+    from engine.imageio import read_exr
+    from harness.report.metrics import compute_all
     ref = read_exr(es.ROOT / "reference" / "cornell-box" / "path_d8_64x64_spp16384_s0.exr")
     same = compute_all(ref, ref, ("relMSE", "FLIP"))
     assert es.goal_verdict(same["relMSE"], same["FLIP"], 0.5, 1.0)[0]

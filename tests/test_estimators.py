@@ -10,7 +10,7 @@ Thresholds:
 - mean radiance within 2% of the reference's, every pixel included; 64 eye samples per pixel (an
   8x8 jittered grid) because the area light is a few pixels of the image and its edge would
   otherwise move the mean by 1-3% (measured at 16 spp).
-- relMSE (harness.metrics.relmse: mean (t - r)^2 / (r^2 + 0.01)) below the error that Mitsuba's
+- relMSE (harness.report.metrics.relmse: mean (t - r)^2 / (r^2 + 0.01)) below the error that Mitsuba's
   own path tracer would reach at K = 32 spp. Derivation from the reference's noise: the
   reference r is the mean of S = 16,384 independent samples per pixel and v (its variance map)
   the variance of that mean, so one path-tracer sample has variance S v, and a K-spp render,
@@ -29,7 +29,7 @@ from engine.photon import PhotonParams, render_photonmap
 from engine.photon.estimators import ESTIMATORS, estimator_params, get_estimator
 from engine.scene import load_scene
 from engine.tracer import Tracer
-from harness.metrics import mean_ratio, relmse
+from harness.report.metrics import mean_ratio, relmse
 from reference.store import load_reference
 
 RES = 32
@@ -278,7 +278,7 @@ def test_measure_photons_runs_every_estimator():
     """The bench's photons measure takes the estimator (and its parameters) and validates the
     frame against Mitsuba by its mean radiance, as for direct-vis."""
     from engine.mitsuba_util import best_variant
-    from harness.measure import measure_photons
+    from harness.bench.measure import measure_photons
     if best_variant(prefer_cuda=False).startswith("scalar"):
         pytest.skip("needs a vectorised Mitsuba variant for the validation render")
     for est, ep in (("nee", None), ("final-gather", {"gather_rays": 4}), ("sppm", None)):

@@ -9,7 +9,7 @@ versus the host summing them).
 import numpy as np
 import pytest
 
-from harness.agreement import hit_agreement
+from harness.bench.agreement import hit_agreement
 from engine.layouts import valid_pairs
 from engine.scene import load_scene
 from engine.tracer import Tracer
@@ -52,7 +52,7 @@ def test_gpu_trace_matches_mitsuba(name):
 
 
 def test_kernel_attributes_on_gpu():
-    from harness.measure import measure_kernels
+    from harness.bench.measure import measure_kernels
     rows = measure_kernels("local-stack", "split", GPU)["kernels"]
     assert all(r["registers"] > 0 and 0 < r["occupancy"] <= 1 for r in rows)
 
@@ -60,7 +60,7 @@ def test_kernel_attributes_on_gpu():
 def test_photon_map_gpu_matches_mitsuba_path():
     """The CPU test's scene, photons and thresholds (tests/test_photons.py), on the GPU."""
     from engine.photon import render_photonmap
-    from harness.metrics import mean_ratio, relmse
+    from harness.report.metrics import mean_ratio, relmse
     from reference.mitsuba import load_mitsuba, render
     res, depth = 24, 8
     scene = load_scene("cornell-box", res, res)
@@ -93,7 +93,7 @@ def test_photon_map_gpu_layouts_agree(layout):
     """Photon and eye rays through the split and multipass layouts on the GPU: the uber
     layout's image (exactly on the CPU; here up to FMA contraction in other kernels)."""
     from engine.photon import render_photonmap
-    from harness.metrics import mean_ratio
+    from harness.report.metrics import mean_ratio
     scene = load_scene("cornell-glass", 32, 32)
     p = dict(photons=200_000, seed=2, radius=0.05, spp=4, max_depth=6)
     ref, _ = render_photonmap(Tracer(scene, "local-stack", GPU), p, progress=False)

@@ -243,7 +243,7 @@ def test_build_rows_validate_and_can_skip_the_cpu_comparison():
     """The build measure: a kd-gpu row is checked against the cpu builder's tree (SAH ratio,
     same tree); with compare_cpu false (chairs-4096 in experiments/build.toml) by its structure
     alone, and the validation text says so."""
-    from harness.measure import measure_build
+    from harness.bench.measure import measure_build
     row = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0)
     assert row["validated"] and row["sah_vs_cpu"] == pytest.approx(1.0) and row["same_tree_as_cpu"]
     alone = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
@@ -254,7 +254,7 @@ def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
     """The build measure's `mitsuba` builder times Mitsuba's scene construction over the same
     triangles and checks the built scene's hits against the reference strategy; a scene built
     from moved triangles fails that check."""
-    from harness import measure
+    from harness.bench import measure
     row = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
     assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
     assert row["build_ms"] > 0 and row["variant"] and row["structure"]
@@ -274,7 +274,7 @@ def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
 def test_warp_bvh_build_row_is_validated_and_can_fail(builder, monkeypatch):
     """Issue 30: Warp's BVH build rows are checked like Mitsuba's, by the built BVH's closest hits
     on a small frame against the reference strategy; wrong reference answers fail the row."""
-    from harness import measure
+    from harness.bench import measure
     row = measure.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
     assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
     assert row["timed_from"] == "device arrays" and "mesh_query_ray" in row["validation"]
@@ -291,6 +291,6 @@ def test_warp_bvh_build_row_is_validated_and_can_fail(builder, monkeypatch):
 
 
 def test_kd_build_rows_say_the_upload_is_timed():
-    from harness import measure
+    from harness.bench import measure
     row = measure.measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
     assert row["timed_from"].startswith("host arrays")

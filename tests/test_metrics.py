@@ -1,4 +1,4 @@
-"""Metrics on tiny hand-computed images (harness/metrics.py)."""
+"""Metrics on tiny hand-computed images (harness/report/metrics.py)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from harness import metrics as M
-from harness.metrics import MetricError
+from harness.report import metrics as M
+from harness.report.metrics import MetricError
 
 
 def const(value, h=16, w=16):

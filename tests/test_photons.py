@@ -20,7 +20,7 @@ from engine.photon import (PhotonParams, add_photon_args, min_memory_budget, par
 from engine.photon import PHOTON_BYTES, PHOTON_FIELDS, WORK_BYTES, PhotonBlock
 from engine.scene import load_scene
 from engine.tracer import Tracer
-from harness.metrics import mean_ratio, relmse
+from harness.report.metrics import mean_ratio, relmse
 from reference.mitsuba import load_mitsuba, render
 
 RES = 24

@@ -16,7 +16,7 @@ from engine.errors import PhotonbenchError
 from engine.mitsuba_util import LLVM_HINT, variant_works
 from engine.scene import load_scene
 from harness import reference as refverb
-from harness.imageio import read_exr
+from engine.imageio import read_exr
 from reference import store
 from reference.store import MissingReferenceError, Settings, StaleReferenceError, load_reference
 
@@ -156,7 +156,7 @@ def test_cli_main_error_line(tmp_path, capsys):
 
 # -- atomic output ----------------------------------------------------------------------------
 def test_interrupt_leaves_no_file(tmp_path, monkeypatch):
-    import harness.imageio as imageio
+    import engine.imageio as imageio
 
     def boom(*a, **k):
         raise KeyboardInterrupt
@@ -231,7 +231,7 @@ def test_stale_scene_hash(tiny_root, tmp_path):
 
 
 def test_inconsistent_files(tiny_root, tmp_path):
-    from harness.imageio import write_exr
+    from engine.imageio import write_exr
     root = fresh_copy(tiny_root, tmp_path)
     write_exr(root / "cornell-box" / f"{TINY_NAME}_var.exr", np.zeros((16, 16, 3), np.float32))
     with pytest.raises(StaleReferenceError) as e:

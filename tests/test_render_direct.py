@@ -4,7 +4,7 @@ import numpy as np
 from engine.direct import render_direct
 from engine.scene import load_scene
 from engine.tracer import Tracer
-from harness.metrics import mean_ratio, relmse
+from harness.report.metrics import mean_ratio, relmse
 from imagecheck import assert_image_close
 from reference.mitsuba import load_mitsuba, render
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from engine.errors import PhotonbenchError
-from harness import fits, report
+from harness import report
+from harness.report import fits
 from harness.bench import load_experiment, run_experiment
 from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_kernels, fake_rays, write_toml
 
@@ -162,7 +163,7 @@ def test_report_shows_errors_and_failed_validation(tmp_path):
 
 
 def test_report_links_images(tmp_path):
-    from harness.imageio import write_image
+    from engine.imageio import write_image
 
     img = tmp_path / "imgs" / "frame.exr"
     write_image(img, np.full((4, 4, 3), 0.5, np.float32))
@@ -179,7 +180,7 @@ def test_report_links_images(tmp_path):
 
 def test_report_shows_configured_images(tmp_path):
     """[[report.images]]: images made by a command (beside the README) with their captions."""
-    from harness.imageio import write_image
+    from engine.imageio import write_image
     write_image(tmp_path / "rep" / "images" / "shot.exr", np.full((4, 4, 3), 0.5, np.float32))
     toml = MINIMAL + '\n[[report.images]]\nfile = "images/shot.exr"\ncaption = "A frame, 16M photons"\n'
     exp = load_experiment(write_toml(tmp_path, toml))
@@ -436,7 +437,7 @@ def test_measured_code_changes_against_the_working_tree(repo, tmp_path):
     (root / "engine" / "a.py").write_text("x = 2\n")
     (root / "engine" / "b.py").write_text("new\n")
     (root / "harness" / "measure.py").write_text("new\n")
-    assert changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)", "harness/measure.py (untracked)"], "")
+    assert changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)", "harness/bench/measure.py (untracked)"], "")
     assert changes(commit, root, against="HEAD") == ([], "")  # nothing committed since
     assert changes("deadbeef", root) == (None, "commit unknown to git")
     assert changes("unknown", root) == (None, "no commit recorded")
@@ -460,7 +461,7 @@ def test_stale_results_are_marked_and_strict_refuses(repo, tmp_path, monkeypatch
     text = res["readme"].read_text()
     assert "1 file(s) of the measured code changed" in res["stale"]
     head = text.split("## Environment")[0]
-    assert "⚠ Stale" in head and "harness/measure.py" in head
+    assert "⚠ Stale" in head and "harness/bench/measure.py" in head
     assert f"commit {commit} (6 rows): 1 file(s) of the measured code changed since: engine/a.py" in head
     with pytest.raises(PhotonbenchError, match="stale"):
         report.make_report(exp, out, tmp_path / "strict", root=root, strict=True)
@@ -510,7 +511,7 @@ def test_plots_are_written_with_their_names(tmp_path):
 def test_equal_time_readme_has_provenance_and_a_correct_verdict(tmp_path, monkeypatch):
     import pandas as pd
 
-    from harness import equal_time
+    from harness.studies import equal_time
     rows = [dict(scene="box", method="mitsuba path", setting=s, seconds=t, relMSE=e, mean_ratio=1.0, device="cuda:0",
                  device_name="Fake GPU", git_commit="abc1234", width=8, height=8, max_depth=8)
             for s, t, e in ((1, 0.01, 1.0), (16, 0.1, 0.1), (256, 1.0, 0.01))]

@@ -25,7 +25,7 @@ def _commit_all(root, msg) -> str:
 def _equal_time_csv(path, commit="abc1234", bad=None, validated=None):
     """An equal-time study of 3 path points and 3 progressive points (relMSE ratios about 0.3);
     ``bad``: (setting, mean ratio) of a progressive point; ``validated``: a validated column."""
-    from harness import equal_time
+    from harness.studies import equal_time
     rows = [dict(scene="box", method="mitsuba path", setting=s, seconds=t, relMSE=e, mean_ratio=1.0, device="cuda:0",
                  device_name="Fake GPU", git_commit=commit, width=8, height=8, max_depth=8)
             for s, t, e in ((1, 0.01, 1.0), (16, 0.1, 0.1), (256, 1.0, 0.01))]
@@ -56,7 +56,7 @@ def _cluster_csv(path, commit="abc1234", device_pass=(0.302, 0.316, 0.305), clus
 # -- 1. staleness from git ---------------------------------------------------------------------
 def test_staleness_from_git_in_the_reports_and_every_readme_line(repo, tmp_path, monkeypatch):  # noqa: F811
     """Rows carrying the repository's commit: no warning; a commit touching only docs: still none;
-    one touching engine/x.py, then harness/measure.py: every report and README line names the
+    one touching engine/x.py, then harness/bench/measure.py: every report and README line names the
     rows' commit and the files."""
     root, commit = repo
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", commit)
@@ -84,7 +84,7 @@ def test_staleness_from_git_in_the_reports_and_every_readme_line(repo, tmp_path,
     (root / "engine" / "x.py").write_text("y = 1\n")
     _commit_all(root, "engine")
     stale, head, readme = now()
-    assert "⚠ Stale" in head and "harness/measure.py" in head  # the block says what the measured code is
+    assert "⚠ Stale" in head and "harness/bench/measure.py" in head  # the block says what the measured code is
     assert f"commit {commit} ({n_rows} rows): 1 file(s) of the measured code changed since: engine/x.py" in head
     clause = f"- ⚠ stale (measured at {commit}; since changed: engine/x.py)\n  "
     for name in ("**table1**", "**equal-time, box**", "**cluster**"):
@@ -95,8 +95,8 @@ def test_staleness_from_git_in_the_reports_and_every_readme_line(repo, tmp_path,
     (root / "harness" / "measure.py").write_text("timing = 'cuda-events'\n")
     _commit_all(root, "measure")
     stale, head, readme = now()
-    assert "2 file(s) of the measured code changed since: engine/x.py, harness/measure.py" in head
-    assert f"- ⚠ stale (measured at {commit}; since changed: harness/measure.py, engine/x.py)\n  **table1**" in readme
+    assert "2 file(s) of the measured code changed since: engine/x.py, harness/bench/measure.py" in head
+    assert f"- ⚠ stale (measured at {commit}; since changed: harness/bench/measure.py, engine/x.py)\n  **table1**" in readme
     assert "2 file(s) of the measured code changed" in stale
 
 
@@ -126,15 +126,15 @@ def test_staleness_unknown_is_said_plainly(repo, tmp_path):  # noqa: F811
 
 
 def test_stale_clause_lists_a_few_files_then_how_many_more():
-    files = [f"engine/f{i}.py" for i in range(9)] + ["harness/measure.py"]
+    files = [f"engine/f{i}.py" for i in range(9)] + ["harness/bench/measure.py"]
     prov = [{"commit": "cb6999e", "rows": 10, "files": files, "problem": "", "stale": True}]
-    assert report.stale_clause(prov) == ("⚠ stale (measured at cb6999e; since changed: harness/measure.py, "
+    assert report.stale_clause(prov) == ("⚠ stale (measured at cb6999e; since changed: harness/bench/measure.py, "
                                          "engine/f0.py, engine/f1.py, engine/f2.py, engine/f3.py, engine/f4.py "
                                          "and 4 more)")
     prov += [{"commit": "1111111", "rows": 5, "files": [], "problem": "", "stale": False},
              {"commit": "unknown", "rows": 1, "files": None, "problem": "no commit recorded", "stale": True}]
     text = report.stale_clause(prov)
-    assert text.startswith("⚠ stale (measured at cb6999e, 10 of 16 rows; since changed: harness/measure.py")
+    assert text.startswith("⚠ stale (measured at cb6999e, 10 of 16 rows; since changed: harness/bench/measure.py")
     assert text.endswith("; staleness unknown (no commit recorded, 1 of 16 rows)") and "1111111" not in text
     assert report.stale_clause(prov[1:2]) == ""
 

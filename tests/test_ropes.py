@@ -483,7 +483,7 @@ def test_light_leaf_shadow_rays_agree(adv_origin_leaf):
 
 
 def test_light_leaf_rows_validate_by_the_peer_rule():
-    from harness.measure import measure_rays
+    from harness.bench.measure import measure_rays
     row = measure_rays("cornell-box-point", 16, 16, "ropes", "uber", "any", "cpu", repeats=1, warmup=0,
                        strategy_params={"light_leaf": True})
     assert row["validated"] and row["validation"].startswith("hits vs") and "at most" in row["validation"]

@@ -19,8 +19,8 @@ import pytest
 from engine.errors import SceneError
 from engine.scene import DIELECTRIC, MIRROR, load_scene, scene_from_dict
 from engine.tessellate import DEFAULT_REL, geodesic_sphere, sphere_error
-from harness.agreement import hit_agreement
-from harness.metrics import mean_ratio, relmse
+from harness.bench.agreement import hit_agreement
+from harness.report.metrics import mean_ratio, relmse
 from reference.mitsuba import converted_dict, load_mitsuba, ray_intersect, render
 
 RES = 32

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from harness.agreement import hit_agreement
+from harness.bench.agreement import hit_agreement
 from conftest import have_external
 from engine.scene import load_scene
 from engine.tracer import Tracer

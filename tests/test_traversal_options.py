@@ -14,7 +14,7 @@ from engine.traversal import get_strategy
 from engine.traversal.common import STAT_NAMES
 from engine.traversal.local_stack import LocalStack, make_speculative_walk
 from engine.tracer import Tracer
-from harness.measure import PEER_VALIDATION, measure_rays
+from harness.bench.measure import PEER_VALIDATION, measure_rays
 
 DYNAMIC = {"max_blocks": 2, "block_dim": 64, "work_fetch": "dynamic"}
 
@@ -159,7 +159,7 @@ def test_woop_intersection_agrees_with_the_watertight_test(scene, algo, kind):
     """Woop's test finds the watertight test's hits (t within the peers' 1e-4, rays through
     edges excused as for the peers); its inline and indexed records, with the leaf range from
     the node or not, give the same answer bit for bit."""
-    from harness.agreement import hit_agreement
+    from harness.bench.agreement import hit_agreement
     tr = Tracer(scene, algo, "cpu")
     ref = trace(tr, {}, kind)
     got = trace(tr, {"intersection": "woop"}, kind)
@@ -319,12 +319,12 @@ def test_shared_stack_checked():
 
 
 def test_offline_registers_without_a_gpu(capsys):
-    """harness.profile --offline-arch compiles the trace kernels for sm_90 here and reads their
+    """harness.bench.profile --offline-arch compiles the trace kernels for sm_90 here and reads their
     registers, local and static shared memory from the cubin: local-stack's 32-entry stack is
     256 bytes of local memory, ropes needs none; shared_stack=8 adds 8 entries x 256 threads x
     8 bytes of shared memory to local-stack's kernel."""
     import re
-    from harness.profile import main
+    from harness.bench.profile import main
     assert main(["cornell-box", "local-stack", "ropes", "local-stack:shared_stack=8", "--width", "8", "--height", "8",
                  "--ray-types", "closest", "--offline-arch", "90"]) == 0
     row = re.compile(r"^(\S+) .* sm_90\s+(\d+) registers\s+(\d+) B local\s+(\d+) B shared$")
@@ -338,7 +338,7 @@ def test_offline_registers_without_a_gpu(capsys):
 def test_offline_registers_of_a_module_with_several_kernels(capsys):
     """The split layout's shading kernel shares its module with others: each kernel's entry point
     is found by its name in the cubin, and every kernel of the layout gets its line."""
-    from harness.profile import main
+    from harness.bench.profile import main
     assert main(["cornell-box", "local-stack/split", "--width", "8", "--height", "8", "--ray-types", "closest",
                  "--offline-arch", "90"]) == 0
     kernels = [ln.split()[2] for ln in capsys.readouterr().out.splitlines() if "sm_90" in ln]
@@ -347,7 +347,7 @@ def test_offline_registers_of_a_module_with_several_kernels(capsys):
 
 
 def test_profile_spec_takes_the_options():
-    from harness.profile import parse_spec
+    from harness.bench.profile import parse_spec
     algo, layout, sp, lp, kd = parse_spec("local-stack/uber:speculative=true,layout.vector_loads=true,"
                                           "layout.max_blocks=1056,layout.work_fetch=dynamic")
     assert (algo, layout, sp, kd) == ("local-stack", "uber", {"speculative": True}, {})

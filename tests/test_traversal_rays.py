@@ -8,7 +8,7 @@ from engine.errors import PhotonbenchError
 from engine.mitsuba_util import LLVM_HINT, best_variant
 from engine.scene import load_scene
 from engine.tracer import Tracer
-from harness import measure
+from harness.bench import measure
 
 SCENE = ("cornell-box-point", 24, 24)
 VECTOR = best_variant(prefer_cuda=False) != "scalar_rgb"

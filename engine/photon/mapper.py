@@ -483,7 +483,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
     `tracer_or_tracers`: a Tracer, or a list of Tracers of the same scene (one per device;
     passes are dealt round robin). stats: per-stage seconds (eye, emit, trace, index, gather;
     summed over devices), photons emitted / stored, radius per pass, blocks, and so on.
-    `run_passes`: passes rendered elsewhere (harness/cluster.py): called once the passes are
+    `run_passes`: passes rendered elsewhere (harness/bench/cluster.py): called once the passes are
     planned, as run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress,
     t_start) -> (img, stats); the tracers then only lend their scene.
     """

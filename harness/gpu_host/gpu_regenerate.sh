@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # On the GPU machine (after the set-up scripts): the data of every report in one session, from
-# one commit: every experiment (harness/gpu_bench.sh: $OUT/results.tar.gz, resumable across
+# one commit: every experiment (harness/gpu_host/gpu_bench.sh: $OUT/results.tar.gz, resumable across
 # calls on the same machine), the equal-time study with every estimator
 # ($OUT/equal-time.tar.gz), the Conference estimator study ($OUT/estimators.tar.gz) and, where
-# Ray is installed, the cluster overhead ($OUT/cluster.tar.gz). Back here: bash harness/gpu_collect.sh FILES_AT
-#   Usage: PHOTONBENCH_GIT_COMMIT=<short sha> bash harness/gpu_regenerate.sh
+# Ray is installed, the cluster overhead ($OUT/cluster.tar.gz). Back here: bash harness/gpu_host/gpu_collect.sh FILES_AT
+#   Usage: PHOTONBENCH_GIT_COMMIT=<short sha> bash harness/gpu_host/gpu_regenerate.sh
 # In parts (short device leases): EXPERIMENTS="traversal table1" (empty: none) picks the
 # experiments (default: all, the traversal ones first so that a lease cut short keeps them),
 # STUDIES=0 skips the studies, CLUSTER=0 the cluster overhead.
@@ -22,7 +22,7 @@ if [ ! -f "$et/cornell-glass.csv" ]; then
 fi
 (cd "$HOME/results" && tar czf "${OUT:-.}/equal-time.tar.gz" equal-time/*.csv)
 # Issue 14's Conference goal: every estimator within 1 s against the committed reference (needs
-# the metrics bundle: harness/gpu_estimator_study.sh).
+# the metrics bundle: harness/gpu_host/gpu_estimator_study.sh).
 bash "$here/gpu_estimator_study.sh" 1.0
 # Issue 16's cluster overhead (needs the ray bundle), packed as one file ($OUT holds at most 8).
 if [ "${CLUSTER:-1}" != 0 ] && python3 -c "import ray" 2>/dev/null; then

@@ -4,7 +4,7 @@ An experiment reproduces one table or figure of the paper (/work/shared/PAPER.md
 
     [experiment]
     name = "table1"                 # required: [a-z0-9_-]+, names reports/<name>/
-    kind = "rays"                   # required: the measure, a key of harness.measure.MEASURES
+    kind = "rays"                   # required: the measure, a key of harness.bench.measure.MEASURES
     description = "..."             # required
     reference = "Section 2, table"  # required: where in the paper
     notes = "..."                   # optional
@@ -43,7 +43,7 @@ each kind are in :data:`KINDS` (types, required keys, allowed values); strategy 
 layouts and ``strategy_params`` / ``kd_params`` are checked against the engine's registries.
 Every error is one line naming the file, the line and the key.
 
-Each grid point calls ``harness.measure.MEASURES[kind](**params)`` (or the ``measures``
+Each grid point calls ``harness.bench.measure.MEASURES[kind](**params)`` (or the ``measures``
 passed to :func:`run_experiment`) and becomes one row (``kernels`` measures: one row per
 kernel). ``trials = N`` in [fixed] (default 1; [tiny] or ``--trials`` may override it; not a
 parameter of the measures) measures every point N times, interleaved: round 1 runs every
@@ -60,7 +60,7 @@ parameters except ``repeats`` / ``warmup``; a table without ``trial`` is trial 0
 failed are run again). A measure that raises records ``error`` (one line) and the run goes
 on; KeyboardInterrupt stops it.
 
-``--baseline OLD.csv`` (harness.baseline) then compares the run's configurations with those
+``--baseline OLD.csv`` (harness.report.baseline) then compares the run's configurations with those
 of an older results file and exits 1 when any got slower beyond the noise band or stopped
 validating; ``--baseline OLD.csv --against NEW.csv`` compares two files and runs nothing. A
 baseline that cannot be used is refused (exit 2) before anything is measured.
@@ -91,8 +91,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from engine.errors import PhotonbenchError, UnknownNameError
-from harness.imageio import write_atomic_text
-from harness.measure import BUILD_STRUCTURES, RAY_ORDERS
+from engine.imageio import write_atomic_text
+from harness.bench.measure import BUILD_STRUCTURES, RAY_ORDERS
 
 __all__ = [
     "ConfigError", "Param", "KINDS", "META_COLUMNS", "ROOT", "EXPERIMENTS_DIR", "REPORTS_DIR",
@@ -100,7 +100,7 @@ __all__ = [
     "default_results_path", "run_experiment", "read_results", "add_parser", "run", "main",
 ]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENTS_DIR = ROOT / "experiments"
 REPORTS_DIR = ROOT / "reports"
 
@@ -131,7 +131,7 @@ _IMAGE = {
     "height": Param(_I, required=True, minimum=1),
 }
 LAYOUTS = ("uber", "split", "multipass")  # checked against engine.layouts when it imports
-RAY_TYPES = ("primary", "primary+shadow", "closest", "any")  # closest / any: traversal only (harness.measure)
+RAY_TYPES = ("primary", "primary+shadow", "closest", "any")  # closest / any: traversal only (harness.bench.measure)
 _RAY_ORDER = Param(_S, choices=RAY_ORDERS, help="closest / any rays: row-major, 8x4 pixel tiles or Morton (Z) order")
 
 KINDS: dict[str, dict[str, Param]] = {
@@ -778,7 +778,7 @@ def default_results_path(exp: Experiment, tiny: bool = False) -> Path:
 
 def git_commit(required: bool = True) -> str | None:
     """The commit of the code that runs: PHOTONBENCH_GIT_COMMIT where it is set (the GPU machine
-    runs a copy that is not a checkout: harness/gpu_bench.sh documents passing it along), else
+    runs a copy that is not a checkout: harness/gpu_host/gpu_bench.sh documents passing it along), else
     git's HEAD of the project. Where neither tells one, raises (a row never says "unknown"), or
     with ``required=False`` returns None."""
     env = os.environ.get("PHOTONBENCH_GIT_COMMIT", "").strip()
@@ -919,9 +919,9 @@ def read_results(path: str | os.PathLike):
 def _resolve_measures(exp: Experiment, measures: dict | None) -> dict:
     if measures is None:
         try:
-            from harness.measure import MEASURES as measures  # lazy: the lead's module
+            from harness.bench.measure import MEASURES as measures  # lazy: the lead's module
         except ImportError as e:
-            raise PhotonbenchError(f"cannot import harness.measure ({e}); no measures to run") from None
+            raise PhotonbenchError(f"cannot import harness.bench.measure ({e}); no measures to run") from None
     missing = [k for k in exp.kinds if k not in measures]
     if missing:
         raise PhotonbenchError(f"no measure for kind(s) {', '.join(missing)} "
@@ -962,7 +962,7 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     Trials are interleaved: every point's trial 0, then every point's trial 1, ... The CSV is
     rewritten atomically after every point. Without ``resume`` an existing results file is an
     error unless ``overwrite``. ``trials`` overrides the experiment's. ``cluster``: a Ray address
-    (harness.cluster): the points run there as tasks and their rows are written as they finish.
+    (harness.bench.cluster): the points run there as tasks and their rows are written as they finish.
     ``kd_builder``: the kd-tree builder of every point that traces (cpu, gpu, auto).
     """
     import pandas as pd
@@ -1056,11 +1056,11 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
 
 def _preload(points: list, log: Callable[[str], None] | None = None):
     """Compile the kernels of the points to run in parallel first, where their kind has a
-    preload (harness.measure.PRELOADS); a failure here is left to the points themselves."""
-    import harness.measure
+    preload (harness.bench.measure.PRELOADS); a failure here is left to the points themselves."""
+    import harness.bench.measure
     t0 = time.perf_counter()
     n = 0
-    for kind, fn in getattr(harness.measure, "PRELOADS", {}).items():
+    for kind, fn in getattr(harness.bench.measure, "PRELOADS", {}).items():
         params = [dict(p.params) for p in points if p.kind == kind]
         if params:
             with contextlib.suppress(Exception):
@@ -1071,11 +1071,11 @@ def _preload(points: list, log: Callable[[str], None] | None = None):
 
 def _run_on_cluster(exp: Experiment, address: str, todo: list, measures: dict | None, out: Path, env: dict,
                     new_rows: list, table: Callable, progress: bool, announce: Callable):
-    """run_experiment's points as Ray tasks (harness.cluster); every row carries the environment
+    """run_experiment's points as Ray tasks (harness.bench.cluster); every row carries the environment
     of the worker that measured it. Nothing is written before the cluster has passed its checks."""
     from tqdm import tqdm
 
-    from harness import cluster
+    from harness.bench import cluster
     devices = sorted({str(p.params.get("device")) for _, p in todo if str(p.params.get("device", "")).startswith("cuda")})
     with cluster.connect(address, need_gpu=bool(devices), device=", ".join(devices)):
         announce()
@@ -1145,12 +1145,12 @@ def _baseline_first(args: argparse.Namespace):
                                "to run the experiment and compare its results)")
     if against is None and not args.experiment:
         raise PhotonbenchError("--baseline needs an EXPERIMENT to run, or --against NEW.csv to compare with")
-    from harness.baseline import read_table
+    from harness.report.baseline import read_table
     return read_table(baseline, "--baseline")
 
 
 def _baseline_verdict(args: argparse.Namespace, old, new, new_name: str) -> int:
-    from harness.baseline import compare_tables, print_report
+    from harness.report.baseline import compare_tables, print_report
     verdicts, info = compare_tables(old, new)
     return print_report(verdicts, info, old_name=str(args.baseline), new_name=new_name)
 
@@ -1158,7 +1158,7 @@ def _baseline_verdict(args: argparse.Namespace, old, new, new_name: str) -> int:
 def run(args: argparse.Namespace) -> int:
     old = _baseline_first(args)
     if old is not None and args.against is not None:
-        from harness.baseline import read_table
+        from harness.report.baseline import read_table
         return _baseline_verdict(args, old, read_table(args.against, "--against", required=False), str(args.against))
     if not args.experiment:
         for name in list_experiments():

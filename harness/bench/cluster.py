@@ -248,7 +248,7 @@ def _run_point(kind: str, params: dict, measures: dict | None) -> dict:
     """Run on a worker: one grid point, with the worker's own environment."""
     from harness import bench
     if measures is None:
-        from harness.measure import MEASURES as measures
+        from harness.bench.measure import MEASURES as measures
     env, error, measured = None, None, None
     t0 = time.perf_counter()
     if "device" in params:

@@ -2,7 +2,7 @@
 # Runs experiments on the GPU machine into $HOME/results/<experiment>/results.csv (resumable
 # across calls on the same machine: the work tree there is copied afresh each call) and packs
 # them into $OUT/results.tar.gz; the reports are written back here from the CSVs.
-# Usage (on the device, after the setup scripts): bash harness/gpu_bench.sh EXPERIMENT...
+# Usage (on the device, after the setup scripts): bash harness/gpu_host/gpu_bench.sh EXPERIMENT...
 # Set PHOTONBENCH_GIT_COMMIT=$(git rev-parse --short HEAD) in the command: the copy there is no
 # checkout (the bench refuses to run without a commit).
 set -u

@@ -1,7 +1,7 @@
 """Issue 16's number: what `render --cluster local` costs over `render --device cuda:0`.
 
 The same render (Conference, 2M photons in 8 passes, the same seeds) on one device in this
-process and through a local Ray instance (harness/cluster.py: one pass actor per GPU), alternated
+process and through a local Ray instance (harness/bench/cluster.py: one pass actor per GPU), alternated
 for several repeats after a warm-up pair (kernels compiled, caches filled: recorded, marked
 `warmup`, left out of the medians). Each row: wall time (device: tracer build + render;
 cluster: ray.init and the cluster checks + render + ray.shutdown, what the CLI pays beyond
@@ -9,10 +9,10 @@ loading the scene), the render call alone, the photon-pass time (emit + trace + 
 gather, summed over passes, as the workers timed them), compile time, and whether the image is
 bit-identical to the first device image.
 
-  python -m harness.cluster_overhead run --out reports/cluster/results.csv       (on the GPU machine)
-  python -m harness.cluster_overhead run --tiny --out /tmp/t.csv                  (CPU, seconds)
-  python -m harness.cluster_overhead report reports/cluster/results.csv          (README.md + plot)
-harness/gpu_cluster_overhead.sh runs the first on the GPU machine.
+  python -m harness.studies.cluster_overhead run --out reports/cluster/results.csv       (on the GPU machine)
+  python -m harness.studies.cluster_overhead run --tiny --out /tmp/t.csv                  (CPU, seconds)
+  python -m harness.studies.cluster_overhead report reports/cluster/results.csv          (README.md + plot)
+harness/gpu_host/gpu_cluster_overhead.sh runs the first on the GPU machine.
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def _environment(device: str) -> dict:
     from harness.bench import _version, git_commit
     env = {"device_name": platform.processor() or "cpu", "driver_version": "", "gpu_memory_gb": float("nan")}
     try:
-        from harness.measure import environment
+        from harness.bench.measure import environment
         env.update({k: v for k, v in environment(device).items() if k in env})
     except Exception:  # noqa: BLE001  (no CUDA here: the CPU row says so)
         pass
@@ -62,7 +62,7 @@ def run_device(scene, strategy, device, params) -> tuple[np.ndarray, dict]:
 
 
 def run_cluster(scene, strategy, device, params, address: str = "local") -> tuple[np.ndarray, dict]:
-    from harness import cluster
+    from harness.bench import cluster
     t0 = time.perf_counter()
     cm = cluster.connect(address, need_gpu=str(device).startswith("cuda"), device=device)
     cm.__enter__()
@@ -199,8 +199,8 @@ def report(csv: Path, out_dir: Path) -> Path:
               f"- commit(s): {', '.join(sorted(map(str, df['git_commit'].unique())))}",
               f"- date(s): {', '.join(sorted(map(str, df['date'].unique())))}",
               f"- results: `{csv.name}` (one row per run); regenerate with "
-              f"`python -m harness.cluster_overhead report {csv}`", ""]
-    from harness.imageio import write_atomic_text
+              f"`python -m harness.studies.cluster_overhead report {csv}`", ""]
+    from engine.imageio import write_atomic_text
     readme = write_atomic_text(out_dir / "README.md", "\n".join(lines))
     # Plot: median wall time split into connect / render / shutdown, beside the photon passes.
     fig, ax = plt.subplots(figsize=(6, 3.2))
@@ -232,7 +232,7 @@ def report(csv: Path, out_dir: Path) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m harness.cluster_overhead", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m harness.studies.cluster_overhead", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="verb", required=True)
     p = sub.add_parser("run", help="measure (device, cluster) pairs into a CSV")
     p.add_argument("--out", required=True, type=Path)

@@ -1,9 +1,9 @@
 """Traversal kernels for Nsight Compute: trace a scene's frame rays with the given strategies.
 
     ncu --profile-from-start off --launch-count 1 --section ... \
-        python -m harness.profile conference short-stack --ray-types closest
+        python -m harness.bench.profile conference short-stack --ray-types closest
 
-Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.measure's
+Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.bench.measure's
 `closest` camera rays, then the `any` shadow rays) once to count its mismatches against
 local-stack/uber, then `--launches` times. Only those timed launches run inside the CUDA
 profiler range (cuProfilerStart / cuProfilerStop), so `--profile-from-start off` profiles the
@@ -56,7 +56,7 @@ def parse_spec(spec: str) -> tuple[str, str, dict, dict, dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m harness.profile", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m harness.bench.profile", description=__doc__.split("\n")[0])
     ap.add_argument("scene")
     ap.add_argument("strategies", nargs="+", help="ALGO[/LAYOUT][:key=value,...]")
     ap.add_argument("--width", type=int, default=1024)
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    from harness.measure import _frame_rays, _tracer, cache_key, compare_any, compare_hits, device_rays
+    from harness.bench.measure import _frame_rays, _tracer, cache_key, compare_any, compare_hits, device_rays
     device = resolve_device(args.device)
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
@@ -105,7 +105,7 @@ def offline(args) -> int:
     sm_<arch> on the CPU device (the scene only has to build a tracer)."""
     from engine.kernel_info import offline_attributes
     from engine.layouts import get_layout
-    from harness.measure import _tracer, cache_key
+    from harness.bench.measure import _tracer, cache_key
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
         algo, layout, params, lp, kd = parse_spec(spec)

@@ -22,7 +22,7 @@ Report styles (``[report] style``; the default follows the kind):
   paper's ``traversal_pct`` / ``intersection_pct`` / ``rest_pct``; ``stages.png``.
 * ``scaling``: FPS against triangles for each configuration, fits ``a / log N`` and
   ``a / log^2 N`` (anchored at the first point as in figure 7, and least squares) with R^2
-  (harness.fits) over the validated points, the paper's points and its curves;
+  (harness.report.fits) over the validated points, the paper's points and its curves;
   ``scaling.png`` (log x; one panel per fit method, each curve over its own data range).
 * ``photons``: emit / trace / index / gather / total per scene, photon count and passes,
   FPS and seconds beside the paper's (``fps`` or ``seconds``) and the speed-up;
@@ -90,10 +90,10 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import PhotonbenchError
-from harness import fits as _fits
+from harness.report import fits as _fits
 from harness.bench import (KINDS, REPORTS_DIR, ROOT, Experiment, default_results_path, list_experiments,
                            load_experiment, read_results)
-from harness.imageio import write_atomic_bytes, write_atomic_text
+from engine.imageio import write_atomic_bytes, write_atomic_text
 
 __all__ = ["make_report", "default_report_dir", "config_label", "kernel_stage", "paper_matches", "add_parser",
            "run", "main", "Q", "Ratio", "ratio", "within_noise", "validation_state", "validation_columns",
@@ -110,7 +110,7 @@ PHOTON_STAGES = ("eye_ms", "emit_ms", "trace_ms", "index_ms", "gather_ms")
 DETAIL_COLUMNS = ("triangles", "rays", "median_ms", "p10_ms", "p90_ms", "mrays_per_s", "wall_median_ms",
                   "wall_mrays_per_s", "timing", "nodes", "leaves", "triangles_tested",
                   "restarts", "overflows", "max_depth", "registers", "local_bytes", "occupancy")
-# How a rays row's median_ms was taken (its `timing`; harness/measure.py writes it): the kernels'
+# How a rays row's median_ms was taken (its `timing`; harness/bench/measure.py writes it): the kernels'
 # GPU time for us and every peer alike, the host clock beside it as wall_*_ms.
 TIMING_WORDS = {"cuda-events": "CUDA events (the kernels' GPU time)",
                 "kernel-history": "Dr.Jit's kernel history (its kernels' GPU time)",
@@ -1354,9 +1354,9 @@ STYLES = {"table": _style_table, "stages": _style_stages, "scaling": _style_scal
 # -- provenance -----------------------------------------------------------------------------
 # The code that produced a row: the engine and the harness code that measures, checks and times
 # it (a change to any of these can change a number); the report, the CLI and the docs cannot.
-MEASURED_CODE = ("engine/", "harness/measure.py", "harness/bench.py", "harness/agreement.py",
-                 "harness/equal_time.py", "harness/estimator_study.py", "harness/cluster.py",
-                 "harness/cluster_overhead.py", "reference/mitsuba.py")
+MEASURED_CODE = ("engine/", "harness/bench/measure.py", "harness/bench/__init__.py", "harness/bench/agreement.py",
+                 "harness/studies/equal_time.py", "harness/studies/estimator_study.py", "harness/bench/cluster.py",
+                 "harness/studies/cluster_overhead.py", "reference/mitsuba.py")
 # What git says when it cannot check a commit (as opposed to the rows recording none).
 GIT_UNKNOWN = ("git is not available here", "not a git checkout", "commit unknown to git", "git diff failed")
 STALE_FILES_SHOWN = 6   # the README's stale clause names this many files, then "and N more"
@@ -1484,7 +1484,7 @@ def _images(rows: list[dict], out_dir: Path) -> list[str]:
             if "image" not in k or not isinstance(v, str):
                 continue
             p = Path(v)
-            if not p.is_absolute():  # recorded relative to the project (harness/bench.py)
+            if not p.is_absolute():  # recorded relative to the project (harness/bench/__init__.py)
                 p = ROOT / p
             if p.suffix.lower() == ".exr":
                 p = p.with_suffix(".png")
@@ -2145,9 +2145,9 @@ def truthy(v) -> bool:
 
 def equal_time_checked(df):
     """(the points of an equal-time CSV that pass the study's check, [what was left out and why],
-    the check in words): harness.equal_time.check_point, the row's own `validated` where the
+    the check in words): harness.studies.equal_time.check_point, the row's own `validated` where the
     study recorded it (one rule for the study's README and this one)."""
-    from harness.equal_time import check_point, checked
+    from harness.studies.equal_time import check_point, checked
     every, good = checked(df)
     left = []
     for _, r in every[~every["validated"]].iterrows():
@@ -2161,7 +2161,7 @@ def equal_time_checked(df):
 def _h_equal_time(reports_dir: Path, root: str | os.PathLike | None = None, cache: dict | None = None) -> list[str]:
     import pandas as pd
 
-    from harness import equal_time
+    from harness.studies import equal_time
     out = []
     for csv in sorted((reports_dir / "equal-time").glob("*.csv")):
         df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
@@ -2205,7 +2205,7 @@ def _h_estimator_study(reports_dir: Path, root: str | os.PathLike | None = None,
         return []
     import pandas as pd
 
-    from harness import estimator_study
+    from harness.studies import estimator_study
     df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
     if df.empty:
         return []
@@ -2221,7 +2221,7 @@ def _h_cluster(reports_dir: Path, root: str | os.PathLike | None = None, cache: 
     if not csv.is_file():
         return []
     import pandas as pd
-    from harness import cluster_overhead
+    from harness.studies import cluster_overhead
     df = pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})
     head = cluster_overhead.headline(df) if not df.empty else ""
     if not head:
@@ -2385,7 +2385,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tiny", action="store_true", help="the --tiny run: reports/<name>/tiny/")
     p.add_argument("--out-dir", metavar="DIR", default=None, help="where README.md and plots go (default reports/<name>/)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse results whose commit's measured code (engine/, harness/measure.py, ...) differs "
+                   help="refuse results whose commit's measured code (engine/, harness/bench/measure.py, ...) differs "
                         "from the working tree (default: mark them stale)")
     p.add_argument("--readme", action="store_true",
                    help="rewrite README.md between <!-- results:begin --> and <!-- results:end --> from reports/")

@@ -1,4 +1,4 @@
-"""Packages for the GPU machine in parts that fit one call each (harness/device_pack.sh).
+"""Packages for the GPU machine in parts that fit one call each (harness/gpu_host/device_pack.sh).
 
 The GPU machine has Python 3.12, numpy, pandas, matplotlib and torch but no warp-lang, mitsuba,
 drjit or ray, and no network. Each call to it carries the work tree plus at most 64 MiB, so the
@@ -14,7 +14,7 @@ needs only warp carries only the parts warp lies in. manifest.json (in every par
 bundle's chunks with their sizes and sha256, and each whole bundle's sha256.
 
 Stdlib only: the part folders carry a copy of this file, which setup.sh runs there.
-  pack side:   wheels | dists-bundle | split     (harness/device_pack.sh drives them)
+  pack side:   wheels | dists-bundle | split     (harness/gpu_host/device_pack.sh drives them)
   device side: setup                             (setup.sh in the last part)
 """
 from __future__ import annotations
@@ -243,7 +243,7 @@ def assemble(manifest: dict, name: str, here: Path, cache: Path, out: Path) -> P
             data = path.read_bytes()
             if len(data) != c["size"] or hashlib.sha256(data).hexdigest() != c["sha256"]:
                 raise PackError(f"{name}: {c['file']} (part {c['part']}, at {path}) is corrupt or from another "
-                                "packing: run harness/device_pack.sh again and carry the new parts")
+                                "packing: run harness/gpu_host/device_pack.sh again and carry the new parts")
             h.update(data)
             g.write(data)
     if h.hexdigest() != b["sha256"]:

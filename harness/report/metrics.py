@@ -5,7 +5,7 @@ linear-RGB float arrays; lower is better except SSIM (1 = identical) and
 ``mean_ratio`` (1 = same overall brightness).  Inputs are validated by
 :func:`check_pair` (same shape, all finite) and computed in float64.
 
-"Tone-mapped sRGB" below always means :func:`harness.imageio.to_srgb` at
+"Tone-mapped sRGB" below always means :func:`engine.imageio.to_srgb` at
 exposure 0: clip linear values to [0, 1], then the sRGB OETF.  The
 perceptual metrics (SSIM, CIEDE2000) are computed on that display image, so
 they ignore differences above 1.0; relMSE/RMSE/SMAPE/mean_ratio/FLIP work on
@@ -24,7 +24,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from harness.imageio import to_srgb
+from engine.imageio import to_srgb
 
 __all__ = [
     "MetricError",

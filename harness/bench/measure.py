@@ -102,7 +102,7 @@ TRAVERSAL_RAY_TYPES = ("closest", "any")
 # (non-watertight) tests: their hits agree when t is within T_REL_PEER; a hit/miss difference
 # whose hit point lies on a triangle edge (a ray through a ~1-ulp crack of
 # mitsuba.cornell_box()'s corners, or exactly through a shared edge) is excused and counted in
-# `cracks_excused` (harness.agreement); a peer row validates when at most PEER_MISMATCH_FRACTION
+# `cracks_excused` (harness.bench.agreement); a peer row validates when at most PEER_MISMATCH_FRACTION
 # of its rays disagree otherwise. The kd-tree strategies share one watertight test and must
 # agree exactly.
 T_REL_PEER = 1e-4
@@ -281,7 +281,7 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         cmp = (compare_hits(t.numpy(), p.numpy(), t_ref, p_ref) if ray_type == "closest"
                else compare_any(p.numpy(), p_ref))
         if peer and ray_type == "closest":
-            from harness.agreement import hit_agreement
+            from harness.bench.agreement import hit_agreement
             ro, rd, _ = fr_rays["rays"][ray_type]
             a = hit_agreement(sc, ro, rd, t_ref, t.numpy(), rel=T_REL_PEER)
             cmp["mismatches"], cmp["cracks_excused"] = a["disagree"], a["excused"]
@@ -297,7 +297,7 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
         shaded = np.any(fr.colour != ref.colour, axis=-1) & (np.abs(fr.colour - ref.colour).max(-1) >
                                                              1e-4 * np.abs(ref.colour).max(-1) + 1e-12)
         if peer:  # the peer rule on the camera rays, as for closest rays; shading judged where both hit
-            from harness.agreement import hit_agreement
+            from harness.bench.agreement import hit_agreement
             co, cd = sc.camera.pixel_centre_rays()
             a = hit_agreement(sc, co, cd, ref.t.ravel(), fr.t.ravel(), rel=T_REL_PEER)
             cmp["mismatches"], cmp["cracks_excused"] = a["disagree"], a["excused"]
@@ -392,7 +392,7 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
     got = frame()
     cmp = {"mismatches": 0, "shadow_mismatches": 0, "ties": 0, "misses_vs_reference": 0}
     if primary is not None:
-        from harness.agreement import hit_agreement
+        from harness.bench.agreement import hit_agreement
         t = np.array(got[0], np.float32)
         t[~np.isfinite(t) | (t >= 3.0e38)] = np.inf
         t_ref, p_ref = fr["ref"]["closest"]
@@ -564,7 +564,7 @@ def measure_photons(scene: str, width: int = 1024, height: int = 1024, photons=1
         row[f"{k}_ms"] = st.get(f"{k}_s", float("nan")) * 1e3
     row.update(validate_photon_image(img, scene, int(width), int(height), max_depth, st["photons_emitted"], device))
     if image:
-        from harness.imageio import write_image
+        from engine.imageio import write_image
         exr, png = write_image(image, img, half=True)  # for viewing: half floats keep reports small
         row["frame_image"] = str(png)
     return row
@@ -672,7 +672,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
             what += f", and SAH cost at most {SAH_TOLERANCE:g}x the cpu builder's"
         row.update(validated=bool(ok), validation=what)
     elif family == "mitsuba":
-        from harness.agreement import hit_agreement
+        from harness.bench.agreement import hit_agreement
         from reference.mitsuba import ray_intersect
         o, d, _ = fr["rays"]["closest"]
         t, _ = ray_intersect(result, o, d)
@@ -682,7 +682,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
                    validation=f"the built scene's closest hits on a {MITSUBA_BUILD_RAYS}x{MITSUBA_BUILD_RAYS} frame "
                               f"of camera rays: {PEER_VALIDATION}")
     else:  # Warp's BVH: its nodes are not readable from Python, its hits are
-        from harness.agreement import hit_agreement
+        from harness.bench.agreement import hit_agreement
         from engine.traversal.warp_bvh import closest_t
         o, d, tm = fr["rays"]["closest"]
         a = hit_agreement(sc, o, d, fr["ref"]["closest"][0], closest_t(result, o, d, tm), rel=T_REL_PEER)

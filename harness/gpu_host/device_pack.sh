@@ -3,7 +3,7 @@
 # with its dependencies, the external meshes and the metric libraries (OpenEXR, flip-evaluator,
 # colour-science), into parts that each fit one call beside the work tree:
 #   PART = 64 MiB - (tracked + untracked-not-ignored files) - MARGIN_MIB (default 7 MiB).
-# Run from the project root:   bash harness/device_pack.sh
+# Run from the project root:   bash harness/gpu_host/device_pack.sh
 # Writes (git-ignored via .git/info/exclude) .device-parts/p0 ... pN, each with its chunk files,
 # manifest.json, device_pack.py, setup.sh and stash.sh (README, "GPU machine set-up", says which
 # call carries which part). Pack again whenever the tree grows past the margin: the parts are cut
@@ -35,9 +35,9 @@ rc=$cache/ray$RAY
 if want ray && [ ! -f "$rc/ray.tar.xz" ]; then
   mkdir -p "$rc/whl"
   "$venv_py" -m pip freeze > "$rc/pins.txt" 2>/dev/null || : > "$rc/pins.txt"
-  $py harness/device_pack.py wheels "ray[client]==$RAY" --dest "$rc/whl" --pins "$rc/pins.txt" --json "$rc/wheels.json"
+  $py harness/gpu_host/device_pack.py wheels "ray[client]==$RAY" --dest "$rc/whl" --pins "$rc/pins.txt" --json "$rc/wheels.json"
   # ray/jars: Ray's Java workers; ray/rllib: reinforcement learning. Neither is imported here.
-  $py harness/device_pack.py dists-bundle --wheels-json "$rc/wheels.json" --dest "$rc/whl" --out "$rc/ray.tar.xz" \
+  $py harness/gpu_host/device_pack.py dists-bundle --wheels-json "$rc/wheels.json" --dest "$rc/whl" --out "$rc/ray.tar.xz" \
       --exclude ray/jars/ --exclude ray/rllib/
 fi
 
@@ -69,4 +69,4 @@ echo "tree $tree bytes -> part size $part bytes"
 declare -A spec=([warp]="$wm/warp.tar.xz" [ray]="$rc/ray.tar.xz:$rc/wheels.json" [scenes]="$sc@scenes"
                  [mitsuba]="$wm/mitsuba.tar.xz" [metrics]="$mt")
 args=(); for b in warp ray scenes mitsuba metrics; do want $b && args+=("$b=${spec[$b]}"); done
-$py harness/device_pack.py split --out .device-parts --part-size "$part" "${args[@]}"
+$py harness/gpu_host/device_pack.py split --out .device-parts --part-size "$part" "${args[@]}"

@@ -9,7 +9,7 @@ calibration (one pass timed after a warm-up render; passes = budget x SAFETY / t
 renders, and reports the measured GPU time of that final render (the sum of the photon mapper's
 stage times, CUDA events on a GPU; a render over the budget, or far under it, is redone once
 with the passes scaled by its measured time). Each image is compared with the reference
-(relMSE, HDR-FLIP, SSIM, mean ratio; harness/metrics.py). Writes atomically into --out-dir
+(relMSE, HDR-FLIP, SSIM, mean ratio; harness/report/metrics.py). Writes atomically into --out-dir
 (default reports/estimators): results.csv (one row per variant, with device, versions, commit
 and date), <scene>-<variant>.exr/.png, <scene>-panel.png (reference and variants, a crop, the
 relative-error and HDR-FLIP maps) and README.md (table, goal verdicts, panel, stale banner).
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = ROOT / "reports" / "estimators"
 
 # Issue 14's Conference goal: both errors at most these, within the GPU-time budget.
@@ -41,7 +41,7 @@ MAX_PASSES = 100_000
 # name runs 1M photons x 1 eye sample a pass; the `-4spp` variants trade photons for eye
 # samples (256K x 4), as the equal-time study's eye series do (its best cornell-box curves),
 # and final gathering with one gather ray is path tracing's first bounce ending in the map,
-# from the default radius (harness/equal_time.py, ESTIMATOR_SERIES, says why).
+# from the default radius (harness/studies/equal_time.py, ESTIMATOR_SERIES, says why).
 _ONE = dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0)
 _EYE = dict(photons_per_pass=1 << 18, spp=4, radius_scale=2.0)
 PASS_SETTINGS = {
@@ -173,9 +173,9 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=No
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
     from harness.bench import git_commit
-    from harness.equal_time import environment
-    from harness.imageio import write_atomic_text, write_image
-    from harness.metrics import compute_all
+    from harness.studies.equal_time import environment
+    from engine.imageio import write_atomic_text, write_image
+    from harness.report.metrics import compute_all
     from reference.store import load_reference
 
     variants = list(dict.fromkeys(variants or PASS_SETTINGS))
@@ -240,8 +240,8 @@ def write_panel(ref: np.ndarray, images: dict, rows: list[dict], path: Path, cro
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
-    from harness.imageio import to_srgb, write_atomic_bytes
-    from harness.metrics import flip_map, relative_error_map
+    from engine.imageio import to_srgb, write_atomic_bytes
+    from harness.report.metrics import flip_map, relative_error_map
     h, w = ref.shape[:2]
     cx, cy, cw, ch = crop_box(h, w, crop)
     n = 1 + len(images)
@@ -314,7 +314,7 @@ def _tiny(df) -> bool:
 
 
 def write_readme(out_dir) -> Path:
-    from harness.imageio import write_atomic_text
+    from engine.imageio import write_atomic_text
     from harness.report import provenance, provenance_lines
     out_dir = Path(out_dir)
     df = read_results(out_dir)

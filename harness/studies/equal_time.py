@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_study(scene: str, device: str = "best", width: int = 256, height: int = 256, ref_spp: int = 8192,
@@ -42,8 +42,8 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     from engine.photon.estimators import ESTIMATORS
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
-    from harness.imageio import write_atomic_text
-    from harness.metrics import mean_ratio, relmse
+    from engine.imageio import write_atomic_text
+    from harness.report.metrics import mean_ratio, relmse
     from reference.mitsuba import load_mitsuba, render
 
     import warp as wp
@@ -335,7 +335,7 @@ def write_readme(out_dir: Path):
     a warning block where the rows' commit differs from the working tree's engine/."""
     import pandas as pd
 
-    from harness.imageio import write_atomic_text
+    from engine.imageio import write_atomic_text
     frames = [(csv, pd.read_csv(csv, dtype={"git_commit": str, "driver_version": str})) for csv in
               sorted(Path(out_dir).glob("*.csv"))]
     own = any(df.method.str.contains("gather_rays=1", regex=False).any() for _, df in frames)
@@ -430,7 +430,7 @@ def plot(df, path: Path):
                  fontsize=9)
     ax.grid(True, which="both", lw=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    from harness.imageio import atomic_output
+    from engine.imageio import atomic_output
     with atomic_output(path) as f:
         fig.savefig(f, format="png", dpi=130)
 

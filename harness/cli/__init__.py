@@ -6,6 +6,7 @@ outputs are written atomically, so a failed run leaves no partial file.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import sys
@@ -147,7 +148,7 @@ def cmd_trace(args) -> int:
 
 def cmd_render(args) -> int:
     from engine.tracer import Tracer
-    from harness.imageio import write_image
+    from engine.imageio import write_image
     out = _check_out(args.out, (".exr",))
     t0 = time.perf_counter()
     scene = _load(args)
@@ -169,7 +170,7 @@ def cmd_render(args) -> int:
     else:
         from engine.photon import params_from_args, photon_tracers, render_photonmap
         pm = params_from_args(args).replace(layout=layout)
-        if args.cluster:  # passes on a Ray cluster (harness/cluster.py); no tracer on this host
+        if args.cluster:  # passes on a Ray cluster (harness/bench/cluster.py); no tracer on this host
             img, st = _render_on_cluster(args, scene, algo, params, pm, kd)
             tracers = [_Where(", ".join(st["devices"]))]
         else:
@@ -204,7 +205,7 @@ class _Where:
 
 
 def _render_on_cluster(args, scene, algo, params, pm, kd=None):
-    from harness import cluster
+    from harness.bench import cluster
     device = "best" if args.device == "all" else args.device
     with cluster.connect(args.cluster, need_gpu=device.startswith("cuda"), device=device):
         return cluster.render(scene, algo, device, params, pm, progress=not args.quiet, kd_params=kd)
@@ -225,7 +226,7 @@ def cmd_strategies(args) -> int:
 
 
 def cmd_kernels(args) -> int:
-    from harness.measure import measure_kernels
+    from harness.bench.measure import measure_kernels
     algo, layout, params = _strategy(args)
     r = measure_kernels(algo, layout, args.device, ray_type=args.ray_type,
                         kd_params={"builder": args.kd_builder} if args.kd_builder else None)
@@ -234,6 +235,10 @@ def cmd_kernels(args) -> int:
     for k in r["kernels"]:
         print(f"  {k['kernel']:<44s} {k['registers']:>5} {k['local_bytes']:>8} {k['occupancy']:>9.2f}")
     return 0
+
+
+# The verbs whose parsers live in their own modules of this package (harness/cli/<verb>.py).
+VERBS = ("compare", "equal_time", "estimator_study", "reference", "bench", "report")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -274,13 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-type", default="primary+shadow", choices=["primary", "primary+shadow"])
     p.set_defaults(func=cmd_kernels)
 
-    from harness import bench, compare, equal_time, estimator_study, reference, report
-    compare.add_parser(sub)
-    equal_time.add_parser(sub)
-    estimator_study.add_parser(sub)
-    reference.add_parser(sub)
-    bench.add_parser(sub)
-    report.add_parser(sub)
+    for verb in VERBS:   # one module per verb, each registering its parser
+        importlib.import_module(f"harness.cli.{verb}").add_parser(sub)
     return ap
 
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Here, after harness/gpu_regenerate.sh ran on the GPU machine: unpack its tarballs (the
+# Here, after harness/gpu_host/gpu_regenerate.sh ran on the GPU machine: unpack its tarballs (the
 # folder the device tool copied them to) into reports/ and regenerate every report, the
 # equal-time study's and the README's results section.
-#   Usage: bash harness/gpu_collect.sh DIR
+#   Usage: bash harness/gpu_host/gpu_collect.sh DIR
 set -euo pipefail
 dir=${1:?the folder holding results.tar.gz (and equal-time.tar.gz)}
 py=${PYTHON:-.venv/bin/python}
@@ -20,6 +20,6 @@ if [ -f "$dir/estimators.tar.gz" ]; then
 fi
 if [ -f "$dir/cluster.tar.gz" ]; then
   tar xzf "$dir/cluster.tar.gz" -C reports
-  "$py" -m harness.cluster_overhead report reports/cluster/results.csv
+  "$py" -m harness.studies.cluster_overhead report reports/cluster/results.csv
 fi
 "$py" -m harness report --readme

@@ -12,7 +12,7 @@ of the curves, their predictions and R^2 do not depend on it.
 
 Library use::
 
-    from harness.fits import fit_all
+    from harness.report.fits import fit_all
     for f in fit_all(triangles, fps):
         f.label, f.a, f.r2, f.predict([1e6])
 """
