@@ -19,7 +19,9 @@ $(STAMP): pyproject.toml
 demo: system-deps $(STAMP)
 	$(BIN)/python -m harness render cornell-box --out out/demo.exr
 
+# lint-imports: the layering of pyproject.toml's [tool.importlinter] (README, "Architecture")
 test: system-deps $(STAMP)
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
 
 clean:

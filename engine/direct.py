@@ -15,9 +15,9 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraParams, camera_ray_dir
-from .photon.bsdf import cosine_hemisphere, onb_from
+from .sampling import cosine_hemisphere, onb_from
 from .scene import DIFFUSE
-from .textures import Textures, diffuse_albedo, upload_textures
+from .scene.textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
 
 

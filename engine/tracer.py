@@ -13,60 +13,12 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraParams, camera_ray_dir
+from .device import MAX_PIXELS, check_resolution, init_warp, resolve_device  # noqa: F401  (the tracer's own names too)
 from .errors import PhotonbenchError, unknown
 from .traversal import get_strategy
 from .traversal.common import DeviceGeometry, KdAccel, Side, geometric_normal, make_side, upload_kdtree
 
 log = logging.getLogger("photonbench")
-
-# A frame-sized buffer above this many pixels is refused up front (a clear error instead of
-# an allocation failure deep inside Warp).
-MAX_PIXELS = 64 * 1024 * 1024
-
-
-def init_warp():
-    """wp.init() without the driver's 'no CUDA driver' line on CPU-only machines (it is
-    printed by native code, so stderr is silenced at the file-descriptor level)."""
-    import os
-    import sys
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
-    if getattr(init_warp, "done", False):
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            wp.init()
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-    init_warp.done = True
-
-
-def resolve_device(name: str | None) -> str:
-    """'best' (or None): the first CUDA device if Warp sees one, else the CPU."""
-    init_warp()
-    cuda = [d.alias for d in wp.get_cuda_devices()]
-    if name in (None, "", "best"):
-        return cuda[0] if cuda else "cpu"
-    if name == "cuda":
-        name = "cuda:0"
-    known = ["cpu", *cuda]
-    if name not in known:
-        if name.startswith("cuda"):
-            raise PhotonbenchError(f'device "{name}" not available (Warp sees: {", ".join(known)})')
-        raise unknown("device", name, known + ["best"])
-    return name
-
-
-def check_resolution(width: int, height: int):
-    if width <= 0 or height <= 0:
-        raise PhotonbenchError(f"resolution must be positive (got {width}x{height})")
-    if width * height > MAX_PIXELS:
-        raise PhotonbenchError(f"resolution {width}x{height} is too large (at most {MAX_PIXELS} pixels)")
-
 
 def kdtree_for(scene, kd_params=None, progress: bool = False, device: str | None = None):
     """The scene's kd-tree for `device`, from the on-disk cache (keyed by geometry hash, the
@@ -108,7 +60,7 @@ def single_leaf_tree(scene):
 
 
 @functools.cache
-def _primary_kernel(walk):
+def primary_kernel(walk):
     @wp.kernel(module="unique")
     def trace_primary(accel: KdAccel, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
                       prim_out: wp.array(dtype=wp.int32), n_out: wp.array(dtype=wp.vec3), side: Side):
@@ -153,7 +105,7 @@ class Tracer:
 
 
     def primary_kernel(self, stats: bool = False):
-        return _primary_kernel(self.strategy.walk("closest", stats))
+        return primary_kernel(self.strategy.walk("closest", stats))
 
     def trace_primary(self, stats: bool = False) -> dict:
         """One ray through each pixel centre: t (H,W), prim (H,W), normal (H,W,3) [+ counters]."""

@@ -16,7 +16,7 @@ def converted_dict(scene) -> dict:
     area emitter, the point lights, the camera and a path integrator of the scene's
     max_depth. The PLY files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
-    from engine.scenes import write_ply
+    from engine.scene.builtin import write_ply
     m = scene.materials
     folder = cache_dir() / "converted" / scene.content_hash()
     folder.mkdir(parents=True, exist_ok=True)
@@ -40,7 +40,7 @@ def converted_dict(scene) -> dict:
 
     def bitmap(k):
         """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found."""
-        from engine.textures import FILTERS, WRAP_MODES
+        from engine.scene.textures import FILTERS, WRAP_MODES
         off, w, h, wrap, filt = (int(x) for x in scene.tex_info[k])
         path = folder / f"texture{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
         if not path.exists():
@@ -110,7 +110,7 @@ def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None
     (:func:`converted_dict` of ``load_scene(spec, tessellation=...)``) instead of the scene
     as written, so that an image comparison measures the renderer and not the conversion.
     """
-    from engine import scenes
+    from engine.scene import builtin as scenes
     from engine.scene import dict_from_python
     if as_converted:
         from engine.scene import load_scene

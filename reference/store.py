@@ -123,7 +123,7 @@ def parse_settings(text: str) -> Settings:
 
 def scene_dir_name(spec: str) -> str:
     """The folder of a scene's references: the built-in name, or a scene file's stem."""
-    from engine import scenes
+    from engine.scene import builtin as scenes
     if spec in scenes.names() or scenes.parametric(spec):
         return spec
     return Path(spec).stem
@@ -170,7 +170,7 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _display_path(p: Path) -> str:
+def display_path(p: Path) -> str:
     try:
         return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
@@ -194,7 +194,7 @@ def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None
     if as_converted:
         parts += ["--as-converted"]
     if root is not None and Path(root).resolve() != ROOT:
-        parts += ["--root", _display_path(Path(root))]
+        parts += ["--root", display_path(Path(root))]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -261,7 +261,7 @@ def load_reference(scene: str, *, root=None, integrator: str = "path",
         what = "no reference" if len(missing) == 3 else f"incomplete reference (missing {', '.join(missing)})"
         others = [s.string() for s in find_references(scene, root=root, as_converted=as_converted) if s != want]
         found = f" (found: {', '.join(others[:4])}{' ...' if len(others) > 4 else ''})" if others else ""
-        raise MissingReferenceError(f"{what} for {name} in {_display_path(exr.parent)}{found}; "
+        raise MissingReferenceError(f"{what} for {name} in {display_path(exr.parent)}{found}; "
                                     f"render it with: {cmd}")
     try:
         meta = json.loads(side.read_text())

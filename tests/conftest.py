@@ -34,7 +34,7 @@ def pytest_collection_modifyitems(config, items):
 
 
 def have_external(name: str) -> bool:
-    from engine import scenes
+    from engine.scene import builtin as scenes
     from engine.errors import SceneError
     try:
         scenes.find_external(name)

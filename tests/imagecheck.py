@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.compare import write_panel
+from harness.report.compare import write_panel
 from engine.imageio import write_image
 from harness.report.metrics import METRICS, MetricError, check_pair, relative_error_map
 

@@ -9,7 +9,8 @@ import types
 import pandas as pd
 import pytest
 
-from harness import bench, cli
+from harness import cli
+from harness.cli import bench
 from harness.report import baseline
 
 # The column layout of reports/table1/results.csv (a local-stack/uber row of commit cb6999e).
@@ -216,9 +217,9 @@ def fake_rays_factory(calls, scale=1.0):
 @pytest.fixture
 def fake_measures(monkeypatch):
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "test123")
-    fake = types.ModuleType("harness.bench.measure")
+    fake = types.ModuleType("harness.bench.measures")
     fake.MEASURES = {}
-    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
+    monkeypatch.setitem(sys.modules, "harness.bench.measures", fake)
     return fake
 
 

@@ -12,14 +12,15 @@ import pandas as pd
 import pytest
 
 from engine.errors import PhotonbenchError, UnknownNameError
-from harness import bench
+from harness import bench, provenance
 from harness.bench import ConfigError, load_experiment, run_experiment
+from harness.cli import bench as bench_cli
 
 EXPECTED = {"table1", "stages", "scaling", "split-vs-multipass", "stack-depth", "photons", "photon-cells", "registers",
             "build"}
 
 
-# -- fake measures: deterministic numbers shaped like harness.bench.measure's ------------------------
+# -- fake measures: deterministic numbers shaped like harness.bench.measures' -----------------------
 def _triangles(scene: str) -> int:
     m = re.fullmatch(r"chairs-(\d+)", scene)
     return 1464 * int(m.group(1)) if m else 36
@@ -300,23 +301,23 @@ def test_missing_measure_kind_is_a_clear_error(tmp_path):
 
 
 def test_cli_runs_and_reports_interrupt(tmp_path, monkeypatch, capsys):
-    fake = types.ModuleType("harness.bench.measure")
+    fake = types.ModuleType("harness.bench.measures")
     fake.MEASURES = dict(FAKE_MEASURES)
-    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
+    monkeypatch.setitem(sys.modules, "harness.bench.measures", fake)
     out = tmp_path / "t.csv"
-    assert bench.main(["stages", "--tiny", "--out", str(out)]) == 0
+    assert bench_cli.main(["stages", "--tiny", "--out", str(out)]) == 0
     assert "rows" in capsys.readouterr().out
     assert len(pd.read_csv(out)) == len(load_experiment("stages").points(tiny=True))
     # an existing file without --resume: one-line error, exit 2
-    assert bench.main(["stages", "--tiny", "--out", str(out)]) == 2
+    assert bench_cli.main(["stages", "--tiny", "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
 
     def stop(**kw):
         raise KeyboardInterrupt
 
     fake.MEASURES["rays"] = stop
-    assert bench.main(["stages", "--tiny", "--out", str(tmp_path / "u.csv")]) == 130
-    assert bench.main(["--list", "table1"]) == 0
+    assert bench_cli.main(["stages", "--tiny", "--out", str(tmp_path / "u.csv")]) == 130
+    assert bench_cli.main(["--list", "table1"]) == 0
     assert "mitsuba-rays" in capsys.readouterr().out
 
 
@@ -491,25 +492,25 @@ def test_rows_take_the_commit_from_the_environment(tmp_path, monkeypatch):
 
 def test_no_commit_means_no_run(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("PHOTONBENCH_GIT_COMMIT", raising=False)
-    monkeypatch.setattr(bench, "ROOT", tmp_path)  # a directory that is not a git checkout
+    monkeypatch.setattr(provenance, "ROOT", tmp_path)  # a directory that is not a git checkout
     with pytest.raises(PhotonbenchError, match="PHOTONBENCH_GIT_COMMIT"):
-        bench.git_commit()
-    assert bench.git_commit(required=False) is None
+        provenance.git_commit()
+    assert provenance.git_commit(required=False) is None
     exp = load_experiment(write_toml(tmp_path, MINIMAL))
     out = tmp_path / "r.csv"
     calls = []
     with pytest.raises(PhotonbenchError, match="PHOTONBENCH_GIT_COMMIT"):
         run_experiment(exp, out=out, measures={"rays": _recording(calls)}, progress=False)
     assert calls == [] and not out.exists()
-    fake = types.ModuleType("harness.bench.measure")
+    fake = types.ModuleType("harness.bench.measures")
     fake.MEASURES = dict(FAKE_MEASURES)
-    monkeypatch.setitem(sys.modules, "harness.bench.measure", fake)
-    assert bench.main([str(tmp_path / "exp.toml"), "--out", str(out)]) == 2
+    monkeypatch.setitem(sys.modules, "harness.bench.measures", fake)
+    assert bench_cli.main([str(tmp_path / "exp.toml"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "PHOTONBENCH_GIT_COMMIT" in err
     monkeypatch.setenv("PHOTONBENCH_GIT_COMMIT", "unknown")  # not a commit either
     with pytest.raises(PhotonbenchError):
-        bench.git_commit()
+        provenance.git_commit()
 
 
 def test_kd_builder_applies_to_the_kinds_that_trace(tmp_path):
@@ -584,3 +585,51 @@ def test_estimator_grid_key_is_checked_against_the_registry(tmp_path):
     assert "gather_rays must be in 1.." in msg and f"exp.toml:{_line_of(text, 'estimator_params')}:" in msg
     text = PHOTONS_MINIMAL.replace('estimator = ["direct-vis", "nee"]', 'passes = [2]\nestimator_params = [{ x = 1 }]')
     assert "given without an estimator" in _error(tmp_path, text)
+
+
+_G2 = MINIMAL.replace("[grid]", "[[grid]]")
+SCHEMA_ERRORS = [  # (file text, what follows "exp.toml"): the schema's words for each kind of bad value
+    (_G2 + '\n[[grid]]\nkind = 3\nstrategy = ["local-stack"]\n',
+     ":20: [[grid]] #2 kind: expected a string (one kind per block), got 3"),
+    (_G2 + '\n[[grid]]\nkind = "mitsuba-rays"\nstrategy = ["local-stack"]\n',
+     ":21: [[grid]] #2 strategy: unknown parameter for kind mitsuba-rays (known: scene, width, height, ray_type, "
+     "ray_order, device, repeats, warmup)"),
+    (MINIMAL.replace('strategy = ["local-stack", "kd-restart"]', "strategy = []"),
+     ":16: [grid] strategy: empty list (a grid axis needs at least one value)"),
+    (MINIMAL + "width = [0]\n", ":18: [grid] width: must be >= 1, got 0"),
+    (MINIMAL.replace("width = 8", "width = 8.0"), ":9: [fixed] width: expected an integer, got 8.0"),
+    (MINIMAL.replace("[grid]", "[grid]\nwidth = [8]").replace("width = 8\n", 'width = "8"\n'),
+     ':9: [fixed] width: expected an integer, got "8"'),   # checked though every block overrides it
+    (MINIMAL.replace("repeats = 1", "repeats = 1\nstrategy_params = {a = [1]}"),
+     ":14: [fixed] strategy_params: a: expected a scalar, got [1]"),
+    (MINIMAL.replace("repeats = 1", "repeats = 1\nstrategy_params = 3"),
+     ":14: [fixed] strategy_params: expected a table, got 3"),
+    (PHOTONS_MINIMAL.replace("passes = 1", "passes = 1\nphoton_groups = 1.5"),
+     ":14: [fixed] photon_groups: expected a string or an integer or true or false, got 1.5"),
+    (PHOTONS_MINIMAL.replace("passes = 1", "passes = 1\ncell_factor = true"),
+     ":14: [fixed] cell_factor: expected a number, got true"),
+    (MINIMAL.replace('name = "mini"', 'name = "Mini!"'),
+     ':2: [experiment] name: must match [a-z0-9][a-z0-9_-]* (it names reports/<name>/), got "Mini!"'),
+    (MINIMAL.replace('reference = "nowhere"', 'reference = "nowhere"\nauthor = "me"'),
+     ":6: [experiment] author: unknown key (known: name, kind, description, reference, notes)"),
+    (MINIMAL + "\n[foo]\nx = 1\n", ":19: [foo]: unknown table (known tables: experiment, fixed, grid, paper, report, tiny)"),
+    (MINIMAL + "\n[report]\nstyle = 'pie'\n",
+     ':20: [report] style: "pie": report style unknown (known: table, stages, scaling, photons, kernels, build)'),
+    (MINIMAL + "\n[report]\nbaseline = {strategy = ['a']}\n", ':20: [report] baseline: strategy: expected a scalar, got ["a"]'),
+    (MINIMAL + '\n[[report.images]]\nfile = "a.png"\n\n[[report.images]]\nfile = 3\n',
+     ':23: [[report.images]] #2 file: expected a table with file (a path) and caption, got {"file": 3}'),
+    (MINIMAL + "\n[paper]\nfps = 3\n",
+     ":20: [paper] fps: unknown key (known: device, source, notes, results; numbers go in [[paper.results]])"),
+    (MINIMAL + "\n[[paper.results]]\nfps = 3\n",
+     ":19: [[paper.results]] #1: missing or non-string 'work' (e.g. \"this paper\" or \"[2]\")"),
+    (MINIMAL + "\n[[paper.results]]\nwork = 'x'\n\n[[paper.results]]\nwork = 'y'\nnote = 1.5\n",
+     ":24: [[paper.results]] #2 note: expected a string, got 1.5"),
+]
+
+
+@pytest.mark.parametrize("text, expected", SCHEMA_ERRORS)
+def test_schema_errors_name_the_table_the_key_and_the_line(tmp_path, text, expected):
+    """The pydantic models' errors in the file's terms: FILE:LINE: [table] key: problem, the problem
+    saying what the value should be and what it is."""
+    msg = _error(tmp_path, text)
+    assert msg.split("exp.toml", 1)[1] == expected, msg

@@ -12,7 +12,7 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from engine.photon import PhotonParams, render_photonmap  # noqa: E402
 from engine.scene import load_scene  # noqa: E402
 from engine.tracer import Tracer  # noqa: E402
-from harness import cluster as hc  # noqa: E402
+from harness.bench import cluster as hc  # noqa: E402
 from harness.bench import load_experiment, read_results, run_experiment  # noqa: E402
 from harness.cli import main  # noqa: E402
 from engine.imageio import read_exr  # noqa: E402

@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("ray")
 
-from harness import cluster_overhead as co  # noqa: E402
+from harness.studies import cluster_overhead as co  # noqa: E402
 
 
 def test_tiny_cpu_run_and_report(tmp_path):
@@ -29,7 +29,7 @@ def test_headline_from_the_committed_gpu_rows(tmp_path):
     rows, warm-ups left out), and says so when an image was not bit-identical."""
     from pathlib import Path
 
-    from harness import report
+    from harness.studies import readme as study_lines
     committed = Path(__file__).resolve().parents[1] / "reports" / "cluster" / "results.csv"
     if not committed.is_file():
         pytest.skip("no committed cluster results")
@@ -42,7 +42,7 @@ def test_headline_from_the_committed_gpu_rows(tmp_path):
     bad = df.copy()
     bad.loc[bad.index[-1], "identical"] = False
     bad.to_csv(tmp_path / "cluster" / "results.csv", index=False)
-    lines = " ".join(" ".join(report._h_cluster(tmp_path)).split())  # wrapped lines, one space apart
+    lines = " ".join(" ".join(study_lines.cluster_lines(tmp_path)).split())  # wrapped lines, one space apart
     assert "**cluster** (`reports/cluster`;" in lines and "NOT all bit-identical" in lines
     assert co.headline(df[df["mode"] == "device"]) == ""
 

@@ -11,7 +11,9 @@ import re
 import numpy as np
 import pytest
 
-from harness import compare
+from harness.cli import compare as compare_verb
+from harness.cli import main as cli_main
+from harness.report import compare
 from engine import imageio
 from engine.imageio import ImageError
 from harness.report.metrics import METRICS, MetricError
@@ -36,7 +38,7 @@ def pair(tmp_path):
 def cli(argv):
     parser = argparse.ArgumentParser(prog="photonbench")
     sub = parser.add_subparsers(dest="verb", required=True)
-    compare.add_parser(sub)
+    compare_verb.add_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)
 
@@ -256,11 +258,11 @@ def test_cli_errors_propagate_as_value_errors(pair, tmp_path):
         cli(["compare", str(tmp_path / "missing.exr"), str(ref_exr)])
 
 
-def test_standalone_main(pair, tmp_path, capsys):
+def test_cli_main(pair, tmp_path, capsys):
     test_exr, ref_exr, _, _ = pair
-    assert compare.main([str(test_exr), str(ref_exr)]) == 0
+    assert cli_main(["compare", str(test_exr), str(ref_exr)]) == 0
     assert capsys.readouterr().out.startswith("relMSE ")
-    assert compare.main([str(tmp_path / "missing.exr"), str(ref_exr)]) == 2
+    assert cli_main(["compare", str(tmp_path / "missing.exr"), str(ref_exr)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: image file not found") and err.count("\n") == 1
 

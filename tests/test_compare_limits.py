@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from harness import cli, compare
+from harness import cli
+from harness.report import compare
 from engine import imageio
 
 

@@ -1,7 +1,8 @@
 """harness/gpu_host/device_pack.py on small fake bundles (nothing downloaded): the parts stay under the
 part size, a bundle is reassembled from stashed parts plus the last one, a corrupted chunk is
 caught, and setup.sh installs into a temporary HOME (a 'dists' bundle skipping what the machine
-already has in a version that satisfies the bundled requirements)."""
+already has in a version that satisfies the bundled requirements); the py bundle (pydantic) is
+packed whatever BUNDLES says."""
 import io
 import json
 import os
@@ -41,8 +42,13 @@ def packed(tmp_path):
              **_dist("fakedep", "1.0"), "fakedep/fakedep/__init__.py": b"",
              **_dist("pytest", "0.1"), "pytest/pytest_fake_marker.py": b""}
     _tar(tmp_path / "ray.tar.xz", dists)
+    # py as device_pack.sh packs it: pydantic's folder and its dependencies' (the machine has typing-extensions)
+    _tar(tmp_path / "py.tar.xz", {**_dist("fakepydantic", "2.0"), "fakepydantic/fakepydantic/__init__.py": b"",
+                                  **_dist("typing-extensions", "0.1"), "typing-extensions/typing_extensions_fake.py": b""})
     bundles = [{"name": "ray", "path": tmp_path / "ray.tar.xz", "layout": "dists", "primary": ["fakeray"],
                 "requires": {"fakedep": [">=1.0"], "pytest": [">=1.0"]}},
+               {"name": "py", "path": tmp_path / "py.tar.xz", "layout": "dists", "primary": ["fakepydantic"],
+                "requires": {"typing-extensions": [">=4.0"]}},
                {"name": "warp", "path": tmp_path / "warp.tar.xz", "layout": "flat"}]
     m = dp.split(bundles, tmp_path / "parts", PART, SCRIPTS)
     return tmp_path, m
@@ -55,10 +61,12 @@ def test_parts_fit_and_order(packed):
         size = sum(f.stat().st_size for f in (tmp / "parts" / p).iterdir())
         assert size <= PART, (p, size)
         assert {"manifest.json", "setup.sh", "stash.sh", "device_pack.py"} <= {f.name for f in (tmp / "parts" / p).iterdir()}
-    # warp is laid first: it starts in p0, ray follows it
+    # warp is laid first: it starts in p0, py follows it, then ray
     assert m["bundles"]["warp"]["chunks"][0]["part"] == "p0"
+    first = {n: m["parts"].index(b["chunks"][0]["part"]) for n, b in m["bundles"].items()}
+    assert first["warp"] <= first["py"] <= first["ray"]
     assert m["bundles"]["ray"]["chunks"][-1]["part"] == m["parts"][-1]
-    for n in ("warp", "ray"):
+    for n in ("warp", "py", "ray"):
         b = m["bundles"][n]
         assert sum(c["size"] for c in b["chunks"]) == b["size"] == (tmp / f"{n}.tar.xz").stat().st_size
 
@@ -86,7 +94,7 @@ def test_stash_then_setup_installs(packed):
         assert r.returncode == 0, r.stderr
         (proj / ".device-parts" / p).unlink()
     (proj / ".device-parts" / last).symlink_to(tmp / "parts" / last)
-    r = _run(f"source .device-parts/{last}/setup.sh warp ray && python3 -c 'import fakewarp, fakeray, fakedep; "
+    r = _run(f"source .device-parts/{last}/setup.sh warp py ray && python3 -c 'import fakewarp, fakeray, fakedep, fakepydantic; "
              f"print(fakewarp.VERSION)' && echo PP=$PYTHONPATH WC=$WARP_CACHE_PATH UB=$PYTHONUNBUFFERED", home, proj)
     assert r.returncode == 0, r.stderr + r.stdout
     site = home / "device-site"
@@ -94,6 +102,8 @@ def test_stash_then_setup_installs(packed):
     # the machine's own pytest (>= 1.0) is kept, the bundled fake one not installed
     assert not (site / "pytest_fake_marker.py").exists() and (site / "fakedep").is_dir()
     assert "pytest" in r.stdout + r.stderr
+    # and its typing-extensions (>= 4.0): pydantic's own folder installed, the bundled dependency not
+    assert (site / "fakepydantic").is_dir() and not (site / "typing_extensions_fake.py").exists()
     # a later call: the site's own setup.sh only sets the environment
     r = _run("source $HOME/device-site/setup.sh && python3 -c 'import fakewarp, fakeray'", home, tmp / "parts" / last)
     assert r.returncode == 0, r.stderr
@@ -136,5 +146,17 @@ def test_pack_script_refuses_unknown_bundle():
     r = subprocess.run(["bash", str(ROOT / "harness/gpu_host/device_pack.sh")], cwd=ROOT, capture_output=True, text=True,
                        env={**os.environ, "BUNDLES": "warp rays"}, timeout=60)
     assert r.returncode == 2
-    assert r.stderr.strip() == "device_pack.sh: unknown bundle 'rays' (warp ray scenes mitsuba metrics)"
+    assert r.stderr.strip() == "device_pack.sh: unknown bundle 'rays' (warp py ray scenes mitsuba metrics)"
     assert r.stdout == ""
+
+
+def test_py_bundle_is_always_packed(capsys):
+    """Every bench run reads its experiment through pydantic: py is in the default BUNDLES and added to
+    any choice, and the bundles are packed in ORDER (warp, then py) whatever order BUNDLES names them in."""
+    assert dp.selected_bundles([]) == ["warp", "py", "ray", "scenes", "mitsuba", "metrics"] == list(dp.ORDER)
+    assert dp.selected_bundles(["mitsuba", "scenes", "warp"]) == ["warp", "py", "scenes", "mitsuba"]
+    assert dp.selected_bundles(["py", "warp"]) == ["warp", "py"]
+    assert dp.main(["bundles", "warp", "scenes", "mitsuba"]) == 0
+    assert capsys.readouterr().out == "warp py scenes mitsuba\n"
+    with pytest.raises(dp.PackError, match="unknown bundle 'pydantic'"):
+        dp.selected_bundles(["pydantic"])

@@ -41,7 +41,7 @@ def test_tiny_files_and_columns(tiny_run):
 
 
 def test_headline_in_readme_results_only_with_csv(tiny_run, tmp_path):
-    from harness.report import _h_estimator_study
+    from harness.studies.readme import estimator_study_lines as _h_estimator_study
     assert _h_estimator_study(tmp_path) == []
     (tmp_path / "estimators").mkdir()
     (tmp_path / "estimators" / "results.csv").write_text((tiny_run / "results.csv").read_text())

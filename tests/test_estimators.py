@@ -278,7 +278,7 @@ def test_measure_photons_runs_every_estimator():
     """The bench's photons measure takes the estimator (and its parameters) and validates the
     frame against Mitsuba by its mean radiance, as for direct-vis."""
     from engine.mitsuba_util import best_variant
-    from harness.bench.measure import measure_photons
+    from harness.bench.photons import measure_photons
     if best_variant(prefer_cuda=False).startswith("scalar"):
         pytest.skip("needs a vectorised Mitsuba variant for the validation render")
     for est, ep in (("nee", None), ("final-gather", {"gather_rays": 4}), ("sppm", None)):

@@ -53,7 +53,7 @@ style = "photons"
 def test_image_points_keep_their_frames(tmp_path):
     """`image = true`: the frame is kept as EXR + PNG in images/ beside the results and the
     report shows it; paths inside the project are recorded relative to it."""
-    from harness.bench import ROOT, _relative_images
+    from harness.bench.runner import ROOT, relative_images
     toml = tmp_path / "frames.toml"
     toml.write_text(IMAGES)
     csv = tmp_path / "results.csv"
@@ -63,4 +63,4 @@ def test_image_points_keep_their_frames(tmp_path):
     assert len(pngs) == 1 and pngs[0].with_suffix(".exr").is_file()
     assert "![frame_image](../images/" in (tmp_path / "report" / "README.md").read_text()
     inside = {"frame_image": str(ROOT / "reports" / "x" / "images" / "a.png"), "fps": 1.0}
-    assert _relative_images(inside)["frame_image"] == os.path.join("reports", "x", "images", "a.png")
+    assert relative_images(inside)["frame_image"] == os.path.join("reports", "x", "images", "a.png")

@@ -52,7 +52,7 @@ def test_gpu_trace_matches_mitsuba(name):
 
 
 def test_kernel_attributes_on_gpu():
-    from harness.bench.measure import measure_kernels
+    from harness.bench.kernels import measure_kernels
     rows = measure_kernels("local-stack", "split", GPU)["kernels"]
     assert all(r["registers"] > 0 and 0 < r["occupancy"] <= 1 for r in rows)
 

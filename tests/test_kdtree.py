@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.accel import kdtree  # noqa: E402
-from engine.accel.kdtree import LEAF, KdParams, KdTree, build_kdtree  # noqa: E402
+from engine.accel import kdtree, kdtree_cpu  # noqa: E402
+from engine.accel import LEAF, KdParams, KdTree, build_kdtree  # noqa: E402
 from engine.accel.kdtree import node_boxes as kd_node_boxes  # noqa: E402
 
 CONFERENCE = Path("/work/shared/scenes/conference/conference.obj")
@@ -313,7 +313,7 @@ def test_no_perfect_splits_still_conservative():
 
 
 def test_threads_do_not_change_the_tree(monkeypatch):
-    monkeypatch.setattr(kdtree, "_MIN_CHUNK", 16)   # chunk the clipping of these few straddlers too
+    monkeypatch.setattr(kdtree_cpu, "_MIN_CHUNK", 16)   # chunk the clipping of these few straddlers too
     rng = np.random.default_rng(9)
     T = random_soup(rng, 3000, size=0.05)
     a = build_kdtree(T[:, 0], T[:, 1], T[:, 2], KdParams(threads=1))

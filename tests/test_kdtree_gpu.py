@@ -243,7 +243,7 @@ def test_build_rows_validate_and_can_skip_the_cpu_comparison():
     """The build measure: a kd-gpu row is checked against the cpu builder's tree (SAH ratio,
     same tree); with compare_cpu false (chairs-4096 in experiments/build.toml) by its structure
     alone, and the validation text says so."""
-    from harness.bench.measure import measure_build
+    from harness.bench.build import measure_build
     row = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0)
     assert row["validated"] and row["sah_vs_cpu"] == pytest.approx(1.0) and row["same_tree_as_cpu"]
     alone = measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
@@ -254,19 +254,19 @@ def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
     """The build measure's `mitsuba` builder times Mitsuba's scene construction over the same
     triangles and checks the built scene's hits against the reference strategy; a scene built
     from moved triangles fails that check."""
-    from harness.bench import measure
-    row = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
-    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
+    from harness.bench import build
+    row = build.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == build.MITSUBA_BUILD_RAYS ** 2
     assert row["build_ms"] > 0 and row["variant"] and row["structure"]
 
-    real = measure._mitsuba_build
+    real = build.mitsuba_build
 
     def moved(sc, device):
         import dataclasses
         shift = np.float32([0.0, 0.05, 0.0])
         return real(dataclasses.replace(sc, v0=sc.v0 + shift, v1=sc.v1 + shift, v2=sc.v2 + shift), device)
-    monkeypatch.setattr(measure, "_mitsuba_build", moved)
-    bad = measure.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
+    monkeypatch.setattr(build, "mitsuba_build", moved)
+    bad = build.measure_build("chairs-4", "mitsuba", device="cpu", repeats=1, warmup=0)
     assert not bad["validated"] and bad["mismatches"] > 0
 
 
@@ -274,23 +274,23 @@ def test_mitsuba_build_row_is_validated_and_can_fail(monkeypatch):
 def test_warp_bvh_build_row_is_validated_and_can_fail(builder, monkeypatch):
     """Issue 30: Warp's BVH build rows are checked like Mitsuba's, by the built BVH's closest hits
     on a small frame against the reference strategy; wrong reference answers fail the row."""
-    from harness.bench import measure
-    row = measure.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
-    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == measure.MITSUBA_BUILD_RAYS ** 2
+    from harness.bench import build, frames
+    row = build.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
+    assert row["validated"] and row["mismatches"] == 0 and row["rays"] == build.MITSUBA_BUILD_RAYS ** 2
     assert row["timed_from"] == "device arrays" and "mesh_query_ray" in row["validation"]
-    real = measure._frame_rays.__wrapped__
+    real = frames.frame_rays.__wrapped__
 
     def wrong(*a):
         out = real(*a)
         t, p = out["ref"]["closest"]
         out["ref"]["closest"] = (t * 1.01, p)
         return out
-    monkeypatch.setattr(measure, "_frame_rays", wrong)
-    bad = measure.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
+    monkeypatch.setattr(frames, "frame_rays", wrong)
+    bad = build.measure_build("chairs-4", builder, device="cpu", repeats=1, warmup=0)
     assert not bad["validated"] and bad["mismatches"] > 0
 
 
 def test_kd_build_rows_say_the_upload_is_timed():
-    from harness.bench import measure
-    row = measure.measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
+    from harness.bench import build
+    row = build.measure_build("cornell-box", "kd-gpu", device="cpu", repeats=1, warmup=0, compare_cpu=False)
     assert row["timed_from"].startswith("host arrays")

@@ -15,9 +15,10 @@ import pytest
 from engine.errors import PhotonbenchError
 from engine.mitsuba_util import LLVM_HINT, variant_works
 from engine.scene import load_scene
-from harness import reference as refverb
+from harness.cli import reference as refverb
 from engine.imageio import read_exr
 from reference import store
+from reference.render import photonbench_version
 from reference.store import MissingReferenceError, Settings, StaleReferenceError, load_reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,7 +87,9 @@ def test_sidecar_contents(tiny_root):
     assert meta["chunks"] * meta["chunk_spp"] == 4 and meta["chunks"] >= 2
     assert meta["render_seconds"] > 0
     assert meta["scene_hash"] == load_scene("cornell-box", 16, 16).content_hash()
-    assert meta["photonbench_version"] == refverb.photonbench_version() != "unknown"
+    assert meta["photonbench_version"] == photonbench_version() != "unknown"
+    from harness.provenance import git_commit  # the verb passes the code's commit in
+    assert meta["git_commit"] == git_commit(required=False)
     assert meta["settings"] == TINY_NAME
     assert meta["files"]["image"]["sha256"] == store.file_sha256(tiny_root / "cornell-box" / f"{TINY_NAME}.exr")
     assert meta["command"].startswith("python -m harness reference cornell-box --integrator path --max-depth 8 "
@@ -149,7 +152,8 @@ def test_registered_in_harness_cli(tmp_path, capsys):
 
 
 def test_cli_main_error_line(tmp_path, capsys):
-    assert refverb.main([*TINY, "--spp", "1", "--root", str(tmp_path)]) == 2
+    from harness.cli import main
+    assert main(["reference", *TINY, "--spp", "1", "--root", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --spp must be >= 2") and err.count("\n") == 1
 

@@ -12,7 +12,9 @@ import pytest
 
 from engine.errors import PhotonbenchError
 from harness import report
-from harness.report import fits
+from harness.cli import main as cli_main
+from harness.cli import report as report_verb
+from harness.report import fits, headlines, staleness
 from harness.bench import load_experiment, run_experiment
 from test_bench import EXPECTED, FAKE_MEASURES, MINIMAL, fake_kernels, fake_rays, write_toml
 
@@ -92,7 +94,7 @@ def test_every_experiment_reports_end_to_end(name, tmp_path):
     for p in exp.paper_results:   # every paper number is in the report
         for k, v in p.items():
             if isinstance(v, float):
-                assert report._fmt(v) in text, (k, v)
+                assert report.fmt_value(v) in text, (k, v)
 
 
 def test_table1_puts_ours_beside_the_paper_and_peers(tmp_path):
@@ -101,7 +103,7 @@ def test_table1_puts_ours_beside_the_paper_and_peers(tmp_path):
     assert "paper (primary)" in head and "ours/paper (primary)" in head and "ours/paper (primary+shadow)" in head
     row = next(line for line in text.splitlines() if line.startswith("| local-stack / uber |"))
     ours = fake_rays("cornell-box", 32, 32, "local-stack", "uber", "primary")["fps"]
-    assert f"| {report._fmt(ours)} | 12.0 | {ours / 12.0:.2f} |" in row
+    assert f"| {report.fmt_value(ours)} | 12.0 | {ours / 12.0:.2f} |" in row
     assert "| [2] | kd-tree | primary | 16.7 |" in text and "| [5] | BVH | primary | 8.00 |" in text
     assert "warp-bvh[builder=lbvh] / uber" in text and "Mitsuba 3" in text
 
@@ -193,16 +195,21 @@ def test_report_shows_configured_images(tmp_path):
         load_experiment(write_toml(tmp_path, bad))
 
 
+def report_cli(args) -> int:
+    """`photonbench report ARGS` with the CLI's error handling (one line, exit 2)."""
+    return cli_main(["report", *args])
+
+
 def test_report_cli_and_errors(tmp_path, capsys):
     exp = load_experiment("stack-depth")
     out = tmp_path / "results.csv"
     run_experiment(exp, tiny=True, out=out, measures=FAKE_MEASURES, progress=False)
-    assert report.main(["stack-depth", "--results", str(out), "--out-dir", str(tmp_path / "rep")]) == 0
+    assert report_cli(["stack-depth", "--results", str(out), "--out-dir", str(tmp_path / "rep")]) == 0
     assert (tmp_path / "rep" / "README.md").is_file() and "stack-depth" in capsys.readouterr().out
-    assert report.main(["stack-depth", "--results", str(tmp_path / "missing.csv"), "--out-dir", str(tmp_path)]) == 2
+    assert report_cli(["stack-depth", "--results", str(tmp_path / "missing.csv"), "--out-dir", str(tmp_path)]) == 2
     assert "no results" in capsys.readouterr().err
     # a results table of another experiment is refused
-    assert report.main(["table1", "--results", str(out), "--out-dir", str(tmp_path / "x")]) == 2
+    assert report_cli(["table1", "--results", str(out), "--out-dir", str(tmp_path / "x")]) == 2
     assert "stack-depth" in capsys.readouterr().err
 
 
@@ -431,12 +438,13 @@ def test_measured_code_changes_against_the_working_tree(repo, tmp_path):
     changes = report.measured_code_changes
     assert changes(commit, root) == ([], "")
     (root / "README.md").write_text("changed, but not the measured code\n")
-    (root / "harness").mkdir()
-    (root / "harness" / "report.py").write_text("the report does not measure\n")
+    (root / "harness" / "report").mkdir(parents=True)
+    (root / "harness" / "report" / "make.py").write_text("the report does not measure\n")
     assert changes(commit, root) == ([], "")
     (root / "engine" / "a.py").write_text("x = 2\n")
     (root / "engine" / "b.py").write_text("new\n")
-    (root / "harness" / "measure.py").write_text("new\n")
+    (root / "harness" / "bench").mkdir()
+    (root / "harness" / "bench" / "measure.py").write_text("new\n")
     assert changes(commit, root) == (["engine/a.py", "engine/b.py (untracked)", "harness/bench/measure.py (untracked)"], "")
     assert changes(commit, root, against="HEAD") == ([], "")  # nothing committed since
     assert changes("deadbeef", root) == (None, "commit unknown to git")
@@ -461,7 +469,7 @@ def test_stale_results_are_marked_and_strict_refuses(repo, tmp_path, monkeypatch
     text = res["readme"].read_text()
     assert "1 file(s) of the measured code changed" in res["stale"]
     head = text.split("## Environment")[0]
-    assert "⚠ Stale" in head and "harness/bench/measure.py" in head
+    assert "⚠ Stale" in head and "harness/bench/" in head  # the block says what the measured code is
     assert f"commit {commit} (6 rows): 1 file(s) of the measured code changed since: engine/a.py" in head
     with pytest.raises(PhotonbenchError, match="stale"):
         report.make_report(exp, out, tmp_path / "strict", root=root, strict=True)
@@ -472,13 +480,13 @@ def test_report_cli_warns_on_stale_results_and_strict_exits_2(tmp_path, monkeypa
     exp = load_experiment(write_toml(tmp_path, MINIMAL))
     out = tmp_path / "r.csv"
     run_experiment(exp, out=out, measures=FAKE_MEASURES, progress=False)
-    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: (["engine/tracer.py"], ""))
+    monkeypatch.setattr(staleness, "measured_code_changes", lambda c, root=None, against=None: (["engine/tracer.py"], ""))
     args = [str(tmp_path / "exp.toml"), "--results", str(out), "--out-dir", str(tmp_path / "rep")]
-    assert report.main(args) == 0
+    assert report_cli(args) == 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("warning: mini: stale results")
     assert "1 file(s) of the measured code" in err
-    assert report.main(args + ["--strict"]) == 2
+    assert report_cli(args + ["--strict"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: mini: stale results")
 
@@ -518,13 +526,13 @@ def test_equal_time_readme_has_provenance_and_a_correct_verdict(tmp_path, monkey
     rows += [dict(rows[0], method=f"{equal_time.PROGRESSIVE} 1M/pass", setting=k, seconds=t, relMSE=e)
              for k, t, e in ((1, 0.01, 0.3), (4, 0.1, 0.08), (16, 1.0, 0.02))]
     pd.DataFrame(rows).to_csv(tmp_path / "box.csv", index=False)
-    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: ([], ""))
+    monkeypatch.setattr(staleness, "measured_code_changes", lambda c, root=None, against=None: ([], ""))
     equal_time.write_readme(tmp_path)
     text = (tmp_path / "README.md").read_text()
     assert "not recorded in box.csv: warp_version, mitsuba_version, driver_version, date" in text
     assert "At most 0.5 at 10 ms." in text and "Between 0.5 and 1 (the photon mapper ahead" in text
     assert "1 or above (the path tracer ahead) at 1000 ms." in text
-    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None: (["engine/gather.py"], ""))
+    monkeypatch.setattr(staleness, "measured_code_changes", lambda c, root=None, against=None: (["engine/gather.py"], ""))
     equal_time.write_readme(tmp_path)
     assert "⚠ Stale" in (tmp_path / "README.md").read_text().split("## box")[0]
 
@@ -536,10 +544,10 @@ def test_committed_readme_results_match_the_committed_reports():
     a commit that touches the measured code. Skipped where git cannot check the rows' commits
     (a shallow clone without them): the warnings could not be told there."""
     for c in report.results_commits():
-        _, why = report.measured_code_changes(c, against="HEAD")
+        _, why = staleness.measured_code_changes(c, against="HEAD")
         if report.git_cannot_tell(why):
             pytest.skip(f"the rows' commit {c} cannot be checked by git in this checkout ({why})")
-    assert report.readme_section() == report.readme_results()
+    assert report.readme_section() == report_verb.readme_results()
 
 
 def _fake_reports(tmp_path, measures):
@@ -558,7 +566,7 @@ def test_readme_results_follow_the_rules(tmp_path, monkeypatch):
         if kw["strategy"] == "warp-bvh":
             out.update(validated=False, mismatches=1)
         return out
-    text = report.readme_results(_fake_reports(tmp_path / "a", {**FAKE_MEASURES, "rays": bvh_fails}))
+    text = report_verb.readme_results(_fake_reports(tmp_path / "a", {**FAKE_MEASURES, "rays": bvh_fails}))
     assert "**table1** (`reports/table1`; Fake GPU; commit abc1234; " in text
     flat = " ".join(text.split())
     assert "no ratio is claimed (primary: warp-bvh failed validation" in flat
@@ -566,7 +574,7 @@ def test_readme_results_follow_the_rules(tmp_path, monkeypatch):
     assert re.search(r"warp-bvh\[builder=sah\] / uber \(primary, primary\+shadow[a-z, ]*: failed validation\)", flat)
     assert "**photons**" in flat and "target at most 3.3 ms" in flat
     assert "photon trace time of independent photons over coherent groups: cornell-box 1.10x" in flat
-    text = report.readme_results(_fake_reports(tmp_path / "b", FAKE_MEASURES))
+    text = report_verb.readme_results(_fake_reports(tmp_path / "b", FAKE_MEASURES))
     flat = " ".join(text.split())
     assert re.search(r"Best kd-tree / Warp's BVH \(SAH\): [0-9]\.[0-9]{2} \(primary", flat)
     assert "The target of at least 1.5x (issue 12): not reached" in flat
@@ -577,14 +585,14 @@ def test_update_readme_rewrites_only_between_the_markers(tmp_path, monkeypatch):
     reports = _fake_reports(tmp_path, FAKE_MEASURES)
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\nbefore\n{report.RESULTS_BEGIN}\nold claims\n{report.RESULTS_END}\nafter\n")
-    assert report.update_readme(readme, reports) is True
+    assert report_verb.update_readme(readme, reports) is True
     text = readme.read_text()
     assert text.startswith("# x\n\nbefore\n") and text.endswith(f"{report.RESULTS_END}\nafter\n")
-    assert "old claims" not in text and report.readme_section(readme) == report.readme_results(reports)
-    assert report.update_readme(readme, reports) is False
+    assert "old claims" not in text and report.readme_section(readme) == report_verb.readme_results(reports)
+    assert report_verb.update_readme(readme, reports) is False
     readme.write_text("no markers\n")
     with pytest.raises(PhotonbenchError, match="results:begin"):
-        report.update_readme(readme, reports)
+        report_verb.update_readme(readme, reports)
 
 
 def test_config_label_names_layout_parameters_and_ray_order():
@@ -610,8 +618,8 @@ def test_build_report_ratios_and_headline(tmp_path):
     row = next(line for line in text.splitlines() if line.startswith("| chairs-1 |"))
     assert "| 10.00 |" in row and "? bvh-sah not validated" in row
     assert "### The kd-trees" in text
-    raw, _, ok = report._prepare(pd.read_csv(tmp_path / "results.csv"))
-    line = " ".join(x.strip() for x in report._h_build(exp, raw, ok))
+    raw, _, ok = report.prepare_rows(pd.read_csv(tmp_path / "results.csv"))
+    line = " ".join(x.strip() for x in headlines._h_build(exp, raw, ok))
     assert "kd-gpu chairs-1" in line and "speed-up over kd-cpu 10.00x" in line and "SAH cost over kd-cpu's 1;" in line
 
 
@@ -628,7 +636,7 @@ def test_kd_vs_peers_takes_the_faster_mitsuba_run_of_the_same_commit():
     other_commit = {**fast, "git_commit": "def", "mrays_per_s": 200.0}
     (_, _, _, m, _, _), = report.kd_vs_peers([kd, slow], "mrays_per_s", "ray_type", ["closest"], [other_commit])
     assert m is slow
-    text = " ".join(report._peers_text([kd, slow], "mrays_per_s", "ray_type", ["closest"], [fast]))
+    text = " ".join(headlines._peers_text([kd, slow], "mrays_per_s", "ray_type", ["closest"], [fast]))
     assert "1.08 (closest, ropes / uber; Mitsuba as measured in table1, its faster run)" in text and "not reached" in text
 
 

@@ -7,6 +7,9 @@ import pandas as pd
 import pytest
 
 from harness import report
+from harness.cli import report as report_verb
+from harness.studies import readme as study_lines
+from harness.report import headlines, staleness
 from harness.bench import load_experiment, run_experiment
 from test_bench import FAKE_MEASURES, MINIMAL, fake_mitsuba_rays, fake_rays, write_toml
 from test_report import _git, repo  # noqa: F401  (the fixture: a git repository with engine/a.py)
@@ -70,7 +73,7 @@ def test_staleness_from_git_in_the_reports_and_every_readme_line(repo, tmp_path,
 
     def now():
         res = report.make_report(exp, csv, tmp_path / "rep", tiny=True, root=root)
-        return res["stale"], res["readme"].read_text().split("## Environment")[0], report.readme_results(reports, root)
+        return res["stale"], res["readme"].read_text().split("## Environment")[0], report_verb.readme_results(reports, root)
 
     stale, head, readme = now()
     assert stale == "" and "Stale" not in head and "- ⚠" not in readme
@@ -84,15 +87,15 @@ def test_staleness_from_git_in_the_reports_and_every_readme_line(repo, tmp_path,
     (root / "engine" / "x.py").write_text("y = 1\n")
     _commit_all(root, "engine")
     stale, head, readme = now()
-    assert "⚠ Stale" in head and "harness/bench/measure.py" in head  # the block says what the measured code is
+    assert "⚠ Stale" in head and "harness/bench/" in head  # the block says what the measured code is
     assert f"commit {commit} ({n_rows} rows): 1 file(s) of the measured code changed since: engine/x.py" in head
     clause = f"- ⚠ stale (measured at {commit}; since changed: engine/x.py)\n  "
     for name in ("**table1**", "**equal-time, box**", "**cluster**"):
         assert clause + name in readme, name
     assert "**reference**" not in readme  # no images here: nothing else is warned
 
-    (root / "harness").mkdir()
-    (root / "harness" / "measure.py").write_text("timing = 'cuda-events'\n")
+    (root / "harness" / "bench").mkdir(parents=True)
+    (root / "harness" / "bench" / "measure.py").write_text("timing = 'cuda-events'\n")
     _commit_all(root, "measure")
     stale, head, readme = now()
     assert "2 file(s) of the measured code changed since: engine/x.py, harness/bench/measure.py" in head
@@ -108,7 +111,7 @@ def test_the_readme_follows_head_not_the_working_tree(repo, tmp_path, monkeypatc
     reports = tmp_path / "reports"
     _cluster_csv(reports / "cluster" / "results.csv", commit)
     (root / "engine" / "a.py").write_text("x = 2\n")
-    assert "- ⚠" not in report.readme_results(reports, root)
+    assert "- ⚠" not in report_verb.readme_results(reports, root)
     assert report.provenance([{"git_commit": commit}], root)[0]["files"] == ["engine/a.py"]
 
 
@@ -116,11 +119,11 @@ def test_staleness_unknown_is_said_plainly(repo, tmp_path):  # noqa: F811
     root, _ = repo
     reports = tmp_path / "reports"
     _cluster_csv(reports / "cluster" / "results.csv", "deadbee")
-    text = report.readme_results(reports, root)
+    text = report_verb.readme_results(reports, root)
     assert "- ⚠ staleness unknown (measured at deadbee: commit unknown to git)\n  **cluster**" in text
     plain = tmp_path / "plain"
     plain.mkdir()
-    text = report.readme_results(reports, plain)
+    text = report_verb.readme_results(reports, plain)
     assert "⚠ staleness unknown (measured at deadbee: not a git checkout)" in text and str(plain) not in text
     assert set(report.results_commits(reports)) == {"deadbee"}
 
@@ -141,7 +144,7 @@ def test_stale_clause_lists_a_few_files_then_how_many_more():
 
 def test_the_committed_readme_test_skips_where_git_cannot_check(monkeypatch):
     import test_report
-    monkeypatch.setattr(report, "measured_code_changes", lambda c, root=None, against=None:
+    monkeypatch.setattr(staleness, "measured_code_changes", lambda c, root=None, against=None:
                         (None, "commit unknown to git"))
     with pytest.raises(pytest.skip.Exception, match="cannot be checked by git"):
         test_report.test_committed_readme_results_match_the_committed_reports()
@@ -171,7 +174,7 @@ def test_reports_show_kernel_and_wall_times_and_say_how_each_was_taken(tmp_path)
     assert "| median_ms |" in head and "| wall_median_ms | wall_mrays_per_s | timing |" in head
     mit = next(line for line in det.splitlines() if line.startswith("| Mitsuba 3") and "| closest |" in line)
     assert "| 4.00 |" in mit and "| kernel-history |" in mit  # 2 ms of kernels, 4 ms by the host clock
-    flat = _flat(report.readme_results(reports))
+    flat = _flat(report_verb.readme_results(reports))
     assert flat.count("Times: ") == 1
     assert ("Times: ours and Warp's BVH by CUDA events (the kernels' GPU time); Mitsuba by Dr.Jit's kernel history "
             "(its kernels' GPU time); Mitsuba's host-clock figure (launch to synchronisation) in brackets.") in flat
@@ -185,7 +188,7 @@ def test_old_rows_say_the_timing_method_was_not_recorded(tmp_path):
     exp = load_experiment("table1")
     reports = tmp_path / "reports"
     run_experiment(exp, tiny=True, out=reports / "table1" / "results.csv", measures=FAKE_MEASURES, progress=False)
-    flat = _flat(report.readme_results(reports))
+    flat = _flat(report_verb.readme_results(reports))
     assert flat.count("Timing method not recorded (older rows: Mitsuba by host clock).") == 1
     assert "[wall clock" not in flat
 
@@ -224,7 +227,7 @@ def test_table1_headline_sets_no_mitsuba_primary_row_against_a_frame(tmp_path):
     reports = tmp_path / "reports"
     run_experiment(exp, tiny=True, out=reports / "table1" / "results.csv",
                    measures={**FAKE_MEASURES, "mitsuba-rays": fast_mitsuba}, progress=False)
-    flat = _flat(report.readme_results(reports))
+    flat = _flat(report_verb.readme_results(reports))
     mit = flat.split("Best kd-tree / Mitsuba 3: ")[1].split(". ")[0]
     assert "(closest" in mit and "(any" in mit and "primary" not in mit
     assert "traversal only: closest" in flat and "primary 1,000,000" not in flat
@@ -251,9 +254,9 @@ def test_our_best_is_never_warp_bvh_or_mitsuba(tmp_path):
     assert body and all("warp-bvh" not in line and "Mitsuba" not in line for line in body)
     peers = text.split("### Best kd-tree configuration against the peers")[1].split("###")[0]
     assert all("warp-bvh" not in line.split("|")[2] for line in peers.splitlines() if line.startswith("| primary"))
-    flat = _flat(report.readme_results(reports))
+    flat = _flat(report_verb.readme_results(reports))
     assert "Validated uber kernels" in flat and "warp-bvh" not in flat.split("The paper")[0]
-    body = report.kd_vs_peers(report._prepare(pd.read_csv(csv))[2])
+    body = report.kd_vs_peers(report.prepare_rows(pd.read_csv(csv))[2])
     assert body and all(best["strategy"] != "warp-bvh" and best["kind"] == "rays" for _, best, *_ in body)
 
 
@@ -278,9 +281,9 @@ def test_counts_are_configurations_with_their_rows_and_trials(tmp_path):
     assert ("**configurations:** 2 (9 rows over 3 trials), 1 failed validation; 3 rows ended in an error "
             "(1 configuration)") in readme
     assert readme.count("| kd-restart / uber | cornell-box | primary |") == 1  # the failed-validation table
-    raw, _, ok = report._prepare(pd.read_csv(out))
-    assert "2 configurations (1 validated)" in _flat(" ".join(report._h_generic(exp, raw, ok)))
-    assert "2 configurations (1 validated)" in _flat(" ".join(report._h_traversal(exp, raw, ok)))
+    raw, _, ok = report.prepare_rows(pd.read_csv(out))
+    assert "2 configurations (1 validated)" in _flat(" ".join(headlines._h_generic(exp, raw, ok)))
+    assert "2 configurations (1 validated)" in _flat(" ".join(headlines._h_traversal(exp, raw, ok)))
 
 
 # -- 6. build: where the clock started, and the BVH rows' validation ---------------------------------
@@ -298,68 +301,68 @@ def _build_rows(timed_from: bool, bvh_validated):
             if timed_from:
                 r["timed_from"] = "device arrays" if b.startswith("bvh") else "host arrays (upload inside the timed build)"
             rows.append(r)
-    return report._prepare(pd.DataFrame(rows))
+    return report.prepare_rows(pd.DataFrame(rows))
 
 
 def test_build_says_where_the_clock_started_and_follows_the_bvh_validation(tmp_path):
     exp = load_experiment("build")
     raw, _, ok = _build_rows(timed_from=True, bvh_validated=True)
-    lines, _ = report._style_build(exp, ok, tmp_path)
+    lines, _ = report.STYLES["build"](exp, ok, tmp_path)
     assert ("Where the triangles were when the clock started, as the rows record it: kd-cpu, kd-gpu: host arrays "
             "(upload inside the timed build); bvh-sah: device arrays.") in lines[0]
     assert "were on the device before the clock started" not in " ".join(lines)
-    head = _flat(" ".join(report._h_build(exp, raw, ok)))
+    head = _flat(" ".join(headlines._h_build(exp, raw, ok)))
     assert "Warp's bvh-sah 0.5 → 2.00 ms" in head and "not validated" not in head
     assert "kd-gpu / bvh-sah, unvalidated" not in " ".join(lines)  # both sides validated: plain ratios
 
     raw, _, ok = _build_rows(timed_from=True, bvh_validated=False)
-    head = _flat(" ".join(report._h_build(exp, raw, ok)))
+    head = _flat(" ".join(headlines._h_build(exp, raw, ok)))
     assert "Warp's bvh-sah (validated scenes only; left out: chairs-4 failed validation) 0.5 → 0.5 ms" in head
 
     raw, _, ok = _build_rows(timed_from=False, bvh_validated=None)  # rows from before either column
-    lines, _ = report._style_build(exp, ok, tmp_path)
+    lines, _ = report.STYLES["build"](exp, ok, tmp_path)
     assert ("kd-cpu: host arrays (a CPU build); kd-gpu: rows measured before the upload was moved out of the clock: "
             "the upload is inside the timed build; bvh-sah: device arrays") in lines[0]
-    head = _flat(" ".join(report._h_build(exp, raw, ok)))
+    head = _flat(" ".join(headlines._h_build(exp, raw, ok)))
     assert "Warp's bvh-sah (time only, not validated)" in head
 
 
 # -- 7. equal-time points only where a check passed ----------------------------------------------------
 def test_equal_time_leaves_out_a_point_whose_mean_is_off(tmp_path):
     _equal_time_csv(tmp_path / "equal-time" / "box.csv", bad=(4, 1.3))
-    flat = _flat(" ".join(report._h_equal_time(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.equal_time_lines(tmp_path, root=tmp_path)))
     assert ("Points used: the 5 of 6 that pass the check (finite relMSE and the image's mean within 3% of the "
             "reference's); left out: photon map (progressive) 1M/pass x 4 (mean ratio 1.30).") in flat
     ratios = flat.split("at equal time: ")[1].split(". ")[0]
     assert "at 100 ms" not in ratios and "at 10 ms" in ratios and "at 1000 ms" in ratios
     _equal_time_csv(tmp_path / "equal-time" / "box.csv")
-    flat = _flat(" ".join(report._h_equal_time(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.equal_time_lines(tmp_path, root=tmp_path)))
     assert "All 6 points pass the check" in flat and "0.30 at 100 ms" in flat
 
 
 def test_equal_time_uses_the_studys_own_validated_column(tmp_path):
     _equal_time_csv(tmp_path / "equal-time" / "box.csv", bad=(4, 1.3), validated=[True] * 5 + [False])
-    flat = _flat(" ".join(report._h_equal_time(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.equal_time_lines(tmp_path, root=tmp_path)))
     # its own check: the 1.3 mean passed it (as recorded), the last point did not
     assert "left out: photon map (progressive) 1M/pass x 16 (validated false)." in flat
     df = pd.read_csv(tmp_path / "equal-time" / "box.csv")
     df["validated"] = df["validated"].astype(object)
     df.loc[df.index[-2:], "validated"] = None  # rows from before the study checked its points: the check again
     df.to_csv(tmp_path / "equal-time" / "box.csv", index=False)
-    flat = _flat(" ".join(report._h_equal_time(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.equal_time_lines(tmp_path, root=tmp_path)))
     assert "left out: photon map (progressive) 1M/pass x 4 (mean ratio 1.30)." in flat
 
 
 # -- 3. the cluster's photon-pass ratio under the ratio rule ----------------------------------------------
 def test_cluster_photon_passes_within_noise_are_not_a_difference(tmp_path):
     _cluster_csv(tmp_path / "cluster" / "results.csv")
-    flat = _flat(" ".join(report._h_cluster(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.cluster_lines(tmp_path, root=tmp_path)))
     assert ("the photon passes themselves: 0.318 (0.308–0.323) s against 0.305 (0.302–0.316) s (≈ 1.04x, within "
             "noise)") in flat
     assert "Overhead of `--cluster local`: +6.800 s per render" in flat and "bit-identical in every run" in flat
     _cluster_csv(tmp_path / "cluster" / "results.csv", cluster_pass=(0.40, 0.41, 0.42))
-    flat = _flat(" ".join(report._h_cluster(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.cluster_lines(tmp_path, root=tmp_path)))
     assert "(1.34x)" in flat and "within noise" not in flat.split("photon passes")[1]
     _cluster_csv(tmp_path / "cluster" / "results.csv", identical=False)
-    flat = _flat(" ".join(report._h_cluster(tmp_path, root=tmp_path)))
+    flat = _flat(" ".join(study_lines.cluster_lines(tmp_path, root=tmp_path)))
     assert "(≈ 1.04x, within noise) ✗ cluster failed validation" in flat and "NOT all bit-identical" in flat

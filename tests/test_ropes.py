@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from test_kdtree import adversarial_scenes, random_soup
 from test_strategies import adversarial_scene, differences, trace
 
-from engine.accel.kdtree import LEAF, build_kdtree, node_boxes
+from engine.accel import LEAF, build_kdtree, node_boxes
 from engine.accel.ropes import build_ropes
 from engine.layouts import get_layout, valid_pairs
 from engine.scene import Scene, load_scene
@@ -483,7 +483,7 @@ def test_light_leaf_shadow_rays_agree(adv_origin_leaf):
 
 
 def test_light_leaf_rows_validate_by_the_peer_rule():
-    from harness.bench.measure import measure_rays
+    from harness.bench.rays import measure_rays
     row = measure_rays("cornell-box-point", 16, 16, "ropes", "uber", "any", "cpu", repeats=1, warmup=0,
                        strategy_params={"light_leaf": True})
     assert row["validated"] and row["validation"].startswith("hits vs") and "at most" in row["validation"]

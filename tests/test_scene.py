@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import have_external
-from engine import scenes
+from engine.scene import builtin as scenes
 from engine.errors import SceneError
 from engine.scene import DIELECTRIC, DIFFUSE, load_scene, scene_from_dict
 
@@ -112,7 +112,7 @@ def test_degenerate_dropped_with_count(tmp_path, caplog):
 def test_smooth_vertex_normals_warned(tmp_path, caplog):
     """Mitsuba interpolates the normals it computes for a curved PLY; photonbench shades with face
     normals, so the loader says so, and is quiet with face_normals=true or on a flat mesh."""
-    from engine.scenes import icosphere
+    from engine.scene.builtin import icosphere
     v, f = icosphere(2)
     ply = tmp_path / "ball.ply"
     scenes.write_ply(ply, v, f)

@@ -18,7 +18,7 @@ import pytest
 
 from engine.errors import SceneError
 from engine.scene import DIELECTRIC, MIRROR, load_scene, scene_from_dict
-from engine.tessellate import DEFAULT_REL, geodesic_sphere, sphere_error
+from engine.scene.tessellate import DEFAULT_REL, geodesic_sphere, sphere_error
 from harness.bench.agreement import hit_agreement
 from harness.report.metrics import mean_ratio, relmse
 from reference.mitsuba import converted_dict, load_mitsuba, ray_intersect, render
@@ -243,7 +243,7 @@ def test_photonmap_matches_mitsuba_on_converted(cbox):
 
 
 def test_reference_as_converted(cbox, tmp_path):
-    from harness.reference import make_reference
+    from reference.render import make_reference
     paths, meta = make_reference(cbox, spp=4, width=8, height=8, root=tmp_path, progress=False,
                                  as_converted=True)
     assert paths["image"].parent.name == "cbox+converted"
@@ -284,7 +284,7 @@ def checker_box(tmp_path_factory):
     png = write_checker(d / "checker.png", n=4)
     py = d / "checker_box.py"
     py.write_text(f"""import mitsuba as mi
-from engine.scenes import cornell_box_point
+from engine.scene.builtin import cornell_box_point
 scene = cornell_box_point()
 scene["floor"]["bsdf"] = {{"type": "diffuse", "reflectance": {{"type": "bitmap", "filename": {str(png)!r},
                           "to_uv": mi.ScalarTransform4f().scale([1.5, 1.5, 1])}}}}
@@ -297,7 +297,7 @@ del scene["small-box"], scene["large-box"]
 @pytest.mark.parametrize("filt", ["bilinear", "nearest"])
 def test_bitmap_modes_found_and_lookup_matches_mitsuba(tmp_path, wrap, filt):
     import mitsuba as mi
-    from engine.textures import FILTERS, WRAP_MODES, lookup
+    from engine.scene.textures import FILTERS, WRAP_MODES, lookup
     png = write_checker(tmp_path / "c.png", n=5)
     bsdf = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {
         "type": "bitmap", "filename": str(png), "wrap_mode": wrap, "filter_type": filt,
@@ -320,7 +320,7 @@ def test_bitmap_modes_found_and_lookup_matches_mitsuba(tmp_path, wrap, filt):
 
 def test_textured_floor_converts(checker_box):
     import mitsuba as mi
-    from engine.textures import srgb_to_linear
+    from engine.scene.textures import srgb_to_linear
     s = load_scene(checker_box, RES, RES)
     assert s.tex_info is not None and len(s.tex_info) == 1
     floor = s.shape_names.index("floor")

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from engine.layouts import get_layout, valid_pairs
 from engine.scene import Scene, load_scene
-from engine.scenes import _box
+from engine.scene.builtin import box_mesh as _box
 from engine.timing import StageTimer
 from engine.tracer import Tracer
 

@@ -14,7 +14,8 @@ from engine.traversal import get_strategy
 from engine.traversal.common import STAT_NAMES
 from engine.traversal.local_stack import LocalStack, make_speculative_walk
 from engine.tracer import Tracer
-from harness.bench.measure import PEER_VALIDATION, measure_rays
+from harness.bench.frames import PEER_VALIDATION
+from harness.bench.rays import measure_rays
 
 DYNAMIC = {"max_blocks": 2, "block_dim": 64, "work_fetch": "dynamic"}
 

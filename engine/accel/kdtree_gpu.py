@@ -1,6 +1,6 @@
 """SAH kd-tree built by Warp kernels, on CUDA or on Warp's CPU device (issue 13).
 
-It builds the tree that engine/accel/kdtree.py builds with numpy, in the same format (8-byte
+It builds the tree that engine/accel/kdtree_cpu.py builds with numpy, in the same format (8-byte
 nodes, breadth-first, children adjacent), with the same rules (the closed-box invariant,
 candidate planes one float32 beside the events, exact float32 node boxes, min_cell, the
 depth cap, min_leaf_size, the KdParams costs) and the same float64 arithmetic; read that
@@ -37,15 +37,16 @@ on CUDA it rests on IEEE float64 without fast math, as Warp compiles by default)
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError
-from .kdtree import (_EPS_REL, _POLY_W, LEAF, KdParams, KdTree, _check_input, depth_first_order, params_stat,
-                     register_builder, tree_stats)
+from .kdtree import LEAF, KdParams, KdTree, check_input, depth_first_order, params_stat, register_builder, tree_stats
+from .kdtree_cpu import EPS_REL
+from .kdtree_gpu_funcs import (Poly, child_box, clip_plane, f2u, half_area, next_down_low, next_up_low, side_bounds,
+                               u2f, with_axis)
 
 __all__ = ["build_kdtree_gpu"]
 
@@ -57,119 +58,10 @@ wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 # many references (4 R event slots: keys and the radix sort's scratch half).
 MAX_REFS = (1 << 29) - 1
 
-Poly = wp.types.matrix(shape=(_POLY_W, 3), dtype=wp.float64)   # one vertex a row
 vec3i = wp.types.vector(length=3, dtype=wp.int32)
 
 _INF_BITS = wp.constant(wp.uint64(0x7FF0000000000000))        # +inf as float64 bits
-_SIGN32 = wp.constant(wp.uint32(0x80000000))
-_ALL32 = wp.constant(wp.uint32(0xFFFFFFFF))
-# monotone keys (_f2u) of -FLT_MIN, -0.0, +0.0, +FLT_MIN, as in kdtree.py
-_KEY_NEG_MIN = wp.constant(wp.uint32(0x7F7FFFFF))
-_KEY_NEG_ZERO = wp.constant(wp.uint32(0x7FFFFFFF))
-_KEY_ZERO = wp.constant(wp.uint32(0x80000000))
-_KEY_POS_MIN = wp.constant(wp.uint32(0x80800000))
-_NEG_DENORM_MIN = wp.constant(wp.uint32(0x80000001))
 _NO_ARG = wp.constant(2147483647)
-
-
-# ----------------------------------------------------------------------------- float helpers
-
-@wp.func
-def _f2u(x: wp.float32) -> wp.uint32:
-    """float32 -> uint32 with the same order (kdtree._f2u)."""
-    b = wp.cast(x, wp.uint32)
-    if (b & _SIGN32) != wp.uint32(0):
-        return b ^ _ALL32
-    return b ^ _SIGN32
-
-
-@wp.func
-def _u2f(u: wp.uint32) -> wp.float32:
-    if (u & _SIGN32) != wp.uint32(0):
-        return wp.cast(u ^ _SIGN32, wp.float32)
-    return wp.cast(u ^ _ALL32, wp.float32)
-
-
-@wp.func
-def _next_down_low(low: wp.uint32) -> wp.uint32:
-    """kdtree._next_down_key on the position bits: one float below, denormals to -FLT_MIN or +0."""
-    x = low - wp.uint32(1)
-    if x > _KEY_NEG_MIN and x <= _KEY_NEG_ZERO:
-        x = _KEY_NEG_MIN
-    if x > _KEY_ZERO and x < _KEY_POS_MIN:
-        x = _KEY_ZERO
-    return x
-
-
-@wp.func
-def _next_up_low(low: wp.uint32) -> wp.uint32:
-    x = low + wp.uint32(1)
-    if x > _KEY_NEG_MIN and x <= _KEY_NEG_ZERO:
-        x = _KEY_ZERO
-    if x > _KEY_ZERO and x < _KEY_POS_MIN:
-        x = _KEY_POS_MIN
-    return x
-
-
-@wp.func
-def _below_f32(f: wp.float32) -> wp.float32:
-    """np.nextafter(f, -inf) for a finite float32."""
-    if f == wp.float32(0.0):
-        return wp.cast(_NEG_DENORM_MIN, wp.float32)
-    b = wp.cast(f, wp.uint32)
-    if f > wp.float32(0.0):
-        return wp.cast(b - wp.uint32(1), wp.float32)
-    return wp.cast(b + wp.uint32(1), wp.float32)
-
-
-@wp.func
-def _above_f32(f: wp.float32) -> wp.float32:
-    """np.nextafter(f, +inf) for a finite float32."""
-    if f == wp.float32(0.0):
-        return wp.cast(wp.uint32(1), wp.float32)
-    b = wp.cast(f, wp.uint32)
-    if f > wp.float32(0.0):
-        return wp.cast(b + wp.uint32(1), wp.float32)
-    return wp.cast(b - wp.uint32(1), wp.float32)
-
-
-@wp.func
-def _round_down_f32(x: wp.float64) -> wp.float32:
-    f = wp.float32(x)
-    if wp.isfinite(f) and wp.float64(f) > x:
-        f = _below_f32(f)
-    return f
-
-
-@wp.func
-def _round_up_f32(x: wp.float64) -> wp.float32:
-    f = wp.float32(x)
-    if wp.isfinite(f) and wp.float64(f) < x:
-        f = _above_f32(f)
-    return f
-
-
-@wp.func
-def _plus_zero(x: wp.float32) -> wp.float32:
-    """-0.0 -> +0.0 (positions are canonical +0.0: their keys must be unique)."""
-    if x == wp.float32(0.0):
-        return wp.float32(0.0)
-    return x
-
-
-@wp.func
-def _half_area(lo: wp.vec3, hi: wp.vec3) -> wp.float64:
-    e0 = wp.float64(hi[0]) - wp.float64(lo[0])
-    e1 = wp.float64(hi[1]) - wp.float64(lo[1])
-    e2 = wp.float64(hi[2]) - wp.float64(lo[2])
-    return e0 * e1 + e1 * e2 + e2 * e0
-
-
-@wp.func
-def _with(v: wp.vec3, k: int, x: wp.float32) -> wp.vec3:
-    w = v
-    w[k] = x
-    return w
 
 
 # ----------------------------------------------------------------------------- set-up
@@ -185,7 +77,7 @@ def _init_refs(v0: wp.array(dtype=wp.vec3), v1: wp.array(dtype=wp.vec3), v2: wp.
     r_lo[i] = wp.min(wp.min(a, b), c)
     r_hi[i] = wp.max(wp.max(a, b), c)
     m = wp.max(wp.max(wp.max(wp.abs(a)), wp.max(wp.abs(b))), wp.max(wp.abs(c)))
-    tri_eps[i] = wp.float64(_EPS_REL) * wp.float64(m)
+    tri_eps[i] = wp.float64(EPS_REL) * wp.float64(m)
 
 
 # ----------------------------------------------------------------------------- phase 1: SAH sweep
@@ -200,7 +92,7 @@ def _node_prep(node_lo: wp.array(dtype=wp.vec3), node_hi: wp.array(dtype=wp.vec3
     i = wp.tid()
     n = node_begin[i + 1] - node_begin[i]
     count[i] = n
-    area[i] = _half_area(node_lo[i], node_hi[i])
+    area[i] = half_area(node_lo[i], node_hi[i])
     can[i] = wp.where(may_split != 0 and n > min_leaf, 1, 0)
     best_bits[i] = _INF_BITS
     best_axis[i] = 0
@@ -215,8 +107,8 @@ def _events(k: int, r_node: wp.array(dtype=wp.int32), r_lo: wp.array(dtype=wp.ve
     """Start and end event of every reference along axis k: node << 33 | position << 1 | type."""
     i = wp.tid()
     base = wp.uint64(r_node[i]) << wp.uint64(33)
-    keys[2 * i] = base | (wp.uint64(_f2u(r_lo[i][k])) << wp.uint64(1))
-    keys[2 * i + 1] = base | (wp.uint64(_f2u(r_hi[i][k])) << wp.uint64(1)) | wp.uint64(1)
+    keys[2 * i] = base | (wp.uint64(f2u(r_lo[i][k])) << wp.uint64(1))
+    keys[2 * i + 1] = base | (wp.uint64(f2u(r_hi[i][k])) << wp.uint64(1)) | wp.uint64(1)
 
 
 @wp.kernel
@@ -259,7 +151,7 @@ def _sweep(k: int, keys: wp.array(dtype=wp.uint64), ex: wp.array(dtype=wp.vec2i)
            cost_dn: wp.array(dtype=wp.uint64), cost_up: wp.array(dtype=wp.uint64),
            t_dn: wp.array(dtype=wp.float32), t_up: wp.array(dtype=wp.float32),
            axis_min: wp.array(dtype=wp.uint64)):
-    """Both candidate planes of run u (kdtree._sweep_axis): cost bits and position."""
+    """Both candidate planes of run u (kdtree_cpu._sweep_axis): cost bits and position."""
     u = wp.tid()
     num_runs = ex[n][1]
     if u >= num_runs:
@@ -282,8 +174,8 @@ def _sweep(k: int, keys: wp.array(dtype=wp.uint64), ex: wp.array(dtype=wp.vec2i)
     L_thru = e + 1 - H_thru - 2 * off               # #{lo <= p}
     high = (p >> wp.uint64(32)) << wp.uint64(32)
     low = wp.uint32(p & wp.uint64(0xFFFFFFFF))
-    low_dn = _next_down_low(low)
-    low_up = _next_up_low(low)
+    low_dn = next_down_low(low)
+    low_up = next_up_low(low)
     # a neighbouring run exactly one float away touches the plane: count it (closed boxes)
     NR_dn = cnt - H_before
     if u > 0:
@@ -318,14 +210,14 @@ def _sweep(k: int, keys: wp.array(dtype=wp.uint64), ex: wp.array(dtype=wp.vec2i)
             N_L = NL_up
             N_R = NR_up
             lw = low_up
-        t = _u2f(lw)
+        t = u2f(lw)
         t64 = wp.float64(t)
         cost = c_t * area_n + c_i * ((face + perim * (t64 - lo_k)) * wp.float64(N_L) +
                                      (face + perim * (hi_k - t64)) * wp.float64(N_R))
         if N_L == 0 or N_R == 0:
             cost = lam * cost
         bits = wp.cast(cost, wp.uint64)
-        # strictly inside, and no child thinner than min_cell (kdtree._sweep_axis says why)
+        # strictly inside, and no child thinner than min_cell (kdtree_cpu._sweep_axis says why)
         if t64 - lo_k <= min_cell or hi_k - t64 <= min_cell or not (cost >= wp.float64(0.0)):
             bits = _INF_BITS
         if side == 0:
@@ -344,7 +236,7 @@ def _argmin(keys: wp.array(dtype=wp.uint64), ex: wp.array(dtype=wp.vec2i), run_f
             n: int, cost_dn: wp.array(dtype=wp.uint64), cost_up: wp.array(dtype=wp.uint64),
             axis_min: wp.array(dtype=wp.uint64), axis_arg: wp.array(dtype=wp.int32)):
     """The first candidate reaching its node's minimum: planes below runs (index u) before planes
-    above (n + u), each by position, as kdtree._segment_argmin and _sweep_axis choose."""
+    above (n + u), each by position, as kdtree_cpu._segment_argmin and _sweep_axis choose."""
     u = wp.tid()
     if u >= ex[n][1]:
         return
@@ -413,8 +305,8 @@ def _emit(M: int, first_child: int, first_leaf: int, nflags: wp.array(dtype=wp.v
         info[i] = ((first_child + 2 * j) << 2) | k
         split[i] = t
         child_lo[2 * j] = lo
-        child_hi[2 * j] = _with(hi, k, t)
-        child_lo[2 * j + 1] = _with(lo, k, t)
+        child_hi[2 * j] = with_axis(hi, k, t)
+        child_lo[2 * j + 1] = with_axis(lo, k, t)
         child_hi[2 * j + 1] = hi
     else:
         j = nex[i][1]
@@ -426,88 +318,6 @@ def _emit(M: int, first_child: int, first_leaf: int, nflags: wp.array(dtype=wp.v
 
 
 # ----------------------------------------------------------------------------- phase 3: clipping
-
-@wp.func
-def _clip_plane(P: Poly, n: int, axis: int, c: wp.float64, keep_below: int):
-    """Sutherland-Hodgman of the polygon P[:n] against x[axis] <= c (keep_below) or >= c
-    (kdtree._clip_plane). A result of more than n + 1 vertices (only through round-off) comes
-    back unclipped, flagged."""
-    Q = Poly()
-    m = int(0)
-    over = int(0)
-    for i in range(n):
-        j = i + 1
-        if j == n:
-            j = 0
-        di = P[i, axis] - c
-        dj = P[j, axis] - c
-        if keep_below == 0:
-            di = c - P[i, axis]
-            dj = c - P[j, axis]
-        inside_i = di <= wp.float64(0.0)
-        inside_j = dj <= wp.float64(0.0)
-        if inside_i:
-            if m < _POLY_W:
-                Q[m] = P[i]
-            m += 1
-        if inside_i != inside_j:
-            if m < _POLY_W:
-                X = P[i] + (di / (di - dj)) * (P[j] - P[i])   # d changes sign: no 0/0
-                X[axis] = c
-                Q[m] = X
-            m += 1
-    if m > wp.min(_POLY_W, n + 1):
-        over = 1
-    if over != 0:
-        return P, n, 1
-    return Q, m, 0
-
-
-@wp.func
-def _side_bounds(P: Poly, n: int, k: int, c: wp.float64, keep_below: int):
-    """float64 bounds of (polygon and x_k <= c) (keep_below) or x_k >= c, and whether it is
-    non-empty: the inside vertices and the points where edges cross the plane
-    (kdtree._halfspace_bounds)."""
-    big = wp.float64(math.inf)
-    lo = wp.vec3d(big, big, big)
-    hi = wp.vec3d(-big, -big, -big)
-    nonempty = int(0)
-    for i in range(n):
-        j = i + 1
-        if j == n:
-            j = 0
-        di = P[i, k] - c
-        dj = P[j, k] - c
-        if keep_below == 0:
-            di = c - P[i, k]
-            dj = c - P[j, k]
-        inside_i = di <= wp.float64(0.0)
-        if inside_i:
-            lo = wp.min(lo, P[i])
-            hi = wp.max(hi, P[i])
-            nonempty = 1
-        if inside_i != (dj <= wp.float64(0.0)):
-            X = P[i] + (di / (di - dj)) * (P[j] - P[i])
-            X[k] = c
-            lo = wp.min(lo, X)
-            hi = wp.max(hi, X)
-    return lo, hi, nonempty
-
-
-@wp.func
-def _child_box(plo: wp.vec3d, phi: wp.vec3d, eps: wp.float64, tmin: wp.vec3d, tmax: wp.vec3d,
-               clo: wp.vec3, chi: wp.vec3):
-    """A part's bounds widened by eps, but not past the triangle's own bounds, rounded outward
-    to float32 and clamped to the conservative box [clo, chi] (kdtree._split_straddlers)."""
-    lo = wp.vec3()
-    hi = wp.vec3()
-    for a in range(3):
-        x = _round_down_f32(wp.max(plo[a] - eps, tmin[a]))
-        y = _round_up_f32(wp.min(phi[a] + eps, tmax[a]))
-        lo[a] = _plus_zero(wp.min(wp.max(x, clo[a]), chi[a]))
-        hi[a] = _plus_zero(wp.min(wp.max(y, clo[a]), chi[a]))
-    return lo, hi
-
 
 @wp.kernel
 def _classify(perfect: int, r_node: wp.array(dtype=wp.int32), r_tri: wp.array(dtype=wp.int32),
@@ -543,8 +353,8 @@ def _classify(perfect: int, r_node: wp.array(dtype=wp.int32), r_tri: wp.array(dt
         return
     # straddler: conservative child boxes (the reference's box cut at t), tightened by clipping
     clo_b = lo
-    chi_b = _with(hi, k, t)
-    clo_a = _with(lo, k, t)
+    chi_b = with_axis(hi, k, t)
+    clo_a = with_axis(lo, k, t)
     chi_a = hi
     keep_b = int(1)
     keep_a = int(1)
@@ -565,26 +375,26 @@ def _classify(perfect: int, r_node: wp.array(dtype=wp.int32), r_tri: wp.array(dt
             blo = wp.float64(lo[a]) - eps
             bhi = wp.float64(hi[a]) + eps
             if bad == 0 and tmin[a] < blo:
-                P, nv, of = _clip_plane(P, nv, a, blo, 0)
+                P, nv, of = clip_plane(P, nv, a, blo, 0)
                 bad = bad | of
             if bad == 0 and tmax[a] > bhi:
-                P, nv, of = _clip_plane(P, nv, a, bhi, 1)
+                P, nv, of = clip_plane(P, nv, a, bhi, 1)
                 bad = bad | of
         if nv == 0:                                 # cannot happen for a true reference: be conservative
             bad = 1
         if bad == 0:
             t64 = wp.float64(t)
-            plo_b, phi_b, ne_b = _side_bounds(P, nv, k, t64 + eps, 1)
-            plo_a, phi_a, ne_a = _side_bounds(P, nv, k, t64 - eps, 0)
+            plo_b, phi_b, ne_b = side_bounds(P, nv, k, t64 + eps, 1)
+            plo_a, phi_a, ne_a = side_bounds(P, nv, k, t64 - eps, 0)
             if ne_b == 0 and ne_a == 0:             # as above
                 bad = 1
             else:
                 keep_b = ne_b
                 keep_a = ne_a
                 if ne_b != 0:
-                    clo_b, chi_b = _child_box(plo_b, phi_b, eps, tmin, tmax, clo_b, chi_b)
+                    clo_b, chi_b = child_box(plo_b, phi_b, eps, tmin, tmax, clo_b, chi_b)
                 if ne_a != 0:
-                    clo_a, chi_a = _child_box(plo_a, phi_a, eps, tmin, tmax, clo_a, chi_a)
+                    clo_a, chi_a = child_box(plo_a, phi_a, eps, tmin, tmax, clo_a, chi_a)
     rflags[i] = vec3i(keep_b, keep_a, 0)
     b_lo[i] = clo_b
     b_hi[i] = chi_b
@@ -658,7 +468,7 @@ def _scan(a: wp.array, inclusive: bool = False) -> wp.array:
 
 
 def _resolve(device) -> str:
-    from ..tracer import resolve_device
+    from ..device import resolve_device
     return resolve_device(None if device is None else str(device))
 
 
@@ -681,7 +491,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
     p = KdParams() if params is None else params
     if not isinstance(p, KdParams):
         raise TypeError(f"params must be KdParams or None (use KdParams.from_params for dicts), got {type(p)}")
-    T = _check_input(v0, v1, v2)
+    T = check_input(v0, v1, v2)
     N = T.shape[0]
     dev = _resolve(device)
     if N == 0:

@@ -43,7 +43,7 @@ class UberParams:
     `intersection` = "woop" tests each triangle on its precomputed unit-triangle transform
     (Woop 2004, as in Aila & Laine 2009; common.woop_records, 48 bytes a record like the
     vertices) instead of the watertight test on its vertices: fewer operations and t first, but
-    not watertight, so its rows are validated by the peers' rule (harness/bench/measure.py)."""
+    not watertight, so its rows are validated by the peers' rule (harness/bench/frames.py)."""
     block_dim: int = 256
     max_registers: int = 0
     max_blocks: int = 0
@@ -215,7 +215,7 @@ class Uber(Layout):
     def kernels_for(self, strategy, ray_type: str, stats: bool = False) -> list:
         """The kernel for `ray_type` (a frame's, or the traversal-only closest / any) of a
         strategy: they depend on nothing else, so they can be compiled before any scene exists
-        (harness.bench.measure.preload_kernels)."""
+        (harness.bench.rays.preload_kernels)."""
         p = self.params
         if ray_type in ("closest", "any"):
             return [rays_kernel(p.walk(strategy, ray_type, stats), p.compile_key(), p.dynamic)]

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..textures import Textures, upload_textures
+from ..sampling import cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
+from ..scene.textures import Textures, upload_textures
 
 
 @wp.struct
@@ -44,27 +45,6 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.tex = upload_textures(scene, device)
     s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
     return s
-
-
-@wp.func
-def onb_from(n: wp.vec3, local: wp.vec3) -> wp.vec3:
-    """local (x, y, z) in the frame whose z axis is n (Duff et al. 2017, branchless ONB)."""
-    sign = 1.0
-    if n[2] < 0.0:
-        sign = -1.0
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    t = wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
-    s = wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
-    return t * local[0] + s * local[1] + n * local[2]
-
-
-@wp.func
-def cosine_hemisphere(u: float, v: float) -> wp.vec3:
-    """Cosine-weighted direction about +z (pdf cos/pi); polar map, continuous in v."""
-    r = wp.sqrt(u)
-    phi = 2.0 * wp.pi * v
-    return wp.vec3(r * wp.cos(phi), r * wp.sin(phi), wp.sqrt(wp.max(0.0, 1.0 - u)))
 
 
 @wp.func

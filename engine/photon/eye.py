@@ -16,7 +16,7 @@ import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
-from ..textures import diffuse_albedo
+from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
 from .qmc import r2_sample, render_sample

@@ -218,7 +218,7 @@ def check_max_depth(d: int):
 STAGES = ("eye_s", "emit_s", "trace_s", "index_s", "gather_s")
 
 
-def _runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int) -> "_PassRunner":
+def runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int) -> "_PassRunner":
     """The tracer's pass runner, reused across frames: buffers, uploads and the kd-cell layout
     are made once per (index, spp, block size, depth), not per frame (section 4: the index is
     "built once for given geometry"); counters and timers restart every frame."""
@@ -528,7 +528,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
     if run_passes is not None:
         return run_passes(params, counts, radii, r0, depth, depth_eff, block_photons, progress, t_start)
 
-    runners = [_runner_for(t, params, depth_eff, block_photons) for t in tracers]
+    runners = [runner_for(t, params, depth_eff, block_photons) for t in tracers]
     compile_s = sum(r.compile() for r in runners)  # serially: module loading is not thread safe
 
     images: dict[int, np.ndarray] = {}

@@ -12,7 +12,7 @@ import functools
 import warp as wp
 
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
-from ..textures import diffuse_albedo
+from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin, onb_from,
                    reflect, refract)

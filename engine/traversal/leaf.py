@@ -64,7 +64,7 @@ def woop_hit(r: WatertightRay, m2: wp.vec4, m0: wp.vec4, m1: wp.vec4, t_max: flo
     common.woop_records: t from the ray's unit-space z first, so a triangle behind the ray or
     beyond t_max costs one division and no barycentrics. -> t in (0, t_max], or -1. Not
     watertight: a ray through a shared edge can miss both triangles, so a walk with it is
-    validated like the peers (harness/bench/measure.py)."""
+    validated like the peers (harness/bench/frames.py)."""
     o = r.o
     d = r.d
     oz = m2[3] - (o[0] * m2[0] + o[1] * m2[1] + o[2] * m2[2])

@@ -40,8 +40,8 @@ KILL_ENV = "PHOTONBENCH_TEST_KILL_PASS"
 
 
 def _versions() -> dict[str, str]:
-    from harness.bench import _version
-    return {dist: _version(dist) for dist in CHECKED_PACKAGES}
+    from harness.provenance import version
+    return {dist: version(dist) for dist in CHECKED_PACKAGES}
 
 
 def driver_versions() -> dict[str, str]:
@@ -154,8 +154,8 @@ class PassWorker:
 
     def run_pass(self, params, k: int, n: int, radius: float, r0: float, depth_eff: int, block_photons: int,
                  kill: str | None = None) -> dict:
-        from engine.photon.mapper import STAGES, _runner_for
-        r = _runner_for(self.tracer, params, depth_eff, block_photons)  # counters restart: this pass's own
+        from engine.photon.mapper import STAGES, runner_for
+        r = runner_for(self.tracer, params, depth_eff, block_photons)  # counters restart: this pass's own
         key = id(r)
         compile_s = 0.0
         if key not in self.compiled:
@@ -246,18 +246,18 @@ def _run_passes(scene, strategy, device, strategy_params, p, counts, radii, r0, 
 # -- grid points ------------------------------------------------------------------------------
 def _run_point(kind: str, params: dict, measures: dict | None) -> dict:
     """Run on a worker: one grid point, with the worker's own environment."""
-    from harness import bench
+    from harness.provenance import one_line, run_environment
     if measures is None:
-        from harness.bench.measure import MEASURES as measures
+        from harness.bench.measures import MEASURES as measures
     env, error, measured = None, None, None
     t0 = time.perf_counter()
     if "device" in params:
         params = {**params, "device": _local_device(params["device"])}
     try:
-        env = bench._environment()
+        env = run_environment()
         measured = measures[kind](**params)
     except Exception as e:  # recorded in the row, as the local runner does
-        error = bench._one_line(e)
+        error = one_line(e)
     return {"measured": measured, "error": error, "env": env, "wall_s": time.perf_counter() - t0}
 
 

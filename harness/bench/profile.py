@@ -3,7 +3,7 @@
     ncu --profile-from-start off --launch-count 1 --section ... \
         python -m harness.bench.profile conference short-stack --ray-types closest
 
-Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.bench.measure's
+Each STRATEGY[/LAYOUT][:key=value,...] traces the traversal-only rays (harness.bench.frames's
 `closest` camera rays, then the `any` shadow rays) once to count its mismatches against
 local-stack/uber, then `--launches` times. Only those timed launches run inside the CUDA
 profiler range (cuProfilerStart / cuProfilerStop), so `--profile-from-start off` profiles the
@@ -74,14 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     from engine.layouts import get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
-    from harness.bench.measure import _frame_rays, _tracer, cache_key, compare_any, compare_hits, device_rays
+    from harness.bench.frames import cache_key, cached_tracer, compare_any, compare_hits, device_rays, frame_rays
     device = resolve_device(args.device)
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
         algo, layout, params, lp, kd = parse_spec(spec)
         kd = cache_key(kd)
-        rays = _frame_rays(key, device, kd, args.ray_order)
-        tr = _tracer(key, algo, cache_key(params), device, kd)
+        rays = frame_rays(key, device, kd, args.ray_order)
+        tr = cached_tracer(key, algo, cache_key(params), device, kd)
         lay = get_layout(layout, lp)
         for kind in args.ray_types.split(","):
             o, d, tm = device_rays(rays["rays"][kind], device)
@@ -105,11 +105,11 @@ def offline(args) -> int:
     sm_<arch> on the CPU device (the scene only has to build a tracer)."""
     from engine.kernel_info import offline_attributes
     from engine.layouts import get_layout
-    from harness.bench.measure import _tracer, cache_key
+    from harness.bench.frames import cache_key, cached_tracer
     key = (args.scene, args.width, args.height)
     for spec in args.strategies:
         algo, layout, params, lp, kd = parse_spec(spec)
-        tr = _tracer(key, algo, cache_key(params), "cpu", cache_key(kd))
+        tr = cached_tracer(key, algo, cache_key(params), "cpu", cache_key(kd))
         lay = get_layout(layout, lp)
         for kind in args.ray_types.split(","):
             for k in lay.trace_kernels(tr, kind):

@@ -1,20 +1,21 @@
 """Packages for the GPU machine in parts that fit one call each (harness/gpu_host/device_pack.sh).
 
-The GPU machine has Python 3.12, numpy, pandas, matplotlib and torch but no warp-lang, mitsuba,
-drjit or ray, and no network. Each call to it carries the work tree plus at most 64 MiB, so the
+The GPU machine has Python 3.12, numpy, pandas, matplotlib and torch but no warp-lang, pydantic,
+mitsuba, drjit or ray, and no network. Each call to it carries the work tree plus at most 64 MiB, so the
 packages go over in parts, each no bigger than PART = 64 MiB - the tree - 1 MiB.
 
 Bundles (one per package set, each a .tar.xz): `warp` and `mitsuba` are wheels unpacked flat
 (extracted straight into the site folder), `scenes` the external meshes (Conference, chair, Sponza, Cornell box; into $HOME/scenes, where
-the GPU scripts look), `ray` holds one folder per distribution (ray and every
-dependency) so that setup installs only those the machine lacks or has in a version that does not
-satisfy what the bundled wheels require. The bundles are laid one after another and cut into
+the GPU scripts look), `py` (pydantic, which every bench run needs: it is packed whatever BUNDLES
+says) and `ray` hold one folder per distribution (pydantic or ray and every dependency) so that
+setup installs only those the machine lacks or has in a version that does not satisfy what the
+bundled wheels require. The bundles are laid one after another and cut into
 parts p0, p1, ... (a part may hold the end of one bundle and the start of the next), so a run that
 needs only warp carries only the parts warp lies in. manifest.json (in every part) names each
 bundle's chunks with their sizes and sha256, and each whole bundle's sha256.
 
 Stdlib only: the part folders carry a copy of this file, which setup.sh runs there.
-  pack side:   wheels | dists-bundle | split     (harness/gpu_host/device_pack.sh drives them)
+  pack side:   bundles | wheels | dists-bundle | split     (harness/gpu_host/device_pack.sh drives them)
   device side: setup                             (setup.sh in the last part)
 """
 from __future__ import annotations
@@ -34,8 +35,10 @@ from pathlib import Path
 MANIFEST = "manifest.json"
 SCRIPTS = ("device_pack.py", "setup.sh", "stash.sh")
 MANIFEST_ROOM = 64 * 1024  # a part's scripts and manifest count towards its size
-# warp first; mitsuba (every scene loads through it) and the estimator study's metrics last
-ORDER = ("warp", "ray", "scenes", "mitsuba", "metrics")
+# warp first, then py (every bench run needs both); mitsuba (every scene loads through it) and the
+# estimator study's metrics last
+ORDER = ("warp", "py", "ray", "scenes", "mitsuba", "metrics")
+ALWAYS = ("py",)   # packed whatever BUNDLES says: the bench reads every experiment through pydantic
 TARGET = {"python_version": "3.12", "python_full_version": "3.12.0", "implementation_name": "cpython",
           "platform_python_implementation": "CPython", "sys_platform": "linux", "platform_system": "Linux",
           "os_name": "posix", "platform_machine": "x86_64"}
@@ -98,6 +101,15 @@ def _meta(text: str) -> tuple[str, str, list[str]]:
 
 
 # -- pack side --------------------------------------------------------------------------------
+def selected_bundles(names: list[str]) -> list[str]:
+    """device_pack.sh's BUNDLES: the named bundles (none named: all of ORDER) and ALWAYS, in ORDER."""
+    unknown = [n for n in names if n not in ORDER]
+    if unknown:
+        raise PackError(f"unknown bundle '{unknown[0]}' ({' '.join(ORDER)})")
+    chosen = set(names or ORDER) | set(ALWAYS)
+    return [n for n in ORDER if n in chosen]
+
+
 def requirements_for(reqs: list[str], extras: set[str], Requirement) -> list:
     """The requirements that apply on the GPU machine (Python 3.12, Linux x86-64)."""
     out = []
@@ -344,6 +356,8 @@ def _pip_download(spec: str, dest: Path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="device_pack.py", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="verb", required=True)
+    p = sub.add_parser("bundles", help="the bundles to pack for BUNDLES (checked, ALWAYS added), in pack order")
+    p.add_argument("names", nargs="*")
     p = sub.add_parser("wheels", help="download ROOT and its dependencies; write their requirements as JSON")
     p.add_argument("root")
     p.add_argument("--dest", required=True, type=Path)
@@ -367,6 +381,13 @@ def main(argv=None) -> int:
     p.add_argument("--cache", required=True, type=Path)
     p.add_argument("names", nargs="*")
     a = ap.parse_args(argv)
+    if a.verb == "bundles":
+        try:
+            print(" ".join(selected_bundles(a.names)))
+        except PackError as e:
+            print(f"device_pack.sh: {e}", file=sys.stderr)
+            return 2
+        return 0
     try:
         if a.verb == "wheels":
             pins = {}

@@ -190,7 +190,7 @@ def compare_tables(old_df, new_df) -> tuple[list[Verdict], dict]:
     """One :class:`Verdict` per configuration of either table (OLD's order, then NEW's), and
     ``{"skipped_old", "skipped_new"}`` (rows of untimed kinds left out) and ``{"devices_old",
     "devices_new"}`` (the device names of the timed rows)."""
-    from harness.report import Q, within_noise
+    from harness.report.quantities import Q, within_noise
     old, skipped_old = configurations(old_df)
     new, skipped_new = configurations(new_df)
     verdicts = []

@@ -34,10 +34,10 @@ TINY = dict(scene="cornell-box", width=16, height=16, photons="4000", passes=4, 
 
 
 def _environment(device: str) -> dict:
-    from harness.bench import _version, git_commit
+    from harness.provenance import git_commit, version as _version
     env = {"device_name": platform.processor() or "cpu", "driver_version": "", "gpu_memory_gb": float("nan")}
     try:
-        from harness.bench.measure import environment
+        from harness.provenance import device_environment as environment
         env.update({k: v for k, v in environment(device).items() if k in env})
     except Exception:  # noqa: BLE001  (no CUDA here: the CPU row says so)
         pass

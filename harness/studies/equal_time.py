@@ -49,7 +49,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     import warp as wp
 
     from engine.errors import unknown
-    from harness.bench import git_commit
+    from harness.provenance import git_commit
     estimators = list(dict.fromkeys(estimators))
     for e in estimators:
         if e not in ESTIMATORS:
@@ -198,7 +198,7 @@ def environment(device: str) -> dict:
     """Versions of the libraries and the driver for every row (the bench rows carry the same)."""
     import warp as wp
 
-    from harness.bench import _version as version
+    from harness.provenance import version
     driver = "none (CPU)"
     if wp.get_device(device).is_cuda:
         try:
@@ -322,7 +322,7 @@ def _count(n: int) -> str:
     return f"{n >> 20}M" if n % (1 << 20) == 0 else f"{n >> 10}K" if n % 1024 == 0 else str(n)
 
 
-def _other_estimators(df) -> list[str]:
+def other_estimators(df) -> list[str]:
     """The estimators besides direct-vis with rows in a study (none in CSVs from before them)."""
     if "estimator" not in df:
         return []
@@ -380,7 +380,7 @@ def write_readme(out_dir: Path):
         lines += ["", "Progressive photon mapping over the path tracer at equal time (relMSE ratio): "
                   + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in rs) + ". " if rs else "")
                   + verdict(rs)]
-        for est in _other_estimators(df):
+        for est in other_estimators(df):
             er = ratios(df, f"{est} ")
             lines += ["", f"Estimator {est} over the path tracer at equal time (relMSE ratio): "
                       + (", ".join(f"{k} passes {v:.2f} ({t * 1e3:.0f} ms)" for k, t, v in er) if er else
@@ -433,41 +433,3 @@ def plot(df, path: Path):
     from engine.imageio import atomic_output
     with atomic_output(path) as f:
         fig.savefig(f, format="png", dpi=130)
-
-
-def add_parser(subparsers):
-    p = subparsers.add_parser("equal-time", help="relMSE against GPU time: Mitsuba path tracer vs the photon mapper")
-    p.add_argument("scene", nargs="+", help="scene names (e.g. cornell-box cornell-glass)")
-    p.add_argument("--device", default="best")
-    p.add_argument("--width", type=int, default=256)
-    p.add_argument("--height", type=int, default=256)
-    p.add_argument("--ref-spp", type=int, default=8192, help="spp of the Mitsuba reference")
-    p.add_argument("--out-dir", default=None, help="default reports/equal-time")
-    p.add_argument("--estimators", default="direct-vis",
-                   help="comma-separated radiance estimators, one curve each, or 'all' (default direct-vis: the "
-                        "fixed-radius and progressive photon map)")
-    p.add_argument("--tiny", action="store_true", help="tiny sizes (CPU smoke run)")
-    p.add_argument("--report-only", action="store_true",
-                   help="rewrite README.md and the plots from the CSVs already there (SCENE is ignored)")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args) -> int:
-    if args.report_only:  # the plots and README.md again, from the CSVs already there
-        import pandas as pd
-        out = Path(args.out_dir or ROOT / "reports" / "equal-time")
-        for csv in sorted(out.glob("*.csv")):
-            plot(pd.read_csv(csv, dtype={"git_commit": str}), csv.with_suffix(".png"))
-        write_readme(out)
-        return 0
-    from engine.photon.estimators import names as estimator_names
-    ests = estimator_names() if args.estimators.strip() == "all" else [e.strip() for e in args.estimators.split(",") if e.strip()]
-    for sc in args.scene:
-        if args.tiny:
-            run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
-                      out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2), RADIUS_SCALE),
-                                                                          (1024, 4, (1, 2), 1.0)))
-        else:
-            run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests)
-    return 0

@@ -172,7 +172,7 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=No
     from engine.errors import unknown
     from engine.scene import load_scene
     from engine.tracer import Tracer, resolve_device
-    from harness.bench import git_commit
+    from harness.provenance import git_commit
     from harness.studies.equal_time import environment
     from engine.imageio import write_atomic_text, write_image
     from harness.report.metrics import compute_all
@@ -348,48 +348,3 @@ def write_readme(out_dir) -> Path:
               "resolution (where the soft shadow edges are to be seen), the relative squared error on one log "
               "scale for all rows, and the HDR-FLIP map.", "", f"![{sc}]({sc}-panel.png)", ""]
     return write_atomic_text(out_dir / "README.md", "\n".join(lines))
-
-
-# -- command line -----------------------------------------------------------------------------
-def add_parser(subparsers):
-    p = subparsers.add_parser("estimator-study",
-                              help="every estimator within a GPU-time budget against the committed reference "
-                                   "(issue 14's Conference goal)")
-    p.add_argument("scene", help="a scene with a committed path reference in reference/ (e.g. conference)")
-    p.add_argument("--device", default="best", help="cpu, cuda:0, ... or best (--tiny: cpu unless given)")
-    p.add_argument("--budget", type=float, default=None,
-                   help=f"GPU seconds per estimator (default 1.0; --tiny {TINY['budget']})")
-    p.add_argument("--estimators", default="all",
-                   help=f"comma-separated variants ({', '.join(PASS_SETTINGS)}), or all (default)")
-    p.add_argument("--strategy", default="local-stack", help="traversal algorithm of the photon and eye rays")
-    p.add_argument("--crop", default=None, metavar="X0,Y0,X1,Y1",
-                   help="the panel's zoomed crop as fractions of the image (default 0.30,0.58,0.62,0.90)")
-    p.add_argument("--out-dir", default=None, help="default reports/estimators")
-    p.add_argument("--tiny", action="store_true",
-                   help=f"CPU smoke run: the scene's smallest committed reference, {TINY['photons_per_pass']} "
-                        f"photons per pass, at most {TINY['max_passes']} passes")
-    p.add_argument("--report-only", action="store_true", help="rewrite README.md from the results.csv there")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args) -> int:
-    from engine.errors import PhotonbenchError
-    if args.report_only:
-        write_readme(Path(args.out_dir or DEFAULT_OUT))
-        return 0
-    ests = (list(PASS_SETTINGS) if args.estimators.strip() == "all"
-            else [e.strip() for e in args.estimators.split(",") if e.strip()])
-    budget = args.budget if args.budget is not None else (TINY["budget"] if args.tiny else 1.0)
-    if not (budget > 0 and math.isfinite(budget)):
-        raise PhotonbenchError(f"--budget must be > 0 seconds (got {budget:g})")
-    crop = None
-    if args.crop:
-        try:
-            crop = tuple(float(v) for v in args.crop.split(","))
-            assert len(crop) == 4 and 0 <= crop[0] < crop[2] <= 1 and 0 <= crop[1] < crop[3] <= 1
-        except (ValueError, AssertionError):
-            raise PhotonbenchError(f"--crop {args.crop}: expected X0,Y0,X1,Y1, fractions with X0 < X1, Y0 < Y1") from None
-    device = "cpu" if args.tiny and args.device == "best" else args.device
-    run_study(args.scene, device, budget, ests, args.out_dir, tiny=args.tiny, strategy=args.strategy, crop=crop)
-    return 0

@@ -15,10 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import look_at
-from .errors import SceneError
+from ..camera import look_at
+from ..errors import SceneError
+from ..mitsuba_util import set_variant
+from .convert import scene_from_dict
+from .paths import cache_dir
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # Where each external mesh comes from (shown when it is missing).
 EXTERNAL = {
@@ -55,7 +58,7 @@ def find_external(name: str) -> Path:
 # -- small mesh generators ----------------------------------------------------------------
 def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None):
     """Binary little-endian PLY (float xyz [u v], int32 faces), written atomically."""
-    from .cache import atomic_write_bytes
+    from ..cache import atomic_write_bytes
     v = np.ascontiguousarray(vertices, "<f4")
     if uv is not None:
         v = np.ascontiguousarray(np.concatenate([v, np.asarray(uv, "<f4").reshape(-1, 2)], 1))
@@ -93,7 +96,7 @@ def icosphere(subdiv: int) -> tuple[np.ndarray, np.ndarray]:
     return verts, faces
 
 
-def _box(lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
+def box_mesh(lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned box with each face cut into an n x n grid: 12 n^2 triangles, outward."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     verts, faces = [], []
@@ -144,8 +147,8 @@ def chair_mesh() -> tuple[np.ndarray, np.ndarray]:
     posts are tubes of 15 segments x 6 rings (180 each): 2*192 + 6*180 = 1464. Units: metres,
     y up, seat 0.45 m high, footprint 0.45 x 0.45.
     """
-    parts = [_box([-0.225, 0.42, -0.225], [0.225, 0.47, 0.225], 4),
-             _box([-0.225, 0.75, 0.19], [0.225, 0.95, 0.225], 4)]
+    parts = [box_mesh([-0.225, 0.42, -0.225], [0.225, 0.47, 0.225], 4),
+             box_mesh([-0.225, 0.75, 0.19], [0.225, 0.95, 0.225], 4)]
     for x in (-0.2, 0.2):
         for z in (-0.2, 0.2):
             parts.append(_tube([x, 0.0, z], [x, 0.42, z], 0.018, 15, 6))
@@ -162,7 +165,6 @@ def chair_mesh() -> tuple[np.ndarray, np.ndarray]:
 
 # -- the built-in scene dicts ---------------------------------------------------------------
 def _gen_path(stem: str, version_src: str) -> Path:
-    from .scene import cache_dir
     h = hashlib.sha256(version_src.encode()).hexdigest()[:12]
     return cache_dir() / "meshes" / f"{stem}-{h}.ply"
 
@@ -348,7 +350,5 @@ def scene_dict(spec: str) -> dict:
 
 
 def make(spec: str, tessellation: float | None = None):
-    from .mitsuba_util import set_variant
-    from .scene import scene_from_dict
     set_variant("scalar_rgb")
     return scene_from_dict(scene_dict(spec), spec, f"built-in scene '{spec}'", tessellation)

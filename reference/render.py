@@ -1,13 +1,7 @@
-"""``photonbench reference``: render a Mitsuba ground-truth reference (image + variance map).
+"""Render a Mitsuba ground-truth reference (image + variance map): :func:`make_reference`.
 
-CLI (registered by ``harness.cli`` through :func:`add_parser`; also ``python -m harness.reference``)::
-
-    photonbench reference SCENE [--spp N] [--max-depth D] [--width W --height H] [--seed S]
-                                [--variant V] [--integrator path|direct] [--chunk-spp C]
-                                [--root DIR] [--progress | --no-progress]
-
-renders SCENE with Mitsuba's ``path`` (default) or ``direct`` integrator on the best variant
-here (cuda_ad_rgb > llvm_ad_rgb > scalar_rgb) and writes, into ``DIR/<scene>/`` (default: the
+Renders a scene with Mitsuba's ``path`` (default) or ``direct`` integrator on the best variant
+here (cuda_ad_rgb > llvm_ad_rgb > scalar_rgb) and writes, into ``ROOT/<scene>/`` (default: the
 project's ``reference/``), ``<settings>.exr`` (the mean of all N samples per pixel),
 ``<settings>_var.exr`` (variance of that mean), ``<settings>.png`` (preview) and
 ``<settings>.json`` (sidecar); see :mod:`reference.store` for the naming, the chunk/seed scheme
@@ -16,12 +10,12 @@ files that are renamed into place only when all of them are complete (the sideca
 a failure or Ctrl-C leaves no partial file and never a mixed old/new set that
 :func:`reference.store.load_reference` would accept.
 
-Library use: :func:`make_reference` (same arguments as the verb) returns the written paths
-and the sidecar dict.
+:func:`make_reference` returns the written paths and the sidecar dict; the caller passes the
+sidecar's ``git_commit`` in (this package imports nothing from harness). The command line is
+``photonbench reference`` (harness/cli/reference.py), with the same arguments.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import datetime
 import json
@@ -37,8 +31,7 @@ from engine.errors import PhotonbenchError
 from reference import store
 from reference.store import Settings
 
-__all__ = ["add_parser", "run", "main", "make_reference", "default_chunk_spp",
-           "photonbench_version", "LANE_BUDGET"]
+__all__ = ["make_reference", "default_chunk_spp", "photonbench_version", "LANE_BUDGET"]
 
 # Samples per Mitsuba render call when --chunk-spp is not given: at most this many, so that
 # a 1024x1024 reference on a GPU renders 4 spp per call and a 64x64 one up to 1024.
@@ -61,11 +54,6 @@ def photonbench_version() -> str:
             return version("photonbench")
         except PackageNotFoundError:
             return "unknown"
-
-
-def _git_commit() -> str | None:
-    from harness.bench import git_commit  # PHOTONBENCH_GIT_COMMIT on a copy that is no checkout
-    return git_commit(required=False)
 
 
 def _cpuinfo(field: str) -> str | None:
@@ -122,8 +110,12 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                    width: int | None = None, height: int | None = None, spp: int = 1024,
                    seed: int = 0, variant: str | None = None, chunk_spp: int | None = None,
                    root=None, progress: bool | None = None, threads: int = 1,
-                   as_converted: bool = False, tessellation: float | None = None) -> tuple[dict, dict]:
+                   as_converted: bool = False, tessellation: float | None = None,
+                   git_commit: str | None = None) -> tuple[dict, dict]:
     """Render and write one reference; returns ({"image"|"variance"|"preview"|"sidecar": Path}, meta).
+
+    `git_commit`: the commit of the code that renders, recorded in the sidecar (None: not
+    known; the CLI passes the project's).
 
     `threads`: Dr.Jit's LLVM worker threads (0 = one per core). The default 1 makes the
     pixels a function of the settings alone: with several threads the work is cut into
@@ -215,7 +207,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "mitsuba_version": mi.__version__,
             "drjit_version": dr.__version__,
             "photonbench_version": photonbench_version(),
-            "git_commit": _git_commit(),
+            "git_commit": git_commit,
             "host": {"cpu": _cpu_name(), "simd": _cpu_simd(), "machine": platform.machine(),
                      "gpu": _gpu_name() if variant.startswith("cuda") else None},
             "render_seconds": round(render_s, 3),
@@ -242,84 +234,3 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
         raise
     meta["total_seconds"] = time.perf_counter() - t_start
     return paths, meta
-
-
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register the ``reference`` verb on an argparse subparsers object."""
-    p = subparsers.add_parser(
-        "reference",
-        help="render a Mitsuba ground-truth reference (EXR + variance map + JSON sidecar)",
-        description=(
-            "Render SCENE with Mitsuba 3 (path or direct integrator, box pixel filter) on the best "
-            "variant here (cuda_ad_rgb > llvm_ad_rgb > scalar_rgb) and write "
-            "ROOT/<scene>/<settings>.exr (mean of all SPP samples), <settings>_var.exr (variance of "
-            "that mean, from SPP/CHUNK_SPP >= 2 independent chunks; chunk k uses seed "
-            "SEED*1000003+k), <settings>.png and <settings>.json, e.g. "
-            "reference/cornell-box/path_d8_64x64_spp1024_s0.exr. Regenerating with the same "
-            "settings, --chunk-spp and variant gives bit-identical pixels (on llvm_ad_rgb with the "
-            "default --threads 1)."),
-    )
-    p.add_argument("scene", help="built-in scene name (see `scenes`), a Mitsuba .xml file, or a .py "
-                                 "file exposing `scene` (a dict)")
-    p.add_argument("--integrator", choices=store.INTEGRATORS, default="path",
-                   help="Mitsuba integrator (default: path)")
-    p.add_argument("--max-depth", type=int, default=None,
-                   help="path integrator's max_depth (default: the scene's integrator's, 8 for the "
-                        "built-ins; -1 = unlimited)")
-    p.add_argument("--width", type=int, default=None, help="film width (default: the scene's)")
-    p.add_argument("--height", type=int, default=None, help="film height (default: the scene's)")
-    p.add_argument("--spp", type=int, default=1024,
-                   help="total samples per pixel of the stored image (default 1024)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    p.add_argument("--chunk-spp", type=int, default=None,
-                   help="samples per Mitsuba render call; must divide --spp into >= 2 chunks "
-                        f"(default: the largest divisor of spp <= spp/2 with W*H*chunk <= {LANE_BUDGET})")
-    p.add_argument("--variant", default=None,
-                   help="Mitsuba variant, e.g. cuda_ad_rgb, llvm_ad_rgb, scalar_rgb (default: the "
-                        "best one that works here)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="Dr.Jit LLVM worker threads (default 1: bit-for-bit repeatable; 0 = one per "
-                        "core, faster, but the last bits of the pixels then vary from run to run)")
-    p.add_argument("--root", default=None, metavar="DIR",
-                   help=f"folder that holds <scene>/ (default: {store.ROOT})")
-    p.add_argument("--as-converted", action="store_true",
-                   help="render the scene as the engine sees it (its triangles, analytic shapes "
-                        "tessellated, materials and lights, written back as a Mitsuba scene) "
-                        f"instead of the scene as written; stored under <scene>{store.CONVERTED_SUFFIX}/")
-    from harness.cli import add_tessellation_arg
-    add_tessellation_arg(p)
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="tqdm progress bar on stderr (default: when stderr is a terminal)")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args: argparse.Namespace) -> int:
-    """Execute the ``reference`` verb; returns 0. Errors propagate as PhotonbenchError (ValueError)."""
-    paths, meta = make_reference(args.scene, integrator=args.integrator, max_depth=args.max_depth,
-                                 width=args.width, height=args.height, spp=args.spp, seed=args.seed,
-                                 variant=args.variant, chunk_spp=args.chunk_spp, root=args.root,
-                                 progress=args.progress, threads=args.threads,
-                                 as_converted=args.as_converted, tessellation=args.tessellation)
-    sizes = ", ".join(f"{p.name} ({p.stat().st_size / 1024:.1f} KiB)" for p in paths.values())
-    print(f"{meta['scene']}{' (as converted)' if as_conv(meta) else ''}: {meta['settings']} on {meta['variant']} (Mitsuba {meta['mitsuba_version']}), "
-          f"{meta['chunks']} chunks of {meta['chunk_spp']} spp, rendered in {meta['render_seconds']:.1f} s, "
-          f"RMS std. error / mean {meta['rel_rms_stderr']:.2e}")
-    print(f"  wrote {store._display_path(paths['image'].parent)}/: {sizes}")
-    return 0
-
-
-def as_conv(meta: dict) -> bool:
-    return meta.get("scene_as") == "converted"
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Standalone entry point (``python -m harness.reference``): the CLI verb, with its error handling."""
-    from harness.cli import main as cli_main
-    return cli_main(["reference", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .errors import SceneError
+from ..errors import SceneError
 
 WRAP_MODES = {"repeat": 0, "mirror": 1, "clamp": 2}
 FILTERS = {"bilinear": 0, "nearest": 1}

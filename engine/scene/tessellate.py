@@ -25,7 +25,7 @@ import os
 
 import numpy as np
 
-from .errors import SceneError
+from ..errors import SceneError
 
 DEFAULT_REL = 1e-3           # max distance from the true surface / scene bounding-box diagonal
 ENV = "PHOTONBENCH_TESSELLATION"

@@ -1,169 +1,30 @@
-"""Scenes: loaded by Mitsuba itself (scalar_rgb, shapes kept separate), converted to numpy.
+"""Scenes loaded by Mitsuba itself (scalar_rgb, shapes kept separate), converted to numpy.
 
-A `Scene` is plain arrays: world-space triangles, a material per triangle, materials,
-emitters and the camera. Analytic spheres, disks and cylinders become triangles to a stated
-accuracy (engine/tessellate.py; an emitting one becomes an area light on its triangles);
-diffuse reflectance may be a bitmap texture (engine/textures.py); a `constant` emitter is the
-environment. The conversion refuses what the renderer cannot reproduce (other analytic
-shapes and textures, rough BSDFs, environment maps) with a message that names the plugin,
-its id and the file.
+The result is a `Scene` of plain arrays (engine/scene/record.py). Analytic spheres, disks and
+cylinders become triangles to a stated accuracy (engine/scene/tessellate.py; an emitting one
+becomes an area light on its triangles); diffuse reflectance may be a bitmap texture
+(engine/scene/textures.py); a `constant` emitter is the environment. The conversion refuses
+what the renderer cannot reproduce (other analytic shapes and textures, rough BSDFs,
+environment maps) with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
 
-import functools
-import hashlib
 import logging
-import os
 import runpy
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera
-from .errors import SceneError
-from .mitsuba_util import set_variant
+from ..camera import Camera
+from ..errors import SceneError
+from ..mitsuba_util import set_variant
+from .record import DIFFUSE, MATERIAL_KINDS, MIRROR, Materials, Scene
+from .tessellate import check_rel, default_rel, tessellate_shape
 
 log = logging.getLogger("photonbench")
 
-# Material kinds as the kernels see them.
-DIFFUSE, MIRROR, DIELECTRIC = 0, 1, 2
-MATERIAL_KINDS = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": MIRROR, "SmoothDielectric": DIELECTRIC}
-
 CONVERTER_VERSION = "4"  # bump when the conversion changes, to invalidate caches
-
-
-@dataclass
-class Materials:
-    kind: np.ndarray         # int32 (M,)   DIFFUSE / MIRROR / DIELECTRIC
-    albedo: np.ndarray       # float32 (M,3) diffuse reflectance or specular reflectance
-    eta: np.ndarray          # float32 (M,3) dielectric: int_ior/ext_ior (all channels); conductor: eta
-    k: np.ndarray            # float32 (M,3) conductor extinction (0 otherwise)
-    twosided: np.ndarray     # bool (M,)
-    names: list = field(default_factory=list)
-    tex: np.ndarray | None = None  # int32 (M,) bitmap texture of the diffuse albedo, -1: none
-
-
-@dataclass
-class Scene:
-    name: str
-    source: str
-    v0: np.ndarray            # float32 (N,3)
-    v1: np.ndarray
-    v2: np.ndarray
-    tri_material: np.ndarray  # int32 (N,)
-    tri_shape: np.ndarray     # int32 (N,)
-    tri_emission: np.ndarray  # float32 (N,3) area-light radiance (0 where not emitting)
-    materials: Materials
-    point_pos: np.ndarray     # float32 (P,3)
-    point_intensity: np.ndarray  # float32 (P,3) radiant intensity (W/sr)
-    camera: Camera
-    shape_names: list
-    max_depth: int = 8
-    dropped_degenerate: int = 0
-    # Analytic shapes made triangles: {"rel", "tolerance", "shapes": [{"name", "kind",
-    # "triangles", "max_error", ...}]} (engine/tessellate.py); None when there were none.
-    tessellation: dict | None = None
-    # Bitmap textures (engine/textures.py); None when no material has one.
-    tri_uv: np.ndarray | None = None     # float32 (N,3,2) per-vertex texture coordinates
-    tex_data: np.ndarray | None = None   # float32 (K,3) every texture's linear texels, back to back
-    tex_info: np.ndarray | None = None   # int32 (T,5) offset, width, height, wrap, filter
-    tex_to_uv: np.ndarray | None = None  # float32 (T,2,3) rows 0 and 1 of the uv transform
-    env_radiance: np.ndarray | None = None  # float32 (3,) `constant` environment emitter; None: none
-
-    @property
-    def num_triangles(self) -> int:
-        return int(self.v0.shape[0])
-
-    @functools.cached_property
-    def bounds(self) -> np.ndarray:
-        """(min, max) corners; cached (per frame it would cost ~0.1 s on Conference)."""
-        lo = np.minimum(np.minimum(self.v0.min(0), self.v1.min(0)), self.v2.min(0))
-        hi = np.maximum(np.maximum(self.v0.max(0), self.v1.max(0)), self.v2.max(0))
-        return np.stack([lo, hi])
-
-    def geometry_hash(self) -> str:
-        """Content hash of the triangles: the key of the kd-tree cache."""
-        h = hashlib.sha256()
-        for a in (self.v0, self.v1, self.v2):
-            h.update(np.ascontiguousarray(a, np.float32).tobytes())
-        return h.hexdigest()[:20]
-
-    def content_hash(self) -> str:
-        """Hash of everything the renderer reads (geometry, materials, lights, camera)."""
-        h = hashlib.sha256(self.geometry_hash().encode())
-        for a in (self.tri_material, self.tri_emission, self.materials.kind, self.materials.albedo,
-                  self.materials.eta, self.materials.k, self.materials.twosided, self.point_pos,
-                  self.point_intensity, self.camera.to_world):
-            h.update(np.ascontiguousarray(a).tobytes())
-        for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance):
-            if a is not None:
-                h.update(np.ascontiguousarray(a).tobytes())
-        h.update(repr((self.camera.x_fov, self.camera.width, self.camera.height, self.max_depth)).encode())
-        return h.hexdigest()[:20]
-
-    def with_resolution(self, width: int | None, height: int | None) -> "Scene":
-        import copy
-        s = copy.copy(self)
-        cam = copy.copy(self.camera)
-        cam.width = int(cam.width if width is None else width)
-        cam.height = int(cam.height if height is None else height)
-        s.camera = cam
-        return s
-
-    @classmethod
-    def from_triangles(cls, tris: np.ndarray, name: str = "triangles", albedo=(0.5, 0.5, 0.5)) -> "Scene":
-        """A diffuse scene straight from triangles (N,3,3), for tests and synthetic benchmarks;
-        the camera looks at the scene from +z."""
-        from .camera import look_at
-        tris = np.asarray(tris, np.float32)
-        n = len(tris)
-        lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
-        c, r = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2 + 1e-6
-        mats = Materials(np.zeros(1, np.int32), np.array([albedo], np.float32), np.ones((1, 3), np.float32),
-                         np.zeros((1, 3), np.float32), np.zeros(1, bool), ["diffuse"])
-        cam = Camera(look_at(c + [0, 0, 3 * r], c, [0, 1, 0]), 40.0, 32, 32)
-        return cls(name, name, tris[:, 0].copy(), tris[:, 1].copy(), tris[:, 2].copy(), np.zeros(n, np.int32),
-                   np.zeros(n, np.int32), np.zeros((n, 3), np.float32), mats,
-                   (c + [0, 2 * r, 0]).astype(np.float32)[None], np.ones((1, 3), np.float32), cam, [name])
-
-    # -- on-disk cache -------------------------------------------------------------
-    def save(self, path: Path):
-        m = self.materials
-        arrays = dict(v0=self.v0, v1=self.v1, v2=self.v2, tri_material=self.tri_material,
-                      tri_shape=self.tri_shape, tri_emission=self.tri_emission,
-                      mat_kind=m.kind, mat_albedo=m.albedo, mat_eta=m.eta, mat_k=m.k,
-                      mat_twosided=m.twosided, point_pos=self.point_pos,
-                      point_intensity=self.point_intensity, cam_to_world=self.camera.to_world)
-        for k, a in (("mat_tex", m.tex), ("tri_uv", self.tri_uv), ("tex_data", self.tex_data),
-                     ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance)):
-            if a is not None:
-                arrays[k] = a
-        meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
-                    mat_names=m.names, max_depth=self.max_depth,
-                    dropped_degenerate=self.dropped_degenerate, tessellation=self.tessellation,
-                    cam=[self.camera.x_fov, self.camera.width, self.camera.height,
-                         self.camera.near_clip, self.camera.far_clip])
-        import json
-        from .cache import atomic_save_npz
-        atomic_save_npz(path, meta=np.array(json.dumps(meta)), **arrays)
-
-    @classmethod
-    def load(cls, path: Path) -> "Scene":
-        import json
-        z = np.load(path, allow_pickle=False)
-        meta = json.loads(str(z["meta"]))
-        x_fov, w, h, near, far = meta["cam"]
-        opt = {k: (z[k] if k in z.files else None)
-               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance")}
-        mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
-                         meta["mat_names"], opt["mat_tex"])
-        return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
-                   z["tri_shape"], z["tri_emission"], mats, z["point_pos"], z["point_intensity"],
-                   Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],
-                   meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
-                   opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"])
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -181,7 +42,7 @@ def _where(obj, source: str) -> str:
 
 def _convert_bsdf(mi, bsdf, source: str):
     """-> (kind, albedo, eta, k, twosided, texture or None) or SceneError naming the plugin;
-    texture: (texels, wrap, filter, to_uv) of a diffuse bitmap reflectance (engine/textures.py)."""
+    texture: (texels, wrap, filter, to_uv) of a diffuse bitmap reflectance (engine/scene/textures.py)."""
     twosided = False
     name = bsdf.class_name()
     params = mi.traverse(bsdf)
@@ -239,13 +100,12 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                           tessellation: float | None = None) -> Scene:
     """Mitsuba scene (scalar variant) -> Scene of numpy arrays; analytic shapes are tessellated
     to `tessellation` (relative to the bounding-box diagonal; default: tessellate.default_rel())."""
-    from . import tessellate
     t0 = time.perf_counter()
     vs, mats_of_tri, shape_of_tri, emis = [], [], [], []
     mat_index: dict[int, int] = {}
     kinds, albedos, etas, ks, twos, mat_names, shape_names = [], [], [], [], [], [], []
     mat_tex, textures, uvs = [], [], []
-    rel = tessellate.default_rel() if tessellation is None else tessellate.check_rel(tessellation)
+    rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
     tess = {"rel": rel, "tolerance": rel * diag, "shapes": []}
@@ -281,7 +141,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if textured:
                 raise SceneError(f"shape {_where(shape, source)}: bitmap textures on analytic shapes "
                                  f"are not supported (only on meshes with texture coordinates)")
-            tri, info = tessellate.tessellate_shape(mi, shape, tess["tolerance"], _where(shape, source))
+            tri, info = tessellate_shape(mi, shape, tess["tolerance"], _where(shape, source))
             tess["shapes"].append({"name": shape.id(), **info})
             log.info("%s: %s '%s' tessellated into %d triangles, max distance from the surface "
                      "%.3g <= %.3g (%.3g of the scene diagonal)", name, info["kind"], shape.id(),
@@ -420,70 +280,3 @@ def dict_from_python(path: Path) -> dict:
     if not isinstance(obj, dict):
         raise SceneError(f"{path}: must define `scene` as a Mitsuba scene dict (or a function returning one)")
     return obj
-
-
-def cache_dir() -> Path:
-    d = Path(os.environ.get("PHOTONBENCH_CACHE", Path.home() / ".cache" / "photonbench"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
-def load_scene(spec: str, width: int | None = None, height: int | None = None,
-               use_cache: bool = True, tessellation: float | None = None) -> Scene:
-    """Load a built-in scene name, a Mitsuba XML file or a Python file exposing a dict.
-
-    The converted scene is cached on disk, keyed by a hash of the spec, the files it reads
-    and the tessellation accuracy; width/height override the film size. `tessellation`: the
-    largest distance of a triangle from an analytic shape's surface, relative to the scene's
-    bounding-box diagonal (default: $PHOTONBENCH_TESSELLATION, else 1e-3).
-    """
-    from . import scenes as builtin
-    from .tessellate import check_rel, default_rel
-    rel = default_rel() if tessellation is None else check_rel(tessellation)
-    p = Path(spec)
-    if spec in builtin.names() or builtin.parametric(spec):
-        key_src, maker = builtin.cache_key(spec), (lambda: builtin.make(spec, rel))
-    elif p.suffix.lower() == ".xml":
-        key_src, maker = _file_key(p), (lambda: scene_from_xml(p, rel))
-    elif p.suffix.lower() == ".py":
-        key_src, maker = _file_key(p), (lambda: scene_from_dict(dict_from_python(p), p.stem, str(p), rel))
-    else:
-        raise SceneError(f'"{spec}": not a built-in scene, .xml or .py file '
-                         f'(built-in: {", ".join(builtin.names())}, chairs-N)')
-    if use_cache:
-        key = hashlib.sha256(f"{CONVERTER_VERSION}|{rel!r}|{key_src}".encode()).hexdigest()[:20]
-        path = cache_dir() / f"scene-{key}.npz"
-        s = None
-        if path.exists():
-            try:
-                s = Scene.load(path)
-            except Exception:
-                path.unlink(missing_ok=True)
-        if s is None:
-            s = maker()
-            s.save(path)
-    else:
-        s = maker()
-    _log_tessellation(s)
-    return s.with_resolution(width, height)
-
-
-def _log_tessellation(s: Scene):
-    t = s.tessellation
-    if t:
-        log.info("%s: %d analytic shapes as %d triangles, max distance from the true surface %.3g "
-                 "<= %.3g (%.3g of the bounding-box diagonal)", s.name, len(t["shapes"]),
-                 sum(x["triangles"] for x in t["shapes"]), max(x["max_error"] for x in t["shapes"]),
-                 t["tolerance"], t["rel"])
-
-
-def _file_key(p: Path) -> str:
-    if not p.is_file():
-        raise SceneError(f"scene file not found: {p}")
-    h = hashlib.sha256(p.read_bytes())
-    # Files it references (meshes next to the XML) enter through their size and mtime.
-    for q in sorted(p.parent.glob("*")):
-        if q.is_file() and q != p:
-            st = q.stat()
-            h.update(f"{q.name}:{st.st_size}:{st.st_mtime_ns}".encode())
-    return f"{p.resolve()}|{h.hexdigest()}"

@@ -1,0 +1,26 @@
+"""Sample warps and frames shared by the direct-light renderer and the photon mapper (below
+both, so neither imports the other for them)."""
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.func
+def onb_from(n: wp.vec3, local: wp.vec3) -> wp.vec3:
+    """local (x, y, z) in the frame whose z axis is n (Duff et al. 2017, branchless ONB)."""
+    sign = 1.0
+    if n[2] < 0.0:
+        sign = -1.0
+    a = -1.0 / (sign + n[2])
+    b = n[0] * n[1] * a
+    t = wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
+    s = wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
+    return t * local[0] + s * local[1] + n * local[2]
+
+
+@wp.func
+def cosine_hemisphere(u: float, v: float) -> wp.vec3:
+    """Cosine-weighted direction about +z (pdf cos/pi); polar map, continuous in v."""
+    r = wp.sqrt(u)
+    phi = 2.0 * wp.pi * v
+    return wp.vec3(r * wp.cos(phi), r * wp.sin(phi), wp.sqrt(wp.max(0.0, 1.0 - u)))

@@ -1,0 +1,75 @@
+"""Loading a scene from a spec (a built-in name, a Mitsuba XML file, a Python file exposing a
+dict), through the on-disk cache of converted scenes."""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+from ..errors import SceneError
+from . import builtin
+from .convert import CONVERTER_VERSION, dict_from_python, scene_from_dict, scene_from_xml
+from .paths import cache_dir
+from .record import Scene
+from .tessellate import check_rel, default_rel
+
+log = logging.getLogger("photonbench")
+
+
+def load_scene(spec: str, width: int | None = None, height: int | None = None,
+               use_cache: bool = True, tessellation: float | None = None) -> Scene:
+    """Load a built-in scene name, a Mitsuba XML file or a Python file exposing a dict.
+
+    The converted scene is cached on disk, keyed by a hash of the spec, the files it reads
+    and the tessellation accuracy; width/height override the film size. `tessellation`: the
+    largest distance of a triangle from an analytic shape's surface, relative to the scene's
+    bounding-box diagonal (default: $PHOTONBENCH_TESSELLATION, else 1e-3).
+    """
+    rel = default_rel() if tessellation is None else check_rel(tessellation)
+    p = Path(spec)
+    if spec in builtin.names() or builtin.parametric(spec):
+        key_src, maker = builtin.cache_key(spec), (lambda: builtin.make(spec, rel))
+    elif p.suffix.lower() == ".xml":
+        key_src, maker = _file_key(p), (lambda: scene_from_xml(p, rel))
+    elif p.suffix.lower() == ".py":
+        key_src, maker = _file_key(p), (lambda: scene_from_dict(dict_from_python(p), p.stem, str(p), rel))
+    else:
+        raise SceneError(f'"{spec}": not a built-in scene, .xml or .py file '
+                         f'(built-in: {", ".join(builtin.names())}, chairs-N)')
+    if use_cache:
+        key = hashlib.sha256(f"{CONVERTER_VERSION}|{rel!r}|{key_src}".encode()).hexdigest()[:20]
+        path = cache_dir() / f"scene-{key}.npz"
+        s = None
+        if path.exists():
+            try:
+                s = Scene.load(path)
+            except Exception:
+                path.unlink(missing_ok=True)
+        if s is None:
+            s = maker()
+            s.save(path)
+    else:
+        s = maker()
+    _log_tessellation(s)
+    return s.with_resolution(width, height)
+
+
+def _log_tessellation(s: Scene):
+    t = s.tessellation
+    if t:
+        log.info("%s: %d analytic shapes as %d triangles, max distance from the true surface %.3g "
+                 "<= %.3g (%.3g of the bounding-box diagonal)", s.name, len(t["shapes"]),
+                 sum(x["triangles"] for x in t["shapes"]), max(x["max_error"] for x in t["shapes"]),
+                 t["tolerance"], t["rel"])
+
+
+def _file_key(p: Path) -> str:
+    if not p.is_file():
+        raise SceneError(f"scene file not found: {p}")
+    h = hashlib.sha256(p.read_bytes())
+    # Files it references (meshes next to the XML) enter through their size and mtime.
+    for q in sorted(p.parent.glob("*")):
+        if q.is_file() and q != p:
+            st = q.stat()
+            h.update(f"{q.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return f"{p.resolve()}|{h.hexdigest()}"

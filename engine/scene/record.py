@@ -1,0 +1,152 @@
+"""The scene record: plain arrays that the kernels read, and its on-disk form.
+
+A `Scene` holds world-space triangles, a material per triangle, the materials, emitters and
+the camera; engine/scene/convert.py makes one from a Mitsuba scene, engine/scene/loader.py
+caches it on disk (`save` / `load`).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera
+
+# Material kinds as the kernels see them.
+DIFFUSE, MIRROR, DIELECTRIC = 0, 1, 2
+MATERIAL_KINDS = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": MIRROR, "SmoothDielectric": DIELECTRIC}
+
+
+@dataclass
+class Materials:
+    kind: np.ndarray         # int32 (M,)   DIFFUSE / MIRROR / DIELECTRIC
+    albedo: np.ndarray       # float32 (M,3) diffuse reflectance or specular reflectance
+    eta: np.ndarray          # float32 (M,3) dielectric: int_ior/ext_ior (all channels); conductor: eta
+    k: np.ndarray            # float32 (M,3) conductor extinction (0 otherwise)
+    twosided: np.ndarray     # bool (M,)
+    names: list = field(default_factory=list)
+    tex: np.ndarray | None = None  # int32 (M,) bitmap texture of the diffuse albedo, -1: none
+
+
+@dataclass
+class Scene:
+    name: str
+    source: str
+    v0: np.ndarray            # float32 (N,3)
+    v1: np.ndarray
+    v2: np.ndarray
+    tri_material: np.ndarray  # int32 (N,)
+    tri_shape: np.ndarray     # int32 (N,)
+    tri_emission: np.ndarray  # float32 (N,3) area-light radiance (0 where not emitting)
+    materials: Materials
+    point_pos: np.ndarray     # float32 (P,3)
+    point_intensity: np.ndarray  # float32 (P,3) radiant intensity (W/sr)
+    camera: Camera
+    shape_names: list
+    max_depth: int = 8
+    dropped_degenerate: int = 0
+    # Analytic shapes made triangles: {"rel", "tolerance", "shapes": [{"name", "kind",
+    # "triangles", "max_error", ...}]} (engine/scene/tessellate.py); None when there were none.
+    tessellation: dict | None = None
+    # Bitmap textures (engine/scene/textures.py); None when no material has one.
+    tri_uv: np.ndarray | None = None     # float32 (N,3,2) per-vertex texture coordinates
+    tex_data: np.ndarray | None = None   # float32 (K,3) every texture's linear texels, back to back
+    tex_info: np.ndarray | None = None   # int32 (T,5) offset, width, height, wrap, filter
+    tex_to_uv: np.ndarray | None = None  # float32 (T,2,3) rows 0 and 1 of the uv transform
+    env_radiance: np.ndarray | None = None  # float32 (3,) `constant` environment emitter; None: none
+
+    @property
+    def num_triangles(self) -> int:
+        return int(self.v0.shape[0])
+
+    @functools.cached_property
+    def bounds(self) -> np.ndarray:
+        """(min, max) corners; cached (per frame it would cost ~0.1 s on Conference)."""
+        lo = np.minimum(np.minimum(self.v0.min(0), self.v1.min(0)), self.v2.min(0))
+        hi = np.maximum(np.maximum(self.v0.max(0), self.v1.max(0)), self.v2.max(0))
+        return np.stack([lo, hi])
+
+    def geometry_hash(self) -> str:
+        """Content hash of the triangles: the key of the kd-tree cache."""
+        h = hashlib.sha256()
+        for a in (self.v0, self.v1, self.v2):
+            h.update(np.ascontiguousarray(a, np.float32).tobytes())
+        return h.hexdigest()[:20]
+
+    def content_hash(self) -> str:
+        """Hash of everything the renderer reads (geometry, materials, lights, camera)."""
+        h = hashlib.sha256(self.geometry_hash().encode())
+        for a in (self.tri_material, self.tri_emission, self.materials.kind, self.materials.albedo,
+                  self.materials.eta, self.materials.k, self.materials.twosided, self.point_pos,
+                  self.point_intensity, self.camera.to_world):
+            h.update(np.ascontiguousarray(a).tobytes())
+        for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance):
+            if a is not None:
+                h.update(np.ascontiguousarray(a).tobytes())
+        h.update(repr((self.camera.x_fov, self.camera.width, self.camera.height, self.max_depth)).encode())
+        return h.hexdigest()[:20]
+
+    def with_resolution(self, width: int | None, height: int | None) -> "Scene":
+        import copy
+        s = copy.copy(self)
+        cam = copy.copy(self.camera)
+        cam.width = int(cam.width if width is None else width)
+        cam.height = int(cam.height if height is None else height)
+        s.camera = cam
+        return s
+
+    @classmethod
+    def from_triangles(cls, tris: np.ndarray, name: str = "triangles", albedo=(0.5, 0.5, 0.5)) -> "Scene":
+        """A diffuse scene straight from triangles (N,3,3), for tests and synthetic benchmarks;
+        the camera looks at the scene from +z."""
+        from ..camera import look_at
+        tris = np.asarray(tris, np.float32)
+        n = len(tris)
+        lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
+        c, r = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2 + 1e-6
+        mats = Materials(np.zeros(1, np.int32), np.array([albedo], np.float32), np.ones((1, 3), np.float32),
+                         np.zeros((1, 3), np.float32), np.zeros(1, bool), ["diffuse"])
+        cam = Camera(look_at(c + [0, 0, 3 * r], c, [0, 1, 0]), 40.0, 32, 32)
+        return cls(name, name, tris[:, 0].copy(), tris[:, 1].copy(), tris[:, 2].copy(), np.zeros(n, np.int32),
+                   np.zeros(n, np.int32), np.zeros((n, 3), np.float32), mats,
+                   (c + [0, 2 * r, 0]).astype(np.float32)[None], np.ones((1, 3), np.float32), cam, [name])
+
+    # -- on-disk cache -------------------------------------------------------------
+    def save(self, path: Path):
+        m = self.materials
+        arrays = dict(v0=self.v0, v1=self.v1, v2=self.v2, tri_material=self.tri_material,
+                      tri_shape=self.tri_shape, tri_emission=self.tri_emission,
+                      mat_kind=m.kind, mat_albedo=m.albedo, mat_eta=m.eta, mat_k=m.k,
+                      mat_twosided=m.twosided, point_pos=self.point_pos,
+                      point_intensity=self.point_intensity, cam_to_world=self.camera.to_world)
+        for k, a in (("mat_tex", m.tex), ("tri_uv", self.tri_uv), ("tex_data", self.tex_data),
+                     ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance)):
+            if a is not None:
+                arrays[k] = a
+        meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
+                    mat_names=m.names, max_depth=self.max_depth,
+                    dropped_degenerate=self.dropped_degenerate, tessellation=self.tessellation,
+                    cam=[self.camera.x_fov, self.camera.width, self.camera.height,
+                         self.camera.near_clip, self.camera.far_clip])
+        import json
+        from ..cache import atomic_save_npz
+        atomic_save_npz(path, meta=np.array(json.dumps(meta)), **arrays)
+
+    @classmethod
+    def load(cls, path: Path) -> "Scene":
+        import json
+        z = np.load(path, allow_pickle=False)
+        meta = json.loads(str(z["meta"]))
+        x_fov, w, h, near, far = meta["cam"]
+        opt = {k: (z[k] if k in z.files else None)
+               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance")}
+        mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
+                         meta["mat_names"], opt["mat_tex"])
+        return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
+                   z["tri_shape"], z["tri_emission"], mats, z["point_pos"], z["point_intensity"],
+                   Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],
+                   meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
+                   opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"])

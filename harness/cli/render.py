@@ -1,0 +1,91 @@
+"""`photonbench render`: a photon-mapped render (or direct light only) to EXR, a PNG beside it,
+on this host's devices or with its photon passes on a Ray cluster."""
+from __future__ import annotations
+
+import time
+
+from harness.cli.args import (add_scene_args, add_strategy_args, check_out, kd_params, load_scene_arg,
+                              parse_strategy, print_stages)
+
+
+def add_parser(sub):
+    p = sub.add_parser("render", help="photon-mapped render (--estimator direct-vis|nee|final-gather|sppm; or "
+                                      "--direct light) to EXR (+ PNG beside it)")
+    add_scene_args(p)
+    add_strategy_args(p)
+    p.add_argument("--out", required=True, help="output .exr (a .png is written beside it)")
+    p.add_argument("--direct", action="store_true", help="direct light only (point + sampled area lights), no photons")
+    p.add_argument("--light-samples", type=int, default=1, help="--direct: area-light samples per hit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="photon passes on a Ray cluster: local (a Ray instance on this host), auto, "
+                        "ray://HOST:PORT or HOST:PORT (see README, 'Running on a Ray cluster')")
+    from engine.photon import add_photon_args
+    add_photon_args(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from engine.tracer import Tracer
+    from engine.imageio import write_image
+    out = check_out(args.out, (".exr",))
+    t0 = time.perf_counter()
+    scene = load_scene_arg(args)
+    stages = {"load scene": time.perf_counter() - t0}
+    algo, layout, params = parse_strategy(args)
+    kd = kd_params(args)
+    if args.direct and args.cluster:
+        from engine.errors import PhotonbenchError
+        raise PhotonbenchError("--cluster runs photon passes; --direct renders on this host only")
+    if args.direct:
+        from engine.direct import render_direct
+        tracer = Tracer(scene, algo, args.device, params, kd_params=kd)
+        stages.update({k.replace("_s", ""): v for k, v in tracer.timings.items()})
+        spp = args.spp or 16
+        img, st = render_direct(tracer, spp=spp, light_samples=args.light_samples, seed=args.seed or 0)
+        stages["compile"] = st["compile_s"]
+        stages["render"] = st["render_s"]
+        what, rays, secs = f"{spp} spp, direct light", st["rays"], st["render_s"]
+    else:
+        from engine.photon import params_from_args, photon_tracers, render_photonmap
+        pm = params_from_args(args).replace(layout=layout)
+        if args.cluster:  # passes on a Ray cluster (harness/bench/cluster.py); no tracer on this host
+            img, st = _render_on_cluster(args, scene, algo, params, pm, kd)
+            tracers = [_Where(", ".join(st["devices"]))]
+        else:
+            tracers = photon_tracers(scene, algo, args.device, strategy_params=params, kd_params=kd)
+            stages.update({k.replace("_s", ""): v for k, v in tracers[0].timings.items()})
+            img, st = render_photonmap(tracers, pm, progress=not args.quiet)
+        for k in ("compile", "emit", "trace", "index", "eye", "gather"):
+            if f"{k}_s" in st:
+                stages[k] = st[f"{k}_s"]
+        radius = st["radius"][0] if st.get("radius") else float("nan")
+        est = ", ".join(f"{k}={v}" for k, v in st["estimator_params"].items())
+        what = (f"photon map ({pm.estimator}{f': {est}' if est else ''}): {st['photons_emitted']:,} photons in "
+                f"{pm.passes} pass(es), {st['photons_stored']:,} stored, radius {radius:.4g}"
+                f"{' (progressive)' if pm.progressive else ''}, {pm.spp} spp")
+        rays = st["rays"]
+        secs = sum(st.get(f"{k}_s", 0.0) for k in ("emit", "trace", "index", "eye", "gather"))
+        stages["frame (sum)"] = secs
+        stages["readback"] = st["readback_s"]
+        tracer = tracers[0]
+    exr, png = write_image(out, img)
+    print(f"{scene.name}: {scene.num_triangles} triangles, {scene.camera.width}x{scene.camera.height}, "
+          f"{what}, strategy {algo}/{layout} on {', '.join(sorted({tracer.device} | {t.device for t in ([] if args.direct else tracers)}))} -> {exr}, {png}")
+    print_stages(stages, rays, secs)
+    return 0
+
+
+class _Where:
+    """Where a cluster render ran, for the summary line (in place of a local tracer)."""
+
+    def __init__(self, device: str):
+        self.device = device
+
+
+def _render_on_cluster(args, scene, algo, params, pm, kd=None):
+    from harness.bench import cluster
+    device = "best" if args.device == "all" else args.device
+    with cluster.connect(args.cluster, need_gpu=device.startswith("cuda"), device=device):
+        return cluster.render(scene, algo, device, params, pm, progress=not args.quiet, kd_params=kd)
