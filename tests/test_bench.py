@@ -154,10 +154,10 @@ def test_table1_grid_matches_the_paper_table():
     rays = [p for p in pts if p.kind == "rays"]
     pairs = {(p.params["strategy"], p.params["layout"]) for p in rays}
     for s in ("local-stack", "kd-restart", "short-stack"):
-        for lay in ("uber", "split", "multipass"):
+        for lay in ("uber", "split", "multipass", "wavefront"):
             assert (s, lay) in pairs
     bvh = [p for p in rays if p.params["strategy"] == "warp-bvh"]
-    assert {p.params["layout"] for p in bvh} == {"uber"}
+    assert {p.params["layout"] for p in bvh} == {"uber", "wavefront"}   # each algorithm in its best layout
     assert {p.params["strategy_params"]["builder"] for p in bvh} == {"sah", "lbvh"}
     assert {p.params["ray_type"] for p in pts} >= {"primary", "primary+shadow"}
     assert {p.params["ray_type"] for p in pts if p.kind == "mitsuba-rays"} >= {"primary", "primary+shadow"}

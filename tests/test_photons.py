@@ -328,9 +328,10 @@ def test_every_grid_leaf_is_cut_into_cells():
 
 
 @pytest.mark.parametrize("algo, layout", [("local-stack", "split"), ("local-stack", "multipass"),
-                                          ("kd-restart", "split"), ("short-stack", "multipass")])
+                                          ("kd-restart", "split"), ("short-stack", "multipass"),
+                                          ("ropes", "wavefront"), ("warp-bvh", "wavefront")])
 def test_every_layout_renders_the_same_image(algo, layout):
-    """Photon and eye rays traced by the split and multipass layouts (rays handed to the
+    """Photon and eye rays traced by the split, multipass and wavefront layouts (rays handed to the
     layout's kernels between set-up and hit kernels): the same image as the uber kernels,
     bit for bit, on a scene with glass (specular eye chains and photons in flight)."""
     scene = load_scene("cornell-glass", 16, 16)

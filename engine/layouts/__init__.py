@@ -1,5 +1,5 @@
 """Kernel layouts; importing this package registers every one of them."""
-from . import multipass, split, uber  # noqa: F401  (each registers itself)
+from . import multipass, split, uber, wavefront  # noqa: F401  (each registers itself)
 from .common import RAY_TYPES, FrameResult  # noqa: F401
 from .registry import LAYOUTS, Layout, get_layout, names, parse_pair  # noqa: F401
 

@@ -22,7 +22,7 @@ class TraversalStrategy:
     Params = None
     uses_kdtree = True
     vector_loads_default = True  # the uber layout's vector loads when its params leave them unset
-    layouts = ("uber", "split", "multipass")  # kernel layouts it can run in
+    layouts = ("uber", "split", "multipass", "wavefront")  # kernel layouts it can run in
 
     @property
     def exact_any_hit(self) -> bool:

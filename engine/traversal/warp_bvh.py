@@ -75,7 +75,7 @@ class WarpBvh(TraversalStrategy):
     name = "warp-bvh"
     Params = WarpBvhParams
     uses_kdtree = False
-    layouts = ("uber",)
+    layouts = ("uber", "wavefront")  # Warp's walk in our kernels: no leaf lists (split) or multipass
 
     def make_walk(self, handle, stats: bool, fetch_node=None, kind: str = ""):
         from .leaf import HANDLERS

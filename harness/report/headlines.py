@@ -207,7 +207,7 @@ def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
         if r.get("kind") == "rays" and is_ours(r):
             by[(config_label(r, omit="layout"), str(r.get(pivot)), r.get("layout"))] = r
     lay = []
-    for layout in ("split", "multipass"):
+    for layout in ("split", "multipass", "wavefront"):
         rs = [ratio(q_of(u, metric, "uber"), q_of(by[(c, pv, layout)], metric, layout))
               for (c, pv, lo), u in by.items() if lo == "uber" and (c, pv, layout) in by]
         good = [x for x in rs if x.ok]
@@ -215,7 +215,8 @@ def _h_table1(exp: Experiment, raw, ok, other_peers=None) -> list[str]:
             lay.append(f"{layout} {_range_x(good)} ({len(good)} validated pairs"
                        + (f"; {len(rs) - len(good)} left out, unvalidated" if len(rs) > len(good) else "") + ")")
     if lay:
-        parts.append("Time of the paper's kernel layouts over the uber kernel's (same strategy and ray type): "
+        parts.append("Time of the other kernel layouts over the uber kernel's (same strategy and ray type; split "
+                     "and multipass the paper's, wavefront Laine, Karras & Aila 2013's): "
                      + ", ".join(lay) + ".")
     return wrap(_head("table1", raw, ok) + " " + " ".join(parts))
 

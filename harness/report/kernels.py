@@ -15,14 +15,15 @@ from harness.report.rows import KERNEL_VALUES, commit_cell, kernel_name, paper_s
 def kernel_stage(r) -> str:
     """The part of the frame a kernel does: the row's ``stage`` if the measure gives one, else
     from the kernel's name (kd_down / kd_up / kd_traverse: traversal, *intersect*:
-    intersection, shade*: shading, the uber layout's frame kernel: uber; set-up kernels such
+    intersection, shade*: shading, the uber layout's frame kernel: uber, the wavefront layout's
+    lean trace kernels (traversal and intersection in one): traversal; set-up kernels such
     as camera_rays or init_rays: other)."""
     if not is_missing(r.get("stage")):
         return str(r["stage"])
     name = kernel_name(r).lower()
     if "uber" in name or (r.get("layout") == "uber" and ("frame" in name or "trace" in name)):
         return "uber"
-    if "trav" in name or "kd_down" in name or "kd_up" in name:
+    if "trav" in name or "kd_down" in name or "kd_up" in name or (r.get("layout") == "wavefront" and "trace" in name):
         return "traversal"
     if "intersect" in name or "isect" in name:
         return "intersection"

@@ -40,7 +40,7 @@ def _order(r) -> str:
 
 def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_type", pvals=None,
                 other_peers: list[dict] | None = None):
-    """[(pivot value, best validated kd-tree row, Warp BVH (SAH) row or None, Mitsuba row or
+    """[(pivot value, best validated kd-tree row, best Warp BVH (SAH) row or None, Mitsuba row or
     None, Ratio vs the BVH or None, Ratio vs Mitsuba or None)] for each pivot value with a
     validated kd-tree row and at least one peer (a Ratio says if the peer failed validation).
     Mitsuba is compared on the traversal-only ray types alone (identical work there; its
@@ -80,7 +80,9 @@ def kd_vs_peers(ok: list[dict], metric: str = "fps", pivot: str | None = "ray_ty
         m = [r for r in m if _same_work(r, best)]
         if not (b or m):
             continue
-        b0 = b[0] if b else None
+        # each in its own best layout: the fastest validated BVH row (uber, wavefront, ...)
+        good = [r for r in b if is_valid(r) and not math.isnan(as_float(r.get(metric)))]
+        b0 = (max if higher else min)(good, key=lambda r: as_float(r.get(metric))) if good else (b[0] if b else None)
         m0 = (max if higher else min)(m, key=lambda r: as_float(r.get(metric))) if m else None
         out.append((pv, best, b0, m0, vs(best, b0, "warp-bvh"), vs(best, m0, "Mitsuba")))
     return out
