@@ -366,3 +366,12 @@ def test_cluster_photon_passes_within_noise_are_not_a_difference(tmp_path):
     _cluster_csv(tmp_path / "cluster" / "results.csv", identical=False)
     flat = _flat(" ".join(study_lines.cluster_lines(tmp_path, root=tmp_path)))
     assert "(≈ 1.04x, within noise) ✗ cluster failed validation" in flat and "NOT all bit-identical" in flat
+
+
+def test_hash_grid_sweep_says_whether_its_best_is_bracketed():
+    """Issue 30: the peer's best cell size must be found, not the edge of what was tried."""
+    from harness.report.headlines import bracketed
+    rows = [{"cell_factor": c, "total_ms": t} for c, t in ((1.0, 5.0), (2.0, 4.5), (4.0, 4.8))]
+    assert bracketed(rows, rows[1])
+    assert not bracketed(rows[:2], rows[1])           # the best at the top of the sweep
+    assert not bracketed(rows, rows[0]) and not bracketed(rows, rows[2])

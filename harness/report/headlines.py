@@ -439,8 +439,24 @@ def _h_photon_cells(exp: Experiment, raw, ok) -> list[str]:
             rt = ratio(q_of(bh, "total_ms", "hashgrid"), q_of(bk, "total_ms", "kd-cells"))
             parts.append(f"{s} {fmt_spread(bk, 'total_ms')} ms (kd-cells, cell {fmt_value(bk.get('cell_factor'))}, cut "
                          f"{fmt_value(bk.get('cut_factor'))}) against {fmt_spread(bh, 'total_ms')} ms (hashgrid, cell "
-                         f"{fmt_value(bh.get('cell_factor'))}): {rt.text()}x")
+                         f"{fmt_value(bh.get('cell_factor'))}{_bracket_text(hg, bh)}): {rt.text()}x")
     return wrap(_head(exp.name, raw, ok) + " fastest frame of each index, validated rows: " + "; ".join(parts) + ".")
+
+
+def bracketed(rows: list[dict], best: dict, key: str = "cell_factor") -> bool:
+    """Whether the best setting of a sweep lies inside it (a smaller and a larger setting were
+    tried): only then is the peer's best setting found, not the edge of what was tried."""
+    vals = sorted({as_float(r.get(key)) for r in rows if not math.isnan(as_float(r.get(key)))})
+    b = as_float(best.get(key))
+    return len(vals) >= 3 and vals[0] < b < vals[-1]
+
+
+def _bracket_text(rows: list[dict], best: dict) -> str:
+    if bracketed(rows, best):
+        return ", its best cell size bracketed"
+    lo, hi = (fmt_value(min(as_float(r.get("cell_factor")) for r in rows)),
+              fmt_value(max(as_float(r.get("cell_factor")) for r in rows)))
+    return f", NOT bracketed: the best is at the edge of the cell sizes tried ({lo}–{hi}), its best setting may lie beyond"
 
 
 def _h_generic(exp: Experiment, raw, ok) -> list[str]:
