@@ -93,6 +93,26 @@ def camera_rays(cam: CameraParams, o: wp.array(dtype=wp.vec3), d: wp.array(dtype
     t_max[i] = 3.0e38
 
 
+@wp.func
+def shade_pixel(accel: KdAccel, sh: Shading, cam: CameraParams, d: wp.array(dtype=wp.vec3),
+                t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), shadow: int,
+                colour: wp.array(dtype=wp.vec3), so: wp.array(dtype=wp.vec3), sd: wp.array(dtype=wp.vec3),
+                st: wp.array(dtype=wp.float32), i: int) -> int:
+    """Pixel i's colour without shadowing and its shadow ray (st 0: none); 1 where it casts one."""
+    st[i] = 0.0
+    if prim[i] < 0:
+        colour[i] = wp.vec3(0.0)
+        return 0
+    base, n, o2, d2, tm = shade_hit(accel, sh, cam.origin, d[i], t[i], prim[i])
+    colour[i] = base
+    if shadow != 0 and tm > 0.0:
+        so[i] = o2
+        sd[i] = d2
+        st[i] = tm
+        return 1
+    return 0
+
+
 @wp.kernel
 def shade_primary(accel: KdAccel, sh: Shading, cam: CameraParams, d: wp.array(dtype=wp.vec3),
                   t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), shadow: int,
@@ -100,16 +120,7 @@ def shade_primary(accel: KdAccel, sh: Shading, cam: CameraParams, d: wp.array(dt
                   st: wp.array(dtype=wp.float32), shadow_count: wp.array(dtype=wp.int32)):
     """Kernel 3 of the split layout for primary rays; also spawns the shadow rays."""
     i = wp.tid()
-    st[i] = 0.0
-    if prim[i] < 0:
-        colour[i] = wp.vec3(0.0)
-        return
-    base, n, o2, d2, tm = shade_hit(accel, sh, cam.origin, d[i], t[i], prim[i])
-    colour[i] = base
-    if shadow != 0 and tm > 0.0:
-        so[i] = o2
-        sd[i] = d2
-        st[i] = tm
+    if shade_pixel(accel, sh, cam, d, t, prim, shadow, colour, so, sd, st, i) != 0:
         wp.atomic_add(shadow_count, 0, 1)
 
 

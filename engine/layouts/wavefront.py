@@ -19,7 +19,7 @@ import warp as wp
 
 from ..camera import CameraParams
 from ..traversal.common import KdAccel, make_side
-from .common import FrameResult, Shading, camera_rays, shade_hit
+from .common import FrameResult, Shading, camera_rays, shade_pixel
 from .registry import register
 from .uber import FrameBuffers, Uber, UberParams
 
@@ -29,19 +29,10 @@ def shade_flag(accel: KdAccel, sh: Shading, cam: CameraParams, d: wp.array(dtype
                t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), shadow: int,
                colour: wp.array(dtype=wp.vec3), so: wp.array(dtype=wp.vec3), sd: wp.array(dtype=wp.vec3),
                st: wp.array(dtype=wp.float32), flag: wp.array(dtype=wp.int32)):
-    """The hit's colour without shadowing, and its shadow ray (flag 1) where it casts one."""
+    """The split layout's shading (common.shade_pixel), its shadow rays flagged for the compaction
+    instead of counted with an atomic."""
     i = wp.tid()
-    flag[i] = 0
-    if prim[i] < 0:
-        colour[i] = wp.vec3(0.0)
-        return
-    base, n, o2, d2, tm = shade_hit(accel, sh, cam.origin, d[i], t[i], prim[i])
-    colour[i] = base
-    if shadow != 0 and tm > 0.0:
-        so[i] = o2
-        sd[i] = d2
-        st[i] = tm
-        flag[i] = 1
+    flag[i] = shade_pixel(accel, sh, cam, d, t, prim, shadow, colour, so, sd, st, i)
 
 
 @wp.kernel
