@@ -103,18 +103,22 @@ def to_mitsuba_transforms(mi, d: dict):
 
 def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None,
                  height: int | None = None, integrator: dict | None = None,
-                 as_converted: bool = False, tessellation: float | None = None):
-    """The scene `spec` as a Mitsuba scene object in `variant` (default: the best one).
+                 as_converted: bool = False, tessellation: float | None = None,
+                 defines: dict[str, str] | None = None):
+    """The scene `spec` as a Mitsuba scene object in `variant` (default: the best one), its film
+    at width x height (where given) with a box filter, rendered by `integrator` (default: path
+    at the scene's max_depth) in place of the scene's own; `defines`: an XML scene's `$name`
+    values (engine/scene/parse.py).
 
     `as_converted`: Mitsuba gets the triangles, materials and lights the engine sees
     (:func:`converted_dict` of ``load_scene(spec, tessellation=...)``) instead of the scene
     as written, so that an image comparison measures the renderer and not the conversion.
     """
     from engine.scene import builtin as scenes
-    from engine.scene import dict_from_python
+    from engine.scene import dict_from_python, parse
     if as_converted:
         from engine.scene import load_scene
-        d = converted_dict(load_scene(spec, width, height, tessellation=tessellation))
+        d = converted_dict(load_scene(spec, width, height, tessellation=tessellation, defines=defines))
         mi = set_variant(variant or best_variant())
         if integrator is not None:
             d["integrator"] = integrator
@@ -123,13 +127,20 @@ def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None
         return mi.load_dict(d, optimize=False)
     mi = set_variant(variant or best_variant())
     p = Path(spec)
+    if integrator is None:
+        integrator = lambda depth: {"type": "path", "max_depth": 8 if depth is None else depth}  # noqa: E731
+    if defines and p.suffix.lower() != ".xml":
+        raise SceneError(f'"{spec}": only Mitsuba XML scenes have $name parameters (--define)')
     if spec in scenes.names() or scenes.parametric(spec):
         d = scenes.scene_dict(spec)
     elif p.suffix.lower() == ".py":
         d = dict_from_python(p)
     elif p.suffix.lower() == ".xml":
+        if not p.is_file():
+            raise SceneError(f"scene file not found: {p}")
         mi = set_variant(mi.variant())
-        return mi.load_file(str(p), optimize=False)
+        return parse.load_xml(mi, p, parse.xml_parameters(p, defines, width, height), integrator,
+                              (width, height)).scene
     else:
         raise SceneError(f'"{spec}": unknown scene')
     d = dict(d)
@@ -142,9 +153,7 @@ def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None
     film["rfilter"] = {"type": "box"}
     sensor["film"] = film
     d["sensor"] = sensor
-    if integrator is not None:
-        d["integrator"] = integrator
-    return mi.load_dict(d, optimize=False)
+    return parse.load_dict(mi, d, spec, integrator).scene
 
 
 def ray_intersect(mscene, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -111,11 +111,12 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
                    seed: int = 0, variant: str | None = None, chunk_spp: int | None = None,
                    root=None, progress: bool | None = None, threads: int = 1,
                    as_converted: bool = False, tessellation: float | None = None,
-                   git_commit: str | None = None) -> tuple[dict, dict]:
+                   defines: dict[str, str] | None = None, git_commit: str | None = None) -> tuple[dict, dict]:
     """Render and write one reference; returns ({"image"|"variance"|"preview"|"sidecar": Path}, meta).
 
     `git_commit`: the commit of the code that renders, recorded in the sidecar (None: not
-    known; the CLI passes the project's).
+    known; the CLI passes the project's). `defines`: an XML scene's `$name` values (--define),
+    recorded in the sidecar and its command.
 
     `threads`: Dr.Jit's LLVM worker threads (0 = one per core). The default 1 makes the
     pixels a function of the settings alone: with several threads the work is cut into
@@ -137,7 +138,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
 
     t_start = time.perf_counter()
     from engine.scene import load_scene
-    scene = load_scene(spec, width, height, tessellation=tessellation)
+    scene = load_scene(spec, width, height, tessellation=tessellation, defines=defines)
     settings, scene_hash = store.resolve_settings(spec, integrator=integrator, max_depth=max_depth,
                                                   width=width, height=height, spp=spp, seed=seed,
                                                   scene=scene)
@@ -157,7 +158,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
         dr.set_thread_count(threads or os.cpu_count() or 1)
     t0 = time.perf_counter()
     mscene = load_mitsuba(spec, variant, settings.width, settings.height, settings.integrator_dict(),
-                          as_converted=as_converted, tessellation=tessellation)
+                          as_converted=as_converted, tessellation=tessellation, defines=defines)
     load_s = time.perf_counter() - t0
     name = f"{exr.parent.name}/{settings.string()}"
     show = sys.stderr.isatty() if progress is None else progress
@@ -188,6 +189,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "scene_hash": scene_hash,
             "scene_as": "converted" if as_converted else "written",
             "tessellation": scene.tessellation,  # None: no analytic shapes
+            "defines": dict(defines or {}),
             "settings": settings.string(),
             "integrator": settings.integrator,
             "max_depth": settings.max_depth,
@@ -221,7 +223,7 @@ def make_reference(spec: str, *, integrator: str = "path", max_depth: int | None
             "command": store.regenerate_command(spec, settings, root=root, variant=variant,
                                                 chunk_spp=chunk_spp,
                                                 threads=threads if variant.startswith("llvm") else 1,
-                                                as_converted=as_converted)
+                                                as_converted=as_converted, defines=defines)
                        + (f" --tessellation {tessellation!r}" if tessellation is not None else ""),
         }
         from engine.imageio import write_atomic_text

@@ -178,7 +178,8 @@ def display_path(p: Path) -> str:
 
 
 def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None = None,
-                       chunk_spp: int | None = None, threads: int = 1, as_converted: bool = False) -> str:
+                       chunk_spp: int | None = None, threads: int = 1, as_converted: bool = False,
+                       defines: dict | None = None) -> str:
     """The exact command line that (re)renders this reference."""
     parts = ["python", "-m", "harness", "reference", spec, "--integrator", s.integrator]
     if s.integrator == "path":
@@ -193,6 +194,8 @@ def regenerate_command(spec: str, s: Settings, *, root=None, variant: str | None
         parts += ["--threads", str(threads)]
     if as_converted:
         parts += ["--as-converted"]
+    for k, v in (defines or {}).items():
+        parts += ["--define", f"{k}={v}"]
     if root is not None and Path(root).resolve() != ROOT:
         parts += ["--root", display_path(Path(root))]
     return " ".join(shlex.quote(p) for p in parts)

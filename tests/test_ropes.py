@@ -21,7 +21,7 @@ from engine.timing import StageTimer
 from engine.tracer import Tracer
 from engine.traversal.common import make_side
 
-LAYOUTS = ("uber", "split", "multipass")
+LAYOUTS = ("uber", "split", "multipass", "wavefront")
 
 
 # ----------------------------------------------------------------------------- the builder

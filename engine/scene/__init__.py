@@ -2,8 +2,10 @@
 
 The modules, each importing only those below it:
   loader      load_scene: a built-in name, a Mitsuba XML file or a Python file, cached on disk
+  check       `scenes --check`: what a scene holds and whether it loads
   builtin     the built-in scenes and the external ones on PHOTONBENCH_SCENE_PATH
   convert     a loaded Mitsuba scene -> Scene (refuses what the renderer cannot reproduce)
+  parse       Mitsuba's parser with $name parameters (--define) and the integrator dropped
   tessellate  analytic shapes as triangles, to a stated accuracy
   textures    bitmap textures on diffuse reflectance, as Mitsuba looks them up
   record      the Scene and Materials records and the material kinds

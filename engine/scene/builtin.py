@@ -351,4 +351,6 @@ def scene_dict(spec: str) -> dict:
 
 def make(spec: str, tessellation: float | None = None):
     set_variant("scalar_rgb")
-    return scene_from_dict(scene_dict(spec), spec, f"built-in scene '{spec}'", tessellation)
+    s = scene_from_dict(scene_dict(spec), spec, f"built-in scene '{spec}'", tessellation)
+    s.ignored_integrators = []  # ours only carries max_depth: no note on every load
+    return s

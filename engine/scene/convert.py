@@ -19,12 +19,14 @@ import numpy as np
 from ..camera import Camera
 from ..errors import SceneError
 from ..mitsuba_util import set_variant
+from . import parse
 from .record import DIFFUSE, MATERIAL_KINDS, MIRROR, Materials, Scene
 from .tessellate import check_rel, default_rel, tessellate_shape
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "4"  # bump when the conversion changes, to invalidate caches
+CONVERTER_VERSION = "5"  # bump when the conversion changes, to invalidate caches (5: max_depth
+#                           from the parsed integrator, so a `$max_depth` takes its value)
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -225,44 +227,27 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
 
 
 # -- loading from a spec (built-in name, XML, Python file) ------------------------------
-def _mitsuba_load(mi, loader, source: str):
-    try:
-        return loader()
-    except SceneError:
-        raise
-    except Exception as e:  # Mitsuba raises RuntimeError with a multi-line message
-        msg = " ".join(str(e).split())
-        raise SceneError(f"{source}: Mitsuba could not load the scene: {msg[:400]}") from None
-
-
-def _max_depth_of(d: dict) -> int:
-    integ = d.get("integrator") if isinstance(d, dict) else None
-    if isinstance(integ, dict):
-        return int(integ.get("max_depth", 8))
-    return 8
-
-
 def scene_from_dict(d: dict, name: str, source: str, tessellation: float | None = None) -> Scene:
+    """A Mitsuba scene dict, built without its integrator (engine/scene/parse.py), converted."""
     mi = set_variant("scalar_rgb")
-    s = _mitsuba_load(mi, lambda: mi.load_dict(d, optimize=False), source)
-    return convert_mitsuba_scene(mi, s, name, source, _max_depth_of(d), tessellation)
+    p = parse.load_dict(mi, d, source)
+    s = convert_mitsuba_scene(mi, p.scene, name, source, 8 if p.max_depth is None else p.max_depth, tessellation)
+    s.ignored_integrators = p.integrators
+    return s
 
 
-def scene_from_xml(path: Path, tessellation: float | None = None) -> Scene:
+def scene_from_xml(path: Path, tessellation: float | None = None, params: dict | None = None) -> Scene:
+    """A Mitsuba XML file, built without its integrator, converted. `params`: the values of its
+    `$name`s (parse.xml_parameters: the --define values and the harmless ones photonbench
+    supplies; None: those with no --define)."""
     if not path.is_file():
         raise SceneError(f"scene file not found: {path}")
     mi = set_variant("scalar_rgb")
-    s = _mitsuba_load(mi, lambda: mi.load_file(str(path), optimize=False), str(path))
-    depth = 8
-    try:
-        import xml.etree.ElementTree as ET
-        for el in ET.parse(path).getroot().iter("integrator"):
-            for c in el:
-                if c.get("name") == "max_depth":
-                    depth = int(c.get("value"))
-    except Exception:
-        pass
-    return convert_mitsuba_scene(mi, s, path.stem, str(path), depth, tessellation)
+    p = parse.load_xml(mi, path, parse.xml_parameters(path) if params is None else params)
+    s = convert_mitsuba_scene(mi, p.scene, path.stem, str(path), 8 if p.max_depth is None else p.max_depth,
+                              tessellation)
+    s.ignored_integrators = p.integrators
+    return s
 
 
 def dict_from_python(path: Path) -> dict:

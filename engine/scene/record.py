@@ -57,6 +57,7 @@ class Scene:
     tex_info: np.ndarray | None = None   # int32 (T,5) offset, width, height, wrap, filter
     tex_to_uv: np.ndarray | None = None  # float32 (T,2,3) rows 0 and 1 of the uv transform
     env_radiance: np.ndarray | None = None  # float32 (3,) `constant` environment emitter; None: none
+    ignored_integrators: list = field(default_factory=list)  # the scene's integrators, dropped unbuilt
 
     @property
     def num_triangles(self) -> int:
@@ -129,6 +130,7 @@ class Scene:
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
                     mat_names=m.names, max_depth=self.max_depth,
                     dropped_degenerate=self.dropped_degenerate, tessellation=self.tessellation,
+                    ignored_integrators=self.ignored_integrators,
                     cam=[self.camera.x_fov, self.camera.width, self.camera.height,
                          self.camera.near_clip, self.camera.far_clip])
         import json
@@ -149,4 +151,5 @@ class Scene:
                    z["tri_shape"], z["tri_emission"], mats, z["point_pos"], z["point_intensity"],
                    Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],
                    meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
-                   opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"])
+                   opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"],
+                   meta.get("ignored_integrators", []))

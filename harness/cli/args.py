@@ -11,6 +11,19 @@ def add_scene_args(p, resolution=True):
         p.add_argument("--width", type=int, default=None, help="film width (default: the scene's)")
         p.add_argument("--height", type=int, default=None, help="film height (default: the scene's)")
     add_tessellation_arg(p)
+    add_define_arg(p)
+
+
+def add_define_arg(p):
+    p.add_argument("-D", "--define", action="append", default=[], metavar="NAME=VALUE",
+                   help="value of the XML scene's parameter $NAME, as Mitsuba's -D (repeatable); a sensor's "
+                        "sample count or film size written as $NAME needs none")
+
+
+def defines(args) -> dict[str, str]:
+    """--define NAME=VALUE options as a dict (a malformed one: one line)."""
+    from engine.scene.parse import parse_defines
+    return parse_defines(getattr(args, "define", None))
 
 
 def add_tessellation_arg(p):
@@ -72,11 +85,12 @@ def check_out(path: str, suffixes: tuple[str, ...]) -> Path:
 
 
 def load_scene_arg(args):
-    """The scene of add_scene_args (at --width/--height, --tessellation), its resolution checked."""
+    """The scene of add_scene_args (at --width/--height, --tessellation, --define), its resolution
+    checked."""
     from engine.scene import load_scene
     from engine.tracer import check_resolution
     s = load_scene(args.scene, getattr(args, "width", None), getattr(args, "height", None),
-                   tessellation=getattr(args, "tessellation", None))
+                   tessellation=getattr(args, "tessellation", None), defines=defines(args))
     check_resolution(s.camera.width, s.camera.height)
     return s
 

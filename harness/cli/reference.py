@@ -2,7 +2,7 @@
 
     photonbench reference SCENE [--spp N] [--max-depth D] [--width W --height H] [--seed S]
                                 [--variant V] [--integrator path|direct] [--chunk-spp C]
-                                [--root DIR] [--progress | --no-progress]
+                                [--root DIR] [--define NAME=VALUE] [--progress | --no-progress]
 
 The work is reference.render.make_reference (same arguments); this module gives it the git
 commit of the code for the sidecar and prints what was written. Errors propagate as
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from harness.cli.args import add_tessellation_arg
+from harness.cli.args import add_define_arg, add_tessellation_arg, defines
 from reference import store
 from reference.render import LANE_BUDGET, make_reference
 
@@ -60,6 +60,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "tessellated, materials and lights, written back as a Mitsuba scene) "
                         f"instead of the scene as written; stored under <scene>{store.CONVERTED_SUFFIX}/")
     add_tessellation_arg(p)
+    add_define_arg(p)
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="tqdm progress bar on stderr (default: when stderr is a terminal)")
     p.set_defaults(func=run)
@@ -74,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                                  variant=args.variant, chunk_spp=args.chunk_spp, root=args.root,
                                  progress=args.progress, threads=args.threads,
                                  as_converted=args.as_converted, tessellation=args.tessellation,
-                                 git_commit=git_commit(required=False))
+                                 defines=defines(args), git_commit=git_commit(required=False))
     sizes = ", ".join(f"{p.name} ({p.stat().st_size / 1024:.1f} KiB)" for p in paths.values())
     print(f"{meta['scene']}{' (as converted)' if _as_converted(meta) else ''}: {meta['settings']} on {meta['variant']} (Mitsuba {meta['mitsuba_version']}), "
           f"{meta['chunks']} chunks of {meta['chunk_spp']} spp, rendered in {meta['render_seconds']:.1f} s, "
