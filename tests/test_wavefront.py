@@ -56,7 +56,7 @@ def test_compaction_keeps_the_pixel_order():
     flag[[0, 3, 4, 10, 36]] = 1
     f = wp.array(flag, dtype=wp.int32, device="cpu")
     slot = wp.empty(n, dtype=wp.int32, device="cpu")
-    wp.utils.array_scan(f, slot, inclusive=False)
+    wp.utils.array_scan(f, slot, inclusive=True)
     so = wp.array(np.arange(3 * n, dtype=np.float32).reshape(n, 3), dtype=wp.vec3, device="cpu")
     st = wp.array(np.arange(n, dtype=np.float32), dtype=wp.float32, device="cpu")
     qo, qd = wp.zeros(n, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=wp.vec3, device="cpu")

@@ -6,7 +6,7 @@ the maximum over all of them and a warp waits for its slowest ray's shadow. Here
 its own kernel over a compacted stream of rays: camera rays; the traversal-only closest-hit
 kernel on them (the uber layout's `rays_kernel`, so every strategy and its UberParams apply,
 warp-bvh included); shading, which flags the hits that cast a shadow ray; an order-keeping
-compaction of those rays (an exclusive scan of the flags: a warp's shadow rays stay neighbours,
+compaction of those rays (a scan of the flags: a warp's shadow rays stay neighbours,
 as their pixels were); the any-hit kernel on exactly that many rays; and a resolve that darkens
 the shadowed pixels. The shadow-ray count is read back once a frame to size the any-hit launch.
 
@@ -40,10 +40,11 @@ def compact_shadow(flag: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32
                    so: wp.array(dtype=wp.vec3), sd: wp.array(dtype=wp.vec3), st: wp.array(dtype=wp.float32),
                    qo: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3), qt: wp.array(dtype=wp.float32),
                    pixel: wp.array(dtype=wp.int32)):
-    """Flagged rays to their slots of the queue (slot: the exclusive scan of the flags)."""
+    """Flagged rays to their slots of the queue (slot: the inclusive scan of the flags, so the
+    last one is the queue's length)."""
     i = wp.tid()
     if flag[i] != 0:
-        k = slot[i]
+        k = slot[i] - 1
         qo[k] = so[i]
         qd[k] = sd[i]
         qt[k] = st[i]
@@ -89,20 +90,16 @@ class Wavefront(Uber):
         m = 0
         if shadow:
             with timer.stage("shading"):
-                wp.utils.array_scan(q.flag, q.slot, inclusive=False)
+                wp.utils.array_scan(q.flag, q.slot, inclusive=True)
                 wp.launch(compact_shadow, n, inputs=[q.flag, q.slot, q.so, q.sd, q.st, q.qo, q.qd, q.qt, q.pixel],
                           device=dev)
-            # the queue's length sizes the any-hit launch: the last slot plus its flag
-            m = int(q.slot[n - 1:].numpy()[0] + q.flag[n - 1:].numpy()[0]) if n else 0
+            m = int(q.slot[n - 1:].numpy()[0]) if n else 0   # the queue's length sizes the any-hit launch
             if m:
                 _, sprim = self.trace(tracer, q.qo[:m], q.qd[:m], q.qt[:m], "any", timer,
                                       side=make_side(m, False, 0, dev))
                 with timer.stage("shading"):
                     wp.launch(resolve_shadow, m, inputs=[q.pixel[:m], sprim, b.colour], device=dev)
-        b.t, b.prim = t, prim
-        r = b.result(n)
-        r.rays = n + m
-        return r
+        return FrameResult(t.numpy(), prim.numpy(), b.colour.numpy(), n + m)
 
 
 class _Queue:

@@ -202,11 +202,14 @@ def timing_method(device, events: bool) -> str:
 
 def timing_summary(times: list[float], rays: int, walls: list[float] | None = None) -> dict:
     """median_ms, spread and rates of the kernel times; wall_*_ms of the host clock beside them."""
-    med = statistics.median(times)
-    out = dict(median_ms=med, min_ms=min(times), p10_ms=float(np.percentile(times, 10)),
-               p90_ms=float(np.percentile(times, 90)), fps=1e3 / med, mrays_per_s=rays / med / 1e3,
-               repeats_measured=len(times))
+    out = _spread_ms(times)
+    med = out["median_ms"]
+    out.update(fps=1e3 / med, mrays_per_s=rays / med / 1e3, repeats_measured=len(times))
     if walls:
-        out.update(wall_median_ms=statistics.median(walls), wall_min_ms=min(walls),
-                   wall_p10_ms=float(np.percentile(walls, 10)), wall_p90_ms=float(np.percentile(walls, 90)))
+        out.update(_spread_ms(walls, "wall_"))
     return out
+
+
+def _spread_ms(ms: list[float], prefix: str = "") -> dict:
+    return {f"{prefix}median_ms": statistics.median(ms), f"{prefix}min_ms": min(ms),
+            f"{prefix}p10_ms": float(np.percentile(ms, 10)), f"{prefix}p90_ms": float(np.percentile(ms, 90))}

@@ -34,14 +34,13 @@ TINY = dict(scene="cornell-box", width=16, height=16, photons="4000", passes=4, 
 
 
 def _environment(device: str) -> dict:
-    from harness.provenance import git_commit, version as _version
+    from harness.provenance import device_environment, git_commit, version
     env = {"device_name": platform.processor() or "cpu", "driver_version": "", "gpu_memory_gb": float("nan")}
     try:
-        from harness.provenance import device_environment as environment
-        env.update({k: v for k, v in environment(device).items() if k in env})
+        env.update({k: v for k, v in device_environment(device).items() if k in env})
     except Exception:  # noqa: BLE001  (no CUDA here: the CPU row says so)
         pass
-    return {**env, "warp_version": _version("warp-lang"), "ray_version": _version("ray"),
+    return {**env, "warp_version": version("warp-lang"), "ray_version": version("ray"),
             "git_commit": git_commit(), "date": _dt.datetime.now().isoformat(timespec="seconds")}
 
 

@@ -187,7 +187,8 @@ def checked(df):
     df = df.copy()
     if "validated" not in df or df["validated"].isna().any():
         df["validated"] = [check_point(e, m)[0] for e, m in zip(df.relMSE, df.mean_ratio)]
-    df["validated"] = df["validated"].astype(str).str.lower().isin(("true", "1", "1.0"))
+    from harness.report import truthy
+    df["validated"] = df["validated"].map(truthy)
     return df, df[df["validated"]]
 
 
