@@ -17,6 +17,7 @@ import warp as wp
 from .camera import CameraParams, camera_ray_dir
 from .sampling import cosine_hemisphere, onb_from
 from .scene import DIFFUSE
+from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from .scene.textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
 
@@ -39,6 +40,7 @@ class SceneShading:
     tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
     env: wp.vec3                          # constant environment radiance
     has_env: int
+    nrm: Normals                          # shading normals (engine/scene/normals.py)
 
 
 def upload_shading(scene, device) -> SceneShading:
@@ -66,6 +68,7 @@ def upload_shading(scene, device) -> SceneShading:
     s.tex = upload_textures(scene, device)
     s.has_env = int(scene.env_radiance is not None and float(np.max(scene.env_radiance)) > 0)
     s.env = wp.vec3(*(scene.env_radiance if s.has_env else np.zeros(3)).tolist())
+    s.nrm = upload_normals(scene, device)
     return s
 
 
@@ -126,7 +129,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         q1 = accel.v1[e]
         q2 = accel.v2[e]
         q = sample_triangle(q0, q1, q2, u[1], u[2])
-        nl = geometric_normal(q0, q1, q2)
+        nl = shading_normal(sh.nrm, e, q0, q1, q2, q, geometric_normal(q0, q1, q2))  # as Mitsuba samples it
         to_l = q - po
         dist2 = wp.dot(to_l, to_l)
         dist = wp.sqrt(dist2)
@@ -177,8 +180,10 @@ def _direct_kernel(closest, any_hit):
             if prim < 0:
                 acc += sh.env  # the constant environment seen directly
                 continue
-            n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
-            front = wp.dot(n, d) < 0.0
+            p = cam.origin + d * t
+            ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+            n = shading_normal(sh.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], p, ng)
+            front = wp.dot(n, d) < 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
             if front:
                 acc += sh.tri_emission[prim]  # area lights emit on their front side
             mat = sh.tri_material[prim]
@@ -188,15 +193,15 @@ def _direct_kernel(closest, any_hit):
                 if sh.mat_twosided[mat] == 0:
                     continue  # one-sided BSDF seen from the back: black, as in Mitsuba
                 n = -n
-            p = cam.origin + d * t
-            po = p + n * sh.eps
+            po = offset_origin(p, ng, -d, sh.eps)  # the eye's side
             f = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
                                accel.v2[prim], p) / wp.pi
             # One shadow ray per light sample (point lights, area lights, environment).
             for slot in range(slots):
                 wi, t_max, le, w, rng = light_sample(accel, sh, slot, light_samples, po, n, rng)
                 if t_max > 0.0:
-                    ts, ps = any_hit(accel, side, i, po, wi, 0.0, t_max)
+                    # leaves on the side it goes to (a shading normal can send it below the face)
+                    ts, ps = any_hit(accel, side, i, offset_origin(p, ng, wi, sh.eps), wi, 0.0, t_max)
                     rays += 1
                     if ps < 0:
                         acc += wp.cw_mul(f, le) * w

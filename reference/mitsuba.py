@@ -12,7 +12,8 @@ from engine.mitsuba_util import best_variant, set_variant
 
 def converted_dict(scene) -> dict:
     """The converted `Scene` written back as a Mitsuba scene dict: one PLY mesh per source
-    shape (its triangles exactly as the engine sees them, face normals), its material and
+    shape (its triangles exactly as the engine sees them, with its corner normals where it
+    shades smooth, face normals otherwise), its material and
     area emitter, the point lights, the camera and a path integrator of the scene's
     max_depth. The PLY files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
@@ -69,6 +70,7 @@ def converted_dict(scene) -> dict:
     groups = np.stack([scene.tri_shape.astype(np.float64), scene.tri_material.astype(np.float64),
                        *scene.tri_emission.T.astype(np.float64)], 1)
     keys, inv = np.unique(groups, axis=0, return_inverse=True)
+    smooth = getattr(scene, "tri_normals", None)  # corner normals where the engine shades smooth
     for g, key in enumerate(keys):
         sel = np.flatnonzero(inv.reshape(-1) == g)
         tri = np.stack([scene.v0[sel], scene.v1[sel], scene.v2[sel]], 1).reshape(-1, 3)
@@ -77,9 +79,10 @@ def converted_dict(scene) -> dict:
         textured = m.tex is not None and m.tex[mat] >= 0
         if not path.exists():
             write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
-                      scene.tri_uv[sel].reshape(-1, 2) if textured else None)
+                      scene.tri_uv[sel].reshape(-1, 2) if textured else None,
+                      None if smooth is None else smooth[sel].reshape(-1, 3))
         sname = scene.shape_names[int(key[0])] if int(key[0]) < len(scene.shape_names) else None
-        shape = {"type": "ply", "filename": str(path), "face_normals": True,
+        shape = {"type": "ply", "filename": str(path), "face_normals": smooth is None,
                  "bsdf": {"type": "ref", "id": f"material{mat}"}}
         if key[2:].max() > 0:
             shape["emitter"] = {"type": "area", "radiance": rgb(key[2:])}

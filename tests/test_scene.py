@@ -109,9 +109,9 @@ def test_degenerate_dropped_with_count(tmp_path, caplog):
     assert "dropped 1 degenerate" in caplog.text
 
 
-def test_smooth_vertex_normals_warned(tmp_path, caplog):
-    """Mitsuba interpolates the normals it computes for a curved PLY; photonbench shades with face
-    normals, so the loader says so, and is quiet with face_normals=true or on a flat mesh."""
+def test_smooth_vertex_normals_kept(tmp_path, caplog):
+    """Mitsuba interpolates the normals it computes for a curved PLY, so the converter keeps them
+    (and says so under -v); face_normals=true and flat meshes carry none."""
     from engine.scene.builtin import icosphere
     v, f = icosphere(2)
     ply = tmp_path / "ball.ply"
@@ -119,26 +119,23 @@ def test_smooth_vertex_normals_warned(tmp_path, caplog):
     flat = tmp_path / "quad.ply"
     scenes.write_ply(flat, np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32),
                      np.array([[0, 1, 2], [0, 2, 3]]))
-    with caplog.at_level(logging.WARNING, logger="photonbench"):
-        scene_from_dict(_base(m={"type": "ply", "filename": str(ply)}), "t", "test.py")
-    assert "interpolates its vertex normals" in caplog.text and "'m'" in caplog.text
+    with caplog.at_level(logging.INFO, logger="photonbench"):
+        s = scene_from_dict(_base(m={"type": "ply", "filename": str(ply)}), "t", "test.py")
+    assert "interpolated vertex normals" in caplog.text and "'m'" in caplog.text
+    assert s.tri_normals is not None
+    assert np.allclose(np.linalg.norm(s.tri_normals, axis=2), 1, atol=1e-5)
     for shape in ({"type": "ply", "filename": str(ply), "face_normals": True},
                   {"type": "ply", "filename": str(flat)}):
-        caplog.clear()
-        with caplog.at_level(logging.WARNING, logger="photonbench"):
-            scene_from_dict(_base(m=shape), "t", "test.py")
-        assert "vertex normals" not in caplog.text
+        assert scene_from_dict(_base(m=shape), "t", "test.py").tri_normals is None
 
 
-def test_builtin_meshes_render_faceted_in_mitsuba_too(caplog):
+def test_builtin_meshes_render_faceted_in_mitsuba_too():
     """The generated meshes (glass sphere, chairs) carry face_normals, so Mitsuba's references see
-    the facets photonbench renders."""
+    the facets photonbench renders, and the benchmark scenes shade with no normals to read."""
     from engine.mitsuba_util import set_variant
     set_variant("scalar_rgb")
-    for name in ("cornell-glass", "cornell-chair", "chairs-4"):
-        with caplog.at_level(logging.WARNING, logger="photonbench"):
-            scene_from_dict(scenes.scene_dict(name), name, name)
-    assert "vertex normals" not in caplog.text
+    for name in ("cornell-glass", "cornell-chair", "chairs-4", "cornell-box"):
+        assert scene_from_dict(scenes.scene_dict(name), name, name).tri_normals is None
 
 
 def test_nan_vertices(tmp_path):

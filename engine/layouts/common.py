@@ -2,7 +2,8 @@
 
 A benchmark frame is the paper's workload: one primary ray per pixel centre, and for
 `primary+shadow` one shadow ray from each diffuse hit to the first point light. Shading is
-deliberately light (albedo times cosine, point-light term) so that the rays dominate.
+deliberately light (albedo times cosine about the shading normal, point-light term) so that
+the rays dominate.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
+from ..scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from ..traversal.common import KdAccel, geometric_normal
 
 RAY_TYPES = ("primary", "primary+shadow")
@@ -25,6 +27,7 @@ class Shading:
     light_intensity: wp.vec3
     has_light: int
     eps: float
+    nrm: Normals
 
 
 def make_shading(scene, device) -> Shading:
@@ -37,6 +40,7 @@ def make_shading(scene, device) -> Shading:
     s.light_pos = wp.vec3(*p.astype(float))
     s.light_intensity = wp.vec3(*i.astype(float))
     s.eps = float(1e-5 * max(1.0, float(np.abs(scene.bounds).max())))
+    s.nrm = upload_normals(scene, device)
     return s
 
 
@@ -49,8 +53,10 @@ def pixel_ray(cam: CameraParams, i: int) -> wp.vec3:
 
 @wp.func
 def shade_hit(accel: KdAccel, sh: Shading, o: wp.vec3, d: wp.vec3, t: float, prim: int):
-    """-> (colour without shadowing, normal, shadow origin, shadow dir, shadow t_max (0: none))."""
-    n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    """-> (colour without shadowing, shading normal, shadow origin, shadow dir, shadow t_max (0: none))."""
+    p = o + d * t
+    ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    n = shading_normal(sh.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], p, ng)
     if wp.dot(n, d) > 0.0:
         n = -n
     alb = sh.mat_albedo[sh.tri_material[prim]]
@@ -59,7 +65,6 @@ def shade_hit(accel: KdAccel, sh: Shading, o: wp.vec3, d: wp.vec3, t: float, pri
     sd = wp.vec3(0.0, 0.0, 1.0)
     st = float(0.0)
     if sh.has_light != 0:
-        p = o + d * t
         to_l = sh.light_pos - p
         dist2 = wp.dot(to_l, to_l)
         dist = wp.sqrt(dist2)
@@ -67,7 +72,7 @@ def shade_hit(accel: KdAccel, sh: Shading, o: wp.vec3, d: wp.vec3, t: float, pri
         cos_s = wp.dot(n, wi)
         if cos_s > 0.0:
             base = wp.cw_mul(alb / wp.pi, sh.light_intensity) * (cos_s / dist2)
-            so = p + n * sh.eps
+            so = offset_origin(p, ng, wi, sh.eps)
             sd = wi
             st = dist * (1.0 - 1.0e-5)
         else:

@@ -4,7 +4,7 @@ Every formula follows Mitsuba 3 so that the photon mapper converges to Mitsuba's
 `fresnel_dielectric` is mitsuba/render/fresnel.h `fresnel()` (signed cos_theta_i, total
 internal reflection gives 1), `fresnel_conductor` is its `fresnel_conductor()` (eta = 0,
 k = 1, the "none" material, gives exactly 1), one-sided BSDFs are black from the back, and
-the geometric normal is the shading normal (face normals, as the scene converter assumes).
+BSDF frames take the shading normal, new rays start off the geometric one (engine/scene/normals.py).
 Sample warps take (u, v) in [0, 1)^2 and are continuous in v across the seam v = 0 ~ 1
 (polar maps), which keeps a coherent photon group together (engine/photon/emission.py).
 """
@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from ..sampling import cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
+from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
 
 
@@ -29,6 +30,7 @@ class Surfaces:
     eps: float                            # ray-origin offset along the normal (scene-relative)
     tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
     env: wp.vec3                          # constant environment radiance (0: none)
+    nrm: Normals                          # shading normals (engine/scene/normals.py)
 
 
 def upload_surfaces(scene, device) -> Surfaces:
@@ -44,6 +46,7 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.eps = float(1e-5 * max(1.0, float(np.abs(scene.bounds).max())))
     s.tex = upload_textures(scene, device)
     s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
+    s.nrm = upload_normals(scene, device)
     return s
 
 
@@ -110,11 +113,3 @@ def fresnel_conductor1(ci: float, eta_r: float, eta_i: float) -> float:
 def fresnel_conductor(ci: float, eta: wp.vec3, k: wp.vec3) -> wp.vec3:
     return wp.vec3(fresnel_conductor1(ci, eta[0], k[0]), fresnel_conductor1(ci, eta[1], k[1]),
                    fresnel_conductor1(ci, eta[2], k[2]))
-
-
-@wp.func
-def offset_origin(p: wp.vec3, n: wp.vec3, d: wp.vec3, eps: float) -> wp.vec3:
-    """Push a new ray's origin off the surface, to the side the ray leaves on."""
-    if wp.dot(n, d) < 0.0:
-        return p - n * eps
-    return p + n * eps

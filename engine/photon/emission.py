@@ -32,8 +32,9 @@ import warp as wp
 
 from ..direct import sample_cdf, sample_triangle
 from ..errors import PhotonbenchError
+from ..scene.normals import shading_normal
 from ..traversal.common import KdAccel, geometric_normal
-from .bsdf import Surfaces, cosine_hemisphere, onb_from, uniform_sphere
+from .bsdf import Surfaces, cosine_hemisphere, offset_origin, onb_from, uniform_sphere
 from .qmc import r3_point
 from .record import FLIGHT, GROUP, make_flags, with_segments
 
@@ -174,10 +175,11 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         p0 = accel.v0[code]
         p1 = accel.v1[code]
         p2 = accel.v2[code]
-        n = geometric_normal(p0, p1, p2)
         q = sample_triangle(p0, p1, p2, wp.randf(rng), wp.randf(rng))
-        o = q + n * sf.eps
+        ng = geometric_normal(p0, p1, p2)
+        n = shading_normal(sf.nrm, code, p0, p1, p2, q, ng)  # Mitsuba's area light: about the shading normal
         d = wp.normalize(onb_from(n, cosine_hemisphere(uv[0], uv[1])))
+        o = offset_origin(q, ng, d, sf.eps)
     pos[i] = with_segments(o, 0)
     dir[i] = d
     power[i] = lights.power_over_pdf[e] * inv_count

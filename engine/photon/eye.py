@@ -3,7 +3,7 @@
 `spp` samples per pixel and pass (box filter, as engine/direct.py; the render's samples of a
 pixel are consecutive points of one shifted R2 sequence over every pass, pass_sample) follow
 specular chains (mirror; glass with the Fresnel choice) to the first diffuse hit, a *visible
-point* with the path's weight, the BSDF value f = albedo / pi, its normal turned towards the eye, and
+point* with the path's weight, the BSDF value f = albedo / pi, its shading normal (engine/scene/normals.py) turned towards the eye, and
 the largest photon depth that keeps the whole path within max_depth (engine/photon/record.py);
 emission seen on an emitter's front side is added on the way. Samples run through 8x4 pixel
 tiles, so the 32 threads of a warp trace and gather neighbouring pixels.
@@ -16,6 +16,7 @@ import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
@@ -125,14 +126,15 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
         out.done = 1
         return out
     d = s.d
-    n = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    hp = s.o + d * t
+    ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+    n = shading_normal(sf.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], hp, ng)
     cos_i = -wp.dot(n, d)
-    front = cos_i > 0.0
+    front = cos_i > 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
     if front:
         out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
     mat = sf.tri_material[prim]
     kind = sf.mat_kind[mat]
-    hp = s.o + d * t
     if kind != DIELECTRIC and not front and sf.mat_twosided[mat] == 0:
         out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
         return out
@@ -166,7 +168,7 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
             out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
         out.rng = rng
     out.d = d
-    out.o = offset_origin(hp, n, d, sf.eps)
+    out.o = offset_origin(hp, ng, d, sf.eps)
     out.e = s.e + 1
     return out
 

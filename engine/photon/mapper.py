@@ -377,8 +377,8 @@ class _PassRunner:
         o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
         self.launch(photon_rays, n, [b.pos, b.dir, b.flags, o, d, tm])
         t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
-        self.launch(apply_photon_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.prim,
-                                           b.flags])
+        self.launch(apply_photon_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.power,
+                                           b.prim, b.flags])
 
     def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> wp.array:
         """Render pass k into self.img (on the device)."""
@@ -415,8 +415,8 @@ class _PassRunner:
                 self.counts["generations"] += 1
                 with self._stage("trace_s"):
                     if self.layout is None:
-                        self.launch(self.k_trace, n, [accel, sf, self.side, block.pos, block.dir, block.prim,
-                                                      block.flags])
+                        self.launch(self.k_trace, n, [accel, sf, self.side, block.pos, block.dir, block.power,
+                                                      block.prim, block.flags])
                     else:
                         self._photons_in_layout(n)
                 last = seg + 1 > max_seg

@@ -12,6 +12,7 @@ import functools
 import warp as wp
 
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin, onb_from,
@@ -23,14 +24,21 @@ from .record import (DEAD, DIFFUSE_BIT, FLIGHT, GROUP, STORED, make_flags, photo
 
 @wp.func
 def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
-               pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32),
-               i: int):
+               pos: wp.array(dtype=wp.vec4), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+               flags: wp.array(dtype=wp.int32), i: int):
     """Photon i (state f, not dead) after its segment o + t d hit triangle `hit` (< 0: missed):
-    stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise."""
+    stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise.
+    With shading normals (engine/scene/normals.py) the side is the shading normal's, a photon
+    whose shading and geometric sides disagree dies (Mitsuba's ptracer: no light leaks), and a
+    stored photon carries its flux times |cos_s / cos_g| of its arrival: the gather's density
+    estimate is then the irradiance about the shading normal, as Mitsuba's path tracer
+    integrates it (the first half of Veach's adjoint correction; bounce_photons has the rest)."""
     seg = photon_segments(f) + 1
     state = DEAD
     if hit >= 0:
-        n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+        p = o + d * t
+        ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+        n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
         front = wp.dot(n, d) < 0.0
         mat = sf.tri_material[hit]
         kind = sf.mat_kind[mat]
@@ -41,7 +49,14 @@ def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, h
                 state = STORED
             else:
                 state = FLIGHT
-        pos[i] = with_segments(o + d * t, seg)
+        if sf.nrm.has != 0:
+            cg = wp.dot(ng, d)
+            cs = wp.dot(n, d)
+            if cg * cs <= 0.0:
+                state = DEAD
+            elif state == STORED:
+                power[i] = power[i] * (cs / cg)
+        pos[i] = with_segments(p, seg)
         prim[i] = hit
     flags[i] = make_flags(seg, state) | (f & DIFFUSE_BIT)
 
@@ -51,7 +66,7 @@ def trace_kernel(walk):
     """The uber layout: walk and photon_hit in one kernel."""
     @wp.kernel(module="unique")
     def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec4),
-                      dir: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                      dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
                       flags: wp.array(dtype=wp.int32)):
         i = wp.tid()
         f = flags[i]
@@ -61,7 +76,7 @@ def trace_kernel(walk):
         d = dir[i]
         t, hit = walk(accel, side, 0, o, d, 0.0, 3.0e38)
         wp.atomic_add(side.rays, 0, wp.int64(1))
-        photon_hit(accel, sf, o, d, t, hit, f, pos, prim, flags, i)
+        photon_hit(accel, sf, o, d, t, hit, f, pos, power, prim, flags, i)
     return trace_photons
 
 
@@ -80,14 +95,15 @@ def photon_rays(pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3), flag
 @wp.kernel
 def apply_photon_hits(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtype=wp.vec3),
                       d: wp.array(dtype=wp.vec3), t: wp.array(dtype=wp.float32), hit: wp.array(dtype=wp.int32),
-                      pos: wp.array(dtype=wp.vec4), prim: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
+                      pos: wp.array(dtype=wp.vec4), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                      flags: wp.array(dtype=wp.int32)):
     """Split and multipass layouts: photon_hit on what the layout's trace returned."""
     i = wp.tid()
     f = flags[i]
     if photon_state(f) == DEAD:
         return
     wp.atomic_add(side.rays, 0, wp.int64(1))
-    photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, prim, flags, i)
+    photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, power, prim, flags, i)
 
 
 @wp.kernel
@@ -103,11 +119,13 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
     pid = ids[i]
     rng = wp.rand_init(seed, pid)
     hit = prim[i]
-    n = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+    p = xyz(pos[i])
+    ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+    n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
     d = dir[i]
     mat = sf.tri_material[hit]
     kind = sf.mat_kind[mat]
-    cos_i = -wp.dot(n, d)                      # > 0 on the front side
+    cos_i = -wp.dot(n, d)                      # > 0 on the (shading) front side
     pw = power[i]
     wo = wp.vec3(0.0)
     path_bit = f & DIFFUSE_BIT                 # the photon's class bit, set by its first diffuse bounce
@@ -126,8 +144,7 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
             v0 = wp.randf(g)
         uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
         wo = wp.normalize(onb_from(ns, cosine_hemisphere(uv[0], uv[1])))
-        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit],
-                             xyz(pos[i]))
+        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
         pw = wp.cw_mul(pw, alb)  # f cos / pdf = albedo
     elif kind == MIRROR:
         ns = n
@@ -142,6 +159,18 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
         else:
             wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
         # lobe chosen with its Fresnel probability: the weight is 1
+    if sf.nrm.has != 0:
+        # Veach's adjoint BSDF for shading normals, |cos_s(wi) cos_g(wo) / (cos_s(wo) cos_g(wi))|
+        # (Mitsuba's ptracer), and its leak test on wo; a stored (diffuse) photon's power
+        # already carries cos_s(wi) / cos_g(wi) (photon_hit).
+        cgo = wp.dot(ng, wo)
+        cso = wp.dot(n, wo)
+        if cgo * cso <= 0.0:
+            pw = wp.vec3(0.0)
+        elif kind == DIFFUSE:
+            pw = pw * (cgo / cso)
+        else:
+            pw = pw * wp.abs(cos_i * cgo / (cso * wp.dot(ng, d)))
     seg = photon_segments(f)
     state = FLIGHT
     if seg >= rr_depth:
@@ -152,7 +181,7 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
             pw = pw / q
     if wp.max(pw[0], wp.max(pw[1], pw[2])) <= 0.0:
         state = DEAD
-    pos[i] = with_segments(offset_origin(xyz(pos[i]), n, wo, sf.eps), seg)
+    pos[i] = with_segments(offset_origin(p, ng, wo, sf.eps), seg)
     dir[i] = wo
     power[i] = pw
     flags[i] = make_flags(seg, state) | path_bit

@@ -8,6 +8,7 @@ The modules, each importing only those below it:
   parse       Mitsuba's parser with $name parameters (--define) and the integrator dropped
   tessellate  analytic shapes as triangles, to a stated accuracy
   textures    bitmap textures on diffuse reflectance, as Mitsuba looks them up
+  normals     shading normals: vertex normals interpolated at the hit; where rays leave
   record      the Scene and Materials records and the material kinds
   paths       cache_dir, where converted scenes and generated meshes are kept
 This face re-exports what callers use: `from engine.scene import load_scene, DIFFUSE, ...`.

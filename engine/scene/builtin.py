@@ -56,10 +56,13 @@ def find_external(name: str) -> Path:
 
 
 # -- small mesh generators ----------------------------------------------------------------
-def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None):
-    """Binary little-endian PLY (float xyz [u v], int32 faces), written atomically."""
+def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None,
+              normals: np.ndarray | None = None):
+    """Binary little-endian PLY (float xyz [nx ny nz] [u v], int32 faces), written atomically."""
     from ..cache import atomic_write_bytes
     v = np.ascontiguousarray(vertices, "<f4")
+    if normals is not None:
+        v = np.ascontiguousarray(np.concatenate([v, np.asarray(normals, "<f4").reshape(-1, 3)], 1))
     if uv is not None:
         v = np.ascontiguousarray(np.concatenate([v, np.asarray(uv, "<f4").reshape(-1, 2)], 1))
     f = np.empty((len(faces), 13), np.uint8)
@@ -67,6 +70,7 @@ def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarra
     f[:, 1:] = np.ascontiguousarray(faces, "<i4").view(np.uint8).reshape(-1, 12)
     head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\n"
             "property float x\nproperty float y\nproperty float z\n"
+            + ("property float nx\nproperty float ny\nproperty float nz\n" if normals is not None else "")
             + ("property float u\nproperty float v\n" if uv is not None else "") +
             f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
     atomic_write_bytes(path, head.encode() + v.tobytes() + f.tobytes())

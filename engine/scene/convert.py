@@ -3,7 +3,8 @@
 The result is a `Scene` of plain arrays (engine/scene/record.py). Analytic spheres, disks and
 cylinders become triangles to a stated accuracy (engine/scene/tessellate.py; an emitting one
 becomes an area light on its triangles); diffuse reflectance may be a bitmap texture
-(engine/scene/textures.py); a `constant` emitter is the environment. The conversion refuses
+(engine/scene/textures.py); vertex normals are kept where Mitsuba shades with them
+(engine/scene/normals.py); a `constant` emitter is the environment. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes and textures, rough BSDFs,
 environment maps) with a message that names the plugin, its id and the file.
 """
@@ -21,12 +22,13 @@ from ..errors import SceneError
 from ..mitsuba_util import set_variant
 from . import parse
 from .record import DIFFUSE, MATERIAL_KINDS, MIRROR, Materials, Scene
+from .normals import corner_normals, face_corner_normals
 from .tessellate import check_rel, default_rel, tessellate_shape
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "5"  # bump when the conversion changes, to invalidate caches (5: max_depth
-#                           from the parsed integrator, so a `$max_depth` takes its value)
+CONVERTER_VERSION = "6"  # bump when the conversion changes, to invalidate caches (6: vertex
+#                           normals kept for shading, flip_normals folded into the winding)
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -77,27 +79,6 @@ def _convert_bsdf(mi, bsdf, source: str):
     return kind, one, np.full(3, eta, np.float32), zero, twosided, None
 
 
-# Interpolated normals more than this far from a face's own are "smooth shading" (flat meshes
-# written with vertex normals stay quiet).
-SMOOTH_NORMAL_DEG = 1.0
-
-
-def _warn_smooth_normals(shape, source: str, tri: np.ndarray, faces: np.ndarray):
-    """photonbench shades with face normals; Mitsuba interpolates a mesh's vertex normals (its
-    own, or ones it computes when face_normals is false). Say so where the two differ."""
-    vn = np.array(shape.vertex_normals_buffer(), dtype=np.float64).reshape(-1, 3)
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(fn, axis=1)
-    ok = length > 0
-    cos = np.abs(np.einsum("fj,fkj->fk", fn[ok] / length[ok, None], vn[faces[ok]]))
-    worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))) if cos.size else 0.0
-    if worst > SMOOTH_NORMAL_DEG:
-        log.warning("shape %s: Mitsuba interpolates its vertex normals (up to %.1f degrees from the "
-                    "faces) where photonbench shades with face normals, so the two renderers differ on "
-                    "it; give the shape face_normals=true to compare like with like",
-                    _where(shape, source), worst)
-
-
 def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                           tessellation: float | None = None) -> Scene:
     """Mitsuba scene (scalar variant) -> Scene of numpy arrays; analytic shapes are tessellated
@@ -106,7 +87,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     vs, mats_of_tri, shape_of_tri, emis = [], [], [], []
     mat_index: dict[int, int] = {}
     kinds, albedos, etas, ks, twos, mat_names, shape_names = [], [], [], [], [], [], []
-    mat_tex, textures, uvs = [], [], []
+    mat_tex, textures, uvs, normals = [], [], [], []
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
@@ -131,9 +112,15 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if not np.isfinite(pos).all():
                 bad = int((~np.isfinite(pos)).any(1).sum())
                 raise SceneError(f"shape {_where(shape, source)}: {bad} vertices are NaN or infinite")
+            if shape.has_flipped_normals():  # Mitsuba negates both normals at the hit: wind the other way
+                faces = faces[:, ::-1]
             tri = pos[faces]
+            cn = None
             if shape.has_vertex_normals():
-                _warn_smooth_normals(shape, source, tri, faces)
+                vn = np.array(shape.vertex_normals_buffer(), dtype=np.float64).reshape(-1, 3)
+                cn = corner_normals(-vn if shape.has_flipped_normals() else vn, faces, tri)
+                if cn is not None:
+                    log.info("shape %s: shaded with its interpolated vertex normals", _where(shape, source))
             if textured and not shape.has_vertex_texcoords():
                 raise SceneError(f"shape {_where(shape, source)}: its BSDF has a bitmap texture but the "
                                  f"mesh has no texture coordinates")
@@ -143,7 +130,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if textured:
                 raise SceneError(f"shape {_where(shape, source)}: bitmap textures on analytic shapes "
                                  f"are not supported (only on meshes with texture coordinates)")
-            tri, info = tessellate_shape(mi, shape, tess["tolerance"], _where(shape, source))
+            tri, info, cn = tessellate_shape(mi, shape, tess["tolerance"], _where(shape, source))
             tess["shapes"].append({"name": shape.id(), **info})
             log.info("%s: %s '%s' tessellated into %d triangles, max distance from the surface "
                      "%.3g <= %.3g (%.3g of the scene diagonal)", name, info["kind"], shape.id(),
@@ -155,6 +142,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             e = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
         vs.append(tri)
         uvs.append(uv)
+        normals.append(cn)
         n = len(tri)
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
@@ -171,6 +159,10 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         log.info("%s: dropped %d degenerate (zero-area) triangles", name, dropped)
     if not keep.any():
         raise SceneError(f"{source}: the scene has no triangles with non-zero area")
+    tri_normals = None
+    if any(cn is not None for cn in normals):  # shapes with face normals fill in their own
+        tri_normals = np.concatenate([face_corner_normals(v) if cn is None else cn
+                                      for v, cn in zip(vs, normals)])[keep].astype(np.float32)
     tri = tri[keep].astype(np.float32)
 
     pp, pi = [], []
@@ -220,7 +212,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               np.ascontiguousarray(np.concatenate(emis)[keep], np.float32), mats,
               np.array(pp, np.float32).reshape(-1, 3), np.array(pi, np.float32).reshape(-1, 3),
               cam, shape_names, max_depth, dropped, tess if tess["shapes"] else None, *tex_arrays,
-              None if env is None else np.asarray(env, np.float32))
+              None if env is None else np.asarray(env, np.float32), tri_normals=tri_normals)
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

@@ -58,6 +58,8 @@ class Scene:
     tex_to_uv: np.ndarray | None = None  # float32 (T,2,3) rows 0 and 1 of the uv transform
     env_radiance: np.ndarray | None = None  # float32 (3,) `constant` environment emitter; None: none
     ignored_integrators: list = field(default_factory=list)  # the scene's integrators, dropped unbuilt
+    # Shading normals (engine/scene/normals.py): per-corner vertex normals; None: face normals.
+    tri_normals: np.ndarray | None = None  # float32 (N,3,3)
 
     @property
     def num_triangles(self) -> int:
@@ -84,7 +86,8 @@ class Scene:
                   self.materials.eta, self.materials.k, self.materials.twosided, self.point_pos,
                   self.point_intensity, self.camera.to_world):
             h.update(np.ascontiguousarray(a).tobytes())
-        for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance):
+        for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance,
+                  self.tri_normals):
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
         h.update(repr((self.camera.x_fov, self.camera.width, self.camera.height, self.max_depth)).encode())
@@ -124,7 +127,8 @@ class Scene:
                       mat_twosided=m.twosided, point_pos=self.point_pos,
                       point_intensity=self.point_intensity, cam_to_world=self.camera.to_world)
         for k, a in (("mat_tex", m.tex), ("tri_uv", self.tri_uv), ("tex_data", self.tex_data),
-                     ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance)):
+                     ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance),
+                     ("tri_normals", self.tri_normals)):
             if a is not None:
                 arrays[k] = a
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
@@ -144,7 +148,7 @@ class Scene:
         meta = json.loads(str(z["meta"]))
         x_fov, w, h, near, far = meta["cam"]
         opt = {k: (z[k] if k in z.files else None)
-               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance")}
+               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals")}
         mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
                          meta["mat_names"], opt["mat_tex"])
         return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
@@ -152,4 +156,4 @@ class Scene:
                    Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],
                    meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
                    opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"],
-                   meta.get("ignored_integrators", []))
+                   meta.get("ignored_integrators", []), opt["tri_normals"])

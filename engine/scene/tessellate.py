@@ -127,10 +127,12 @@ def _to_world(mi, shape) -> np.ndarray:
     return np.array(mi.ScalarTransform4f(mi.traverse(shape)["to_world"]).matrix, np.float64)
 
 
-def tessellate_shape(mi, shape, tol: float, where: str) -> tuple[np.ndarray, dict]:
-    """Mitsuba Sphere / Disk / Cylinder -> (world triangles (N,3,3) float64, info) with every
-    triangle point within `tol` (world units) of the true surface; info has the shape's
-    kind, triangle count, tessellation parameter and the error bound."""
+def tessellate_shape(mi, shape, tol: float, where: str) -> tuple[np.ndarray, dict, np.ndarray | None]:
+    """Mitsuba Sphere / Disk / Cylinder -> (world triangles (N,3,3) float64, info, corner
+    normals (N,3,3) or None) with every triangle point within `tol` (world units) of the true
+    surface; info has the shape's kind, triangle count, tessellation parameter and the error
+    bound. The corner normals are Mitsuba's analytic normal at each vertex (sphere, cylinder:
+    Mitsuba shades the true surface, so the triangles shade smooth; a disk is flat: None)."""
     kind = shape.class_name()
     if kind not in SHAPES:
         raise SceneError(f"unsupported plugin: shape {where}; supported: meshes (obj, ply, cube, "
@@ -167,4 +169,11 @@ def tessellate_shape(mi, shape, tol: float, where: str) -> tuple[np.ndarray, dic
     world = verts @ lin.T + m[:3, 3]
     info = {"kind": kind.lower(), "triangles": int(len(faces)), **param,
             "max_error": float(err * scale), "tolerance": float(tol)}
-    return world[faces], info
+    normals = None
+    if kind != "Disk":
+        # outward canonical normals (sphere: the vertex; cylinder: radial) by the inverse transpose
+        canon = verts.copy() if kind == "Sphere" else np.c_[verts[:, :2], np.zeros(len(verts))]
+        nw = canon @ np.linalg.inv(lin)
+        nw /= np.linalg.norm(nw, axis=1, keepdims=True)
+        normals = (-nw if shape.has_flipped_normals() else nw)[faces]
+    return world[faces], info, normals

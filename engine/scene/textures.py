@@ -20,6 +20,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError
+from .normals import barycentrics
 
 WRAP_MODES = {"repeat": 0, "mirror": 1, "clamp": 2}
 FILTERS = {"bilinear": 0, "nearest": 1}
@@ -159,18 +160,9 @@ def diffuse_albedo(tx: Textures, albedo: wp.vec3, mat: int, prim: int, a: wp.vec
     k = tx.mat_tex[mat]
     if k < 0:
         return albedo
-    # Barycentrics of p (the hit point lies on the triangle up to rounding).
-    e0 = b - a
-    e1 = c - a
-    vp = p - a
-    d00 = wp.dot(e0, e0)
-    d01 = wp.dot(e0, e1)
-    d11 = wp.dot(e1, e1)
-    d20 = wp.dot(vp, e0)
-    d21 = wp.dot(vp, e1)
-    den = d00 * d11 - d01 * d01
-    b1 = (d11 * d20 - d01 * d21) / den
-    b2 = (d00 * d21 - d01 * d20) / den
+    bc = barycentrics(a, b, c, p)
+    b1 = bc[0]
+    b2 = bc[1]
     uv = tx.tri_uv[3 * prim] * (1.0 - b1 - b2) + tx.tri_uv[3 * prim + 1] * b1 + tx.tri_uv[3 * prim + 2] * b2
     u = tx.to_uv[6 * k] * uv[0] + tx.to_uv[6 * k + 1] * uv[1] + tx.to_uv[6 * k + 2]
     v = tx.to_uv[6 * k + 3] * uv[0] + tx.to_uv[6 * k + 4] * uv[1] + tx.to_uv[6 * k + 5]
