@@ -1,0 +1,27 @@
+"""Mitsuba 3's rough and layered BSDFs as Warp functions (local shading frame, float32).
+
+Modules: `microfacet` (Beckmann / GGX distribution, Fresnel, warps, BsdfSample, lobe codes),
+`roughconductor` (+ smooth conductor), `roughdielectric` (+ smooth dielectric), `plastic`
+(diffuse, plastic, roughplastic), `thindielectric`, and `table` (per-material arrays, the
+Mitsuba reader and the dispatching bsdf_eval / bsdf_pdf / bsdf_sample).
+"""
+from .microfacet import (BECKMANN, GGX, LOBE_DELTA, LOBE_DELTA_REFLECTION, LOBE_DELTA_TRANSMISSION,
+                         LOBE_DIFFUSE, LOBE_DIFFUSE_REFLECTION, LOBE_DIFFUSE_TRANSMISSION, LOBE_GLOSSY,
+                         LOBE_GLOSSY_REFLECTION, LOBE_GLOSSY_TRANSMISSION, LOBE_NONE, LOBE_NULL,
+                         LOBE_REFLECTION, LOBE_TRANSMISSION, BsdfSample, MicrofacetDistribution,
+                         lobe_is_delta, lobe_is_diffuse, lobe_is_glossy, lobe_is_transmission)
+from .table import (CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC, ROUGHCONDUCTOR,
+                    ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_eval_mode,
+                    bsdf_pdf, bsdf_sample, has_delta, has_diffuse, has_glossy, is_delta, make_params,
+                    params_from_mitsuba, upload_bsdf_table)
+
+__all__ = [
+    "BECKMANN", "GGX", "LOBE_NONE", "LOBE_NULL", "LOBE_DIFFUSE_REFLECTION", "LOBE_DIFFUSE_TRANSMISSION",
+    "LOBE_GLOSSY_REFLECTION", "LOBE_GLOSSY_TRANSMISSION", "LOBE_DELTA_REFLECTION", "LOBE_DELTA_TRANSMISSION",
+    "LOBE_REFLECTION", "LOBE_TRANSMISSION", "LOBE_DIFFUSE", "LOBE_GLOSSY", "LOBE_DELTA", "BsdfSample",
+    "MicrofacetDistribution", "lobe_is_delta", "lobe_is_diffuse", "lobe_is_glossy", "lobe_is_transmission",
+    "DIFFUSE", "CONDUCTOR", "DIELECTRIC", "ROUGHCONDUCTOR", "ROUGHDIELECTRIC", "PLASTIC", "ROUGHPLASTIC",
+    "THINDIELECTRIC", "KIND_NAMES", "MITSUBA_CLASSES", "BsdfTable", "make_params", "params_from_mitsuba",
+    "upload_bsdf_table", "bsdf_eval", "bsdf_eval_mode", "bsdf_pdf", "bsdf_sample", "is_delta", "has_delta",
+    "has_diffuse", "has_glossy",
+]
