@@ -1,10 +1,15 @@
-"""Direct-light renderer (point lights and sampled area lights, shadow rays).
+"""Direct-light renderer (point lights, sampled area lights and environment, BSDF samples).
 
 Matches Mitsuba's `direct` integrator with a box pixel filter: `spp` uniform samples per
-pixel, emission seen directly, and at diffuse hits one shadow ray per point light plus
-`light_samples` area-light samples (triangles chosen by area, uniform on the triangle)
-and, under a constant environment, `light_samples` cosine-weighted shadow rays to it; the
-diffuse albedo may be a bitmap texture (engine/textures.py). Specular surfaces (mirror, glass) are left black here; the photon mapper follows them.
+pixel, emission seen directly, and at every hit, for any BSDF of engine/materials (diffuse,
+rough and smooth conductors and dielectrics, plastics; the diffuse albedo may be a bitmap
+texture, engine/scene/textures.py), light samples and one BSDF sample combined by the power
+heuristic as Mitsuba's `direct` does: one shadow ray per point light, `light_samples`
+area-light samples (triangles chosen by area, uniform on the triangle) and, under a constant
+environment, `light_samples` cosine-weighted shadow rays to it; the BSDF sample adds the
+emission (area light or environment) where it lands, with weight 1 for a Dirac lobe (a
+mirror's or glass's reflection of a light is seen only this way). Frames are the shading
+normal's (engine/scene/normals.py) with Mitsuba's tangents (engine/sampling.coordinate_system).
 """
 from __future__ import annotations
 
@@ -15,8 +20,10 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraParams, camera_ray_dir
-from .sampling import cosine_hemisphere, onb_from
-from .scene import DIFFUSE
+from .materials import (ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample, is_delta,
+                        lobe_is_delta, upload_bsdf_table)
+from .sampling import coordinate_system, cosine_hemisphere, onb_from
+from .scene import DIELECTRIC, DIFFUSE
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from .scene.textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
@@ -41,6 +48,7 @@ class SceneShading:
     env: wp.vec3                          # constant environment radiance
     has_env: int
     nrm: Normals                          # shading normals (engine/scene/normals.py)
+    bsdf: BsdfTable                       # every material's BSDF (engine/materials)
 
 
 def upload_shading(scene, device) -> SceneShading:
@@ -69,6 +77,7 @@ def upload_shading(scene, device) -> SceneShading:
     s.has_env = int(scene.env_radiance is not None and float(np.max(scene.env_radiance)) > 0)
     s.env = wp.vec3(*(scene.env_radiance if s.has_env else np.zeros(3)).tolist())
     s.nrm = upload_normals(scene, device)
+    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
     return s
 
 
@@ -99,17 +108,21 @@ def light_slots(sh: SceneShading, light_samples: int) -> int:
 
 @wp.func
 def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
-                    u: wp.vec3):
+                    u: wp.vec3, both_sides: int):
     """Shadow-ray sample `slot` of the shading point po (already offset) with normal n, from the
     uniforms u in [0, 1)^3: (direction, t_max of its shadow ray (0: no contribution), radiance
-    term le and scalar weight w). The point receives f * le * w if the shadow ray is
-    unoccluded. Slots: point light k (u unused), then area-light samples (a triangle by area
-    from u[0], a point uniformly on it from u[1], u[2]), then environment samples
-    (cosine-weighted from u[0], u[1]: f cos / pdf = albedo)."""
+    term le, scalar weight w, and the strategy's solid-angle pdf of the direction (0 for a point
+    light) for multiple importance sampling). A diffuse point receives f * le * w if the shadow
+    ray is unoccluded (w holds the cosine at the point: another BSDF takes f cos * le * w / |cos|).
+    Slots: point light k (u unused), then area-light samples (a triangle by area from u[0], a
+    point uniformly on it from u[1], u[2]), then environment samples (cosine-weighted about n
+    from u[0], u[1]: f cos / pdf = albedo). both_sides: lights behind n count too (a BSDF that
+    transmits)."""
     wi = wp.vec3(0.0, 0.0, 1.0)
     t_max = float(0.0)
     le = wp.vec3(0.0)
     w = float(0.0)
+    pdf = float(0.0)
     n_area = int(0)
     if sh.num_emit > 0:
         n_area = light_samples
@@ -119,6 +132,8 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         dist = wp.sqrt(dist2)
         wi = to_l / dist
         cos_s = wp.dot(n, wi)
+        if both_sides != 0:
+            cos_s = wp.abs(cos_s)
         if cos_s > 0.0:
             t_max = dist * (1.0 - 1.0e-5)
             le = sh.point_intensity[slot]
@@ -135,28 +150,73 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         dist = wp.sqrt(dist2)
         wi = to_l / dist
         cos_s = wp.dot(n, wi)
+        if both_sides != 0:
+            cos_s = wp.abs(cos_s)
         cos_l = -wp.dot(nl, wi)
         if cos_s > 0.0 and cos_l > 0.0:
             t_max = dist * (1.0 - 1.0e-4)
             le = sh.tri_emission[e]
             w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
+            pdf = dist2 / (cos_l * sh.emit_area)
     else:
         wi = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
         t_max = 3.0e38
         le = sh.env
         w = wp.pi / float(light_samples)
-    return wi, t_max, le, w
+        pdf = wp.max(wp.dot(n, wi), 0.0) / wp.pi
+    return wi, t_max, le, w, pdf
 
 
 @wp.func
 def light_sample(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
-                 rng: wp.uint32):
-    """light_sample_at with its uniforms from rng: (direction, t_max, le, w, the random state)."""
+                 rng: wp.uint32, both_sides: int):
+    """light_sample_at with its uniforms from rng: (direction, t_max, le, w, pdf, the random state)."""
     u = wp.vec3(0.0)
     if slot >= sh.num_points:
         u = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
-    wi, t_max, le, w = light_sample_at(accel, sh, slot, light_samples, po, n, u)
-    return wi, t_max, le, w, rng
+    wi, t_max, le, w, pdf = light_sample_at(accel, sh, slot, light_samples, po, n, u, both_sides)
+    return wi, t_max, le, w, pdf, rng
+
+
+@wp.func
+def power_heuristic(n_a: float, pdf_a: float, n_b: float, pdf_b: float) -> float:
+    """Veach's power heuristic (beta 2) for strategy a with n_a samples against b with n_b."""
+    a = n_a * pdf_a
+    b = n_b * pdf_b
+    if a <= 0.0:
+        return 0.0
+    return a * a / (a * a + b * b)
+
+
+@wp.func
+def to_local(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
+    return wp.vec3(wp.dot(v, s), wp.dot(v, t), zs * wp.dot(v, n))
+
+
+@wp.func
+def to_world(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
+    return s * v[0] + t * v[1] + n * (zs * v[2])
+
+
+@wp.func
+def emitter_pdf(accel: KdAccel, sh: SceneShading, light_samples: int, p: wp.vec3, d: wp.vec3, t: float, prim: int,
+                nf: wp.vec3) -> float:
+    """Solid-angle pdf (times its sample count) with which the light samples of the point p
+    (normal nf) would have chosen direction d, which reaches triangle prim at t (< 0: nothing,
+    the environment): the BSDF sample's partner in the power heuristic."""
+    if prim < 0:
+        if sh.has_env == 0:
+            return 0.0
+        return float(light_samples) * wp.max(wp.dot(nf, d), 0.0) / wp.pi
+    q = p + d * t
+    q0 = accel.v0[prim]
+    q1 = accel.v1[prim]
+    q2 = accel.v2[prim]
+    nl = shading_normal(sh.nrm, prim, q0, q1, q2, q, geometric_normal(q0, q1, q2))
+    cos_l = -wp.dot(nl, d)
+    if cos_l <= 0.0 or sh.emit_area <= 0.0:
+        return 0.0
+    return float(light_samples) * t * t / (cos_l * sh.emit_area)
 
 
 @functools.cache
@@ -171,6 +231,9 @@ def _direct_kernel(closest, any_hit):
         rng = wp.rand_init(seed, i)
         acc = wp.vec3(0.0)
         rays = int(0)
+        n_area = float(0.0)
+        if sh.num_emit > 0:
+            n_area = float(light_samples)
         for s in range(spp):
             sx = (float(x) + wp.randf(rng)) / float(cam.width)
             sy = (float(y) + wp.randf(rng)) / float(cam.height)
@@ -187,24 +250,78 @@ def _direct_kernel(closest, any_hit):
             if front:
                 acc += sh.tri_emission[prim]  # area lights emit on their front side
             mat = sh.tri_material[prim]
-            if sh.mat_kind[mat] != DIFFUSE:
+            kind = sh.mat_kind[mat]
+            # The BSDF's frame: the shading normal, its z flipped for a two-sided BSDF seen from
+            # the back (Mitsuba's twosided); a one-sided one is black there (its own test).
+            zs = float(1.0)
+            if not front and sh.mat_twosided[mat] != 0:
+                zs = -1.0
+            nf = n * zs
+            fs, ft = coordinate_system(n)
+            wi_l = to_local(-d, fs, ft, n, zs)
+            if wi_l[2] <= 0.0 and kind != DIELECTRIC and kind != ROUGHDIELECTRIC and kind != THINDIELECTRIC:
                 continue
-            if not front:
-                if sh.mat_twosided[mat] == 0:
-                    continue  # one-sided BSDF seen from the back: black, as in Mitsuba
-                n = -n
+            alb = wp.vec3(0.0)
+            if kind == DIFFUSE:
+                alb = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
+                                     accel.v2[prim], p)
+            both = int(0)
+            if kind == ROUGHDIELECTRIC:
+                both = 1
             po = offset_origin(p, ng, -d, sh.eps)  # the eye's side
-            f = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
-                               accel.v2[prim], p) / wp.pi
-            # One shadow ray per light sample (point lights, area lights, environment).
-            for slot in range(slots):
-                wi, t_max, le, w, rng = light_sample(accel, sh, slot, light_samples, po, n, rng)
-                if t_max > 0.0:
-                    # leaves on the side it goes to (a shading normal can send it below the face)
-                    ts, ps = any_hit(accel, side, i, offset_origin(p, ng, wi, sh.eps), wi, 0.0, t_max)
-                    rays += 1
-                    if ps < 0:
-                        acc += wp.cw_mul(f, le) * w
+            # Light samples (point lights, area lights, environment), MIS-weighted against the
+            # BSDF sample below (Mitsuba's direct: emitter and BSDF sampling, power heuristic).
+            if not is_delta(sh.bsdf, mat):
+                for slot in range(slots):
+                    wi, t_max, le, w, pdf_e, rng = light_sample(accel, sh, slot, light_samples, po, nf, rng, both)
+                    if t_max > 0.0:
+                        wo_l = to_local(wi, fs, ft, n, zs)
+                        fcos = wp.vec3(0.0)
+                        pdf_b = float(0.0)
+                        if kind == DIFFUSE:
+                            if wo_l[2] > 0.0:
+                                fcos = alb * (wo_l[2] / wp.pi)
+                                pdf_b = wo_l[2] / wp.pi
+                        else:
+                            fcos = bsdf_eval(sh.bsdf, mat, wi_l, wo_l)
+                            pdf_b = bsdf_pdf(sh.bsdf, mat, wi_l, wo_l)
+                        if wp.max(fcos[0], wp.max(fcos[1], fcos[2])) > 0.0:
+                            ts, ps = any_hit(accel, side, i, offset_origin(p, ng, wi, sh.eps), wi, 0.0, t_max)
+                            rays += 1
+                            if ps < 0:
+                                mis = float(1.0)
+                                n_strat = n_area
+                                if slot >= sh.num_points + int(n_area):
+                                    n_strat = float(light_samples)  # the environment's samples
+                                if pdf_e > 0.0:
+                                    mis = power_heuristic(n_strat, pdf_e, 1.0, pdf_b)
+                                acc += wp.cw_mul(fcos, le) * (w / wp.abs(wp.dot(nf, wi)) * mis)
+            # One BSDF sample: emission where it lands (delta lobes: the only way to see a light).
+            u1 = wp.randf(rng)
+            u2 = wp.vec2(wp.randf(rng), wp.randf(rng))
+            bs = bsdf_sample(sh.bsdf, mat, wi_l, u1, u2, 0)
+            wt = bs.weight
+            if kind == DIFFUSE:
+                wt = alb
+            if bs.pdf > 0.0 and wp.max(wt[0], wp.max(wt[1], wt[2])) > 0.0:
+                wo = to_world(bs.wo, fs, ft, n, zs)
+                tb, pb = closest(accel, side, i, offset_origin(p, ng, wo, sh.eps), wo, 0.0, 3.0e38)
+                rays += 1
+                le = wp.vec3(0.0)
+                if pb < 0:
+                    le = sh.env
+                else:
+                    qb = p + wo * tb
+                    ngb = geometric_normal(accel.v0[pb], accel.v1[pb], accel.v2[pb])
+                    nb = shading_normal(sh.nrm, pb, accel.v0[pb], accel.v1[pb], accel.v2[pb], qb, ngb)
+                    if wp.dot(nb, wo) < 0.0:
+                        le = sh.tri_emission[pb]
+                if wp.max(le[0], wp.max(le[1], le[2])) > 0.0:
+                    mis = float(1.0)
+                    if not lobe_is_delta(bs.lobe):
+                        pe = emitter_pdf(accel, sh, light_samples, p, wo, tb, pb, nf)
+                        mis = power_heuristic(1.0, bs.pdf, 1.0, pe)
+                    acc += wp.cw_mul(wt, le) * mis
         out[i] = acc / float(spp)
         wp.atomic_add(ray_count, 0, wp.int64(rays))
     return render_direct

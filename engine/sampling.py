@@ -6,16 +6,22 @@ import warp as wp
 
 
 @wp.func
-def onb_from(n: wp.vec3, local: wp.vec3) -> wp.vec3:
-    """local (x, y, z) in the frame whose z axis is n (Duff et al. 2017, branchless ONB)."""
+def coordinate_system(n: wp.vec3):
+    """(s, t): the tangents that complete the unit normal n to a right-handed frame (Duff et al.
+    2017, branchless; Mitsuba's coordinate_system, so anisotropic BSDFs see its tangents)."""
     sign = 1.0
     if n[2] < 0.0:
         sign = -1.0
     a = -1.0 / (sign + n[2])
     b = n[0] * n[1] * a
-    t = wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
-    s = wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
-    return t * local[0] + s * local[1] + n * local[2]
+    return wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]), wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
+
+
+@wp.func
+def onb_from(n: wp.vec3, local: wp.vec3) -> wp.vec3:
+    """local (x, y, z) in the frame whose z axis is n (coordinate_system's tangents)."""
+    s, t = coordinate_system(n)
+    return s * local[0] + t * local[1] + n * local[2]
 
 
 @wp.func

@@ -26,6 +26,10 @@ def converted_dict(scene) -> dict:
         return {"type": "rgb", "value": [float(x) for x in v]}
 
     def bsdf(i):
+        if m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC) and m.params is not None:
+            from engine.materials import mitsuba_dict
+            b = mitsuba_dict(m.params[i])
+            return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
         if m.kind[i] == DIFFUSE:
             b = {"type": "diffuse", "reflectance": rgb(m.albedo[i])}
         elif m.kind[i] == MIRROR:

@@ -13,7 +13,7 @@ from .microfacet import (BECKMANN, GGX, LOBE_DELTA, LOBE_DELTA_REFLECTION, LOBE_
 from .table import (CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC, ROUGHCONDUCTOR,
                     ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_eval_mode,
                     bsdf_pdf, bsdf_sample, has_delta, has_diffuse, has_glossy, is_delta, make_params,
-                    params_from_mitsuba, upload_bsdf_table)
+                    mitsuba_dict, params_from_mitsuba, upload_bsdf_table)
 
 __all__ = [
     "BECKMANN", "GGX", "LOBE_NONE", "LOBE_NULL", "LOBE_DIFFUSE_REFLECTION", "LOBE_DIFFUSE_TRANSMISSION",
@@ -21,7 +21,7 @@ __all__ = [
     "LOBE_REFLECTION", "LOBE_TRANSMISSION", "LOBE_DIFFUSE", "LOBE_GLOSSY", "LOBE_DELTA", "BsdfSample",
     "MicrofacetDistribution", "lobe_is_delta", "lobe_is_diffuse", "lobe_is_glossy", "lobe_is_transmission",
     "DIFFUSE", "CONDUCTOR", "DIELECTRIC", "ROUGHCONDUCTOR", "ROUGHDIELECTRIC", "PLASTIC", "ROUGHPLASTIC",
-    "THINDIELECTRIC", "KIND_NAMES", "MITSUBA_CLASSES", "BsdfTable", "make_params", "params_from_mitsuba",
+    "THINDIELECTRIC", "KIND_NAMES", "MITSUBA_CLASSES", "BsdfTable", "make_params", "mitsuba_dict", "params_from_mitsuba",
     "upload_bsdf_table", "bsdf_eval", "bsdf_eval_mode", "bsdf_pdf", "bsdf_sample", "is_delta", "has_delta",
     "has_diffuse", "has_glossy",
 ]

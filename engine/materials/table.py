@@ -147,16 +147,18 @@ def _repr_field(text: str, field: str, plugin: str) -> str:
     return m.group(1)
 
 
-def params_from_mitsuba(mi, bsdf) -> dict:
-    """One material's parameters from a loaded Mitsuba BSDF object (scalar_rgb variant)."""
-    cls = bsdf.class_name()
+def params_from_mitsuba(mi, bsdf, prefix: str = "", cls: str | None = None) -> dict:
+    """One material's parameters from a loaded Mitsuba BSDF object (scalar_rgb variant).
+    A `twosided` wrapper's inner BSDF: prefix "brdf_0." (its mi.traverse keys) and cls its
+    class name (the plugin's description then holds the inner one's settings)."""
+    cls = cls or bsdf.class_name()
     if cls not in MITSUBA_CLASSES:
         raise ValueError(f"{cls}: no Warp counterpart for this Mitsuba BSDF plugin")
     kind = MITSUBA_CLASSES[cls]
     plugin = KIND_NAMES[kind]
     params = mi.traverse(bsdf)
     text = str(bsdf)
-    tex = {n: _texture(params, n, plugin) for n in ("reflectance", "diffuse_reflectance", "specular_reflectance",
+    tex = {n: _texture(params, prefix + n, plugin) for n in ("reflectance", "diffuse_reflectance", "specular_reflectance",
                                                       "specular_transmittance", "eta", "k", "alpha",
                                                       "alpha_u", "alpha_v")}
     v = {"specular_reflectance": tex["specular_reflectance"]}
@@ -181,6 +183,35 @@ def params_from_mitsuba(mi, bsdf) -> dict:
         v["alpha_u"] = a if a is not None else _scalar(tex["alpha_u"], plugin, "alpha_u")
         v["alpha_v"] = a if a is not None else _scalar(tex["alpha_v"], plugin, "alpha_v")
     return make_params(kind, **v)
+
+
+def mitsuba_dict(p: dict) -> dict:
+    """One material's parameters back as a Mitsuba BSDF dict (the inverse of params_from_mitsuba,
+    for references rendered from the converted scene)."""
+    def rgb(v):
+        return {"type": "rgb", "value": [float(x) for x in v]}
+    kind = p["kind"]
+    d = {"type": KIND_NAMES[kind]}
+    if kind == DIFFUSE:
+        d["reflectance"] = rgb(p["diffuse_reflectance"])
+        return d
+    d["specular_reflectance"] = rgb(p["specular_reflectance"])
+    if kind in (CONDUCTOR, ROUGHCONDUCTOR):
+        d.update(eta=rgb(p["conductor_eta"]), k=rgb(p["conductor_k"]))
+    else:
+        d.update(int_ior=float(p["eta"]), ext_ior=1.0)
+    if kind in (DIELECTRIC, ROUGHDIELECTRIC, THINDIELECTRIC):
+        d["specular_transmittance"] = rgb(p["specular_transmittance"])
+    if kind in (PLASTIC, ROUGHPLASTIC):
+        d.update(diffuse_reflectance=rgb(p["diffuse_reflectance"]), nonlinear=bool(p["nonlinear"]))
+    if kind in (ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC):
+        d.update(distribution="beckmann" if p["distribution"] == mf.BECKMANN else "ggx",
+                 sample_visible=bool(p["sample_visible"]))
+        if kind == ROUGHPLASTIC:
+            d["alpha"] = float(p["alpha_u"])
+        else:
+            d.update(alpha_u=float(p["alpha_u"]), alpha_v=float(p["alpha_v"]))
+    return d
 
 
 def upload_bsdf_table(materials: list, device) -> BsdfTable:

@@ -209,6 +209,19 @@ def min_memory_budget() -> int:
     return GROUP_SIZE * WORK_BYTES
 
 
+def check_smooth_materials(scene):
+    """The photon estimators handle diffuse, smooth conductor and smooth dielectric surfaces;
+    a rough or layered BSDF (engine/materials) renders with the direct-light renderer only."""
+    from ..materials import KIND_NAMES
+    from ..scene.record import SMOOTH_KINDS
+    for i, kind in enumerate(scene.materials.kind):
+        if int(kind) not in SMOOTH_KINDS:
+            name = scene.materials.names[i] if i < len(scene.materials.names) else f"material {i}"
+            raise PhotonbenchError(f"photon mapping: BSDF '{name}' is {KIND_NAMES[int(kind)]}, which the photon "
+                                   f"estimators do not handle yet (diffuse, conductor, dielectric, twosided); "
+                                   f"render it with `render --direct` (direct light)")
+
+
 def check_max_depth(d: int):
     if d != -1 and d < 1:
         raise PhotonbenchError(f"photon mapping: max_depth must be >= 1 or -1 (unlimited), got {d}")
@@ -501,6 +514,7 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         raise PhotonbenchError("photon mapping: all tracers must hold the same scene")
     cam = scene.camera
     check_resolution(cam.width, cam.height)
+    check_smooth_materials(scene)
     if "_total_power" not in scene.__dict__:  # per scene, not per frame
         scene.__dict__["_total_power"] = total_power(scene)
     if not scene.__dict__["_total_power"] > 0:

@@ -5,8 +5,8 @@ cylinders become triangles to a stated accuracy (engine/scene/tessellate.py; an 
 becomes an area light on its triangles); diffuse reflectance may be a bitmap texture
 (engine/scene/textures.py); vertex normals are kept where Mitsuba shades with them
 (engine/scene/normals.py); a `constant` emitter is the environment. The conversion refuses
-what the renderer cannot reproduce (other analytic shapes and textures, rough BSDFs,
-environment maps) with a message that names the plugin, its id and the file.
+what the renderer cannot reproduce (other analytic shapes, textures other than a diffuse
+bitmap, blended or masked BSDFs, environment maps) with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
 
@@ -21,14 +21,15 @@ from ..camera import Camera
 from ..errors import SceneError
 from ..mitsuba_util import set_variant
 from . import parse
-from .record import DIFFUSE, MATERIAL_KINDS, MIRROR, Materials, Scene
+from ..materials import MITSUBA_CLASSES, PLASTIC, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params, params_from_mitsuba
+from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
 from .normals import corner_normals, face_corner_normals
 from .tessellate import check_rel, default_rel, tessellate_shape
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "6"  # bump when the conversion changes, to invalidate caches (6: vertex
-#                           normals kept for shading, flip_normals folded into the winding)
+CONVERTER_VERSION = "7"  # bump when the conversion changes, to invalidate caches (7: every
+#                           BSDF's parameters kept, rough and layered BSDFs converted)
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -45,8 +46,9 @@ def _where(obj, source: str) -> str:
 
 
 def _convert_bsdf(mi, bsdf, source: str):
-    """-> (kind, albedo, eta, k, twosided, texture or None) or SceneError naming the plugin;
-    texture: (texels, wrap, filter, to_uv) of a diffuse bitmap reflectance (engine/scene/textures.py)."""
+    """-> (kind, albedo, eta, k, twosided, texture or None, params) or SceneError naming the plugin;
+    texture: (texels, wrap, filter, to_uv) of a diffuse bitmap reflectance (engine/scene/textures.py);
+    params: every parameter of the BSDF (engine/materials: the direct-light renderer's table)."""
     twosided = False
     name = bsdf.class_name()
     params = mi.traverse(bsdf)
@@ -59,24 +61,38 @@ def _convert_bsdf(mi, bsdf, source: str):
             raise SceneError(f"unsupported plugin: twosided with two different BSDFs, {_where(bsdf, source)}")
         prefix = "brdf_0."
         name = str(bsdf).split("brdf[0] = ")[-1].split("[", 1)[0].strip() if "brdf[0]" in str(bsdf) else "SmoothDiffuse"
-    kind = MATERIAL_KINDS.get(name)
+    kind = MITSUBA_CLASSES.get(name)
     if kind is None:
-        raise SceneError(f"unsupported plugin: BSDF {_where(bsdf, source)}; supported: diffuse, "
-                         f"conductor (smooth), dielectric (smooth), twosided")
+        raise SceneError(f"unsupported plugin: BSDF {_where(bsdf, source)}; supported: diffuse, conductor, "
+                         f"roughconductor, dielectric, roughdielectric, thindielectric, plastic, roughplastic, "
+                         f"twosided")
     what = f"BSDF {_where(bsdf, source)}"
     one, zero = np.ones(3, np.float32), np.zeros(3, np.float32)
+    if kind == DIFFUSE and prefix + "reflectance.data" in params:
+        from .textures import convert_bitmap
+        tex = convert_bitmap(mi, bsdf, params, prefix, _where(bsdf, source))
+        mean = tex[0].reshape(-1, 3).mean(0)
+        return kind, mean, one, zero, twosided, tex, make_params(DIFFUSE, diffuse_reflectance=mean)
+    try:
+        p = params_from_mitsuba(mi, bsdf, prefix, name)
+    except ValueError as e:
+        raise SceneError(f"{what}: {e}; only constant values (and a bitmap on a diffuse reflectance) are "
+                         f"supported") from None
     if kind == DIFFUSE:
-        if prefix + "reflectance.data" in params:
-            from .textures import convert_bitmap
-            tex = convert_bitmap(mi, bsdf, params, prefix, _where(bsdf, source))
-            return kind, tex[0].reshape(-1, 3).mean(0), one, zero, twosided, tex
-        return kind, _color(params, prefix + "reflectance.value", what), one, zero, twosided, None
+        return kind, _color(params, prefix + "reflectance.value", what), one, zero, twosided, None, p
     if kind == MIRROR:
         return (kind, _color(params, prefix + "specular_reflectance.value", what),
                 _color(params, prefix + "eta.value", what), _color(params, prefix + "k.value", what), twosided,
-                None)
-    eta = float(params[prefix + "eta"])
-    return kind, one, np.full(3, eta, np.float32), zero, twosided, None
+                None, p)
+    if kind == DIELECTRIC:
+        eta = float(params[prefix + "eta"])
+        return kind, one, np.full(3, eta, np.float32), zero, twosided, None, p
+    # rough and layered BSDFs: the table alone describes them (the benchmark frame's albedo aside)
+    albedo = p["diffuse_reflectance"] if kind in (PLASTIC, ROUGHPLASTIC) else p["specular_reflectance"]
+    eta = p["conductor_eta"] if kind == ROUGHCONDUCTOR else (p["eta"],) * 3
+    k = p["conductor_k"] if kind == ROUGHCONDUCTOR else zero
+    return (kind, np.asarray(albedo, np.float32), np.asarray(eta, np.float32), np.asarray(k, np.float32), twosided,
+            None, p)
 
 
 def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
@@ -87,7 +103,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     vs, mats_of_tri, shape_of_tri, emis = [], [], [], []
     mat_index: dict[int, int] = {}
     kinds, albedos, etas, ks, twos, mat_names, shape_names = [], [], [], [], [], [], []
-    mat_tex, textures, uvs, normals = [], [], [], []
+    mat_tex, textures, uvs, normals, bsdf_params = [], [], [], [], []
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
@@ -96,8 +112,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         bsdf = shape.bsdf()
         key = id(bsdf)  # BSDFs shared by reference become one material
         if key not in mat_index:
-            kind, alb, eta, k, two, tex = _convert_bsdf(mi, bsdf, source)
+            kind, alb, eta, k, two, tex, bp = _convert_bsdf(mi, bsdf, source)
             mat_index[key] = len(kinds)
+            bsdf_params.append(bp)
             kinds.append(kind); albedos.append(alb); etas.append(eta); ks.append(k); twos.append(two)
             mat_names.append(bsdf.id() or f"bsdf{len(kinds)}")
             mat_tex.append(-1 if tex is None else len(textures))
@@ -197,7 +214,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                  float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]))
     mats = Materials(np.array(kinds, np.int32), np.array(albedos, np.float32),
                      np.array(etas, np.float32), np.array(ks, np.float32), np.array(twos, bool), mat_names,
-                     np.array(mat_tex, np.int32) if textures else None)
+                     np.array(mat_tex, np.int32) if textures else None, bsdf_params)
     tex_arrays = [None] * 4
     if textures:
         sizes = [t[0].shape[0] * t[0].shape[1] for t in textures]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,9 +16,15 @@ import numpy as np
 
 from ..camera import Camera
 
-# Material kinds as the kernels see them.
+# Material kinds as the kernels see them; the rough and layered ones are engine/materials' codes
+# 3-7 (roughconductor, roughdielectric, plastic, roughplastic, thindielectric).
 DIFFUSE, MIRROR, DIELECTRIC = 0, 1, 2
 MATERIAL_KINDS = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": MIRROR, "SmoothDielectric": DIELECTRIC}
+SMOOTH_KINDS = (DIFFUSE, MIRROR, DIELECTRIC)  # what the photon estimators handle
+
+
+def _params_json(params: list) -> str:
+    return json.dumps(params, sort_keys=True, default=lambda a: np.asarray(a).tolist())
 
 
 @dataclass
@@ -29,6 +36,24 @@ class Materials:
     twosided: np.ndarray     # bool (M,)
     names: list = field(default_factory=list)
     tex: np.ndarray | None = None  # int32 (M,) bitmap texture of the diffuse albedo, -1: none
+    # Every parameter of each BSDF (engine/materials.make_params dicts; the direct-light
+    # renderer's table); None: built from kind/albedo/eta/k (scenes made in code).
+    params: list | None = None
+
+    def bsdf_params(self) -> list:
+        """The per-material parameter dicts of engine/materials (made from the arrays if absent)."""
+        if self.params is not None:
+            return self.params
+        from ..materials import make_params
+        out = []
+        for kind, alb, eta, k in zip(self.kind, self.albedo, self.eta, self.k):
+            if kind == DIFFUSE:
+                out.append(make_params(DIFFUSE, diffuse_reflectance=alb))
+            elif kind == MIRROR:
+                out.append(make_params(MIRROR, specular_reflectance=alb, conductor_eta=eta, conductor_k=k))
+            else:
+                out.append(make_params(int(kind), eta=float(eta[0])))
+        return out
 
 
 @dataclass
@@ -90,6 +115,8 @@ class Scene:
                   self.tri_normals):
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
+        if self.materials.params is not None and (self.materials.kind > DIELECTRIC).any():
+            h.update(_params_json(self.materials.params).encode())
         h.update(repr((self.camera.x_fov, self.camera.width, self.camera.height, self.max_depth)).encode())
         return h.hexdigest()[:20]
 
@@ -133,24 +160,23 @@ class Scene:
                 arrays[k] = a
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
                     mat_names=m.names, max_depth=self.max_depth,
+                    mat_params=None if m.params is None else json.loads(_params_json(m.params)),
                     dropped_degenerate=self.dropped_degenerate, tessellation=self.tessellation,
                     ignored_integrators=self.ignored_integrators,
                     cam=[self.camera.x_fov, self.camera.width, self.camera.height,
                          self.camera.near_clip, self.camera.far_clip])
-        import json
         from ..cache import atomic_save_npz
         atomic_save_npz(path, meta=np.array(json.dumps(meta)), **arrays)
 
     @classmethod
     def load(cls, path: Path) -> "Scene":
-        import json
         z = np.load(path, allow_pickle=False)
         meta = json.loads(str(z["meta"]))
         x_fov, w, h, near, far = meta["cam"]
         opt = {k: (z[k] if k in z.files else None)
                for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals")}
         mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
-                         meta["mat_names"], opt["mat_tex"])
+                         meta["mat_names"], opt["mat_tex"], meta.get("mat_params"))
         return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
                    z["tri_shape"], z["tri_emission"], mats, z["point_pos"], z["point_intensity"],
                    Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],

@@ -14,7 +14,7 @@ def add_parser(sub):
     add_scene_args(p)
     add_strategy_args(p)
     p.add_argument("--out", required=True, help="output .exr (a .png is written beside it)")
-    p.add_argument("--direct", action="store_true", help="direct light only (point + sampled area lights), no photons")
+    p.add_argument("--direct", action="store_true", help="direct light only (light and BSDF samples, MIS; every BSDF), no photons")
     p.add_argument("--light-samples", type=int, default=1, help="--direct: area-light samples per hit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--cluster", metavar="ADDRESS", default=None,

@@ -58,7 +58,8 @@ def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_sample
     fw = vp_weight[i]  # path weight * f
     first = render_sample(i, spp, pass_k) * slots
     for s in range(slots):
-        wi, tm, le, w = light_sample_at(accel, sh, s, light_samples, po, n, r3_sample(first + s, seq_seed, i // spp))
+        wi, tm, le, w, _pdf = light_sample_at(accel, sh, s, light_samples, po, n,
+                                              r3_sample(first + s, seq_seed, i // spp), 0)
         o[base + s] = po
         d[base + s] = wi
         t_max[base + s] = tm
