@@ -96,14 +96,6 @@ def test_direct_light_matches_mitsuba_direct(name):
     assert e_other > 2 * e
 
 
-def test_photon_estimators_refuse_rough_bsdfs_in_one_line():
-    from engine.errors import PhotonbenchError
-    from engine.photon import PhotonParams, render_photonmap
-    s = scene_from_dict(scene_dict(BSDFS["roughplastic"][0]), "rp", "test")
-    with pytest.raises(PhotonbenchError, match=r"BSDF 'mat' is roughplastic.*render --direct"):
-        render_photonmap(Tracer(s, "local-stack", "cpu"), PhotonParams.from_params({"photons": 1000}), progress=False)
-
-
 def test_converted_scene_round_trips_every_bsdf():
     """reference.mitsuba.converted_dict writes each BSDF back: Mitsuba reads the same parameters."""
     from engine.materials import params_from_mitsuba

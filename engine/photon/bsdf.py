@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..sampling import cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
+from ..materials import BsdfTable, bsdf_eval, upload_bsdf_table
+from ..sampling import coordinate_system, cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
 
@@ -31,6 +32,7 @@ class Surfaces:
     tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
     env: wp.vec3                          # constant environment radiance (0: none)
     nrm: Normals                          # shading normals (engine/scene/normals.py)
+    bsdf: BsdfTable                       # every material's BSDF (engine/materials): the rough ones
 
 
 def upload_surfaces(scene, device) -> Surfaces:
@@ -47,6 +49,7 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.tex = upload_textures(scene, device)
     s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
     s.nrm = upload_normals(scene, device)
+    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
     return s
 
 
@@ -113,3 +116,38 @@ def fresnel_conductor1(ci: float, eta_r: float, eta_i: float) -> float:
 def fresnel_conductor(ci: float, eta: wp.vec3, k: wp.vec3) -> wp.vec3:
     return wp.vec3(fresnel_conductor1(ci, eta[0], k[0]), fresnel_conductor1(ci, eta[1], k[1]),
                    fresnel_conductor1(ci, eta[2], k[2]))
+
+
+@wp.func
+def local_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
+    """v in the BSDF frame about n (Mitsuba's tangents, engine/sampling.coordinate_system)."""
+    s, t = coordinate_system(n)
+    return wp.vec3(wp.dot(v, s), wp.dot(v, t), wp.dot(v, n))
+
+
+@wp.func
+def world_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
+    s, t = coordinate_system(n)
+    return s * v[0] + t * v[1] + n * v[2]
+
+
+@wp.func
+def photon_bsdf(tab: BsdfTable, mat: int, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
+    """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n and
+    eye direction wi (world, pointing away): the photon's power already carries the cosine
+    (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is divided by it."""
+    wo = local_dir(-ph_dir, n)
+    c = wp.abs(wo[2])
+    if c <= 0.0:
+        return wp.vec3(0.0)
+    return bsdf_eval(tab, mat, local_dir(wi, n), wo) / c
+
+
+@wp.func
+def plastic_coat_probability(tab: BsdfTable, mat: int, cos_i: float) -> float:
+    """Mitsuba's plastic: the probability of sampling its smooth coating's reflection at
+    incidence cos_i > 0, F ssw / (F ssw + (1 - F)(1 - ssw)) (ssw: its specular sampling weight)."""
+    f = fresnel_dielectric(cos_i, tab.eta[mat])[0]
+    ps = f * tab.specular_sampling_weight[mat]
+    pd = (1.0 - f) * (1.0 - tab.specular_sampling_weight[mat])
+    return ps / (ps + pd)

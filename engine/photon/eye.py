@@ -15,11 +15,13 @@ import functools
 import warp as wp
 
 from ..camera import CameraParams, camera_ray_dir
+from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import Surfaces, fresnel_conductor, fresnel_dielectric, offset_origin, reflect, refract
+from .bsdf import (Surfaces, fresnel_conductor, fresnel_dielectric, local_dir, offset_origin, plastic_coat_probability,
+                   reflect, refract, world_dir)
 from .qmc import r2_sample, render_sample
 
 EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
@@ -54,14 +56,17 @@ def pixel_slot(x: int, y: int, width: int) -> int:
 class VisiblePoints:
     """spp eye samples per pixel slot (tiled_pixels of them, in tile order) of one pass: slot j
     owns samples j * spp ... j * spp + spp - 1; padding slots beyond the image see nothing.
-    BYTES per sample, outside the photon memory budget."""
-    BYTES = 4 * 12 + 4
+    BYTES per sample, outside the photon memory budget; `tab` is the scene's BsdfTable (the
+    gathers evaluate a non-Lambertian point's BSDF per photon)."""
+    BYTES = 4 * 12 + 4 + 16
 
-    def __init__(self, n: int, device):
+    def __init__(self, n: int, device, tab=None):
         self.n = n
+        self.tab = tab
         self.pos = wp.empty(n, dtype=wp.vec3, device=device)
-        self.nrm = wp.empty(n, dtype=wp.vec3, device=device)
-        self.weight = wp.empty(n, dtype=wp.vec3, device=device)   # path weight * albedo / pi
+        self.nrm = wp.empty(n, dtype=wp.vec3, device=device)      # shading normal (the BSDF frame's z)
+        self.wo = wp.empty(n, dtype=wp.vec4, device=device)       # eye direction; w: material, -1 Lambertian
+        self.weight = wp.empty(n, dtype=wp.vec3, device=device)   # path weight (* albedo / pi: Lambertian)
         self.max_seg = wp.empty(n, dtype=wp.int32, device=device)  # photon segments allowed (0: none)
         self.acc = wp.empty(n, dtype=wp.vec3, device=device)       # emission + gathered radiance
 
@@ -78,7 +83,8 @@ class EyePath:
     done: int          # 1: ended; pos, nrm, fw, max_seg hold its visible point (max_seg 0: none)
     pos: wp.vec3
     nrm: wp.vec3
-    fw: wp.vec3        # path weight * albedo / pi
+    wo: wp.vec4        # eye direction at the visible point; w: its material (-1: Lambertian)
+    fw: wp.vec3        # path weight * albedo / pi (a non-Lambertian point: the path weight)
     max_seg: int
 
 
@@ -100,6 +106,7 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
     (seq_seed: the same in every pass; seed: this pass's, for the path's own choices)."""
     s = EyePath()
     s.w = wp.vec3(1.0)
+    s.wo = wp.vec4(0.0, 0.0, 0.0, -1.0)
     s.e = 1
     pix = i // spp
     xy = tile_pixel(pix, cam.width)
@@ -118,8 +125,10 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
 @wp.func
 def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
     """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
-    side, end at a diffuse surface (its visible point, if the depth allows a photon) or
-    continue through a mirror or glass (Fresnel choice) as the next segment."""
+    side, end at the first non-Dirac surface (its visible point, if the depth allows a photon:
+    Lambertian with albedo / pi in its weight, any other BSDF evaluated per photon) or continue
+    through a Dirac lobe (mirror; glass and thin glass with the Fresnel choice; plastic's
+    coating, chosen with Mitsuba's probability) as the next segment."""
     out = s
     if prim < 0:
         out.emitted = s.emitted + wp.cw_mul(s.w, sf.env)  # escaped: the constant environment
@@ -135,7 +144,8 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
         out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
     mat = sf.tri_material[prim]
     kind = sf.mat_kind[mat]
-    if kind != DIELECTRIC and not front and sf.mat_twosided[mat] == 0:
+    transmits = kind == DIELECTRIC or kind == THINDIELECTRIC or kind == ROUGHDIELECTRIC
+    if not transmits and not front and sf.mat_twosided[mat] == 0:
         out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
         return out
     ns = n
@@ -151,6 +161,30 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
             out.max_seg = max_depth - s.e
         out.done = 1
         return out
+    nb = ns  # the BSDF frame: flipped to the eye for a two-sided BSDF, the surface's own for glass
+    if transmits:
+        nb = n
+    rng = s.rng
+    if kind >= ROUGHCONDUCTOR and kind != THINDIELECTRIC:
+        # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
+        # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's).
+        coat = float(0.0)
+        if kind == PLASTIC:
+            coat = plastic_coat_probability(sf.bsdf, mat, wp.abs(cos_i))
+        if wp.randf(rng) >= coat:
+            out.rng = rng
+            if s.e < max_depth:
+                out.pos = hp
+                out.nrm = nb
+                out.wo = wp.vec4(-d[0], -d[1], -d[2], float(mat))
+                out.fw = s.w / (1.0 - coat)
+                out.max_seg = max_depth - s.e
+            out.done = 1
+            return out
+        out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
+            fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
+        out.rng = rng
+        d = reflect(d, ns)
     if s.e >= max_depth:
         out.done = 1
         return out
@@ -158,9 +192,13 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
         out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
                                          fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
         d = reflect(d, ns)
-    else:
+    elif kind == THINDIELECTRIC:
+        bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+        out.w = wp.cw_mul(s.w, bs.weight)
+        d = world_dir(bs.wo, nb)
+        out.rng = rng
+    elif kind == DIELECTRIC:
         fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
-        rng = s.rng
         if wp.randf(rng) < fr[0]:
             d = reflect(d, n)
         else:
@@ -175,10 +213,11 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
 
 @wp.func
 def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                        vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                        vp_acc: wp.array(dtype=wp.vec3)):
+                        vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
+                        vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
     vp_pos[i] = s.pos
     vp_nrm[i] = s.nrm
+    vp_wo[i] = s.wo
     vp_weight[i] = s.fw
     vp_max_seg[i] = s.max_seg
     vp_acc[i] = s.emitted
@@ -190,8 +229,8 @@ def eye_kernel(walk):
     @wp.kernel(module="unique")
     def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, seed: int, pass_k: int,
                   seq_seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                  vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                  vp_acc: wp.array(dtype=wp.vec3)):
+                  vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
+                  vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
         s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
         for _bounce in range(EYE_MAX_SEGMENTS):
@@ -200,7 +239,7 @@ def eye_kernel(walk):
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
+        write_visible_point(s, i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc)
     return trace_eye
 
 
@@ -240,9 +279,10 @@ def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths:
 
 @wp.kernel
 def eye_end(paths: wp.array(dtype=EyePath), vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-            vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
+            vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+            vp_acc: wp.array(dtype=wp.vec3)):
     i = wp.tid()
-    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_weight, vp_max_seg, vp_acc)
+    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc)
 
 
 @wp.kernel

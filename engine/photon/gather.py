@@ -16,7 +16,12 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..materials import ROUGHDIELECTRIC, BsdfTable
+from .bsdf import photon_bsdf
+
 GATHER_FIELDS = ("pos", "dir", "power")  # what the gathers read of a photon
+# A gather point on a non-Lambertian BSDF (a rough conductor, plastic, ...) weighs every photon
+# by f(eye, photon) (photon_gathered); Lambertian points keep albedo / pi in their weight.
 
 
 @wp.func_native("""
@@ -36,13 +41,36 @@ def load_vec4(a: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
 
 @wp.func
 def photon_counts(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, ph_pos: wp.array(dtype=wp.vec4),
-                  ph_dir: wp.array(dtype=wp.vec3), j: int) -> int:
+                  ph_dir: wp.array(dtype=wp.vec3), j: int, sided: int) -> int:
     """1 if photon j counts for the gather point (x, n): within r, its path short enough for
-    this eye path (both from one load of pos, segments), arrived on n's side. The direction
-    is read only for photons inside the radius (most of a box is not)."""
+    this eye path (both from one load of pos, segments), arrived on n's side (sided 0: either
+    side, a BSDF that transmits). The direction is read only for photons inside the radius
+    (most of a box is not)."""
     q = load_vec4(ph_pos, j)
     dx = wp.vec3(q[0] - x[0], q[1] - x[1], q[2] - x[2])
     if wp.dot(dx, dx) <= r2 and q[3] <= float(max_seg):
-        if wp.dot(ph_dir[j], n) < 0.0:
+        if sided == 0 or wp.dot(ph_dir[j], n) < 0.0:
             return 1
     return 0
+
+
+@wp.func
+def point_sided(tab: BsdfTable, wo: wp.vec4) -> int:
+    """0 where the gather point's BSDF transmits (photons from both sides count), else 1."""
+    mat = int(wo[3])
+    if mat >= 0:
+        if tab.kind[mat] == ROUGHDIELECTRIC:
+            return 0
+    return 1
+
+
+@wp.func
+def photon_gathered(tab: BsdfTable, n: wp.vec3, wo: wp.vec4, ph_dir: wp.array(dtype=wp.vec3),
+                    ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
+    """What photon j (that counts) brings the gather point: its power, times the point's BSDF
+    for its direction where the point is not Lambertian (wo: the eye direction and, in w, the
+    material; -1: Lambertian, the point's weight holds albedo / pi)."""
+    mat = int(wo[3])
+    if mat < 0:
+        return ph_power[j]
+    return wp.cw_mul(photon_bsdf(tab, mat, n, wp.vec3(wo[0], wo[1], wo[2]), ph_dir[j]), ph_power[j])

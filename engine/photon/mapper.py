@@ -209,19 +209,6 @@ def min_memory_budget() -> int:
     return GROUP_SIZE * WORK_BYTES
 
 
-def check_smooth_materials(scene):
-    """The photon estimators handle diffuse, smooth conductor and smooth dielectric surfaces;
-    a rough or layered BSDF (engine/materials) renders with the direct-light renderer only."""
-    from ..materials import KIND_NAMES
-    from ..scene.record import SMOOTH_KINDS
-    for i, kind in enumerate(scene.materials.kind):
-        if int(kind) not in SMOOTH_KINDS:
-            name = scene.materials.names[i] if i < len(scene.materials.names) else f"material {i}"
-            raise PhotonbenchError(f"photon mapping: BSDF '{name}' is {KIND_NAMES[int(kind)]}, which the photon "
-                                   f"estimators do not handle yet (diffuse, conductor, dielectric, twosided); "
-                                   f"render it with `render --direct` (direct light)")
-
-
 def check_max_depth(d: int):
     if d != -1 and d < 1:
         raise PhotonbenchError(f"photon mapping: max_depth must be >= 1 or -1 (unlimited), got {d}")
@@ -284,7 +271,7 @@ class _PassRunner:
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
         self.index = get_index(params.photon_index, tracer, params.cell_factor, params.cut_factor)
-        self.vp = VisiblePoints(tiled_pixels(cam.width, cam.height) * params.spp, dev)
+        self.vp = VisiblePoints(tiled_pixels(cam.width, cam.height) * params.spp, dev, self.sf.bsdf)
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
@@ -337,7 +324,7 @@ class _PassRunner:
         if self.layout is None:
             self.launch(self.k_eye, vp.n, [
                 self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,
-                self.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg, vp.acc])
+                self.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg, vp.acc])
         else:
             n = vp.n
             o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
@@ -355,7 +342,7 @@ class _PassRunner:
                                          d, tm, self.eye_active])
             if int(self.eye_active.numpy()[0]) == 0:
                 break
-        self.launch(eye_end, n, [paths, points.pos, points.nrm, points.weight, points.max_seg, points.acc])
+        self.launch(eye_end, n, [paths, points.pos, points.nrm, points.wo, points.weight, points.max_seg, points.acc])
 
     def trace_rays(self, o, d, tm, kind: str):
         """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""
@@ -514,7 +501,6 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
         raise PhotonbenchError("photon mapping: all tracers must hold the same scene")
     cam = scene.camera
     check_resolution(cam.width, cam.height)
-    check_smooth_materials(scene)
     if "_total_power" not in scene.__dict__:  # per scene, not per frame
         scene.__dict__["_total_power"] = total_power(scene)
     if not scene.__dict__["_total_power"] > 0:

@@ -62,14 +62,17 @@ CLASS_NAMES = ("direct", "caustic", "indirect")
 
 
 def caustics_possible(scene) -> bool:
-    """Whether a photon can be a CAUSTIC_PHOTON: only if some triangle is specular (a mirror or
-    glass). Without one the caustic map is empty in every pass, and the estimators leave it out
-    (its gathers would find nothing, at the cost of a cell search per gather point)."""
+    """Whether a photon can be a CAUSTIC_PHOTON: only if some triangle has a Dirac lobe (a mirror,
+    glass, thin glass, plastic's coating; a rough BSDF's lobes count as diffuse for the photon
+    classes). Without one the caustic map is empty in every pass, and the estimators leave it
+    out (its gathers would find nothing, at the cost of a cell search per gather point)."""
     import numpy as np
 
-    from ..scene import DIFFUSE
+    from ..materials import PLASTIC, THINDIELECTRIC
+    from ..scene import DIELECTRIC, MIRROR
     used = np.unique(scene.tri_material)
-    return bool(len(used)) and bool(np.any(scene.materials.kind[used] != DIFFUSE))
+    return bool(len(used)) and bool(np.isin(scene.materials.kind[used], (MIRROR, DIELECTRIC, THINDIELECTRIC,
+                                                                          PLASTIC)).any())
 
 
 @wp.func

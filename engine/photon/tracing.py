@@ -1,9 +1,11 @@
 """Photon tracing (paper section 5): one segment per photon in flight, then a bounce.
 
-A photon is stored at a diffuse front (or two-sided) hit, stays in flight after a specular
-one (mirror, glass), and dies otherwise; survivors scatter in place (diffuse: cosine
-hemisphere, in coherent groups as at emission, engine/photon/emission.py; mirror: Fresnel-
-weighted reflection; glass: the Fresnel choice), with Russian roulette from rr_depth on.
+A photon is stored at a front (or two-sided) hit on any BSDF with a non-Dirac lobe (diffuse,
+rough conductor, plastics; a rough dielectric from either side), stays in flight after a
+Dirac-only one (mirror, glass, thin glass), and dies otherwise; survivors scatter in place
+(diffuse: cosine hemisphere, in coherent groups as at emission, engine/photon/emission.py;
+mirror: Fresnel-weighted reflection; glass: the Fresnel choice; the rest: their own
+importance-mode sampling, engine/materials), with Russian roulette from rr_depth on.
 """
 from __future__ import annotations
 
@@ -11,12 +13,13 @@ import functools
 
 import warp as wp
 
+from ..materials import ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample, lobe_is_delta
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin, onb_from,
-                   reflect, refract)
+from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, local_dir, offset_origin,
+                   onb_from, reflect, refract, world_dir)
 from .emission import square_sample
 from .record import (DEAD, DIFFUSE_BIT, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state,
                      with_segments, xyz)
@@ -42,13 +45,15 @@ def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, h
         front = wp.dot(n, d) < 0.0
         mat = sf.tri_material[hit]
         kind = sf.mat_kind[mat]
-        if kind == DIELECTRIC:
+        if kind == DIELECTRIC or kind == THINDIELECTRIC:
             state = FLIGHT
+        elif kind == ROUGHDIELECTRIC:
+            state = STORED
         elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
-            if kind == DIFFUSE:
-                state = STORED
-            else:
+            if kind == MIRROR:
                 state = FLIGHT
+            else:
+                state = STORED  # every BSDF with a non-Dirac lobe (diffuse, glossy, plastics)
         if sf.nrm.has != 0:
             cg = wp.dot(ng, d)
             cs = wp.dot(n, d)
@@ -152,13 +157,26 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
             ns = -n
         wo = reflect(d, ns)
         pw = wp.cw_mul(pw, wp.cw_mul(sf.mat_albedo[mat], fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
-    else:
+    elif kind == DIELECTRIC:
         fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
         if wp.randf(rng) < fr[0]:
             wo = reflect(d, n)
         else:
             wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
         # lobe chosen with its Fresnel probability: the weight is 1
+    else:
+        # engine/materials' BSDFs, sampled in importance mode; a non-Dirac lobe makes the path
+        # "diffuse" for the photon classes (Dirac lobes alone count as specular for the caustic map)
+        nb = n
+        if cos_i < 0.0 and sf.mat_twosided[mat] != 0:
+            nb = -n
+        bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+        wo = world_dir(bs.wo, nb)
+        pw = wp.cw_mul(pw, bs.weight)
+        if not lobe_is_delta(bs.lobe):
+            path_bit = DIFFUSE_BIT
+        if bs.pdf <= 0.0:
+            pw = wp.vec3(0.0)
     if sf.nrm.has != 0:
         # Veach's adjoint BSDF for shading normals, |cos_s(wi) cos_g(wo) / (cos_s(wo) cos_g(wi))|
         # (Mitsuba's ptracer), and its leak test on wo; a stored (diffuse) photon's power
@@ -167,7 +185,7 @@ def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coh
         cso = wp.dot(n, wo)
         if cgo * cso <= 0.0:
             pw = wp.vec3(0.0)
-        elif kind == DIFFUSE:
+        elif photon_state(f) == STORED:
             pw = pw * (cgo / cso)
         else:
             pw = pw * wp.abs(cos_i * cgo / (cso * wp.dot(ng, d)))

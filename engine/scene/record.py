@@ -20,7 +20,6 @@ from ..camera import Camera
 # 3-7 (roughconductor, roughdielectric, plastic, roughplastic, thindielectric).
 DIFFUSE, MIRROR, DIELECTRIC = 0, 1, 2
 MATERIAL_KINDS = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": MIRROR, "SmoothDielectric": DIELECTRIC}
-SMOOTH_KINDS = (DIFFUSE, MIRROR, DIELECTRIC)  # what the photon estimators handle
 
 
 def _params_json(params: list) -> str:

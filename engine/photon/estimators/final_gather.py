@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import warp as wp
 
 from ...traversal.common import KdAccel, Side
-from ..bsdf import Surfaces, cosine_hemisphere, onb_from
+from ...materials import bsdf_sample, lobe_is_delta
+from ..bsdf import Surfaces, cosine_hemisphere, local_dir, offset_origin, onb_from, world_dir
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -38,12 +39,15 @@ MAX_GATHER_RAYS = 4096
 
 
 @wp.func
-def gather_start(i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, eps: float, max_depth: int,
-                 vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
+                 vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
                  vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
     """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
-    v % spp of pixel slot v // spp), cosine-distributed about its normal."""
+    v % spp of pixel slot v // spp), cosine-distributed about its normal at a Lambertian point,
+    drawn from its BSDF's non-Dirac lobes elsewhere (a Dirac lobe's sample ends the ray: the
+    point stands for the rest of its BSDF, engine/photon/eye.py)."""
     s = EyePath()
+    s.wo = wp.vec4(0.0, 0.0, 0.0, -1.0)
     v = i // rays
     ms = vp_max_seg[v]
     if ms < 2:  # no visible point, or no room for a gather segment and a photon segment
@@ -52,11 +56,24 @@ def gather_start(i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: 
     k = i - v * rays
     u = r4_pair(render_sample(v, spp, pass_k) * rays + k, seq_seed, v // spp)
     n = vp_nrm[v]
-    s.d = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
-    s.o = vp_pos[v] + n * eps
-    s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
-    s.e = max_depth - ms + 1                    # the eye's segments to x, and this one
     s.rng = wp.rand_init(seed, i)  # the path's own choices beyond the gather ray
+    s.e = max_depth - ms + 1       # the eye's segments to x, and this one
+    wo = vp_wo[v]
+    mat = int(wo[3])
+    if mat < 0:
+        s.d = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
+        s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
+    else:
+        rng = s.rng
+        bs = bsdf_sample(sf.bsdf, mat, local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), wp.randf(rng),
+                         wp.vec2(u[0], u[1]), 0)
+        s.rng = rng
+        if bs.pdf <= 0.0 or lobe_is_delta(bs.lobe):
+            s.done = 1
+            return s
+        s.d = world_dir(bs.wo, n)
+        s.w = wp.cw_mul(vp_weight[v], bs.weight) / float(rays)
+    s.o = offset_origin(vp_pos[v], n, s.d, sf.eps)
     return s
 
 
@@ -66,13 +83,13 @@ def gather_rays_kernel(walk):
     @wp.kernel(module="unique")
     def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
                           seq_seed: int, seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3),
-                          vp_nrm: wp.array(dtype=wp.vec3),
+                          vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
                           vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                           gp_pos: wp.array(dtype=wp.vec3), gp_nrm: wp.array(dtype=wp.vec3),
-                          gp_weight: wp.array(dtype=wp.vec3), gp_max_seg: wp.array(dtype=wp.int32),
-                          gp_acc: wp.array(dtype=wp.vec3)):
+                          gp_wo: wp.array(dtype=wp.vec4), gp_weight: wp.array(dtype=wp.vec3),
+                          gp_max_seg: wp.array(dtype=wp.int32), gp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        s = gather_start(i, rays, spp, pass_k, seq_seed, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight,
+        s = gather_start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
                          vp_max_seg)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
@@ -80,20 +97,20 @@ def gather_rays_kernel(walk):
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, gp_pos, gp_nrm, gp_weight, gp_max_seg, gp_acc)
+        write_visible_point(s, i, gp_pos, gp_nrm, gp_wo, gp_weight, gp_max_seg, gp_acc)
         gp_acc[i] = wp.vec3(0.0)  # emission a gather ray meets is direct light or a caustic at x
     return trace_gather_rays
 
 
 @wp.kernel
 def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
-                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
                       vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                       paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                       t_max: wp.array(dtype=wp.float32)):
     """Split and multipass layouts: start every gather ray; its first segment as a ray."""
     i = wp.tid()
-    s = gather_start(i, rays, spp, pass_k, seq_seed, seed, sf.eps, max_depth, vp_pos, vp_nrm, vp_weight, vp_max_seg)
+    s = gather_start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg)
     paths[i] = s
     o[i] = s.o
     d[i] = s.d
@@ -139,7 +156,7 @@ class FinalGather(Estimator):
     def setup(self, runner):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
-        self.gp = VisiblePoints(runner.vp.n * n, runner.device)
+        self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf)
         self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
             dev = runner.device
@@ -154,10 +171,11 @@ class FinalGather(Estimator):
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
         common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
-                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.weight, vp.max_seg]
+                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg]
         if runner.layout is None:
             runner.launch(gather_rays_kernel(runner.walk), gp.n, [
-                runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.weight, gp.max_seg, gp.acc])
+                runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.wo, gp.weight, gp.max_seg,
+                gp.acc])
         else:
             runner.launch(gather_rays_begin, gp.n, [
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])

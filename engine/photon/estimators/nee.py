@@ -26,6 +26,9 @@ import warp as wp
 
 from ...direct import light_sample_at, light_slots, upload_shading
 from ...direct import SceneShading
+from ...materials import ROUGHDIELECTRIC
+from ...scene.normals import offset_origin
+from ..bsdf import photon_bsdf
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -39,7 +42,8 @@ MAX_LIGHT_SAMPLES = 1024
 @wp.kernel
 def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
                       seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                      vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                      vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
+                      vp_max_seg: wp.array(dtype=wp.int32),
                       o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
                       contrib: wp.array(dtype=wp.vec3)):
     """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings.
@@ -55,17 +59,27 @@ def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_sample
         return
     n = vp_nrm[i]
     po = vp_pos[i] + n * sh.eps
-    fw = vp_weight[i]  # path weight * f
+    fw = vp_weight[i]  # path weight * f (Lambertian), or the path weight (f evaluated here)
+    wo = vp_wo[i]
+    mat = int(wo[3])
+    both = int(0)
+    if mat >= 0:
+        if sh.bsdf.kind[mat] == ROUGHDIELECTRIC:
+            both = 1  # light through the surface counts too
     first = render_sample(i, spp, pass_k) * slots
     for s in range(slots):
         wi, tm, le, w, _pdf = light_sample_at(accel, sh, s, light_samples, po, n,
-                                              r3_sample(first + s, seq_seed, i // spp), 0)
-        o[base + s] = po
+                                              r3_sample(first + s, seq_seed, i // spp), both)
+        o[base + s] = offset_origin(vp_pos[i], n, wi, sh.eps)
         d[base + s] = wi
         t_max[base + s] = tm
         c = wp.vec3(0.0)
         if tm > 0.0:
-            c = wp.cw_mul(fw, le) * w
+            if mat < 0:
+                c = wp.cw_mul(fw, le) * w
+            else:
+                f = photon_bsdf(sh.bsdf, mat, n, wp.vec3(wo[0], wo[1], wo[2]), -wi)  # f for light from wi
+                c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
         contrib[base + s] = c
 
 
@@ -111,7 +125,8 @@ class ShadowRays:
         r = self.runner
         r.launch(shadow_rays_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
-            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.weight, points.max_seg, self.o, self.d,
+            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.weight, points.max_seg, self.o,
+            self.d,
             self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         r.launch(shadow_rays_apply, points.n, [self.slots, self.t_max, prim, self.contrib, r.side, points.acc])

@@ -9,7 +9,8 @@ import math
 
 import warp as wp
 
-from ..gather import photon_counts
+from ...materials import BsdfTable
+from ..gather import photon_counts, photon_gathered, point_sided
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import MAX_MAPS, PhotonIndex, register
 
@@ -24,26 +25,27 @@ def map_keys(classes: int, m: int, flags: wp.array(dtype=wp.int32), keys: wp.arr
 
 
 @wp.func
-def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, max_seg: int, radius: float,
-                   ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
+                   radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
                    ph_power: wp.array(dtype=wp.vec3)):
     """(summed power, count) of the map's photons (block slots first + grid point id) that
-    count for the point (x, nv) within radius."""
+    count for the point (x, nv; its eye direction and material wo) within radius."""
     r2 = radius * radius
+    sided = point_sided(tab, wo)
     total = wp.vec3(0.0)
     count = int(0)
     query = wp.hash_grid_query(grid, x, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, first + j) != 0:
-            total += ph_power[first + j]
+        if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, first + j, sided) != 0:
+            total += photon_gathered(tab, nv, wo, ph_dir, ph_power, first + j)
             count += 1
     return total, count
 
 
 @wp.kernel
-def gather_hashgrid(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                    vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+def gather_hashgrid(grid: wp.uint64, first: int, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
+                    vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                     vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                     ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
                     radius: float, inv_area: float):
@@ -51,13 +53,15 @@ def gather_hashgrid(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=wp.vec3)
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
         return
-    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], max_seg, radius, ph_pos, ph_dir, ph_power)
+    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, radius, ph_pos, ph_dir,
+                                  ph_power)
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
 @wp.kernel
-def gather_hashgrid_counted(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=wp.vec3),
-                            vp_nrm: wp.array(dtype=wp.vec3), vp_weight: wp.array(dtype=wp.vec3),
+def gather_hashgrid_counted(grid: wp.uint64, first: int, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
+                            vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
+                            vp_weight: wp.array(dtype=wp.vec3),
                             vp_max_seg: wp.array(dtype=wp.int32), vp_radius: wp.array(dtype=wp.float32),
                             vp_count: wp.array(dtype=wp.int32), vp_flux: wp.array(dtype=wp.vec3),
                             ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
@@ -66,8 +70,8 @@ def gather_hashgrid_counted(grid: wp.uint64, first: int, vp_pos: wp.array(dtype=
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
         return
-    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], max_seg, vp_radius[i], ph_pos, ph_dir,
-                                  ph_power)
+    total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, vp_radius[i], ph_pos,
+                                  ph_dir, ph_power)
     vp_count[i] = vp_count[i] + count
     vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
 
@@ -114,7 +118,8 @@ class HashGridIndex(PhotonIndex):
         if b <= a:
             return
         wp.launch(gather_hashgrid, points.n, device=self.device,
-                  inputs=[self.grids[m].id, a, points.pos, points.nrm, points.weight, points.max_seg, points.acc,
+                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.weight,
+                          points.max_seg, points.acc,
                           block.pos, block.dir, block.power, float(radius), 1.0 / (math.pi * radius * radius)])
 
     def gather_counted(self, points, radii, count, flux, block, m: int = 0):
@@ -122,7 +127,8 @@ class HashGridIndex(PhotonIndex):
         if b <= a:
             return
         wp.launch(gather_hashgrid_counted, points.n, device=self.device,
-                  inputs=[self.grids[m].id, a, points.pos, points.nrm, points.weight, points.max_seg, radii, count,
+                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.weight,
+                          points.max_seg, radii, count,
                           flux, block.pos, block.dir, block.power])
 
     def stats(self) -> dict:

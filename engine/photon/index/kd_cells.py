@@ -21,7 +21,8 @@ import warp as wp
 
 from ...accel.kdtree import node_boxes
 from ...traversal.common import LEAF, stack_int
-from ..gather import photon_counts
+from ...materials import BsdfTable
+from ..gather import photon_counts, photon_gathered, point_sided
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import PhotonIndex, register
 
@@ -129,11 +130,13 @@ def kd_cells_keys(cells: KdCells, classes: int, pos: wp.array(dtype=wp.vec4), fl
 
 
 @wp.func
-def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, max_seg: int, radius: float,
-                   ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
+                   radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
                    ph_power: wp.array(dtype=wp.vec3)):
-    """(summed power, count) of the map's photons that count for the point (x, nv) within radius."""
+    """(summed power, count) of the map's photons that count for the point (x, nv; its eye
+    direction and material wo) within radius."""
     r2 = radius * radius
+    sided = point_sided(tab, wo)
     pad = radius * 1.0001  # the box is a hair larger than the sphere: no photon is lost to rounding
     qlo = x - wp.vec3(pad)
     qhi = x + wp.vec3(pad)
@@ -176,8 +179,8 @@ def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, max_seg: int, radius
                 # of the sorted list: two offsets per row instead of two per cell.
                 row = base + (cz * dm[1] + cy) * dm[0]
                 for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
-                    if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j) != 0:
-                        total += ph_power[j]
+                    if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j, sided) != 0:
+                        total += photon_gathered(tab, nv, wo, ph_dir, ph_power, j)
                         count += 1
         if sp == 0:
             break
@@ -187,8 +190,8 @@ def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, max_seg: int, radius
 
 
 @wp.kernel
-def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                    vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+def gather_kd_cells(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                    vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                     vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                     ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
                     radius: float, inv_area: float):
@@ -196,12 +199,14 @@ def gather_kd_cells(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
         return
-    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], max_seg, radius, ph_pos, ph_dir, ph_power)
+    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, radius, ph_pos, ph_dir,
+                                  ph_power)
     vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
 @wp.kernel
-def gather_kd_cells_counted(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+def gather_kd_cells_counted(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
+                            vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
                             vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                             vp_radius: wp.array(dtype=wp.float32), vp_count: wp.array(dtype=wp.int32),
                             vp_flux: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
@@ -210,7 +215,8 @@ def gather_kd_cells_counted(cells: KdCells, vp_pos: wp.array(dtype=wp.vec3), vp_
     max_seg = vp_max_seg[i]
     if max_seg <= 0:
         return
-    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], max_seg, vp_radius[i], ph_pos, ph_dir, ph_power)
+    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, vp_radius[i], ph_pos, ph_dir,
+                                  ph_power)
     vp_count[i] = vp_count[i] + count
     vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
 
@@ -300,14 +306,15 @@ class KdCellsIndex(PhotonIndex):
             self.launch(kd_cells_keys, n, [c, int(m.classes), block.pos, block.flags, block.sort_keys])
 
     def gather(self, points, block, radius: float, m: int = 0):
-        self.launch(gather_kd_cells, points.n, [self.map_cells[m], points.pos, points.nrm, points.weight,
-                                                 points.max_seg, points.acc, block.pos, block.dir, block.power,
+        self.launch(gather_kd_cells, points.n, [self.map_cells[m], points.tab, points.pos, points.nrm, points.wo,
+                                                 points.weight, points.max_seg, points.acc, block.pos, block.dir,
+                                                 block.power,
                                                  float(radius), 1.0 / (math.pi * radius * radius)])
 
     def gather_counted(self, points, radii, count, flux, block, m: int = 0):
-        self.launch(gather_kd_cells_counted, points.n, [self.map_cells[m], points.pos, points.nrm, points.weight,
-                                                         points.max_seg, radii, count, flux, block.pos, block.dir,
-                                                         block.power])
+        self.launch(gather_kd_cells_counted, points.n, [self.map_cells[m], points.tab, points.pos, points.nrm,
+                                                         points.wo, points.weight, points.max_seg, radii, count,
+                                                         flux, block.pos, block.dir, block.power])
 
     def stats(self) -> dict:
         out = dict(cells=int(self.cells.num_cells), cell_size=float(self.cell_size),
