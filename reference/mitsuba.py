@@ -44,20 +44,24 @@ def converted_dict(scene) -> dict:
         return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
 
     def bitmap(k):
-        """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found."""
-        from engine.scene.textures import FILTERS, WRAP_MODES
+        """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found
+        (a checkerboard: its two colours and to_uv)."""
+        from engine.scene.textures import CHECKERBOARD, FILTERS, WRAP_MODES
         off, w, h, wrap, filt = (int(x) for x in scene.tex_info[k])
+        a = scene.tex_to_uv[k].astype(np.float64)
+        to_uv = [[a[0, 0], a[0, 1], 0.0, a[0, 2]], [a[1, 0], a[1, 1], 0.0, a[1, 2]],
+                 [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+        if filt == CHECKERBOARD:
+            return {"type": "checkerboard", "color0": rgb(scene.tex_data[off]), "color1": rgb(scene.tex_data[off + 1]),
+                    "to_uv": to_uv}
         path = folder / f"texture{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
         if not path.exists():
             import mitsuba as mi
             texels = np.ascontiguousarray(scene.tex_data[off:off + w * h].reshape(h, w, 3), np.float32)
             mi.Bitmap(texels).write(str(path))
-        a = scene.tex_to_uv[k].astype(np.float64)
         return {"type": "bitmap", "filename": str(path), "raw": True,
                 "wrap_mode": {v: n for n, v in WRAP_MODES.items()}[wrap],
-                "filter_type": {v: n for n, v in FILTERS.items()}[filt],
-                "to_uv": [[a[0, 0], a[0, 1], 0.0, a[0, 2]], [a[1, 0], a[1, 1], 0.0, a[1, 2]],
-                          [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]}
+                "filter_type": {v: n for n, v in FILTERS.items()}[filt], "to_uv": to_uv}
 
     cam = scene.camera
     d = {"type": "scene",

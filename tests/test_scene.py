@@ -81,7 +81,8 @@ def test_unsupported_analytic_shape_named(tmp_path):
 @pytest.mark.parametrize("shape, match", [
     ({"type": "rectangle", "bsdf": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
                                     "b": {"type": "conductor"}}}, r"BlendBSDF"),
-    ({"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "checkerboard"}}}, r"texture"),
+    ({"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "mesh_attribute",
+                                                                        "name": "vertex_color"}}}, r"texture"),
 ])
 def test_unsupported_plugins_are_named(shape, match):
     with pytest.raises(SceneError, match=match):

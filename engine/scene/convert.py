@@ -68,15 +68,16 @@ def _convert_bsdf(mi, bsdf, source: str):
                          f"twosided")
     what = f"BSDF {_where(bsdf, source)}"
     one, zero = np.ones(3, np.float32), np.zeros(3, np.float32)
-    if kind == DIFFUSE and prefix + "reflectance.data" in params:
-        from .textures import convert_bitmap
-        tex = convert_bitmap(mi, bsdf, params, prefix, _where(bsdf, source))
-        mean = tex[0].reshape(-1, 3).mean(0)
-        return kind, mean, one, zero, twosided, tex, make_params(DIFFUSE, diffuse_reflectance=mean)
+    if kind == DIFFUSE:  # a bitmap or checkerboard reflectance; other textures are refused there
+        from .textures import convert_diffuse_texture
+        tex = convert_diffuse_texture(mi, bsdf, params, prefix, _where(bsdf, source))
+        if tex is not None:
+            mean = tex[0].reshape(-1, 3).mean(0)
+            return kind, mean, one, zero, twosided, tex, make_params(DIFFUSE, diffuse_reflectance=mean)
     try:
         p = params_from_mitsuba(mi, bsdf, prefix, name)
     except ValueError as e:
-        raise SceneError(f"{what}: {e}; only constant values (and a bitmap on a diffuse reflectance) are "
+        raise SceneError(f"{what}: {e}; only constant values (and a bitmap or checkerboard on a diffuse reflectance) are "
                          f"supported") from None
     if kind == DIFFUSE:
         return kind, _color(params, prefix + "reflectance.value", what), one, zero, twosided, None, p
@@ -139,7 +140,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                 if cn is not None:
                     log.info("shape %s: shaded with its interpolated vertex normals", _where(shape, source))
             if textured and not shape.has_vertex_texcoords():
-                raise SceneError(f"shape {_where(shape, source)}: its BSDF has a bitmap texture but the "
+                raise SceneError(f"shape {_where(shape, source)}: its BSDF has a texture (bitmap, checkerboard) but the "
                                  f"mesh has no texture coordinates")
             uv = (np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)[faces]
                   if textured else np.zeros((len(faces), 3, 2), np.float32))
