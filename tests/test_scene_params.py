@@ -159,3 +159,16 @@ def test_relative_file_names_resolve_against_the_xml_folder(tmp_path, monkeypatc
     before = [str(fr[i]) for i in range(len(fr))]
     assert load_scene(str(p), use_cache=False).num_triangles == 2 + 12
     assert [str(fr[i]) for i in range(len(fr))] == before
+
+
+def test_equal_time_takes_defines(tmp_path, capsys):
+    """The equal-time study loads an XML scene with --define for both renderers (Mitsuba's
+    reference and the photon mapper); without the value it stops in one line."""
+    import pandas as pd
+    p = write_scene(tmp_path / "eq.xml", size='value="$width"')
+    out = tmp_path / "et"
+    assert run_cli("equal-time", str(p), "--tiny", "--device", "cpu", "--out-dir", str(out)) == 2
+    assert "--define width=VALUE" in capsys.readouterr().err
+    assert run_cli("equal-time", str(p), "--tiny", "--device", "cpu", "--out-dir", str(out), "-D", "width=1.5") == 0
+    rows = pd.read_csv(out / "eq.csv")
+    assert len(rows) and rows["relMSE"].notna().all()

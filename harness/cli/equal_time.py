@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from harness.cli.args import add_define_arg, defines
 from harness.studies.equal_time import RADIUS_SCALE, ROOT, plot, run_study, write_readme
 
 
@@ -21,6 +22,7 @@ def add_parser(subparsers):
     p.add_argument("--tiny", action="store_true", help="tiny sizes (CPU smoke run)")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite README.md and the plots from the CSVs already there (SCENE is ignored)")
+    add_define_arg(p)
     p.set_defaults(func=run)
     return p
 
@@ -35,11 +37,13 @@ def run(args) -> int:
         return 0
     from engine.photon.estimators import names as estimator_names
     ests = estimator_names() if args.estimators.strip() == "all" else [e.strip() for e in args.estimators.split(",") if e.strip()]
+    d = defines(args)  # an XML scene's $name values, for Mitsuba's reference and the photon mapper alike
     for sc in args.scene:
         if args.tiny:
             run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
                       out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2), RADIUS_SCALE),
-                                                                          (1024, 4, (1, 2), 1.0)))
+                                                                          (1024, 4, (1, 2), 1.0)), defines=d)
         else:
-            run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests)
+            run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests,
+                      defines=d)
     return 0

@@ -33,7 +33,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
               spps=(1, 4, 16, 64, 256, 1024, 4096), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
               out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",),
-              eye_series=None, estimator_series=None):
+              eye_series=None, estimator_series=None, defines: dict[str, str] | None = None):
     import drjit as dr
     import pandas as pd
 
@@ -60,7 +60,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     env = environment(device)
     variant = best_variant(prefer_cuda=device.startswith("cuda"))
     integ = {"type": "path", "max_depth": max_depth}
-    ms = load_mitsuba(scene, variant, width, height, integrator=integ)
+    ms = load_mitsuba(scene, variant, width, height, integrator=integ, defines=defines)
     chunk = max(1, min(ref_spp, (1 << 24) // (width * height)))
     ref = mean_render(ms, ref_spp // chunk, chunk, seed=10_000)  # reference: its own seeds, never reused below
 
@@ -85,7 +85,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
         dr.sync_thread()
         add("mitsuba path", spp, time.perf_counter() - t0, img)
 
-    tr = Tracer(load_scene(scene, width, height), "local-stack", device)
+    tr = Tracer(load_scene(scene, width, height, defines=defines), "local-stack", device)
     base = dict(max_depth=max_depth, spp=1, seed=0)
     if "direct-vis" in estimators:  # the paper's direct visualisation: fixed radius, then progressive
         render_photonmap(tr, PhotonParams.from_params(dict(base, photons=photons[0])), progress=False)  # compile
@@ -124,8 +124,9 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     df = pd.DataFrame(rows)
     out_dir = Path(out_dir or ROOT / "reports" / "equal-time")
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_atomic_text(out_dir / f"{scene}.csv", df.to_csv(index=False))
-    plot(df, out_dir / f"{scene}.png")
+    name = Path(scene).stem if Path(scene).suffix in (".xml", ".py") else scene  # a scene file: its name
+    write_atomic_text(out_dir / f"{name}.csv", df.to_csv(index=False))
+    plot(df, out_dir / f"{name}.png")
     write_readme(out_dir)
     return df
 
