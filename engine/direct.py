@@ -19,7 +19,7 @@ import time
 import numpy as np
 import warp as wp
 
-from .camera import CameraParams, camera_ray_dir
+from .camera import THINLENS, CameraParams, camera_ray
 from .materials import (ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample, is_delta,
                         lobe_is_delta, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from
@@ -49,6 +49,12 @@ class SceneShading:
     has_env: int
     nrm: Normals                          # shading normals (engine/scene/normals.py)
     bsdf: BsdfTable                       # every material's BSDF (engine/materials)
+    has_spot: int                         # some point light is a spot: its frame and cone
+    spot_frame: wp.array(dtype=wp.mat33)  # world from the spot's frame (column 2: the beam's axis)
+    spot_cone: wp.array(dtype=wp.vec2)    # (cutoff, beam width), radians
+    num_dir: int                          # directional lights: travel direction, irradiance
+    dir_dir: wp.array(dtype=wp.vec3)
+    dir_irr: wp.array(dtype=wp.vec3)
 
 
 def upload_shading(scene, device) -> SceneShading:
@@ -78,7 +84,33 @@ def upload_shading(scene, device) -> SceneShading:
     s.env = wp.vec3(*(scene.env_radiance if s.has_env else np.zeros(3)).tolist())
     s.nrm = upload_normals(scene, device)
     s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
+    s.has_spot, s.spot_frame, s.spot_cone = upload_spots(scene, device)
+    dl = getattr(scene, "dir_lights", None)
+    s.num_dir = 0 if dl is None else len(dl)
+    dl = dl if s.num_dir else np.zeros((1, 6), np.float32)
+    s.dir_dir = wp.array(np.ascontiguousarray(dl[:, :3]), dtype=wp.vec3, device=device)
+    s.dir_irr = wp.array(np.ascontiguousarray(dl[:, 3:]), dtype=wp.vec3, device=device)
     return s
+
+
+def upload_spots(scene, device):
+    """(has_spot, frames, cones) of the point lights (engine/scene/record.py)."""
+    fr = getattr(scene, "spot_frame", None)
+    if fr is None:
+        return 0, wp.zeros(1, dtype=wp.mat33, device=device), wp.zeros(1, dtype=wp.vec2, device=device)
+    return (1, wp.array(np.ascontiguousarray(fr, np.float32), dtype=wp.mat33, device=device),
+            wp.array(np.ascontiguousarray(scene.spot_cone, np.float32), dtype=wp.vec2, device=device))
+
+
+@wp.func
+def spot_falloff(cone: wp.vec2, cos_theta: float) -> float:
+    """Mitsuba's spot falloff at angle acos(cos_theta) off the beam's axis: 1 inside the beam
+    width, 0 beyond the cutoff, linear in the angle between."""
+    if cos_theta <= wp.cos(cone[0]):
+        return 0.0
+    if cos_theta >= wp.cos(cone[1]):
+        return 1.0
+    return (cone[0] - wp.acos(cos_theta)) / (cone[0] - cone[1])
 
 
 @wp.func
@@ -101,9 +133,11 @@ def sample_triangle(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, u1: float, u2: float)
 
 
 def light_slots(sh: SceneShading, light_samples: int) -> int:
-    """Shadow rays per shading point: one per point light, light_samples for the area lights
-    (if any) and light_samples for the constant environment (if any)."""
-    return sh.num_points + (light_samples if sh.num_emit else 0) + (light_samples if sh.has_env else 0)
+    """Shadow rays per shading point: one per point (or spot) light and per directional light,
+    light_samples for the area lights (if any) and light_samples for the constant environment
+    (if any)."""
+    return (sh.num_points + sh.num_dir + (light_samples if sh.num_emit else 0)
+            + (light_samples if sh.has_env else 0))
 
 
 @wp.func
@@ -114,8 +148,9 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
     term le, scalar weight w, and the strategy's solid-angle pdf of the direction (0 for a point
     light) for multiple importance sampling). A diffuse point receives f * le * w if the shadow
     ray is unoccluded (w holds the cosine at the point: another BSDF takes f cos * le * w / |cos|).
-    Slots: point light k (u unused), then area-light samples (a triangle by area from u[0], a
-    point uniformly on it from u[1], u[2]), then environment samples (cosine-weighted about n
+    Slots: point light k (u unused; a spot's falloff in le), directional light k, then
+    area-light samples (a triangle by area from u[0], a point uniformly on it from u[1], u[2]),
+    then environment samples (cosine-weighted about n
     from u[0], u[1]: f cos / pdf = albedo). both_sides: lights behind n count too (a BSDF that
     transmits)."""
     wi = wp.vec3(0.0, 0.0, 1.0)
@@ -137,8 +172,21 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         if cos_s > 0.0:
             t_max = dist * (1.0 - 1.0e-5)
             le = sh.point_intensity[slot]
+            if sh.has_spot != 0:
+                axis = wp.vec3(sh.spot_frame[slot][0, 2], sh.spot_frame[slot][1, 2], sh.spot_frame[slot][2, 2])
+                le = le * spot_falloff(sh.spot_cone[slot], -wp.dot(axis, wi))
             w = cos_s / dist2
-    elif slot < sh.num_points + n_area:
+    elif slot < sh.num_points + sh.num_dir:
+        k = slot - sh.num_points
+        wi = -sh.dir_dir[k]
+        cos_s = wp.dot(n, wi)
+        if both_sides != 0:
+            cos_s = wp.abs(cos_s)
+        if cos_s > 0.0:
+            t_max = 3.0e38
+            le = sh.dir_irr[k]
+            w = cos_s
+    elif slot < sh.num_points + sh.num_dir + n_area:
         e = sh.emit_tris[sample_cdf(sh.emit_cdf, sh.num_emit, u[0])]
         q0 = accel.v0[e]
         q1 = accel.v1[e]
@@ -237,13 +285,16 @@ def _direct_kernel(closest, any_hit):
         for s in range(spp):
             sx = (float(x) + wp.randf(rng)) / float(cam.width)
             sy = (float(y) + wp.randf(rng)) / float(cam.height)
-            d = camera_ray_dir(cam, sx, sy)
-            t, prim = closest(accel, side, i, cam.origin, d, 0.0, 3.0e38)
+            lens = wp.vec2(0.5, 0.5)
+            if cam.kind == THINLENS:  # the aperture sample, after the pixel position
+                lens = wp.vec2(wp.randf(rng), wp.randf(rng))
+            o, d = camera_ray(cam, sx, sy, lens)
+            t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
             rays += 1
             if prim < 0:
                 acc += sh.env  # the constant environment seen directly
                 continue
-            p = cam.origin + d * t
+            p = o + d * t
             ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
             n = shading_normal(sh.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], p, ng)
             front = wp.dot(n, d) < 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
@@ -291,7 +342,7 @@ def _direct_kernel(closest, any_hit):
                             if ps < 0:
                                 mis = float(1.0)
                                 n_strat = n_area
-                                if slot >= sh.num_points + int(n_area):
+                                if slot >= sh.num_points + sh.num_dir + int(n_area):
                                     n_strat = float(light_samples)  # the environment's samples
                                 if pdf_e > 0.0:
                                     mis = power_heuristic(n_strat, pdf_e, 1.0, pdf_b)

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import warp as wp
 
-from .camera import CameraParams, camera_ray_dir
+from .camera import CameraParams, camera_ray
 from .device import MAX_PIXELS, check_resolution, init_warp, resolve_device  # noqa: F401  (the tracer's own names too)
 from .errors import PhotonbenchError, unknown
 from .traversal import get_strategy
@@ -67,8 +67,9 @@ def primary_kernel(walk):
         i = wp.tid()
         x = i % cam.width
         y = i // cam.width
-        d = camera_ray_dir(cam, (float(x) + 0.5) / float(cam.width), (float(y) + 0.5) / float(cam.height))
-        t, prim = walk(accel, side, i, cam.origin, d, 0.0, 3.0e38)
+        o, d = camera_ray(cam, (float(x) + 0.5) / float(cam.width), (float(y) + 0.5) / float(cam.height),
+                          wp.vec2(0.5, 0.5))
+        t, prim = walk(accel, side, i, o, d, 0.0, 3.0e38)
         if prim >= 0:
             t_out[i] = t
             n_out[i] = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])

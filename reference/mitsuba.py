@@ -97,14 +97,29 @@ def converted_dict(scene) -> dict:
         d[f"mesh{g}-{sname or 'shape'}"] = shape
     if scene.env_radiance is not None:
         d["environment"] = {"type": "constant", "radiance": rgb(scene.env_radiance)}
+    cones = getattr(scene, "spot_cone", None)
     for i, (pos, inten) in enumerate(zip(scene.point_pos, scene.point_intensity)):
-        d[f"point{i}"] = {"type": "point", "position": [float(x) for x in pos], "intensity": rgb(inten)}
+        if cones is not None and float(cones[i, 0]) < np.pi:
+            m = np.eye(4)
+            m[:3, :3], m[:3, 3] = scene.spot_frame[i], pos
+            d[f"point{i}"] = {"type": "spot", "to_world": m.tolist(), "intensity": rgb(inten),
+                              "cutoff_angle": float(np.degrees(cones[i, 0])),
+                              "beam_width": float(np.degrees(cones[i, 1]))}
+        else:
+            d[f"point{i}"] = {"type": "point", "position": [float(x) for x in pos], "intensity": rgb(inten)}
+    dl = getattr(scene, "dir_lights", None)
+    for i in range(0 if dl is None else len(dl)):
+        d[f"directional{i}"] = {"type": "directional", "direction": [float(x) for x in dl[i, :3]],
+                                "irradiance": rgb(dl[i, 3:])}
     return d
 
 
 def to_mitsuba_transforms(mi, d: dict):
-    """Bitmap `to_uv` matrices in a converted_dict (lists, variant-free) as Mitsuba transforms."""
+    """Bitmap `to_uv` and spot-light `to_world` matrices in a converted_dict (lists,
+    variant-free) as Mitsuba transforms."""
     for v in d.values():
+        if isinstance(v, dict) and v.get("type") == "spot" and isinstance(v.get("to_world"), list):
+            v["to_world"] = mi.ScalarTransform4f(v["to_world"])
         if isinstance(v, dict):
             b = v.get("bsdf", v)
             refl = b.get("reflectance") if isinstance(b, dict) else None

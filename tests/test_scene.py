@@ -89,10 +89,17 @@ def test_unsupported_plugins_are_named(shape, match):
         scene_from_dict(_base(thing=shape), "t", "test.py")
 
 
+def _tiny_bitmap():
+    import mitsuba as mi
+    return mi.Bitmap(np.ones((2, 4, 3), np.float32))
+
+
 def test_other_emitters_refused():
-    """A `constant` environment is supported (tests/test_scene_shapes.py); others are named."""
-    with pytest.raises(SceneError, match=r"DirectionalEmitter"):
-        scene_from_dict(_base(r={"type": "rectangle"}, sun={"type": "directional"}), "t", "test.py")
+    """A `constant` environment is supported (tests/test_scene_shapes.py), spot and directional
+    lights too (tests/test_lights.py); others are named."""
+    with pytest.raises(SceneError, match=r"EnvironmentMapEmitter|envmap|Envmap"):
+        scene_from_dict(_base(r={"type": "rectangle"}, sky={"type": "envmap", "bitmap": _tiny_bitmap()}), "t",
+                        "test.py")
     s = scene_from_dict(_base(r={"type": "rectangle"}, env={"type": "constant"}), "t", "test.py")
     np.testing.assert_allclose(s.env_radiance, [1, 1, 1])
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from ..camera import CameraParams, camera_ray_dir
+from ..camera import PERSPECTIVE, CameraParams, camera_ray
 from ..scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from ..traversal.common import KdAccel, geometric_normal
 
@@ -45,10 +45,13 @@ def make_shading(scene, device) -> Shading:
 
 
 @wp.func
-def pixel_ray(cam: CameraParams, i: int) -> wp.vec3:
+def pixel_camera_ray(cam: CameraParams, i: int):
+    """(origin, direction) of pixel i's centre ray, through the lens centre; perspective:
+    (cam.origin, camera_ray_dir at the pixel centre) bit for bit."""
     x = i % cam.width
     y = i // cam.width
-    return camera_ray_dir(cam, (float(x) + 0.5) / float(cam.width), (float(y) + 0.5) / float(cam.height))
+    return camera_ray(cam, (float(x) + 0.5) / float(cam.width), (float(y) + 0.5) / float(cam.height),
+                      wp.vec2(0.5, 0.5))
 
 
 @wp.func
@@ -93,8 +96,9 @@ class FrameResult:
 def camera_rays(cam: CameraParams, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                 t_max: wp.array(dtype=wp.float32)):
     i = wp.tid()
-    o[i] = cam.origin
-    d[i] = pixel_ray(cam, i)
+    oi, di = pixel_camera_ray(cam, i)
+    o[i] = oi
+    d[i] = di
     t_max[i] = 3.0e38
 
 
@@ -108,7 +112,11 @@ def shade_pixel(accel: KdAccel, sh: Shading, cam: CameraParams, d: wp.array(dtyp
     if prim[i] < 0:
         colour[i] = wp.vec3(0.0)
         return 0
-    base, n, o2, d2, tm = shade_hit(accel, sh, cam.origin, d[i], t[i], prim[i])
+    o = cam.origin
+    if cam.kind != PERSPECTIVE:  # the ray's own origin (camera_rays'), not the camera position
+        po, pd = pixel_camera_ray(cam, i)
+        o = po
+    base, n, o2, d2, tm = shade_hit(accel, sh, o, d[i], t[i], prim[i])
     colour[i] = base
     if shadow != 0 and tm > 0.0:
         so[i] = o2

@@ -15,7 +15,7 @@ from ..camera import CameraParams
 from ..errors import check_bool, check_params
 from ..traversal.common import KdAccel, Side, ensure_ref_verts4, ensure_tri_verts4, ensure_woop4, make_side
 from ..traversal.native import next_work
-from .common import FrameResult, Shading, make_shading, pixel_ray, shade_hit
+from .common import FrameResult, Shading, make_shading, pixel_camera_ray, shade_hit
 from .registry import Layout, register
 
 
@@ -165,11 +165,11 @@ def frame_kernel(closest, any_hit, shadow: bool, key: tuple = (), dynamic: bool 
     def frame_pixel(accel: KdAccel, side: Side, sh: Shading, cam: CameraParams, t_out: wp.array(dtype=wp.float32),
                     prim_out: wp.array(dtype=wp.int32), colour: wp.array(dtype=wp.vec3),
                     shadow_count: wp.array(dtype=wp.int32), i: int):
-        d = pixel_ray(cam, i)
-        t, prim = closest(accel, side, i, cam.origin, d, 0.0, 3.0e38)
+        o, d = pixel_camera_ray(cam, i)
+        t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
         c = wp.vec3(0.0)
         if prim >= 0:
-            base, n, so, sd, st = shade_hit(accel, sh, cam.origin, d, t, prim)
+            base, n, so, sd, st = shade_hit(accel, sh, o, d, t, prim)
             c = base
             if wp.static(shadow):
                 if st > 0.0:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..direct import sample_cdf, sample_triangle
+from ..direct import sample_cdf, sample_triangle, spot_falloff, upload_spots
 from ..errors import PhotonbenchError
 from ..scene.normals import shading_normal
 from ..traversal.common import KdAccel, geometric_normal
@@ -49,9 +49,14 @@ class PhotonLights:
     count: int
     env_centre: wp.vec3                    # constant environment: the scene's bounding sphere
     env_radius: float
+    has_spot: int                          # spot lights among the point lights (engine/direct.py)
+    spot_frame: wp.array(dtype=wp.mat33)
+    spot_cone: wp.array(dtype=wp.vec2)
+    dir_dir: wp.array(dtype=wp.vec3)       # directional lights' travel directions
 
 
 ENV_CODE = wp.constant(-(1 << 30))         # light code of the constant environment
+DIR_CODE = wp.constant(-(1 << 29))         # directional light k: DIR_CODE - k
 
 
 def env_sphere(scene) -> tuple[np.ndarray, float]:
@@ -62,19 +67,27 @@ def env_sphere(scene) -> tuple[np.ndarray, float]:
 
 
 def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
-    """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights,
-    pi * A * L for area-light triangles (a Lambertian emitter, front side only) and, for a
-    constant environment L, the flux through the bounding sphere's cross-section from all
-    directions, 4 pi * pi R^2 * L (ENV_CODE)."""
+    """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights (a spot:
+    I times its cone's solid angle 2 pi (1 - cos cutoff), the falloff applied per photon),
+    pi * A * L for area-light triangles (a Lambertian emitter, front side only), E pi R^2 for a
+    directional light of irradiance E through the bounding sphere's cross-section and, for a
+    constant environment L, the flux through that cross-section from all directions,
+    4 pi * pi R^2 * L (ENV_CODE)."""
     codes, power = [], []
     env = getattr(scene, "env_radiance", None)
+    _, r = env_sphere(scene)
     if env is not None and float(np.max(env)) > 0:
-        _, r = env_sphere(scene)
         codes.append(int(ENV_CODE))
         power.append(4 * np.pi * np.pi * r * r * np.asarray(env, np.float64))
+    cones = getattr(scene, "spot_cone", None)
     for k, inten in enumerate(scene.point_intensity):
         codes.append(-1 - k)
-        power.append(4.0 * np.pi * inten.astype(np.float64))
+        solid = 4.0 * np.pi if cones is None else 2 * np.pi * (1 - np.cos(np.float64(cones[k, 0])))
+        power.append(solid * inten.astype(np.float64))
+    dl = getattr(scene, "dir_lights", None)
+    for k in range(0 if dl is None else len(dl)):
+        codes.append(int(DIR_CODE) - k)
+        power.append(np.pi * r * r * dl[k, 3:].astype(np.float64))
     emit = np.flatnonzero(scene.tri_emission.max(1) > 0)
     if len(emit):
         e0, e1, e2 = (a[emit].astype(np.float64) for a in (scene.v0, scene.v1, scene.v2))
@@ -112,6 +125,10 @@ def upload_lights(scene, device) -> PhotonLights:
     c, r = env_sphere(scene)
     lights.env_centre = wp.vec3(*c.tolist())
     lights.env_radius = float(r)
+    lights.has_spot, lights.spot_frame, lights.spot_cone = upload_spots(scene, device)
+    dl = getattr(scene, "dir_lights", None)
+    dd = dl[:, :3] if dl is not None and len(dl) else np.zeros((1, 3), np.float32)
+    lights.dir_dir = wp.array(np.ascontiguousarray(dd, np.float32), dtype=wp.vec3, device=device)
     return lights
 
 # -- emission -------------------------------------------------------------------------------
@@ -161,6 +178,7 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
     uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
     o = wp.vec3(0.0)
     d = wp.vec3(0.0)
+    spot_w = float(1.0)
     if code == ENV_CODE:
         # Environment: a uniform direction, a uniform point on the disk of the bounding
         # sphere's radius that faces it, behind the scene.
@@ -168,9 +186,27 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         r = lights.env_radius * wp.sqrt(wp.randf(rng))
         phi = 2.0 * wp.pi * wp.randf(rng)
         o = lights.env_centre - d * lights.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
+    elif code <= DIR_CODE:
+        # Directional light: its direction, from a uniform point on the disk of the bounding
+        # sphere's radius that faces it, behind the scene (as the environment's photons).
+        d = lights.dir_dir[DIR_CODE - code]
+        r = lights.env_radius * wp.sqrt(uv[0])
+        phi = 2.0 * wp.pi * uv[1]
+        o = lights.env_centre - d * lights.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
     elif code < 0:
-        o = lights.point_pos[-1 - code]
-        d = uniform_sphere(uv[0], uv[1])
+        k = -1 - code
+        o = lights.point_pos[k]
+        if lights.has_spot == 0:
+            d = uniform_sphere(uv[0], uv[1])
+        else:
+            # uniform in the spot's cone (the full sphere for a plain point light), its falloff
+            # in the photon's power
+            sc = lights.spot_cone[k]
+            z = 1.0 - uv[0] * (1.0 - wp.cos(sc[0]))
+            rr = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+            phi = 2.0 * wp.pi * uv[1]
+            d = lights.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
+            spot_w = spot_falloff(sc, z)
     else:
         p0 = accel.v0[code]
         p1 = accel.v1[code]
@@ -182,7 +218,7 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         o = offset_origin(q, ng, d, sf.eps)
     pos[i] = with_segments(o, 0)
     dir[i] = d
-    power[i] = lights.power_over_pdf[e] * inv_count
+    power[i] = lights.power_over_pdf[e] * (inv_count * spot_w)
     prim[i] = -1
     flags[i] = make_flags(0, FLIGHT)
     ids[i] = pid

@@ -14,7 +14,7 @@ import functools
 
 import warp as wp
 
-from ..camera import CameraParams, camera_ray_dir
+from ..camera import THINLENS, CameraParams, camera_ray
 from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.normals import shading_normal
@@ -116,9 +116,14 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
         s.done = 1
         return s
     j = pass_sample(render_sample(i, spp, pass_k), seq_seed, pix)
-    s.rng = wp.rand_init(seed, i)
-    s.o = cam.origin
-    s.d = camera_ray_dir(cam, (float(x) + j[0]) / float(cam.width), (float(y) + j[1]) / float(cam.height))
+    rng = wp.rand_init(seed, i)
+    lens = wp.vec2(0.5, 0.5)
+    if cam.kind == THINLENS:  # the aperture sample, after the pixel position
+        lens = wp.vec2(wp.randf(rng), wp.randf(rng))
+    s.rng = rng
+    o, d = camera_ray(cam, (float(x) + j[0]) / float(cam.width), (float(y) + j[1]) / float(cam.height), lens)
+    s.o = o
+    s.d = d
     return s
 
 

@@ -6,7 +6,7 @@ becomes an area light on its triangles); diffuse reflectance may be a bitmap tex
 (engine/scene/textures.py); vertex normals are kept where Mitsuba shades with them
 (engine/scene/normals.py); a `constant` emitter is the environment. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than a diffuse
-bitmap, blended or masked BSDFs, environment maps) with a message that names the plugin, its id and the file.
+bitmap or checkerboard, blended or masked BSDFs, environment maps) with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
 
@@ -183,7 +183,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                                       for v, cn in zip(vs, normals)])[keep].astype(np.float32)
     tri = tri[keep].astype(np.float32)
 
-    pp, pi = [], []
+    pp, pi, spots, dirs = [], [], [], []
     env = None
     for em in scene.emitters():
         cname = em.class_name()
@@ -194,25 +194,59 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                 raise SceneError(f"emitter {_where(em, source)}: only one constant environment is supported")
             env = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
             continue
-        if cname != "PointLight":
-            raise SceneError(f"unsupported plugin: emitter {_where(em, source)}; supported: area "
-                             f"lights on meshes and analytic shapes, point lights, constant")
         p = mi.traverse(em)
-        pp.append(np.array(p["position"], np.float32).reshape(3))
-        pi.append(_color(p, "intensity.value", f"emitter {_where(em, source)}"))
+        what = f"emitter {_where(em, source)}"
+        if cname == "DirectionalEmitter":
+            m = np.array(mi.ScalarTransform4f(p["to_world"]).matrix, np.float64)
+            d = m[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            dirs.append(np.concatenate([d / np.linalg.norm(d), _color(p, "irradiance.value", what)]))
+            continue
+        if cname not in ("PointLight", "SpotLight"):
+            raise SceneError(f"unsupported plugin: emitter {_where(em, source)}; supported: area "
+                             f"lights on meshes and analytic shapes, point, spot, directional, constant")
+        if cname == "PointLight":
+            pp.append(np.array(p["position"], np.float32).reshape(3))
+            pi.append(_color(p, "intensity.value", what))
+            spots.append((np.eye(3), (np.pi, np.pi)))
+            continue
+        if "texture.data" in p:  # a uniform texture is not applied by Mitsuba either
+            raise SceneError(f"{what}: a spot light's (bitmap) texture is not supported")
+        m = np.array(mi.ScalarTransform4f(p["to_world"]).matrix, np.float64)
+        lin = m[:3, :3]
+        if not np.allclose(lin.T @ lin, np.eye(3), atol=1e-5):
+            raise SceneError(f"{what}: only a rigid to_world (rotation and translation) is supported for spot lights")
+        pp.append(m[:3, 3].astype(np.float32))
+        pi.append(_color(p, "intensity.value", what))
+        spots.append((lin, (np.radians(float(p["cutoff_angle"])), np.radians(float(p["beam_width"])))))
+    spot_frame = spot_cone = None
+    if any(c != (np.pi, np.pi) for _, c in spots):
+        spot_frame = np.array([f for f, _ in spots], np.float32)
+        spot_cone = np.array([c for _, c in spots], np.float32)
 
     sensors = scene.sensors()
     if not sensors:
         raise SceneError(f"{source}: the scene has no sensor")
     sen = sensors[0]
-    if sen.class_name() != "PerspectiveCamera":
-        raise SceneError(f"unsupported plugin: sensor {_where(sen, source)}; only perspective")
+    kind = {"PerspectiveCamera": "perspective", "OrthographicCamera": "orthographic",  # engine/camera.py's kinds
+            "ThinLensCamera": "thinlens"}.get(sen.class_name())
+    if kind is None:
+        raise SceneError(f"unsupported plugin: sensor {_where(sen, source)}; only perspective, orthographic, thinlens")
     sp = mi.traverse(sen)
-    if float(sp["principal_point_offset_x"]) != 0 or float(sp["principal_point_offset_y"]) != 0:
+    if kind == "perspective" and (float(sp["principal_point_offset_x"]) != 0
+                                  or float(sp["principal_point_offset_y"]) != 0):
         raise SceneError(f"sensor {_where(sen, source)}: principal point offsets are not supported")
     w, h = (int(x) for x in sp["film.size"])
-    cam = Camera(np.array(mi.ScalarTransform4f(sp["to_world"]).matrix, dtype=np.float64),
-                 float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]))
+    if kind != "perspective" and ([int(x) for x in sp["film.crop_size"]] != [w, h]
+                                  or any(int(x) for x in sp["film.crop_offset"])):
+        raise SceneError(f"sensor {_where(sen, source)}: film crop windows are not supported")
+    to_world = np.array(mi.ScalarTransform4f(sp["to_world"]).matrix, dtype=np.float64)
+    if kind == "perspective":
+        cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]))
+    elif kind == "orthographic":
+        cam = Camera(to_world, 0.0, w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind)
+    else:
+        cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind,
+                     float(sp["aperture_radius"]), float(sp["focus_distance"]))
     mats = Materials(np.array(kinds, np.int32), np.array(albedos, np.float32),
                      np.array(etas, np.float32), np.array(ks, np.float32), np.array(twos, bool), mat_names,
                      np.array(mat_tex, np.int32) if textures else None, bsdf_params)
@@ -230,7 +264,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               np.ascontiguousarray(np.concatenate(emis)[keep], np.float32), mats,
               np.array(pp, np.float32).reshape(-1, 3), np.array(pi, np.float32).reshape(-1, 3),
               cam, shape_names, max_depth, dropped, tess if tess["shapes"] else None, *tex_arrays,
-              None if env is None else np.asarray(env, np.float32), tri_normals=tri_normals)
+              None if env is None else np.asarray(env, np.float32), tri_normals=tri_normals,
+              spot_frame=spot_frame, spot_cone=spot_cone,
+              dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None)
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

@@ -84,6 +84,13 @@ class Scene:
     ignored_integrators: list = field(default_factory=list)  # the scene's integrators, dropped unbuilt
     # Shading normals (engine/scene/normals.py): per-corner vertex normals; None: face normals.
     tri_normals: np.ndarray | None = None  # float32 (N,3,3)
+    # Spot lights among the point lights (Mitsuba's `spot`): per point light its frame (columns:
+    # local x, y, z = the beam's axis, in world space) and (cutoff, beam width) in radians; a
+    # plain point light has the identity and (pi, pi). None: no spot light.
+    spot_frame: np.ndarray | None = None   # float32 (P,3,3)
+    spot_cone: np.ndarray | None = None    # float32 (P,2)
+    # Directional lights (Mitsuba's `directional`): travel direction (unit) and irradiance.
+    dir_lights: np.ndarray | None = None   # float32 (K,6)
 
     @property
     def num_triangles(self) -> int:
@@ -111,12 +118,14 @@ class Scene:
                   self.point_intensity, self.camera.to_world):
             h.update(np.ascontiguousarray(a).tobytes())
         for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance,
-                  self.tri_normals):
+                  self.tri_normals, self.spot_frame, self.spot_cone, self.dir_lights):
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
         if self.materials.params is not None and (self.materials.kind > DIELECTRIC).any():
             h.update(_params_json(self.materials.params).encode())
-        h.update(repr((self.camera.x_fov, self.camera.width, self.camera.height, self.max_depth)).encode())
+        c = self.camera  # a perspective camera's hash is what it always was
+        lens = () if c.kind == "perspective" else (c.kind, c.near_clip, c.aperture_radius, c.focus_distance)
+        h.update(repr((c.x_fov, c.width, c.height, self.max_depth) + lens).encode())
         return h.hexdigest()[:20]
 
     def with_resolution(self, width: int | None, height: int | None) -> "Scene":
@@ -154,7 +163,8 @@ class Scene:
                       point_intensity=self.point_intensity, cam_to_world=self.camera.to_world)
         for k, a in (("mat_tex", m.tex), ("tri_uv", self.tri_uv), ("tex_data", self.tex_data),
                      ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance),
-                     ("tri_normals", self.tri_normals)):
+                     ("tri_normals", self.tri_normals), ("spot_frame", self.spot_frame),
+                     ("spot_cone", self.spot_cone), ("dir_lights", self.dir_lights)):
             if a is not None:
                 arrays[k] = a
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
@@ -163,7 +173,9 @@ class Scene:
                     dropped_degenerate=self.dropped_degenerate, tessellation=self.tessellation,
                     ignored_integrators=self.ignored_integrators,
                     cam=[self.camera.x_fov, self.camera.width, self.camera.height,
-                         self.camera.near_clip, self.camera.far_clip])
+                         self.camera.near_clip, self.camera.far_clip]
+                    + ([] if self.camera.kind == "perspective" else
+                       [self.camera.kind, self.camera.aperture_radius, self.camera.focus_distance]))
         from ..cache import atomic_save_npz
         atomic_save_npz(path, meta=np.array(json.dumps(meta)), **arrays)
 
@@ -171,14 +183,16 @@ class Scene:
     def load(cls, path: Path) -> "Scene":
         z = np.load(path, allow_pickle=False)
         meta = json.loads(str(z["meta"]))
-        x_fov, w, h, near, far = meta["cam"]
+        x_fov, w, h, near, far, *lens = meta["cam"]  # lens: [kind, aperture, focus]; none: perspective
         opt = {k: (z[k] if k in z.files else None)
-               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals")}
+               for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals",
+                         "spot_frame", "spot_cone", "dir_lights")}
         mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
                          meta["mat_names"], opt["mat_tex"], meta.get("mat_params"))
         return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
                    z["tri_shape"], z["tri_emission"], mats, z["point_pos"], z["point_intensity"],
-                   Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far), meta["shape_names"],
+                   Camera(z["cam_to_world"], x_fov, int(w), int(h), near, far, *lens), meta["shape_names"],
                    meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
                    opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"],
-                   meta.get("ignored_integrators", []), opt["tri_normals"])
+                   meta.get("ignored_integrators", []), opt["tri_normals"], opt["spot_frame"], opt["spot_cone"],
+                   opt["dir_lights"])
