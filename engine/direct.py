@@ -24,6 +24,7 @@ from .materials import (ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, b
                         lobe_is_delta, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from
 from .scene import DIELECTRIC, DIFFUSE
+from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from .scene.textures import Textures, diffuse_albedo, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
@@ -47,6 +48,7 @@ class SceneShading:
     tex: Textures                         # bitmap diffuse reflectance (engine/textures.py)
     env: wp.vec3                          # constant environment radiance
     has_env: int
+    envmap: EnvMap                        # an environment map (engine/scene/envmap.py), if any
     nrm: Normals                          # shading normals (engine/scene/normals.py)
     bsdf: BsdfTable                       # every material's BSDF (engine/materials)
     has_spot: int                         # some point light is a spot: its frame and cone
@@ -82,6 +84,8 @@ def upload_shading(scene, device) -> SceneShading:
     s.tex = upload_textures(scene, device)
     s.has_env = int(scene.env_radiance is not None and float(np.max(scene.env_radiance)) > 0)
     s.env = wp.vec3(*(scene.env_radiance if s.has_env else np.zeros(3)).tolist())
+    s.envmap = upload_envmap(scene, device)
+    s.has_env = int(s.has_env or s.envmap.has)
     s.nrm = upload_normals(scene, device)
     s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
     s.has_spot, s.spot_frame, s.spot_cone = upload_spots(scene, device)
@@ -206,6 +210,16 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
             le = sh.tri_emission[e]
             w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
             pdf = dist2 / (cos_l * sh.emit_area)
+    elif sh.envmap.has != 0:
+        # the environment map, importance-sampled by luminance (engine/scene/envmap.py)
+        wi, pdf = envmap_sample(sh.envmap, u[0], u[1])
+        cos_s = wp.dot(n, wi)
+        if both_sides != 0:
+            cos_s = wp.abs(cos_s)
+        if cos_s > 0.0 and pdf > 0.0:
+            t_max = 3.0e38
+            le = envmap_eval(sh.envmap, wi)
+            w = cos_s / (pdf * float(light_samples))
     else:
         wi = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
         t_max = 3.0e38
@@ -255,6 +269,8 @@ def emitter_pdf(accel: KdAccel, sh: SceneShading, light_samples: int, p: wp.vec3
     if prim < 0:
         if sh.has_env == 0:
             return 0.0
+        if sh.envmap.has != 0:
+            return float(light_samples) * envmap_pdf(sh.envmap, d)
         return float(light_samples) * wp.max(wp.dot(nf, d), 0.0) / wp.pi
     q = p + d * t
     q0 = accel.v0[prim]
@@ -292,7 +308,7 @@ def _direct_kernel(closest, any_hit):
             t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
             rays += 1
             if prim < 0:
-                acc += sh.env  # the constant environment seen directly
+                acc += env_radiance(sh.envmap, sh.env, d)  # the environment seen directly
                 continue
             p = o + d * t
             ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
@@ -360,7 +376,7 @@ def _direct_kernel(closest, any_hit):
                 rays += 1
                 le = wp.vec3(0.0)
                 if pb < 0:
-                    le = sh.env
+                    le = env_radiance(sh.envmap, sh.env, wo)
                 else:
                     qb = p + wo * tb
                     ngb = geometric_normal(accel.v0[pb], accel.v1[pb], accel.v2[pb])

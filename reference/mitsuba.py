@@ -97,6 +97,14 @@ def converted_dict(scene) -> dict:
         d[f"mesh{g}-{sname or 'shape'}"] = shape
     if scene.env_radiance is not None:
         d["environment"] = {"type": "constant", "radiance": rgb(scene.env_radiance)}
+    if getattr(scene, "env_map", None) is not None:
+        path = folder / "envmap.pfm"
+        if not path.exists():
+            import mitsuba as mi
+            mi.Bitmap(np.ascontiguousarray(scene.env_map, np.float32)).write(str(path))
+        m = np.eye(4)
+        m[:3, :3] = scene.env_to_world
+        d["environment"] = {"type": "envmap", "filename": str(path), "to_world": m.tolist()}
     cones = getattr(scene, "spot_cone", None)
     for i, (pos, inten) in enumerate(zip(scene.point_pos, scene.point_intensity)):
         if cones is not None and float(cones[i, 0]) < np.pi:
@@ -118,7 +126,7 @@ def to_mitsuba_transforms(mi, d: dict):
     """Bitmap `to_uv` and spot-light `to_world` matrices in a converted_dict (lists,
     variant-free) as Mitsuba transforms."""
     for v in d.values():
-        if isinstance(v, dict) and v.get("type") == "spot" and isinstance(v.get("to_world"), list):
+        if isinstance(v, dict) and v.get("type") in ("spot", "envmap") and isinstance(v.get("to_world"), list):
             v["to_world"] = mi.ScalarTransform4f(v["to_world"])
         if isinstance(v, dict):
             b = v.get("bsdf", v)

@@ -95,11 +95,11 @@ def _tiny_bitmap():
 
 
 def test_other_emitters_refused():
-    """A `constant` environment is supported (tests/test_scene_shapes.py), spot and directional
-    lights too (tests/test_lights.py); others are named."""
-    with pytest.raises(SceneError, match=r"EnvironmentMapEmitter|envmap|Envmap"):
-        scene_from_dict(_base(r={"type": "rectangle"}, sky={"type": "envmap", "bitmap": _tiny_bitmap()}), "t",
-                        "test.py")
+    """A `constant` environment is supported (tests/test_scene_shapes.py), spot, directional
+    lights and envmaps too (tests/test_lights.py, tests/test_envmap.py); others are named."""
+    with pytest.raises(SceneError, match=r"Projector"):
+        scene_from_dict(_base(r={"type": "rectangle"}, beam={"type": "projector", "irradiance": {
+            "type": "bitmap", "bitmap": _tiny_bitmap()}}), "t", "test.py")
     s = scene_from_dict(_base(r={"type": "rectangle"}, env={"type": "constant"}), "t", "test.py")
     np.testing.assert_allclose(s.env_radiance, [1, 1, 1])
 

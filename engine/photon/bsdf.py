@@ -15,6 +15,7 @@ import warp as wp
 
 from ..materials import BsdfTable, bsdf_eval, upload_bsdf_table
 from ..sampling import coordinate_system, cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
+from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
 
@@ -33,6 +34,7 @@ class Surfaces:
     env: wp.vec3                          # constant environment radiance (0: none)
     nrm: Normals                          # shading normals (engine/scene/normals.py)
     bsdf: BsdfTable                       # every material's BSDF (engine/materials): the rough ones
+    envmap: EnvMap                        # an environment map (engine/scene/envmap.py), if any
 
 
 def upload_surfaces(scene, device) -> Surfaces:
@@ -50,6 +52,7 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
     s.nrm = upload_normals(scene, device)
     s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
+    s.envmap = upload_envmap(scene, device)
     return s
 
 

@@ -32,6 +32,7 @@ import warp as wp
 
 from ..direct import sample_cdf, sample_triangle, spot_falloff, upload_spots
 from ..errors import PhotonbenchError
+from ..scene.envmap import EnvMap, envmap_eval, envmap_power, envmap_sample, upload_envmap
 from ..scene.normals import shading_normal
 from ..traversal.common import KdAccel, geometric_normal
 from .bsdf import Surfaces, cosine_hemisphere, offset_origin, onb_from, uniform_sphere
@@ -53,6 +54,8 @@ class PhotonLights:
     spot_frame: wp.array(dtype=wp.mat33)
     spot_cone: wp.array(dtype=wp.vec2)
     dir_dir: wp.array(dtype=wp.vec3)       # directional lights' travel directions
+    envmap: EnvMap                         # an environment map (engine/scene/envmap.py), if any
+    env_prob: float                        # the environment's probability among the lights
 
 
 ENV_CODE = wp.constant(-(1 << 30))         # light code of the constant environment
@@ -79,6 +82,9 @@ def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
     if env is not None and float(np.max(env)) > 0:
         codes.append(int(ENV_CODE))
         power.append(4 * np.pi * np.pi * r * r * np.asarray(env, np.float64))
+    elif getattr(scene, "env_map", None) is not None:  # the map's radiance over the sphere, through pi R^2
+        codes.append(int(ENV_CODE))
+        power.append(np.pi * r * r * envmap_power(scene))
     cones = getattr(scene, "spot_cone", None)
     for k, inten in enumerate(scene.point_intensity):
         codes.append(-1 - k)
@@ -129,6 +135,9 @@ def upload_lights(scene, device) -> PhotonLights:
     dl = getattr(scene, "dir_lights", None)
     dd = dl[:, :3] if dl is not None and len(dl) else np.zeros((1, 3), np.float32)
     lights.dir_dir = wp.array(np.ascontiguousarray(dd, np.float32), dtype=wp.vec3, device=device)
+    lights.envmap = upload_envmap(scene, device)
+    p_env = np.diff(np.concatenate([[0.0], cdf]))[codes == int(ENV_CODE)]
+    lights.env_prob = float(p_env[0]) if len(p_env) else 1.0
     return lights
 
 # -- emission -------------------------------------------------------------------------------
@@ -179,10 +188,21 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
     o = wp.vec3(0.0)
     d = wp.vec3(0.0)
     spot_w = float(1.0)
+    pw_e = lights.power_over_pdf[e]
     if code == ENV_CODE:
-        # Environment: a uniform direction, a uniform point on the disk of the bounding
-        # sphere's radius that faces it, behind the scene.
-        d = -uniform_sphere(uv[0], uv[1])
+        # Environment: a uniform direction (a map: by its luminance, the photon carrying
+        # L pi R^2 / pdf), a uniform point on the disk of the bounding sphere's radius that
+        # faces it, behind the scene.
+        if lights.envmap.has != 0:
+            w_env, pdf_env = envmap_sample(lights.envmap, uv[0], uv[1])
+            d = -w_env
+            if pdf_env > 0.0:
+                pw_e = envmap_eval(lights.envmap, w_env) * (
+                    wp.pi * lights.env_radius * lights.env_radius / (pdf_env * lights.env_prob))
+            else:
+                pw_e = wp.vec3(0.0)
+        else:
+            d = -uniform_sphere(uv[0], uv[1])
         r = lights.env_radius * wp.sqrt(wp.randf(rng))
         phi = 2.0 * wp.pi * wp.randf(rng)
         o = lights.env_centre - d * lights.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
@@ -218,7 +238,7 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         o = offset_origin(q, ng, d, sf.eps)
     pos[i] = with_segments(o, 0)
     dir[i] = d
-    power[i] = lights.power_over_pdf[e] * (inv_count * spot_w)
+    power[i] = pw_e * (inv_count * spot_w)
     prim[i] = -1
     flags[i] = make_flags(0, FLIGHT)
     ids[i] = pid

@@ -17,6 +17,7 @@ import warp as wp
 from ..camera import THINLENS, CameraParams, camera_ray
 from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..scene.envmap import env_radiance
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
@@ -136,7 +137,7 @@ def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_d
     coating, chosen with Mitsuba's probability) as the next segment."""
     out = s
     if prim < 0:
-        out.emitted = s.emitted + wp.cw_mul(s.w, sf.env)  # escaped: the constant environment
+        out.emitted = s.emitted + wp.cw_mul(s.w, env_radiance(sf.envmap, sf.env, s.d))  # escaped: the environment
         out.done = 1
         return out
     d = s.d

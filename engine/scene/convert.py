@@ -23,6 +23,7 @@ from ..mitsuba_util import set_variant
 from . import parse
 from ..materials import MITSUBA_CLASSES, PLASTIC, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params, params_from_mitsuba
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
+from .envmap import convert_envmap
 from .normals import corner_normals, face_corner_normals
 from .tessellate import check_rel, default_rel, tessellate_shape
 
@@ -184,15 +185,18 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     tri = tri[keep].astype(np.float32)
 
     pp, pi, spots, dirs = [], [], [], []
-    env = None
+    env = env_map = None
     for em in scene.emitters():
         cname = em.class_name()
         if cname == "AreaLight":
             continue
-        if cname == "ConstantBackgroundEmitter":
-            if env is not None:
-                raise SceneError(f"emitter {_where(em, source)}: only one constant environment is supported")
-            env = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
+        if cname in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
+            if env is not None or env_map is not None:
+                raise SceneError(f"emitter {_where(em, source)}: only one environment (constant or envmap) is supported")
+            if cname == "EnvironmentMapEmitter":
+                env_map = convert_envmap(mi, em, _where(em, source))
+            else:
+                env = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
             continue
         p = mi.traverse(em)
         what = f"emitter {_where(em, source)}"
@@ -203,7 +207,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             continue
         if cname not in ("PointLight", "SpotLight"):
             raise SceneError(f"unsupported plugin: emitter {_where(em, source)}; supported: area "
-                             f"lights on meshes and analytic shapes, point, spot, directional, constant")
+                             f"lights on meshes and analytic shapes, point, spot, directional, constant, envmap")
         if cname == "PointLight":
             pp.append(np.array(p["position"], np.float32).reshape(3))
             pi.append(_color(p, "intensity.value", what))
@@ -266,7 +270,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               cam, shape_names, max_depth, dropped, tess if tess["shapes"] else None, *tex_arrays,
               None if env is None else np.asarray(env, np.float32), tri_normals=tri_normals,
               spot_frame=spot_frame, spot_cone=spot_cone,
-              dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None)
+              dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None,
+              env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1])
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

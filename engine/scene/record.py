@@ -91,6 +91,10 @@ class Scene:
     spot_cone: np.ndarray | None = None    # float32 (P,2)
     # Directional lights (Mitsuba's `directional`): travel direction (unit) and irradiance.
     dir_lights: np.ndarray | None = None   # float32 (K,6)
+    # An environment map (Mitsuba's `envmap`, engine/scene/envmap.py): texels times its scale,
+    # and its rotation; None: none (env_radiance may still hold a constant environment).
+    env_map: np.ndarray | None = None      # float32 (H,W,3)
+    env_to_world: np.ndarray | None = None  # float32 (3,3)
 
     @property
     def num_triangles(self) -> int:
@@ -118,7 +122,7 @@ class Scene:
                   self.point_intensity, self.camera.to_world):
             h.update(np.ascontiguousarray(a).tobytes())
         for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance,
-                  self.tri_normals, self.spot_frame, self.spot_cone, self.dir_lights):
+                  self.tri_normals, self.spot_frame, self.spot_cone, self.dir_lights, self.env_map, self.env_to_world):
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
         if self.materials.params is not None and (self.materials.kind > DIELECTRIC).any():
@@ -164,7 +168,8 @@ class Scene:
         for k, a in (("mat_tex", m.tex), ("tri_uv", self.tri_uv), ("tex_data", self.tex_data),
                      ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance),
                      ("tri_normals", self.tri_normals), ("spot_frame", self.spot_frame),
-                     ("spot_cone", self.spot_cone), ("dir_lights", self.dir_lights)):
+                     ("spot_cone", self.spot_cone), ("dir_lights", self.dir_lights), ("env_map", self.env_map),
+                     ("env_to_world", self.env_to_world)):
             if a is not None:
                 arrays[k] = a
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
@@ -186,7 +191,7 @@ class Scene:
         x_fov, w, h, near, far, *lens = meta["cam"]  # lens: [kind, aperture, focus]; none: perspective
         opt = {k: (z[k] if k in z.files else None)
                for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals",
-                         "spot_frame", "spot_cone", "dir_lights")}
+                         "spot_frame", "spot_cone", "dir_lights", "env_map", "env_to_world")}
         mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
                          meta["mat_names"], opt["mat_tex"], meta.get("mat_params"))
         return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
@@ -195,4 +200,4 @@ class Scene:
                    meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
                    opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"],
                    meta.get("ignored_integrators", []), opt["tri_normals"], opt["spot_frame"], opt["spot_cone"],
-                   opt["dir_lights"])
+                   opt["dir_lights"], opt["env_map"], opt["env_to_world"])

@@ -1,5 +1,5 @@
-"""Bitmap and checkerboard textures on diffuse reflectance, looked up as Mitsuba 3's `bitmap`
-and `checkerboard` textures do.
+"""Bitmap, checkerboard and mesh-attribute textures on diffuse reflectance, looked up as
+Mitsuba 3's `bitmap`, `checkerboard` and `mesh_attribute` textures do.
 
 Mitsuba's lookup (scalar_rgb): uv' = to_uv * uv (the mesh's per-vertex texture coordinates,
 interpolated with the hit's barycentrics); texel space x = u' W - 0.5, y = v' H - 0.5 (row 0
@@ -22,11 +22,32 @@ In both, to_uv is applied as Mitsuba's `transform_affine` does in float32:
 u' = fma(m01, v, fma(m00, u, m02)) (each fused step rounded once to float32), which matters
 only for which side of a cell or texel boundary a point falls on.
 
+Mitsuba's mesh_attribute (src/textures/mesh_attribute.cpp; Mesh::eval_attribute in
+src/render/mesh.cpp) evaluates the shape's own attribute `name` times `scale`: a `vertex_*`
+attribute blended over the hit triangle's three vertices with barycentrics that Mesh::
+barycentric_coordinates recomputes from the hit point (least squares in the triangle's
+plane), a `face_*` one constant over the triangle; attributes of 1 channel are grey, other
+channel counts are an error at render time. The PLY loader (3.9.1) groups properties r,g,b
+(or red,green,blue) of the vertex (face) element into `vertex_color` (`face_color`),
+`{p}_r,{p}_g,{p}_b` into `vertex_{p}_color`, `{p}_x,...` or `{p}_0,...` into `vertex_{p}`,
+and stores the values as they are (8-bit colours stay in 0..255; it warns). The converter reads
+`shape.attribute_buffer(name)` per mesh (attribute_texture) and keeps, scene-global like the
+uvs, three colours (times `scale`) per triangle: its corners' vertex values, or its face
+value three times. They are one more block of texels, stored once after every other
+texture's; each mesh_attribute texture's info points at it, (offset, N, 3, 0, filter) with N
+the scene's triangle count and filter VERTEX_ATTRIBUTE (blend the corners with the hit's
+barycentrics) or FACE_ATTRIBUTE (corner 0). A scene without them stores nothing more, and
+the kernels take no new branch for untextured materials.
+
 The kernels see a `Textures` struct: per material a texture index (-1: constant albedo),
 per triangle three uvs, the texels of every texture back to back (linear RGB) and, per
 texture, (offset, W, H, wrap, filter) and the 2x3 affine `to_uv`.
 """
 from __future__ import annotations
+
+import logging
+import re
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -37,6 +58,11 @@ from .normals import barycentrics
 WRAP_MODES = {"repeat": 0, "mirror": 1, "clamp": 2}
 FILTERS = {"bilinear": 0, "nearest": 1}  # Mitsuba's bitmap filter_type
 CHECKERBOARD = 2  # the filter code of a checkerboard texture (texels: color0, color1)
+VERTEX_ATTRIBUTE = 3  # a mesh_attribute of a vertex_* attribute: 3 corner colours per triangle, blended
+FACE_ATTRIBUTE = 4    # a mesh_attribute of a face_* attribute: its triangle's colour (stored 3 times)
+ATTRIBUTE_FILTERS = (VERTEX_ATTRIBUTE, FACE_ATTRIBUTE)
+
+log = logging.getLogger("photonbench")
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -77,6 +103,8 @@ def checkerboard(color0, color1, uv: np.ndarray, to_uv: np.ndarray | None = None
 def lookup(texels: np.ndarray, uv: np.ndarray, wrap: int, filt: int, to_uv: np.ndarray | None = None) -> np.ndarray:
     """texels (H,W,3) linear, uv (...,2) -> (...,3), as Mitsuba's bitmap texture (or, with
     filt == CHECKERBOARD, its checkerboard of colours texels[0, 0] and texels[0, 1])."""
+    if filt in ATTRIBUTE_FILTERS:
+        raise ValueError("a mesh_attribute texture is looked up per triangle: attribute_lookup")
     if filt == CHECKERBOARD:
         c = np.asarray(texels).reshape(-1, 3)
         return checkerboard(c[0], c[1], uv, to_uv)
@@ -96,6 +124,29 @@ def lookup(texels: np.ndarray, uv: np.ndarray, wrap: int, filt: int, to_uv: np.n
     ya, yb = _wrap(y0, h, wrap), _wrap(y0 + 1, h, wrap)
     return ((1 - fx) * (1 - fy) * texels[ya, xa] + fx * (1 - fy) * texels[ya, xb]
             + (1 - fx) * fy * texels[yb, xa] + fx * fy * texels[yb, xb])
+
+
+def triangle_barycentrics(a: np.ndarray, b: np.ndarray, c: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(...,2) (b1, b2) of points p on triangles (a, b, c), by Mitsuba's least squares
+    (Mesh::barycentric_coordinates; here in float64)."""
+    a, b, c, p = (np.asarray(x, np.float64) for x in (a, b, c, p))
+    du, dv, rel = b - a, c - a, p - a
+    b1, b2 = (du * rel).sum(-1), (dv * rel).sum(-1)
+    a11, a12, a22 = (du * du).sum(-1), (du * dv).sum(-1), (dv * dv).sum(-1)
+    inv_det = 1.0 / (a11 * a22 - a12 * a12)
+    return np.stack([(a22 * b1 - a12 * b2) * inv_det, (a11 * b2 - a12 * b1) * inv_det], -1)
+
+
+def attribute_lookup(corners: np.ndarray, bary: np.ndarray, filt: int) -> np.ndarray:
+    """corners (...,3,3) a triangle's three stored colours, bary (...,2) the point's (b1, b2)
+    -> (...,3), as Mesh::eval_attribute: c0 (1 - b1 - b2) + c1 b1 + c2 b2 (VERTEX_ATTRIBUTE)
+    or the face's colour, corner 0 (FACE_ATTRIBUTE)."""
+    corners = np.asarray(corners, np.float64)
+    if filt == FACE_ATTRIBUTE:
+        return corners[..., 0, :]
+    bary = np.asarray(bary, np.float64)
+    b1, b2 = bary[..., :1], bary[..., 1:2]
+    return corners[..., 0, :] * (1.0 - b1 - b2) + corners[..., 1, :] * b1 + corners[..., 2, :] * b2
 
 
 # -- conversion from Mitsuba ---------------------------------------------------------------
@@ -222,10 +273,12 @@ def convert_checkerboard(mi, bsdf, params, prefix: str, where: str) -> tuple[np.
     return texels, 0, CHECKERBOARD, to_uv
 
 
-def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str):
+def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attributes: bool = False):
     """A diffuse BSDF's reflectance: None where it is a constant (read as such by the caller),
     the texture tuple (texels (H,W,3), wrap, filter, to_uv (3,3)) of a bitmap or checkerboard,
-    or SceneError naming any other texture."""
+    with `attributes` (a converter that calls attribute_texture per shape and packs with
+    pack_textures) a MeshAttributeTexture for a mesh_attribute, or SceneError naming any other
+    texture."""
     base = prefix + "reflectance"
     if base + ".value" in params or not any(k.startswith(base + ".") for k in params.keys()):
         return None
@@ -234,8 +287,212 @@ def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str):
     name = _texture_name(mi, bsdf, base)
     if name.startswith("Checkerboard") and base + ".to_uv" in params:
         return convert_checkerboard(mi, bsdf, params, prefix, where)
+    if attributes and name.startswith("MeshAttribute"):
+        return convert_mesh_attribute(mi, bsdf, params, prefix, where)
     raise SceneError(f"unsupported plugin: texture {name} as the reflectance of BSDF {where}; "
-                     f"supported there: constant colours, bitmap, checkerboard (of constant colours)")
+                     f"supported there: constant colours, bitmap, checkerboard (of constant colours)"
+                     + (", mesh_attribute" if attributes else ""))
+
+
+# -- mesh attributes -------------------------------------------------------------------------
+class MeshAttributeTexture(NamedTuple):
+    """A mesh_attribute reflectance as the converter holds it among its textures. The first
+    four fields are those of a bitmap's tuple (texels: a (1,1,3) stand-in, until pack_textures
+    puts the scene's attribute table in its place; wrap 0; filter VERTEX_ATTRIBUTE or
+    FACE_ATTRIBUTE; to_uv the identity, unused); `name` the mesh attribute, `scale` Mitsuba's."""
+    texels: np.ndarray
+    wrap: int
+    filt: int
+    to_uv: np.ndarray
+    name: str
+    scale: float
+
+
+def is_attribute(tex) -> bool:
+    """Whether a converted texture (tuple) is a mesh_attribute."""
+    return tex is not None and int(tex[2]) in ATTRIBUTE_FILTERS
+
+
+def needs_uv(tex) -> bool:
+    """Whether a material's converted texture (None: none) is looked up at the mesh's uvs."""
+    return tex is not None and not is_attribute(tex)
+
+
+def convert_mesh_attribute(mi, bsdf, params, prefix: str, where: str) -> MeshAttributeTexture:
+    """A diffuse BSDF's mesh_attribute reflectance -> MeshAttributeTexture (its attribute's
+    values are read per shape by attribute_texture)."""
+    base = prefix + "reflectance"
+    t = _texture_object(mi, bsdf, base)
+    m = re.search(r'MeshAttribute\[\s*name = "([^"]*)"', str(t) if t is not None else str(bsdf))
+    if m is None:
+        raise SceneError(f"texture {_texture_name(mi, bsdf, base)} of BSDF {where}: could not read the name of "
+                         f"its mesh attribute")
+    name = m.group(1)
+    if not name.startswith(("vertex_", "face_")):  # no mesh can carry it: Mitsuba fails at render time
+        raise SceneError(f"texture {_texture_name(mi, bsdf, base)} of BSDF {where}: mesh attribute '{name}' "
+                         f"names neither a vertex_* nor a face_* attribute")
+    scale = float(np.float32(params[base + ".scale"])) if base + ".scale" in params else 1.0
+    filt = VERTEX_ATTRIBUTE if name.startswith("vertex_") else FACE_ATTRIBUTE
+    return MeshAttributeTexture(np.full((1, 1, 3), 0.5, np.float32), 0, filt, np.eye(3), name, scale)
+
+
+def _mesh_attribute_names(mi, shape) -> list[str]:
+    skip = {"vertex_positions", "vertex_normals", "vertex_texcoords"}
+    try:
+        keys = mi.traverse(shape).keys()
+    except Exception:  # noqa: BLE001 - only used to name what is there
+        return []
+    return sorted(k for k in keys if k.startswith(("vertex_", "face_")) and k not in skip)
+
+
+def attribute_texture(mi, shape, tex, faces: np.ndarray | None, where: str) -> np.ndarray | None:
+    """The colours of a shape's triangles under its material's texture `tex` (the converter's
+    tuple, or None): None unless `tex` is a mesh_attribute; else (F,3,3) float32, per face of
+    `faces` (the mesh's faces as the converter keeps them, (F,3), in Mitsuba's face order,
+    winding reversed where it flips normals; None for a shape the converter tessellates) its
+    three corners' colours times the texture's scale (a face attribute: its colour three
+    times), checked against Mitsuba's own evaluation at points on a few faces. SceneError
+    where Mitsuba could not evaluate it (no such attribute, not 1 or 3 channels, not a mesh)."""
+    if not is_attribute(tex):
+        return None
+    what = f"the reflectance of shape {where}, texture MeshAttribute (mesh_attribute '{tex.name}')"
+    if faces is None or not shape.is_mesh():
+        raise SceneError(f"{what}: only meshes (with that vertex or face attribute) are supported there")
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    vertex = tex.filt == VERTEX_ATTRIBUTE
+    if not bool(shape.has_attribute(tex.name)):
+        have = ", ".join(_mesh_attribute_names(mi, shape)) or "none"
+        raise SceneError(f"{what}: the mesh has no attribute '{tex.name}' (its attributes: {have})")
+    try:
+        buf = np.array(shape.attribute_buffer(tex.name), np.float32).reshape(-1)
+    except Exception as e:  # noqa: BLE001 - a texture attribute, not a mesh attribute
+        raise SceneError(f"{what}: could not read the mesh attribute ({type(e).__name__}: {e})") from None
+    count = int(shape.vertex_count() if vertex else shape.face_count())
+    dim = buf.size // count if count else 0
+    if not count or dim * count != buf.size or dim not in (1, 3):
+        raise SceneError(f"{what}: the attribute has {buf.size} values for {count} "
+                         f"{'vertices' if vertex else 'faces'}; Mitsuba evaluates attributes of 1 or 3 channels only")
+    if not vertex and count != len(faces):
+        raise SceneError(f"{what}: {count} face values for {len(faces)} faces")
+    if not np.isfinite(buf).all():
+        raise SceneError(f"{what}: {int((~np.isfinite(buf)).sum())} attribute values are NaN or infinite")
+    vals = buf.reshape(count, dim)
+    if dim == 1:
+        vals = np.repeat(vals, 3, axis=1)
+    vals = (vals * np.float32(tex.scale)).astype(np.float32)  # Mitsuba: eval_attribute(...) * scale, float32
+    corners = vals[faces] if vertex else np.repeat(vals[:, None, :], 3, axis=1)
+    if float(vals.max(initial=0.0)) > 1.0:
+        log.warning("%s: reflectance up to %.3g (above 1; Mitsuba takes the attribute's values as they are, "
+                    "8-bit PLY colours as 0..255)", what, float(vals.max()))
+    _check_attribute(mi, shape, tex, corners, faces, what)
+    return np.ascontiguousarray(corners, np.float32)
+
+
+def _check_attribute(mi, shape, tex, corners: np.ndarray, faces: np.ndarray, what: str):
+    """Mitsuba's eval_diffuse_reflectance at points of a few faces against attribute_lookup."""
+    pos = np.array(shape.vertex_positions_buffer(), np.float32).reshape(-1, 3)
+    mfaces = np.array(shape.faces_buffer(), np.int64).reshape(-1, 3)  # Mitsuba's own winding
+    rng = np.random.default_rng(3)
+    fs = np.unique(np.concatenate([[0, len(faces) - 1], rng.integers(0, len(faces), 14)]))
+    bsdf = shape.bsdf()
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    si.shape = shape
+    worst = 0.0
+    for f in fs:
+        tri = pos[faces[f]].astype(np.float64)
+        if np.linalg.norm(np.cross(tri[1] - tri[0], tri[2] - tri[0])) == 0:
+            continue  # never hit (the converter drops it)
+        w = rng.dirichlet((1.0, 1.0, 1.0))
+        p = (w[:, None] * pos[mfaces[f]].astype(np.float64)).sum(0).astype(np.float32)
+        si.p = mi.Point3f(*(float(x) for x in p))
+        si.prim_index = int(f)
+        want = np.array(bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)[:3]
+        got = attribute_lookup(corners[f], triangle_barycentrics(tri[0], tri[1], tri[2], p), tex.filt)
+        worst = max(worst, float(np.abs(got - want).max()) / max(1.0, float(np.abs(want).max())))
+    if worst > 1e-4:
+        raise SceneError(f"{what}: could not reproduce Mitsuba's mesh_attribute lookup (off by {worst:.3g})")
+
+
+def pack_textures(textures: list, uvs: list, attrs: list, keep: np.ndarray, tri_material: np.ndarray,
+                  mat_tex: list) -> tuple[list, dict]:
+    """The Scene's texture arrays [tri_uv (N,3,2), tex_data (K,3), tex_info (T,5), tex_to_uv
+    (T,2,3)] (four None without textures), and {material: mean colour} for the materials with
+    a mesh_attribute. textures: the converter's tuples, in texture order; uvs, attrs: per
+    shape (n,3,2) uvs and attribute_texture's (n,3,3) or None, in triangle order; keep: (sum n,)
+    the triangles kept; tri_material (N,) the kept triangles' materials; mat_tex: per material
+    its texture index (-1: none). Bitmaps and checkerboards are packed as the converter always
+    did; the attribute table (N,3,3) follows them, once, shared by every mesh_attribute."""
+    if not textures:
+        return [None] * 4, {}
+    n = int(np.count_nonzero(keep))
+    offs, parts, off = [], [], 0
+    for t in textures:
+        offs.append(None if is_attribute(t) else off)
+        if not is_attribute(t):
+            parts.append(np.asarray(t[0], np.float32).reshape(-1, 3))
+            off += t[0].shape[0] * t[0].shape[1]
+    means = {}
+    if any(is_attribute(t) for t in textures):
+        table = np.concatenate([np.zeros((len(u), 3, 3), np.float32) if a is None else np.asarray(a, np.float32)
+                                for u, a in zip(uvs, attrs)])[keep]
+        parts.append(table.reshape(-1, 3))
+        tri_tex = np.asarray(mat_tex, np.int64)[np.asarray(tri_material, np.int64)]
+        for i, k in enumerate(mat_tex):
+            sel = tri_tex == k
+            if k >= 0 and is_attribute(textures[k]) and sel.any():
+                means[i] = table[sel].reshape(-1, 3).mean(0, dtype=np.float64).astype(np.float32)
+    info = np.array([[off, n, 3, 0, t[2]] if o is None else [o, t[0].shape[1], t[0].shape[0], t[1], t[2]]
+                     for t, o in zip(textures, offs)], np.int32)
+    return [np.concatenate(uvs)[keep].astype(np.float32), np.concatenate(parts).astype(np.float32), info,
+            np.array([np.asarray(t[3])[:2] for t in textures], np.float32)], means
+
+
+def attribute_reflectance(scene, k: int) -> dict | None:
+    """For converted_dict: texture k of a converted Scene as a Mitsuba mesh_attribute dict
+    (the colours written by write_attribute_ply, scale folded in), or None if it is no
+    mesh_attribute."""
+    filt = int(scene.tex_info[k][4])
+    if filt not in ATTRIBUTE_FILTERS:
+        return None
+    return {"type": "mesh_attribute", "name": "vertex_color" if filt == VERTEX_ATTRIBUTE else "face_color"}
+
+
+def write_attribute_ply(path, scene, sel: np.ndarray, normals: np.ndarray | None = None) -> bool:
+    """For converted_dict: where the triangles `sel` of a converted Scene (one material) have a
+    mesh_attribute, write them as a binary PLY of 3 vertices per triangle (float x y z
+    [nx ny nz]) with float r g b per vertex (Mitsuba's vertex_color) or per face (face_color)
+    and return True; else write nothing and return False."""
+    m = scene.materials
+    sel = np.asarray(sel, np.int64)
+    if m.tex is None or not len(sel):
+        return False
+    k = int(m.tex[int(scene.tri_material[sel[0]])])
+    if k < 0 or int(scene.tex_info[k][4]) not in ATTRIBUTE_FILTERS:
+        return False
+    from ..cache import atomic_write_bytes
+    off, filt = int(scene.tex_info[k][0]), int(scene.tex_info[k][4])
+    cols = scene.tex_data[off + 3 * sel[:, None] + np.arange(3)]  # (n,3,3)
+    v = np.stack([scene.v0[sel], scene.v1[sel], scene.v2[sel]], 1).reshape(-1, 3).astype("<f4")
+    vprops = ["x", "y", "z"]
+    if normals is not None:
+        v = np.concatenate([v, np.asarray(normals, "<f4").reshape(-1, 3)], 1)
+        vprops += ["nx", "ny", "nz"]
+    if filt == VERTEX_ATTRIBUTE:
+        v = np.concatenate([v, cols.reshape(-1, 3).astype("<f4")], 1)
+        vprops += ["r", "g", "b"]
+    f = np.zeros((len(sel), 13 + (12 if filt == FACE_ATTRIBUTE else 0)), np.uint8)
+    f[:, 0] = 3
+    f[:, 1:13] = np.arange(3 * len(sel), dtype="<i4").view(np.uint8).reshape(-1, 12)
+    if filt == FACE_ATTRIBUTE:
+        f[:, 13:] = np.ascontiguousarray(cols[:, 0], "<f4").view(np.uint8).reshape(-1, 12)
+    head = ("ply\nformat binary_little_endian 1.0\n" f"element vertex {len(v)}\n"
+            + "".join(f"property float {p}\n" for p in vprops)
+            + f"element face {len(sel)}\nproperty list uchar int vertex_indices\n"
+            + ("property float r\nproperty float g\nproperty float b\n" if filt == FACE_ATTRIBUTE else "")
+            + "end_header\n")
+    atomic_write_bytes(path, head.encode() + np.ascontiguousarray(v, "<f4").tobytes() + f.tobytes())
+    return True
 
 
 # -- device side ---------------------------------------------------------------------------
@@ -244,7 +501,8 @@ class Textures:
     mat_tex: wp.array(dtype=wp.int32)     # per material: texture index, -1 for a constant albedo
     tri_uv: wp.array(dtype=wp.vec2)       # 3 per triangle
     texels: wp.array(dtype=wp.vec3)       # every texture's texels, row-major, back to back
-    info: wp.array(dtype=wp.int32)        # 5 per texture: offset, W, H, wrap, filter (2: checkerboard)
+    info: wp.array(dtype=wp.int32)        # 5 per texture: offset, W, H, wrap, filter (2: checkerboard,
+    #                                       3 / 4: vertex / face attribute, texels 3 per triangle)
     to_uv: wp.array(dtype=wp.float32)     # 6 per texture: rows 0 and 1 of the 3x3 to_uv
 
 
@@ -333,12 +591,19 @@ def texture_rgb(tx: Textures, k: int, uv: wp.vec2) -> wp.vec3:
 def diffuse_albedo(tx: Textures, albedo: wp.vec3, mat: int, prim: int, a: wp.vec3, b: wp.vec3, c: wp.vec3,
                    p: wp.vec3) -> wp.vec3:
     """The diffuse reflectance at point p of triangle prim (vertices a, b, c): the material's
-    constant albedo, or its texture (bitmap or checkerboard) looked up at the interpolated uv."""
+    constant albedo, its texture (bitmap or checkerboard) looked up at the interpolated uv, or
+    its mesh attribute (the triangle's corner colours blended, or its face colour)."""
     k = tx.mat_tex[mat]
     if k < 0:
         return albedo
+    filt = tx.info[5 * k + 4]
+    if filt == 4:  # FACE_ATTRIBUTE: the triangle's colour
+        return tx.texels[tx.info[5 * k] + 3 * prim]
     bc = barycentrics(a, b, c, p)
     b1 = bc[0]
     b2 = bc[1]
+    if filt == 3:  # VERTEX_ATTRIBUTE: its corners' colours blended as Mesh::eval_attribute
+        o = tx.info[5 * k] + 3 * prim
+        return tx.texels[o] * (1.0 - b1 - b2) + tx.texels[o + 1] * b1 + tx.texels[o + 2] * b2
     uv = tx.tri_uv[3 * prim] * (1.0 - b1 - b2) + tx.tri_uv[3 * prim + 1] * b1 + tx.tri_uv[3 * prim + 2] * b2
     return texture_rgb(tx, k, uv)
