@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .sampling import square_to_uniform_disk_concentric
+
 KINDS = ("perspective", "orthographic", "thinlens")  # index: CameraParams.kind
 PERSPECTIVE, ORTHOGRAPHIC, THINLENS = (wp.constant(k) for k in range(3))
 
@@ -176,25 +178,6 @@ def camera_ray_dir(cam: CameraParams, sx: float, sy: float) -> wp.vec3:
 
 
 @wp.func
-def disk_concentric_wp(u: wp.vec2) -> wp.vec2:
-    """Mitsuba's warp::square_to_uniform_disk_concentric."""
-    x = 2.0 * u[0] - 1.0
-    y = 2.0 * u[1] - 1.0
-    if x == 0.0 and y == 0.0:
-        return wp.vec2(0.0)
-    r = x
-    rp = y
-    q13 = wp.abs(x) < wp.abs(y)
-    if q13:
-        r = y
-        rp = x
-    phi = 0.25 * wp.pi * rp / r
-    if q13:
-        phi = 0.5 * wp.pi - phi
-    return wp.vec2(r * wp.cos(phi), r * wp.sin(phi))
-
-
-@wp.func
 def camera_ray(cam: CameraParams, sx: float, sy: float, lens: wp.vec2):
     """(origin, unit direction) of the ray through film sample (sx, sy) in [0,1]^2 and, for
     thinlens, lens sample `lens` in [0,1]^2 (the others ignore it); as Camera.rays."""
@@ -202,7 +185,7 @@ def camera_ray(cam: CameraParams, sx: float, sy: float, lens: wp.vec2):
         p = wp.vec3((1.0 - 2.0 * sx) * cam.tan_x, (1.0 - 2.0 * sy) * cam.tan_y, cam.near_clip)
         return cam.origin + cam.rot * p, cam.axis
     if cam.kind == THINLENS:
-        a2 = disk_concentric_wp(lens) * cam.aperture_radius
+        a2 = square_to_uniform_disk_concentric(lens) * cam.aperture_radius
         a = wp.vec3(a2[0], a2[1], 0.0)
         f = cam.focus_distance
         dc = wp.normalize(wp.vec3((1.0 - 2.0 * sx) * cam.tan_x * f, (1.0 - 2.0 * sy) * cam.tan_y * f, f) - a)

@@ -30,3 +30,22 @@ def cosine_hemisphere(u: float, v: float) -> wp.vec3:
     r = wp.sqrt(u)
     phi = 2.0 * wp.pi * v
     return wp.vec3(r * wp.cos(phi), r * wp.sin(phi), wp.sqrt(wp.max(0.0, 1.0 - u)))
+
+
+@wp.func
+def square_to_uniform_disk_concentric(u: wp.vec2) -> wp.vec2:
+    """Shirley-Chiu concentric map in Dave Cline's low-branch form (Mitsuba's warp.h)."""
+    x = 2.0 * u[0] - 1.0
+    y = 2.0 * u[1] - 1.0
+    r = x
+    rp = y
+    q13 = wp.abs(x) < wp.abs(y)
+    if q13:
+        r = y
+        rp = x
+    phi = 0.25 * wp.pi * rp / r
+    if q13:
+        phi = 0.5 * wp.pi - phi
+    if x == 0.0 and y == 0.0:
+        phi = 0.0
+    return wp.vec2(r * wp.cos(phi), r * wp.sin(phi))

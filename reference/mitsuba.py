@@ -18,6 +18,7 @@ def converted_dict(scene) -> dict:
     max_depth. The PLY files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
     from engine.scene.builtin import write_ply
+    from engine.scene.textures import attribute_reflectance, write_attribute_ply
     m = scene.materials
     folder = cache_dir() / "converted" / scene.content_hash()
     folder.mkdir(parents=True, exist_ok=True)
@@ -40,7 +41,7 @@ def converted_dict(scene) -> dict:
         else:
             raise SceneError(f"material {m.names[i]}: kind {m.kind[i]} has no Mitsuba counterpart")
         if m.tex is not None and m.tex[i] >= 0:
-            b["reflectance"] = bitmap(int(m.tex[i]))
+            b["reflectance"] = attribute_reflectance(scene, int(m.tex[i])) or bitmap(int(m.tex[i]))
         return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
 
     def bitmap(k):
@@ -85,7 +86,8 @@ def converted_dict(scene) -> dict:
         path = folder / f"mesh{g}.ply"
         mat = int(key[1])
         textured = m.tex is not None and m.tex[mat] >= 0
-        if not path.exists():
+        if not path.exists() and not write_attribute_ply(path, scene, sel,  # its mesh-attribute colours
+                                                         None if smooth is None else smooth[sel].reshape(-1, 3)):
             write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
                       scene.tri_uv[sel].reshape(-1, 2) if textured else None,
                       None if smooth is None else smooth[sel].reshape(-1, 3))

@@ -18,6 +18,8 @@ import math
 import numpy as np
 import warp as wp
 
+from ..sampling import square_to_uniform_disk_concentric  # noqa: F401  (re-exported: the warps use it)
+
 BECKMANN = 0
 GGX = 1
 
@@ -123,25 +125,6 @@ def erfinv_drjit(x: float) -> float:
         r = r * w2 + 1.00167406
         r = r * w2 + 2.83297682
     return r * x
-
-
-@wp.func
-def square_to_uniform_disk_concentric(u: wp.vec2) -> wp.vec2:
-    """Shirley-Chiu concentric map in Dave Cline's low-branch form (Mitsuba's warp.h)."""
-    x = 2.0 * u[0] - 1.0
-    y = 2.0 * u[1] - 1.0
-    r = x
-    rp = y
-    q13 = wp.abs(x) < wp.abs(y)
-    if q13:
-        r = y
-        rp = x
-    phi = 0.25 * wp.pi * rp / r
-    if q13:
-        phi = 0.5 * wp.pi - phi
-    if x == 0.0 and y == 0.0:
-        phi = 0.0
-    return wp.vec2(r * wp.cos(phi), r * wp.sin(phi))
 
 
 @wp.func

@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from ..materials import BsdfTable, bsdf_eval, upload_bsdf_table
+from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
 from ..sampling import coordinate_system, cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
 from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
@@ -96,29 +97,6 @@ def fresnel_dielectric(cos_theta_i: float, eta: float) -> wp.vec4:
 def refract(wi: wp.vec3, n: wp.vec3, cos_theta_t: float, eta_ti: float) -> wp.vec3:
     """Mitsuba's refract(): wi points away from the surface (towards where the ray came from)."""
     return n * (wp.dot(wi, n) * eta_ti + cos_theta_t) - wi * eta_ti
-
-
-@wp.func
-def fresnel_conductor1(ci: float, eta_r: float, eta_i: float) -> float:
-    ci2 = ci * ci
-    si2 = 1.0 - ci2
-    si4 = si2 * si2
-    temp_1 = eta_r * eta_r - eta_i * eta_i - si2
-    a2pb2 = wp.sqrt(wp.max(0.0, temp_1 * temp_1 + 4.0 * eta_i * eta_i * eta_r * eta_r))
-    a = wp.sqrt(wp.max(0.0, 0.5 * (a2pb2 + temp_1)))
-    term_1 = a2pb2 + ci2
-    term_2 = 2.0 * ci * a
-    r_s = (term_1 - term_2) / (term_1 + term_2)
-    term_3 = a2pb2 * ci2 + si4
-    term_4 = term_2 * si2
-    r_p = r_s * (term_3 - term_4) / (term_3 + term_4)
-    return 0.5 * (r_s + r_p)
-
-
-@wp.func
-def fresnel_conductor(ci: float, eta: wp.vec3, k: wp.vec3) -> wp.vec3:
-    return wp.vec3(fresnel_conductor1(ci, eta[0], k[0]), fresnel_conductor1(ci, eta[1], k[1]),
-                   fresnel_conductor1(ci, eta[2], k[2]))
 
 
 @wp.func

@@ -26,10 +26,11 @@ from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
 from .envmap import convert_envmap
 from .normals import corner_normals, face_corner_normals
 from .tessellate import check_rel, default_rel, tessellate_shape
+from .textures import attribute_texture, needs_uv, pack_textures
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "7"  # bump when the conversion changes, to invalidate caches (7: every
+CONVERTER_VERSION = "8"  # bump when the conversion changes, to invalidate caches (8: mesh_attribute; 7: every
 #                           BSDF's parameters kept, rough and layered BSDFs converted)
 
 
@@ -71,7 +72,7 @@ def _convert_bsdf(mi, bsdf, source: str):
     one, zero = np.ones(3, np.float32), np.zeros(3, np.float32)
     if kind == DIFFUSE:  # a bitmap or checkerboard reflectance; other textures are refused there
         from .textures import convert_diffuse_texture
-        tex = convert_diffuse_texture(mi, bsdf, params, prefix, _where(bsdf, source))
+        tex = convert_diffuse_texture(mi, bsdf, params, prefix, _where(bsdf, source), attributes=True)
         if tex is not None:
             mean = tex[0].reshape(-1, 3).mean(0)
             return kind, mean, one, zero, twosided, tex, make_params(DIFFUSE, diffuse_reflectance=mean)
@@ -106,6 +107,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     mat_index: dict[int, int] = {}
     kinds, albedos, etas, ks, twos, mat_names, shape_names = [], [], [], [], [], [], []
     mat_tex, textures, uvs, normals, bsdf_params = [], [], [], [], []
+    attrs = []  # per shape: its triangles' mesh-attribute colours (n,3,3), or None (engine/scene/textures.py)
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
@@ -122,7 +124,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             mat_tex.append(-1 if tex is None else len(textures))
             if tex is not None:
                 textures.append(tex)
-        textured = mat_tex[mat_index[key]] >= 0
+        tex = textures[mat_tex[mat_index[key]]] if mat_tex[mat_index[key]] >= 0 else None
+        textured = needs_uv(tex)  # a bitmap or checkerboard (a mesh_attribute needs no uvs)
         if shape.is_mesh():
             pos = np.array(shape.vertex_positions_buffer(), dtype=np.float64).reshape(-1, 3)
             faces = np.array(shape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
@@ -145,7 +148,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                                  f"mesh has no texture coordinates")
             uv = (np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)[faces]
                   if textured else np.zeros((len(faces), 3, 2), np.float32))
+            attr = attribute_texture(mi, shape, tex, faces, _where(shape, source))
         else:
+            attr = attribute_texture(mi, shape, tex, None, _where(shape, source))  # refuses a mesh_attribute
             if textured:
                 raise SceneError(f"shape {_where(shape, source)}: bitmap textures on analytic shapes "
                                  f"are not supported (only on meshes with texture coordinates)")
@@ -161,6 +166,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             e = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
         vs.append(tri)
         uvs.append(uv)
+        attrs.append(attr)
         normals.append(cn)
         n = len(tri)
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
@@ -251,18 +257,13 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     else:
         cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind,
                      float(sp["aperture_radius"]), float(sp["focus_distance"]))
+    tex_arrays, means = pack_textures(textures, uvs, attrs, keep, np.concatenate(mats_of_tri)[keep], mat_tex)
+    for i, mean in means.items():  # a mesh_attribute's mean colour, as a bitmap's mean texel
+        albedos[i] = mean
+        bsdf_params[i] = make_params(DIFFUSE, diffuse_reflectance=mean)
     mats = Materials(np.array(kinds, np.int32), np.array(albedos, np.float32),
                      np.array(etas, np.float32), np.array(ks, np.float32), np.array(twos, bool), mat_names,
                      np.array(mat_tex, np.int32) if textures else None, bsdf_params)
-    tex_arrays = [None] * 4
-    if textures:
-        sizes = [t[0].shape[0] * t[0].shape[1] for t in textures]
-        offs = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        tex_arrays = [np.concatenate(uvs)[keep].astype(np.float32),
-                      np.concatenate([t[0].reshape(-1, 3) for t in textures]).astype(np.float32),
-                      np.array([[o, t[0].shape[1], t[0].shape[0], t[1], t[2]] for o, t in zip(offs, textures)],
-                               np.int32),
-                      np.array([t[3][:2] for t in textures], np.float32)]
     s = Scene(name, source, tri[:, 0].copy(), tri[:, 1].copy(), tri[:, 2].copy(),
               np.concatenate(mats_of_tri)[keep], np.concatenate(shape_of_tri)[keep],
               np.ascontiguousarray(np.concatenate(emis)[keep], np.float32), mats,

@@ -78,7 +78,8 @@ class Scene:
     # Bitmap textures (engine/scene/textures.py); None when no material has one.
     tri_uv: np.ndarray | None = None     # float32 (N,3,2) per-vertex texture coordinates
     tex_data: np.ndarray | None = None   # float32 (K,3) every texture's linear texels, back to back
-    tex_info: np.ndarray | None = None   # int32 (T,5) offset, width, height, wrap, filter
+    tex_info: np.ndarray | None = None   # int32 (T,5) offset, width, height, wrap, filter (0 bilinear,
+    #                                      1 nearest, 2 checkerboard, 3 vertex / 4 face mesh_attribute)
     tex_to_uv: np.ndarray | None = None  # float32 (T,2,3) rows 0 and 1 of the uv transform
     env_radiance: np.ndarray | None = None  # float32 (3,) `constant` environment emitter; None: none
     ignored_integrators: list = field(default_factory=list)  # the scene's integrators, dropped unbuilt
