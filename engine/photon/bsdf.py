@@ -38,6 +38,14 @@ class Surfaces:
     envmap: EnvMap                        # an environment map (engine/scene/envmap.py), if any
 
 
+def non_lambertian(scene) -> bool:
+    """Whether a triangle's BSDF is one of engine/materials' rough or layered kinds (or thin
+    glass): the kernels that need BSDF evaluation or sampling for them are compiled only then."""
+    from ..materials import ROUGHCONDUCTOR
+    used = np.unique(scene.tri_material)
+    return bool(len(used)) and bool((scene.materials.kind[used] >= ROUGHCONDUCTOR).any())
+
+
 def upload_surfaces(scene, device) -> Surfaces:
     s = Surfaces()
     m = scene.materials

@@ -15,13 +15,15 @@ import functools
 import warp as wp
 
 from ..camera import THINLENS, CameraParams, camera_ray
-from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample
+from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC
+from ..materials import thindielectric as td
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.envmap import env_radiance
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, fresnel_conductor, fresnel_dielectric, local_dir, offset_origin, plastic_coat_probability,
+from .bsdf import (Surfaces, fresnel_conductor, fresnel_dielectric, local_dir, non_lambertian, offset_origin,
+                   plastic_coat_probability,
                    reflect, refract, world_dir)
 from .qmc import r2_sample, render_sample
 
@@ -128,93 +130,113 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
     return s
 
 
-@wp.func
-def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
-    """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
-    side, end at the first non-Dirac surface (its visible point, if the depth allows a photon:
-    Lambertian with albedo / pi in its weight, any other BSDF evaluated per photon) or continue
-    through a Dirac lobe (mirror; glass and thin glass with the Fresnel choice; plastic's
-    coating, chosen with Mitsuba's probability) as the next segment."""
-    out = s
-    if prim < 0:
-        out.emitted = s.emitted + wp.cw_mul(s.w, env_radiance(sf.envmap, sf.env, s.d))  # escaped: the environment
-        out.done = 1
-        return out
-    d = s.d
-    hp = s.o + d * t
-    ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
-    n = shading_normal(sf.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], hp, ng)
-    cos_i = -wp.dot(n, d)
-    front = cos_i > 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
-    if front:
-        out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
-    mat = sf.tri_material[prim]
-    kind = sf.mat_kind[mat]
-    transmits = kind == DIELECTRIC or kind == THINDIELECTRIC or kind == ROUGHDIELECTRIC
-    if not transmits and not front and sf.mat_twosided[mat] == 0:
-        out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
-        return out
-    ns = n
-    if not front:
-        ns = -n
-    if kind == DIFFUSE:
-        if s.e < max_depth:
-            out.pos = hp
-            out.nrm = ns
-            alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
-                                 accel.v2[prim], hp)
-            out.fw = wp.cw_mul(s.w, alb) / wp.pi
-            out.max_seg = max_depth - s.e
-        out.done = 1
-        return out
-    nb = ns  # the BSDF frame: flipped to the eye for a two-sided BSDF, the surface's own for glass
-    if transmits:
-        nb = n
-    rng = s.rng
-    if kind >= ROUGHCONDUCTOR and kind != THINDIELECTRIC:
-        # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
-        # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's).
-        coat = float(0.0)
-        if kind == PLASTIC:
-            coat = plastic_coat_probability(sf.bsdf, mat, wp.abs(cos_i))
-        if wp.randf(rng) >= coat:
-            out.rng = rng
+@functools.cache
+def eye_hit_func(glossy: bool, envmap: bool):
+    """eye_hit, with the rough and layered BSDFs' handling (glossy) and the environment map's
+    lookup (envmap) compiled in only for a scene that has them: they would cost every scene
+    registers (engine/photon/bsdf.non_lambertian, Scene.env_map)."""
+    @wp.func
+    def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
+        """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
+        side, end at the first non-Dirac surface (its visible point, if the depth allows a photon:
+        Lambertian with albedo / pi in its weight, any other BSDF evaluated per photon) or continue
+        through a Dirac lobe (mirror; glass and thin glass with the Fresnel choice; plastic's
+        coating, chosen with Mitsuba's probability) as the next segment."""
+        out = s
+        if prim < 0:
+            if wp.static(envmap):
+                out.emitted = s.emitted + wp.cw_mul(s.w, env_radiance(sf.envmap, sf.env, s.d))  # escaped: the map
+            else:
+                out.emitted = s.emitted + wp.cw_mul(s.w, sf.env)  # escaped: the constant environment
+            out.done = 1
+            return out
+        d = s.d
+        hp = s.o + d * t
+        ng = geometric_normal(accel.v0[prim], accel.v1[prim], accel.v2[prim])
+        n = shading_normal(sf.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], hp, ng)
+        cos_i = -wp.dot(n, d)
+        front = cos_i > 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
+        if front:
+            out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
+        mat = sf.tri_material[prim]
+        kind = sf.mat_kind[mat]
+        transmits = kind == DIELECTRIC or kind == THINDIELECTRIC or kind == ROUGHDIELECTRIC
+        if not transmits and not front and sf.mat_twosided[mat] == 0:
+            out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
+            return out
+        ns = n
+        if not front:
+            ns = -n
+        if kind == DIFFUSE:
             if s.e < max_depth:
                 out.pos = hp
-                out.nrm = nb
-                out.wo = wp.vec4(-d[0], -d[1], -d[2], float(mat))
-                out.fw = s.w / (1.0 - coat)
+                out.nrm = ns
+                alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
+                                     accel.v2[prim], hp)
+                out.fw = wp.cw_mul(s.w, alb) / wp.pi
                 out.max_seg = max_depth - s.e
             out.done = 1
             return out
-        out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
-            fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
-        out.rng = rng
-        d = reflect(d, ns)
-    if s.e >= max_depth:
-        out.done = 1
+        nb = ns  # the BSDF frame: flipped to the eye for a two-sided BSDF, the surface's own for glass
+        if transmits:
+            nb = n
+        rng = s.rng
+        if wp.static(glossy):
+            if kind >= ROUGHCONDUCTOR and kind != THINDIELECTRIC:
+                # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
+                # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's).
+                coat = float(0.0)
+                if kind == PLASTIC:
+                    coat = plastic_coat_probability(sf.bsdf, mat, wp.abs(cos_i))
+                if wp.randf(rng) >= coat:
+                    out.rng = rng
+                    if s.e < max_depth:
+                        out.pos = hp
+                        out.nrm = nb
+                        out.wo = wp.vec4(-d[0], -d[1], -d[2], float(mat))
+                        out.fw = s.w / (1.0 - coat)
+                        out.max_seg = max_depth - s.e
+                    out.done = 1
+                    return out
+                out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
+                    fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
+                out.rng = rng
+                d = reflect(d, ns)
+        if s.e >= max_depth:
+            out.done = 1
+            return out
+        if kind == MIRROR:
+            out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
+                                             fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+            d = reflect(d, ns)
+        elif wp.static(glossy) and kind == THINDIELECTRIC:
+            tp = td.ThinDielectricParams()  # its own sampler, not the dispatcher: a light kernel for every scene
+            tp.eta = sf.bsdf.eta[mat]
+            tp.specular_reflectance = sf.bsdf.specular_reflectance[mat]
+            tp.specular_transmittance = sf.bsdf.specular_transmittance[mat]
+            bs = td.sample(tp, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+            out.w = wp.cw_mul(s.w, bs.weight)
+            d = world_dir(bs.wo, nb)
+            out.rng = rng
+        elif kind == DIELECTRIC:
+            fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+            if wp.randf(rng) < fr[0]:
+                d = reflect(d, n)
+            else:
+                d = wp.normalize(refract(-d, n, fr[1], fr[3]))
+                out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
+            out.rng = rng
+        out.d = d
+        out.o = offset_origin(hp, ng, d, sf.eps)
+        out.e = s.e + 1
         return out
-    if kind == MIRROR:
-        out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
-                                         fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
-        d = reflect(d, ns)
-    elif kind == THINDIELECTRIC:
-        bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
-        out.w = wp.cw_mul(s.w, bs.weight)
-        d = world_dir(bs.wo, nb)
-        out.rng = rng
-    elif kind == DIELECTRIC:
-        fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
-        if wp.randf(rng) < fr[0]:
-            d = reflect(d, n)
-        else:
-            d = wp.normalize(refract(-d, n, fr[1], fr[3]))
-            out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
-        out.rng = rng
-    out.d = d
-    out.o = offset_origin(hp, ng, d, sf.eps)
-    out.e = s.e + 1
-    return out
+
+    return eye_hit
+
+
+def eye_flags(scene) -> tuple[bool, bool]:
+    """(glossy, envmap): the eye_hit_func variant of a scene."""
+    return non_lambertian(scene), getattr(scene, "env_map", None) is not None
 
 
 @wp.func
@@ -230,8 +252,10 @@ def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_
 
 
 @functools.cache
-def eye_kernel(walk):
+def eye_kernel(walk, glossy: bool = False, envmap: bool = False):
     """The uber layout: a sample's whole specular chain in one kernel."""
+    eye_hit = eye_hit_func(glossy, envmap)
+
     @wp.kernel(module="unique")
     def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, seed: int, pass_k: int,
                   seq_seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
@@ -263,24 +287,30 @@ def eye_begin(cam: CameraParams, spp: int, seed: int, pass_k: int, seq_seed: int
         t_max[i] = 0.0
 
 
-@wp.kernel
-def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths: wp.array(dtype=EyePath),
-                t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), o: wp.array(dtype=wp.vec3),
-                d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32), active: wp.array(dtype=wp.int32)):
-    """Split and multipass layouts: eye_hit on what the layout's trace returned; the next rays."""
-    i = wp.tid()
-    s = paths[i]
-    if s.done != 0:
-        return
-    wp.atomic_add(side.rays, 0, wp.int64(1))
-    s = eye_hit(accel, sf, s, t[i], prim[i], max_depth)
-    paths[i] = s
-    o[i] = s.o
-    d[i] = s.d
-    if s.done != 0:
-        t_max[i] = 0.0
-    else:
-        wp.atomic_add(active, 0, 1)
+@functools.cache
+def eye_advance_kernel(glossy: bool = False, envmap: bool = False):
+    eye_hit = eye_hit_func(glossy, envmap)
+
+    @wp.kernel(module="unique")
+    def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths: wp.array(dtype=EyePath),
+                    t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), o: wp.array(dtype=wp.vec3),
+                    d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32), active: wp.array(dtype=wp.int32)):
+        """Split and multipass layouts: eye_hit on what the layout's trace returned; the next rays."""
+        i = wp.tid()
+        s = paths[i]
+        if s.done != 0:
+            return
+        wp.atomic_add(side.rays, 0, wp.int64(1))
+        s = eye_hit(accel, sf, s, t[i], prim[i], max_depth)
+        paths[i] = s
+        o[i] = s.o
+        d[i] = s.d
+        if s.done != 0:
+            t_max[i] = 0.0
+        else:
+            wp.atomic_add(active, 0, 1)
+
+    return eye_advance
 
 
 @wp.kernel

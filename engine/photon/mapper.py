@@ -36,15 +36,16 @@ from ..errors import PhotonbenchError, check_params, unknown
 from ..launcher import Launcher
 from ..timing import StageTimer
 from ..traversal.common import make_side
-from .bsdf import upload_surfaces
+from .bsdf import non_lambertian, upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
 from .estimators import ESTIMATORS, estimator_params, get_estimator
-from .eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance, eye_begin, eye_end, eye_kernel, resolve_pixels, tiled_pixels
+from .eye import (EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance_kernel, eye_begin, eye_end, eye_flags, eye_kernel,
+                  resolve_pixels, tiled_pixels)
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_records
 from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
-from .tracing import apply_photon_hits, bounce_photons, photon_rays, trace_kernel
+from .tracing import apply_photon_hits, bounce_kernel, photon_rays, trace_kernel
 
 log = logging.getLogger("photonbench")
 
@@ -250,7 +251,10 @@ class _PassRunner:
         self.rr_power_total = total_power(scene)
         self.walk = walk = tracer.strategy.walk("closest", False)
         self.k_trace = trace_kernel(walk)
-        self.k_eye = eye_kernel(walk)
+        self.k_bounce = bounce_kernel(non_lambertian(scene))
+        self.eye_flags = eye_flags(scene)
+        self.k_eye = eye_kernel(walk, *self.eye_flags)
+        self.k_advance = eye_advance_kernel(*self.eye_flags)
         # Split and multipass: photon and eye segments become rays that the layout traces
         # (its own kernels), between kernels that set them up and apply the hits.
         self.layout = None
@@ -287,8 +291,9 @@ class _PassRunner:
     def compile(self) -> float:
         """Load (compile) every module a pass uses, so that no stage of the first frame times a compile."""
         t0 = time.perf_counter()
-        kernels = (self.k_trace, self.k_eye, emit_photons, bounce_photons, permute_records, resolve_pixels,
-                   accumulate_image, *self.index.kernels, *self.estimator.kernels(self))
+        kernels = (self.k_trace, self.k_eye, emit_photons, self.k_bounce, permute_records, resolve_pixels,
+                   accumulate_image, *self.index.kernels, *self.estimator.kernels(self),
+                   *([self.k_advance] if self.layout is not None else []))
         for k in kernels:
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
@@ -338,7 +343,7 @@ class _PassRunner:
         for _ in range(EYE_MAX_SEGMENTS):
             t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
             self.eye_active.zero_()
-            self.launch(eye_advance, n, [self.tracer.accel, self.sf, self.side, self.max_depth, paths, t, prim, o,
+            self.launch(self.k_advance, n, [self.tracer.accel, self.sf, self.side, self.max_depth, paths, t, prim, o,
                                          d, tm, self.eye_active])
             if int(self.eye_active.numpy()[0]) == 0:
                 break
@@ -433,7 +438,7 @@ class _PassRunner:
                     if n_alive == 0:
                         break
                 with self._stage("trace_s"):
-                    self.launch(bounce_photons, n_alive, [
+                    self.launch(self.k_bounce, n_alive, [
                         accel, sf, _mix(seed, BOUNCE, seg), _mix(seed, BOUNCE_GROUP, seg), coherent,
                         p.cone_angle, p.rr_depth, rr_power, block.pos, block.dir, block.power, block.prim,
                         block.flags, block.id])

@@ -111,95 +111,101 @@ def apply_photon_hits(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtyp
     photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, power, prim, flags, i)
 
 
-@wp.kernel
-def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
-                   rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3),
-                   power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
-                   flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
-    """Scatter every live photon once at its hit (in place); the next trace follows it."""
-    i = wp.tid()
-    f = flags[i]
-    if photon_state(f) == DEAD:
-        return
-    pid = ids[i]
-    rng = wp.rand_init(seed, pid)
-    hit = prim[i]
-    p = xyz(pos[i])
-    ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
-    n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
-    d = dir[i]
-    mat = sf.tri_material[hit]
-    kind = sf.mat_kind[mat]
-    cos_i = -wp.dot(n, d)                      # > 0 on the (shading) front side
-    pw = power[i]
-    wo = wp.vec3(0.0)
-    path_bit = f & DIFFUSE_BIT                 # the photon's class bit, set by its first diffuse bounce
-    if kind == DIFFUSE:
-        path_bit = DIFFUSE_BIT
-        ns = n
-        if cos_i < 0.0:
-            ns = -n                            # two-sided: the side the photon arrived on
-        xi1 = wp.randf(rng)
-        xi2 = wp.randf(rng)
-        u0 = float(0.0)
-        v0 = float(0.0)
-        if coherent != 0:
-            g = wp.rand_init(group_seed, pid // GROUP)
-            u0 = wp.randf(g)
-            v0 = wp.randf(g)
-        uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
-        wo = wp.normalize(onb_from(ns, cosine_hemisphere(uv[0], uv[1])))
-        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
-        pw = wp.cw_mul(pw, alb)  # f cos / pdf = albedo
-    elif kind == MIRROR:
-        ns = n
-        if cos_i < 0.0:
-            ns = -n
-        wo = reflect(d, ns)
-        pw = wp.cw_mul(pw, wp.cw_mul(sf.mat_albedo[mat], fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
-    elif kind == DIELECTRIC:
-        fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
-        if wp.randf(rng) < fr[0]:
-            wo = reflect(d, n)
-        else:
-            wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
-        # lobe chosen with its Fresnel probability: the weight is 1
-    else:
-        # engine/materials' BSDFs, sampled in importance mode; a non-Dirac lobe makes the path
-        # "diffuse" for the photon classes (Dirac lobes alone count as specular for the caustic map)
-        nb = n
-        if cos_i < 0.0 and sf.mat_twosided[mat] != 0:
-            nb = -n
-        bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
-        wo = world_dir(bs.wo, nb)
-        pw = wp.cw_mul(pw, bs.weight)
-        if not lobe_is_delta(bs.lobe):
+@functools.cache
+def bounce_kernel(glossy: bool):
+    """bounce_photons, with engine/materials' BSDF sampling compiled in only for a scene that
+    has a rough or layered BSDF (it would more than triple the kernel's registers)."""
+    @wp.kernel(module="unique")
+    def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
+                       rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3),
+                       power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                       flags: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
+        """Scatter every live photon once at its hit (in place); the next trace follows it."""
+        i = wp.tid()
+        f = flags[i]
+        if photon_state(f) == DEAD:
+            return
+        pid = ids[i]
+        rng = wp.rand_init(seed, pid)
+        hit = prim[i]
+        p = xyz(pos[i])
+        ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+        n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
+        d = dir[i]
+        mat = sf.tri_material[hit]
+        kind = sf.mat_kind[mat]
+        cos_i = -wp.dot(n, d)                      # > 0 on the (shading) front side
+        pw = power[i]
+        wo = wp.vec3(0.0)
+        path_bit = f & DIFFUSE_BIT                 # the photon's class bit, set by its first diffuse bounce
+        if kind == DIFFUSE:
             path_bit = DIFFUSE_BIT
-        if bs.pdf <= 0.0:
-            pw = wp.vec3(0.0)
-    if sf.nrm.has != 0:
-        # Veach's adjoint BSDF for shading normals, |cos_s(wi) cos_g(wo) / (cos_s(wo) cos_g(wi))|
-        # (Mitsuba's ptracer), and its leak test on wo; a stored (diffuse) photon's power
-        # already carries cos_s(wi) / cos_g(wi) (photon_hit).
-        cgo = wp.dot(ng, wo)
-        cso = wp.dot(n, wo)
-        if cgo * cso <= 0.0:
-            pw = wp.vec3(0.0)
-        elif photon_state(f) == STORED:
-            pw = pw * (cgo / cso)
-        else:
-            pw = pw * wp.abs(cos_i * cgo / (cso * wp.dot(ng, d)))
-    seg = photon_segments(f)
-    state = FLIGHT
-    if seg >= rr_depth:
-        q = wp.min(wp.max(pw[0], wp.max(pw[1], pw[2])) / rr_power, 0.95)
-        if wp.randf(rng) >= q:
+            ns = n
+            if cos_i < 0.0:
+                ns = -n                            # two-sided: the side the photon arrived on
+            xi1 = wp.randf(rng)
+            xi2 = wp.randf(rng)
+            u0 = float(0.0)
+            v0 = float(0.0)
+            if coherent != 0:
+                g = wp.rand_init(group_seed, pid // GROUP)
+                u0 = wp.randf(g)
+                v0 = wp.randf(g)
+            uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
+            wo = wp.normalize(onb_from(ns, cosine_hemisphere(uv[0], uv[1])))
+            alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
+            pw = wp.cw_mul(pw, alb)  # f cos / pdf = albedo
+        elif kind == MIRROR:
+            ns = n
+            if cos_i < 0.0:
+                ns = -n
+            wo = reflect(d, ns)
+            pw = wp.cw_mul(pw, wp.cw_mul(sf.mat_albedo[mat], fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+        elif kind == DIELECTRIC:
+            fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+            if wp.randf(rng) < fr[0]:
+                wo = reflect(d, n)
+            else:
+                wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
+            # lobe chosen with its Fresnel probability: the weight is 1
+        elif wp.static(glossy):
+            # engine/materials' BSDFs, sampled in importance mode; a non-Dirac lobe makes the path
+            # "diffuse" for the photon classes (Dirac lobes alone count as specular for the caustic map)
+            nb = n
+            if cos_i < 0.0 and sf.mat_twosided[mat] != 0:
+                nb = -n
+            bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+            wo = world_dir(bs.wo, nb)
+            pw = wp.cw_mul(pw, bs.weight)
+            if not lobe_is_delta(bs.lobe):
+                path_bit = DIFFUSE_BIT
+            if bs.pdf <= 0.0:
+                pw = wp.vec3(0.0)
+        if sf.nrm.has != 0:
+            # Veach's adjoint BSDF for shading normals, |cos_s(wi) cos_g(wo) / (cos_s(wo) cos_g(wi))|
+            # (Mitsuba's ptracer), and its leak test on wo; a stored (diffuse) photon's power
+            # already carries cos_s(wi) / cos_g(wi) (photon_hit).
+            cgo = wp.dot(ng, wo)
+            cso = wp.dot(n, wo)
+            if cgo * cso <= 0.0:
+                pw = wp.vec3(0.0)
+            elif photon_state(f) == STORED:
+                pw = pw * (cgo / cso)
+            else:
+                pw = pw * wp.abs(cos_i * cgo / (cso * wp.dot(ng, d)))
+        seg = photon_segments(f)
+        state = FLIGHT
+        if seg >= rr_depth:
+            q = wp.min(wp.max(pw[0], wp.max(pw[1], pw[2])) / rr_power, 0.95)
+            if wp.randf(rng) >= q:
+                state = DEAD
+            else:
+                pw = pw / q
+        if wp.max(pw[0], wp.max(pw[1], pw[2])) <= 0.0:
             state = DEAD
-        else:
-            pw = pw / q
-    if wp.max(pw[0], wp.max(pw[1], pw[2])) <= 0.0:
-        state = DEAD
-    pos[i] = with_segments(offset_origin(p, ng, wo, sf.eps), seg)
-    dir[i] = wo
-    power[i] = pw
-    flags[i] = make_flags(seg, state) | path_bit
+        pos[i] = with_segments(offset_origin(p, ng, wo, sf.eps), seg)
+        dir[i] = wo
+        power[i] = pw
+        flags[i] = make_flags(seg, state) | path_bit
+
+    return bounce_photons

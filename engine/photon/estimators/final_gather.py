@@ -26,60 +26,73 @@ import warp as wp
 
 from ...traversal.common import KdAccel, Side
 from ...materials import bsdf_sample, lobe_is_delta
-from ..bsdf import Surfaces, cosine_hemisphere, local_dir, offset_origin, onb_from, world_dir
-from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit, pixel_slot, write_visible_point
+from ..bsdf import Surfaces, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from, world_dir
+from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
 from ..seeds import GATHER_RAYS, GATHER_SEQUENCE, mix
-from .nee import ShadowRays, check_caustic_radius, check_light_samples, shadow_rays_setup
+from .nee import ShadowRays, check_caustic_radius, check_light_samples
 from .registry import Estimator, EstimatorParams, register
 
 MAX_GATHER_RAYS = 4096
 
 
-@wp.func
-def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
-                 vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                 vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
-    """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
-    v % spp of pixel slot v // spp), cosine-distributed about its normal at a Lambertian point,
-    drawn from its BSDF's non-Dirac lobes elsewhere (a Dirac lobe's sample ends the ray: the
-    point stands for the rest of its BSDF, engine/photon/eye.py)."""
-    s = EyePath()
-    s.wo = wp.vec4(0.0, 0.0, 0.0, -1.0)
-    v = i // rays
-    ms = vp_max_seg[v]
-    if ms < 2:  # no visible point, or no room for a gather segment and a photon segment
-        s.done = 1
-        return s
-    k = i - v * rays
-    u = r4_pair(render_sample(v, spp, pass_k) * rays + k, seq_seed, v // spp)
-    n = vp_nrm[v]
-    s.rng = wp.rand_init(seed, i)  # the path's own choices beyond the gather ray
-    s.e = max_depth - ms + 1       # the eye's segments to x, and this one
-    wo = vp_wo[v]
-    mat = int(wo[3])
-    if mat < 0:
-        s.d = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
-        s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
-    else:
-        rng = s.rng
-        bs = bsdf_sample(sf.bsdf, mat, local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), wp.randf(rng),
-                         wp.vec2(u[0], u[1]), 0)
-        s.rng = rng
-        if bs.pdf <= 0.0 or lobe_is_delta(bs.lobe):
+@functools.cache
+def gather_start_func(glossy: bool):
+    """gather_start, with BSDF sampling at non-Lambertian points compiled in only for a scene
+    that has them (engine/photon/bsdf.non_lambertian)."""
+    @wp.func
+    def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
+                     vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
+                     vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
+        """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
+        v % spp of pixel slot v // spp), cosine-distributed about its normal at a Lambertian point,
+        drawn from its BSDF's non-Dirac lobes elsewhere (a Dirac lobe's sample ends the ray: the
+        point stands for the rest of its BSDF, engine/photon/eye.py)."""
+        s = EyePath()
+        s.wo = wp.vec4(0.0, 0.0, 0.0, -1.0)
+        v = i // rays
+        ms = vp_max_seg[v]
+        if ms < 2:  # no visible point, or no room for a gather segment and a photon segment
             s.done = 1
             return s
-        s.d = world_dir(bs.wo, n)
-        s.w = wp.cw_mul(vp_weight[v], bs.weight) / float(rays)
-    s.o = offset_origin(vp_pos[v], n, s.d, sf.eps)
-    return s
+        k = i - v * rays
+        u = r4_pair(render_sample(v, spp, pass_k) * rays + k, seq_seed, v // spp)
+        n = vp_nrm[v]
+        s.rng = wp.rand_init(seed, i)  # the path's own choices beyond the gather ray
+        s.e = max_depth - ms + 1       # the eye's segments to x, and this one
+        wo = vp_wo[v]
+        mat = int(wo[3])
+        lambertian = mat < 0
+        if wp.static(glossy):
+            if not lambertian:
+                rng = s.rng
+                bs = bsdf_sample(sf.bsdf, mat, local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), wp.randf(rng),
+                                 wp.vec2(u[0], u[1]), 0)
+                s.rng = rng
+                if bs.pdf <= 0.0 or lobe_is_delta(bs.lobe):
+                    s.done = 1
+                    return s
+                s.d = world_dir(bs.wo, n)
+                s.w = wp.cw_mul(vp_weight[v], bs.weight) / float(rays)
+        else:
+            lambertian = True
+        if lambertian:
+            s.d = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
+            s.w = vp_weight[v] * (wp.pi / float(rays))  # path weight * f * pi / N = path weight * albedo / N
+        s.o = offset_origin(vp_pos[v], n, s.d, sf.eps)
+        return s
+
+    return gather_start
 
 
 @functools.cache
-def gather_rays_kernel(walk):
+def gather_rays_kernel(walk, glossy: bool, envmap: bool = False):
     """The uber layout: start, follow and end every gather ray in one kernel."""
+    start = gather_start_func(glossy)
+    eye_hit = eye_hit_func(glossy, envmap)
+
     @wp.kernel(module="unique")
     def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
                           seq_seed: int, seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3),
@@ -89,7 +102,7 @@ def gather_rays_kernel(walk):
                           gp_wo: wp.array(dtype=wp.vec4), gp_weight: wp.array(dtype=wp.vec3),
                           gp_max_seg: wp.array(dtype=wp.int32), gp_acc: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        s = gather_start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
+        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
                          vp_max_seg)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
@@ -102,21 +115,27 @@ def gather_rays_kernel(walk):
     return trace_gather_rays
 
 
-@wp.kernel
-def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
-                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                      vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                      paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
-                      t_max: wp.array(dtype=wp.float32)):
-    """Split and multipass layouts: start every gather ray; its first segment as a ray."""
-    i = wp.tid()
-    s = gather_start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg)
-    paths[i] = s
-    o[i] = s.o
-    d[i] = s.d
-    t_max[i] = 3.0e38
-    if s.done != 0:
-        t_max[i] = 0.0
+@functools.cache
+def gather_begin_kernel(glossy: bool):
+    start = gather_start_func(glossy)
+
+    @wp.kernel(module="unique")
+    def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
+                          vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
+                          vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                          paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                          t_max: wp.array(dtype=wp.float32)):
+        """Split and multipass layouts: start every gather ray; its first segment as a ray."""
+        i = wp.tid()
+        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg)
+        paths[i] = s
+        o[i] = s.o
+        d[i] = s.d
+        t_max[i] = 3.0e38
+        if s.done != 0:
+            t_max[i] = 0.0
+
+    return gather_rays_begin
 
 
 @wp.kernel
@@ -157,6 +176,7 @@ class FinalGather(Estimator):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
         self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf)
+        self.glossy = non_lambertian(runner.tracer.scene)
         self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
             dev = runner.device
@@ -173,18 +193,18 @@ class FinalGather(Estimator):
         common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
                   mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg]
         if runner.layout is None:
-            runner.launch(gather_rays_kernel(runner.walk), gp.n, [
+            runner.launch(gather_rays_kernel(runner.walk, *runner.eye_flags), gp.n, [
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.wo, gp.weight, gp.max_seg,
                 gp.acc])
         else:
-            runner.launch(gather_rays_begin, gp.n, [
+            runner.launch(gather_begin_kernel(self.glossy), gp.n, [
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])
             runner.follow_in_layout(self.paths, self.ray_o, self.ray_d, self.ray_tmax, gp)
             gp.acc.zero_()
 
     def kernels(self, runner) -> list:
-        return [shadow_rays_setup, gather_rays_begin, *runner.ray_kernels("any"),
-                *([gather_rays_kernel(runner.walk)] if runner.layout is None else [])]
+        return [self.shadow.k_setup, gather_begin_kernel(self.glossy), *runner.ray_kernels("any"),
+                *([gather_rays_kernel(runner.walk, *runner.eye_flags)] if runner.layout is None else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         f = self.params.caustic_radius

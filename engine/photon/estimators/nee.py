@@ -20,6 +20,7 @@ photons of the one map); with caustic_radius 1 they give the same image up to fl
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import warp as wp
@@ -28,7 +29,7 @@ from ...direct import light_sample_at, light_slots, upload_shading
 from ...direct import SceneShading
 from ...materials import ROUGHDIELECTRIC
 from ...scene.normals import offset_origin
-from ..bsdf import photon_bsdf
+from ..bsdf import non_lambertian, photon_bsdf
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -39,48 +40,55 @@ from .registry import Estimator, EstimatorParams, register
 MAX_LIGHT_SAMPLES = 1024
 
 
-@wp.kernel
-def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
-                      seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                      vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
-                      vp_max_seg: wp.array(dtype=wp.int32),
-                      o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
-                      contrib: wp.array(dtype=wp.vec3)):
-    """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings.
-    Point i is eye sample i of pass pass_k (slot i % spp of pixel i // spp); its light samples
-    are points of the pixel's R3 sequence over the render (engine/photon/qmc.py), one per
-    (eye sample, slot), as its position is a point of the pixel's R2 sequence."""
-    i = wp.tid()
-    base = i * slots
-    if vp_max_seg[i] <= 0:  # no visible point, or no segment left for the light
+@functools.cache
+def shadow_setup_kernel(glossy: bool):
+    """shadow_rays_setup, with the BSDF evaluation of non-Lambertian points compiled in only
+    for a scene that has them (engine/photon/bsdf.non_lambertian)."""
+    @wp.kernel(module="unique")
+    def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
+                          seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                          vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_max_seg: wp.array(dtype=wp.int32),
+                          o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
+                          contrib: wp.array(dtype=wp.vec3)):
+        """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings.
+        Point i is eye sample i of pass pass_k (slot i % spp of pixel i // spp); its light samples
+        are points of the pixel's R3 sequence over the render (engine/photon/qmc.py), one per
+        (eye sample, slot), as its position is a point of the pixel's R2 sequence."""
+        i = wp.tid()
+        base = i * slots
+        if vp_max_seg[i] <= 0:  # no visible point, or no segment left for the light
+            for s in range(slots):
+                t_max[base + s] = 0.0
+                contrib[base + s] = wp.vec3(0.0)
+            return
+        n = vp_nrm[i]
+        po = vp_pos[i] + n * sh.eps
+        fw = vp_weight[i]  # path weight * f (Lambertian), or the path weight (f evaluated here)
+        wo = vp_wo[i]
+        mat = int(wo[3])
+        both = int(0)
+        if wp.static(glossy):
+            if mat >= 0:
+                if sh.bsdf.kind[mat] == ROUGHDIELECTRIC:
+                    both = 1  # light through the surface counts too
+        first = render_sample(i, spp, pass_k) * slots
         for s in range(slots):
-            t_max[base + s] = 0.0
-            contrib[base + s] = wp.vec3(0.0)
-        return
-    n = vp_nrm[i]
-    po = vp_pos[i] + n * sh.eps
-    fw = vp_weight[i]  # path weight * f (Lambertian), or the path weight (f evaluated here)
-    wo = vp_wo[i]
-    mat = int(wo[3])
-    both = int(0)
-    if mat >= 0:
-        if sh.bsdf.kind[mat] == ROUGHDIELECTRIC:
-            both = 1  # light through the surface counts too
-    first = render_sample(i, spp, pass_k) * slots
-    for s in range(slots):
-        wi, tm, le, w, _pdf = light_sample_at(accel, sh, s, light_samples, po, n,
-                                              r3_sample(first + s, seq_seed, i // spp), both)
-        o[base + s] = offset_origin(vp_pos[i], n, wi, sh.eps)
-        d[base + s] = wi
-        t_max[base + s] = tm
-        c = wp.vec3(0.0)
-        if tm > 0.0:
-            if mat < 0:
+            wi, tm, le, w, _pdf = light_sample_at(accel, sh, s, light_samples, po, n,
+                                                  r3_sample(first + s, seq_seed, i // spp), both)
+            o[base + s] = offset_origin(vp_pos[i], n, wi, sh.eps)
+            d[base + s] = wi
+            t_max[base + s] = tm
+            c = wp.vec3(0.0)
+            if tm > 0.0:
                 c = wp.cw_mul(fw, le) * w
-            else:
-                f = photon_bsdf(sh.bsdf, mat, n, wp.vec3(wo[0], wo[1], wo[2]), -wi)  # f for light from wi
-                c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
-        contrib[base + s] = c
+                if wp.static(glossy):
+                    if mat >= 0:
+                        f = photon_bsdf(sh.bsdf, mat, n, wp.vec3(wo[0], wo[1], wo[2]), -wi)  # f for light from wi
+                        c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
+            contrib[base + s] = c
+
+    return shadow_rays_setup
 
 
 @wp.kernel
@@ -109,6 +117,7 @@ class ShadowRays:
     def __init__(self, runner, n_points: int, light_samples: int):
         self.runner = runner
         self.sh = upload_shading(runner.tracer.scene, runner.device)
+        self.k_setup = shadow_setup_kernel(non_lambertian(runner.tracer.scene))
         self.light_samples = int(light_samples)
         self.slots = light_slots(self.sh, self.light_samples)
         n = n_points * self.slots
@@ -123,7 +132,7 @@ class ShadowRays:
         if self.slots == 0:
             return
         r = self.runner
-        r.launch(shadow_rays_setup, points.n, [
+        r.launch(self.k_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
             r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.weight, points.max_seg, self.o,
             self.d,
@@ -170,7 +179,7 @@ class Nee(Estimator):
         self.caustic_map = self.params.caustic_map and caustics_possible(runner.tracer.scene)
 
     def kernels(self, runner) -> list:
-        return [shadow_rays_setup, *runner.ray_kernels("any")]
+        return [self.shadow.k_setup, *runner.ray_kernels("any")]
 
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)

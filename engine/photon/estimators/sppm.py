@@ -31,7 +31,7 @@ from ...errors import PhotonbenchError
 from ..eye import pixel_slot
 from ..index.base import MapSpec
 from ..record import ALL_CLASSES, class_mask
-from .nee import ShadowRays, check_light_samples, shadow_rays_setup
+from .nee import ShadowRays, check_light_samples
 from .registry import Estimator, EstimatorParams, register
 
 
@@ -133,7 +133,7 @@ class Sppm(Estimator):
         self.flux.zero_()
 
     def kernels(self, runner) -> list:
-        return [sppm_update, *([shadow_rays_setup, *runner.ray_kernels("any")] if self.params.nee else [])]
+        return [sppm_update, *([self.shadow.k_setup, *runner.ray_kernels("any")] if self.params.nee else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         classes = class_mask("caustic", "indirect") if self.params.nee else ALL_CLASSES

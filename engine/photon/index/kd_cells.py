@@ -14,6 +14,7 @@ radius, in consecutive key ranges of the one sort (engine/photon/index/base.py).
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -22,6 +23,7 @@ import warp as wp
 from ...accel.kdtree import node_boxes
 from ...traversal.common import LEAF, stack_int
 from ...materials import BsdfTable
+from ..bsdf import non_lambertian
 from ..gather import photon_counts, photon_gathered, point_sided
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import PhotonIndex, register
@@ -129,107 +131,121 @@ def kd_cells_keys(cells: KdCells, classes: int, pos: wp.array(dtype=wp.vec4), fl
         keys[i] = cells.leaf_base[leaf] + (cz * dm[1] + cy) * dm[0] + cx
 
 
-@wp.func
-def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
-                   radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
-                   ph_power: wp.array(dtype=wp.vec3)):
-    """(summed power, count) of the map's photons that count for the point (x, nv; its eye
-    direction and material wo) within radius."""
-    r2 = radius * radius
-    sided = point_sided(tab, wo)
-    pad = radius * 1.0001  # the box is a hair larger than the sphere: no photon is lost to rounding
-    qlo = x - wp.vec3(pad)
-    qhi = x + wp.vec3(pad)
-    total = wp.vec3(0.0)
-    count = int(0)
-    stack = stack_int()
-    sp = int(0)
-    node = int(0)
-    while True:
-        info = cells.node_info[node]
-        if (info & 3) != LEAF:
-            axis = info & 3
-            child = info >> 2
-            split = cells.node_split[node]
-            go_lo = qlo[axis] < split
-            go_hi = qhi[axis] >= split
-            if go_lo and go_hi:
-                stack[sp] = child + 1
-                sp += 1
-                node = child
-            elif go_lo:
-                node = child
-            else:
-                node = child + 1
-            continue
-        leaf = info >> 2
-        lo = cells.leaf_lo[leaf]
-        sc = cells.leaf_scale[leaf]
-        dm = cells.leaf_dims[leaf]
-        base = cells.leaf_base[leaf]
-        x0 = cell_coord(lo[0], sc[0], dm[0], qlo[0])
-        x1 = cell_coord(lo[0], sc[0], dm[0], qhi[0])
-        y0 = cell_coord(lo[1], sc[1], dm[1], qlo[1])
-        y1 = cell_coord(lo[1], sc[1], dm[1], qhi[1])
-        z0 = cell_coord(lo[2], sc[2], dm[2], qlo[2])
-        z1 = cell_coord(lo[2], sc[2], dm[2], qhi[2])
-        for cz in range(z0, z1 + 1):
-            for cy in range(y0, y1 + 1):
-                # Cells x0..x1 of a row are consecutive keys, so their photons are one run
-                # of the sorted list: two offsets per row instead of two per cell.
-                row = base + (cz * dm[1] + cy) * dm[0]
-                for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
-                    if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j, sided) != 0:
-                        total += photon_gathered(tab, nv, wo, ph_dir, ph_power, j)
-                        count += 1
-        if sp == 0:
-            break
-        sp -= 1
-        node = stack[sp]
-    return total, count
+@functools.cache
+def gather_kernels(glossy: bool):
+    """The gathers (fixed radius, counted) of a scene with (glossy) or without non-Lambertian
+    BSDFs: without, the per-photon BSDF evaluation is not compiled in (it would more than
+    double the kernels' registers for nothing)."""
+    @wp.func
+    def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
+                       radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
+                       ph_power: wp.array(dtype=wp.vec3)):
+        """(summed power, count) of the map's photons that count for the point (x, nv; its eye
+        direction and material wo) within radius."""
+        r2 = radius * radius
+        sided = int(1)
+        if wp.static(glossy):
+            sided = point_sided(tab, wo)
+        pad = radius * 1.0001  # the box is a hair larger than the sphere: no photon is lost to rounding
+        qlo = x - wp.vec3(pad)
+        qhi = x + wp.vec3(pad)
+        total = wp.vec3(0.0)
+        count = int(0)
+        stack = stack_int()
+        sp = int(0)
+        node = int(0)
+        while True:
+            info = cells.node_info[node]
+            if (info & 3) != LEAF:
+                axis = info & 3
+                child = info >> 2
+                split = cells.node_split[node]
+                go_lo = qlo[axis] < split
+                go_hi = qhi[axis] >= split
+                if go_lo and go_hi:
+                    stack[sp] = child + 1
+                    sp += 1
+                    node = child
+                elif go_lo:
+                    node = child
+                else:
+                    node = child + 1
+                continue
+            leaf = info >> 2
+            lo = cells.leaf_lo[leaf]
+            sc = cells.leaf_scale[leaf]
+            dm = cells.leaf_dims[leaf]
+            base = cells.leaf_base[leaf]
+            x0 = cell_coord(lo[0], sc[0], dm[0], qlo[0])
+            x1 = cell_coord(lo[0], sc[0], dm[0], qhi[0])
+            y0 = cell_coord(lo[1], sc[1], dm[1], qlo[1])
+            y1 = cell_coord(lo[1], sc[1], dm[1], qhi[1])
+            z0 = cell_coord(lo[2], sc[2], dm[2], qlo[2])
+            z1 = cell_coord(lo[2], sc[2], dm[2], qhi[2])
+            for cz in range(z0, z1 + 1):
+                for cy in range(y0, y1 + 1):
+                    # Cells x0..x1 of a row are consecutive keys, so their photons are one run
+                    # of the sorted list: two offsets per row instead of two per cell.
+                    row = base + (cz * dm[1] + cy) * dm[0]
+                    for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
+                        if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j, sided) != 0:
+                            if wp.static(glossy):
+                                total += photon_gathered(tab, nv, wo, ph_dir, ph_power, j)
+                            else:
+                                total += ph_power[j]
+                            count += 1
+            if sp == 0:
+                break
+            sp -= 1
+            node = stack[sp]
+        return total, count
 
 
-@wp.kernel
-def gather_kd_cells(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                    vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                    vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
-                    ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
-                    radius: float, inv_area: float):
-    i = wp.tid()
-    max_seg = vp_max_seg[i]
-    if max_seg <= 0:
-        return
-    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, radius, ph_pos, ph_dir,
-                                  ph_power)
-    vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
+    @wp.kernel(module="unique")
+    def gather_kd_cells(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
+                        vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                        vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
+                        ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
+                        radius: float, inv_area: float):
+        i = wp.tid()
+        max_seg = vp_max_seg[i]
+        if max_seg <= 0:
+            return
+        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, radius, ph_pos, ph_dir,
+                                      ph_power)
+        vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
-@wp.kernel
-def gather_kd_cells_counted(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
-                            vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                            vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                            vp_radius: wp.array(dtype=wp.float32), vp_count: wp.array(dtype=wp.int32),
-                            vp_flux: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
-                            ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    max_seg = vp_max_seg[i]
-    if max_seg <= 0:
-        return
-    total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, vp_radius[i], ph_pos, ph_dir,
-                                  ph_power)
-    vp_count[i] = vp_count[i] + count
-    vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
+    @wp.kernel(module="unique")
+    def gather_kd_cells_counted(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
+                                vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
+                                vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                                vp_radius: wp.array(dtype=wp.float32), vp_count: wp.array(dtype=wp.int32),
+                                vp_flux: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
+                                ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3)):
+        i = wp.tid()
+        max_seg = vp_max_seg[i]
+        if max_seg <= 0:
+            return
+        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], tab, max_seg, vp_radius[i], ph_pos, ph_dir,
+                                      ph_power)
+        vp_count[i] = vp_count[i] + count
+        vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
+
+    return gather_kd_cells, gather_kd_cells_counted
 
 
 @register
 class KdCellsIndex(PhotonIndex):
     """The paper's index: the geometry's kd-tree leaves cut into radius-sized cells."""
     name = "kd-cells"
-    KERNELS = (kd_cells_keys,)  # the module of the keys and gathers
+    KERNELS = (kd_cells_keys,)  # the module of the keys (the gathers: gather_kernels)
     HOST_LAYOUTS = 4  # host layouts kept (radius -> cells); a shrinking radius never returns
 
     def __init__(self, tracer, cell_factor: float = 1.0, cut_factor: float = 0.0):
         super().__init__(tracer, cell_factor, cut_factor)
+        self.gathers = gather_kernels(non_lambertian(tracer.scene))
+        self.kernels = (*self.kernels, *self.gathers)
         self.tree = tracer.tree
         self._layouts: dict[float, dict] = {}
         self.map_cells: list[KdCells] = []
@@ -306,13 +322,13 @@ class KdCellsIndex(PhotonIndex):
             self.launch(kd_cells_keys, n, [c, int(m.classes), block.pos, block.flags, block.sort_keys])
 
     def gather(self, points, block, radius: float, m: int = 0):
-        self.launch(gather_kd_cells, points.n, [self.map_cells[m], points.tab, points.pos, points.nrm, points.wo,
+        self.launch(self.gathers[0], points.n, [self.map_cells[m], points.tab, points.pos, points.nrm, points.wo,
                                                  points.weight, points.max_seg, points.acc, block.pos, block.dir,
                                                  block.power,
                                                  float(radius), 1.0 / (math.pi * radius * radius)])
 
     def gather_counted(self, points, radii, count, flux, block, m: int = 0):
-        self.launch(gather_kd_cells_counted, points.n, [self.map_cells[m], points.tab, points.pos, points.nrm,
+        self.launch(self.gathers[1], points.n, [self.map_cells[m], points.tab, points.pos, points.nrm,
                                                          points.wo, points.weight, points.max_seg, radii, count,
                                                          flux, block.pos, block.dir, block.power])
 
