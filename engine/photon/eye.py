@@ -273,18 +273,24 @@ def eye_kernel(walk, glossy: bool = False, envmap: bool = False):
     return trace_eye
 
 
-@wp.kernel
-def eye_begin(cam: CameraParams, spp: int, seed: int, pass_k: int, seq_seed: int, paths: wp.array(dtype=EyePath),
-              o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
-    """Split and multipass layouts: start every path; its first segment as a ray."""
-    i = wp.tid()
-    s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
+@wp.func
+def first_ray(s: EyePath, i: int, paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3),
+              d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: path i and its first segment as a ray (none once done)."""
     paths[i] = s
     o[i] = s.o
     d[i] = s.d
     t_max[i] = 3.0e38
     if s.done != 0:
         t_max[i] = 0.0
+
+
+@wp.kernel
+def eye_begin(cam: CameraParams, spp: int, seed: int, pass_k: int, seq_seed: int, paths: wp.array(dtype=EyePath),
+              o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32)):
+    """Split and multipass layouts: start every path; its first segment as a ray."""
+    i = wp.tid()
+    first_ray(eye_start(cam, i, spp, seed, pass_k, seq_seed), i, paths, o, d, t_max)
 
 
 @functools.cache

@@ -150,6 +150,18 @@ def attribute_lookup(corners: np.ndarray, bary: np.ndarray, filt: int) -> np.nda
 
 
 # -- conversion from Mitsuba ---------------------------------------------------------------
+def mitsuba_reflectance(mi, bsdf, uv: np.ndarray) -> np.ndarray:
+    """Mitsuba's own diffuse reflectance of a loaded BSDF at texture coordinates uv (N,2): the
+    probes every converted texture is checked against."""
+    want = np.empty((len(uv), 3))
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    for i, (u, v) in enumerate(uv):
+        si.uv = mi.Point2f(float(u), float(v))
+        want[i] = np.array(bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)[:3]
+    return want
+
+
 def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarray, int, int, np.ndarray]:
     """A diffuse BSDF's bitmap reflectance -> (texels (H,W,3) float32 linear, wrap, filter,
     to_uv (3,3)), checked against Mitsuba's own evaluation."""
@@ -174,12 +186,7 @@ def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarra
                         / [w, h]])  # texel centres, where bilinear = nearest = the texel
     inv = np.linalg.inv(to_uv)
     uv = q @ inv[:2, :2].T + inv[:2, 2]
-    want = np.empty((len(uv), 3))
-    si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(0, 0, 1)
-    for i, (u, v) in enumerate(uv):
-        si.uv = mi.Point2f(float(u), float(v))
-        want[i] = np.array(bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)[:3]
+    want = mitsuba_reflectance(mi, bsdf, uv)
     best = None
     for fname, filt in FILTERS.items():
         for wname, wrap in WRAP_MODES.items():
@@ -260,12 +267,7 @@ def convert_checkerboard(mi, bsdf, params, prefix: str, where: str) -> tuple[np.
     except np.linalg.LinAlgError:
         raise SceneError(f"texture of BSDF {where}: the checkerboard's to_uv is singular") from None
     uv = q @ inv[:2, :2].T + inv[:2, 2]
-    want = np.empty((len(uv), 3))
-    si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(0, 0, 1)
-    for i, (u, v) in enumerate(uv):
-        si.uv = mi.Point2f(float(u), float(v))
-        want[i] = np.array(bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)[:3]
+    want = mitsuba_reflectance(mi, bsdf, uv)
     err = float(np.abs(lookup(texels, uv, 0, CHECKERBOARD, to_uv) - want).max())
     if err > 1e-5 * max(1.0, float(np.abs(want).max())):
         raise SceneError(f"texture of BSDF {where}: could not reproduce Mitsuba's checkerboard lookup "

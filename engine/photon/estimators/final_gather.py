@@ -27,7 +27,7 @@ import warp as wp
 from ...traversal.common import KdAccel, Side
 from ...materials import bsdf_sample, lobe_is_delta
 from ..bsdf import Surfaces, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from, world_dir
-from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, pixel_slot, write_visible_point
+from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, first_ray, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
@@ -127,13 +127,8 @@ def gather_begin_kernel(glossy: bool):
                           t_max: wp.array(dtype=wp.float32)):
         """Split and multipass layouts: start every gather ray; its first segment as a ray."""
         i = wp.tid()
-        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg)
-        paths[i] = s
-        o[i] = s.o
-        d[i] = s.d
-        t_max[i] = 3.0e38
-        if s.done != 0:
-            t_max[i] = 0.0
+        first_ray(start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
+                        vp_max_seg), i, paths, o, d, t_max)
 
     return gather_rays_begin
 
