@@ -310,6 +310,14 @@ def depth_first_order(tree: KdTree) -> KdTree:
 
 # ----------------------------------------------------------------------------- what every builder shares
 
+def builder_params(params) -> "KdParams":
+    """A builder's parameters: KdParams as given, defaults for None, anything else refused."""
+    p = KdParams() if params is None else params
+    if not isinstance(p, KdParams):
+        raise TypeError(f"params must be KdParams or None (use KdParams.from_params for dicts), got {type(p)}")
+    return p
+
+
 def check_input(v0, v1, v2) -> np.ndarray:
     """(N, 3, 3) float32 triangles from v0, v1, v2, checked (shapes, finite, int32-indexable)."""
     V = [np.asarray(v) for v in (v0, v1, v2)]

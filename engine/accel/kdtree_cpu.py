@@ -52,7 +52,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .kdtree import LEAF, KdParams, KdTree, check_input, depth_first_order, half_area, register_builder, tree_stats
+from .kdtree import LEAF, KdParams, KdTree, check_input, builder_params, depth_first_order, half_area, register_builder, tree_stats
 
 __all__ = ["build_kdtree"]
 
@@ -483,9 +483,7 @@ def build_kdtree(v0, v1, v2, params: KdParams | None = None, progress: bool = Fa
     """v0, v1, v2: float32 (N,3) triangle vertices, world space (degenerate triangles were already dropped).
     Runs on the host whatever `device` says (it is there for the registry's common signature)."""
     t_start = time.perf_counter()
-    p = KdParams() if params is None else params
-    if not isinstance(p, KdParams):
-        raise TypeError(f"params must be KdParams or None (use KdParams.from_params for dicts), got {type(p)}")
+    p = builder_params(params)
     T = check_input(v0, v1, v2)
     N = T.shape[0]
     T64 = T.astype(np.float64)

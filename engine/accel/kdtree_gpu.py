@@ -43,7 +43,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError
-from .kdtree import LEAF, KdParams, KdTree, check_input, depth_first_order, params_stat, register_builder, tree_stats
+from .kdtree import LEAF, KdParams, KdTree, check_input, builder_params, depth_first_order, params_stat, register_builder, tree_stats
 from .kdtree_cpu import EPS_REL
 from .kdtree_gpu_funcs import (Poly, child_box, clip_plane, f2u, half_area, next_down_low, next_up_low, side_bounds,
                                u2f, with_axis)
@@ -488,9 +488,7 @@ def build_kdtree_gpu(v0, v1, v2, params: KdParams | None = None, device=None, pr
     space, degenerate triangles already dropped. device: a Warp device (None: the first CUDA
     device, else the CPU). The tree comes back in host memory, like build_kdtree's."""
     t_start = time.perf_counter()
-    p = KdParams() if params is None else params
-    if not isinstance(p, KdParams):
-        raise TypeError(f"params must be KdParams or None (use KdParams.from_params for dicts), got {type(p)}")
+    p = builder_params(params)
     T = check_input(v0, v1, v2)
     N = T.shape[0]
     dev = _resolve(device)

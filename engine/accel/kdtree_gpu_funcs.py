@@ -128,6 +128,14 @@ def with_axis(v: wp.vec3, k: int, x: wp.float32) -> wp.vec3:
 
 
 @wp.func
+def plane_side(P: Poly, i: int, axis: int, c: wp.float64, keep_below: int) -> wp.float64:
+    """Signed distance of vertex i to the plane x[axis] = c, <= 0 on the kept side."""
+    if keep_below == 0:
+        return c - P[i, axis]
+    return P[i, axis] - c
+
+
+@wp.func
 def clip_plane(P: Poly, n: int, axis: int, c: wp.float64, keep_below: int):
     """Sutherland-Hodgman of the polygon P[:n] against x[axis] <= c (keep_below) or >= c
     (kdtree_cpu._clip_plane). A result of more than n + 1 vertices (only through round-off) comes
@@ -139,11 +147,8 @@ def clip_plane(P: Poly, n: int, axis: int, c: wp.float64, keep_below: int):
         j = i + 1
         if j == n:
             j = 0
-        di = P[i, axis] - c
-        dj = P[j, axis] - c
-        if keep_below == 0:
-            di = c - P[i, axis]
-            dj = c - P[j, axis]
+        di = plane_side(P, i, axis, c, keep_below)
+        dj = plane_side(P, j, axis, c, keep_below)
         inside_i = di <= wp.float64(0.0)
         inside_j = dj <= wp.float64(0.0)
         if inside_i:
@@ -176,11 +181,8 @@ def side_bounds(P: Poly, n: int, k: int, c: wp.float64, keep_below: int):
         j = i + 1
         if j == n:
             j = 0
-        di = P[i, k] - c
-        dj = P[j, k] - c
-        if keep_below == 0:
-            di = c - P[i, k]
-            dj = c - P[j, k]
+        di = plane_side(P, i, k, c, keep_below)
+        dj = plane_side(P, j, k, c, keep_below)
         inside_i = di <= wp.float64(0.0)
         if inside_i:
             lo = wp.min(lo, P[i])
