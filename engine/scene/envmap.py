@@ -17,6 +17,8 @@ renderer) and the photons the environment emits.
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import warp as wp
 
@@ -103,6 +105,19 @@ class EnvMap:
 
 
 def upload_envmap(scene, device) -> EnvMap:
+    """The scene's map on the device, built once per (scene, device): the direct-light renderer,
+    the eye paths and the photon lights share it (its CDFs are host work on every texel)."""
+    key = (id(scene), str(device))  # not on the scene itself: it is pickled for the cluster
+    if key not in _UPLOADS:
+        _UPLOADS[key] = _upload_envmap(scene, device)
+        weakref.finalize(scene, _UPLOADS.pop, key, None)
+    return _UPLOADS[key]
+
+
+_UPLOADS: dict = {}
+
+
+def _upload_envmap(scene, device) -> EnvMap:
     e = EnvMap()
     tex = getattr(scene, "env_map", None)
     e.has = int(tex is not None)
@@ -136,10 +151,10 @@ def envmap_power(scene) -> np.ndarray:
     the environment among the photon lights."""
     tex = scene.env_map.astype(np.float64)
     h, w = tex.shape[:2]
-    n = 4 * max(h, w)
-    uu, ww = np.meshgrid((np.arange(2 * n) + 0.5) / (2 * n), (np.arange(n) + 0.5) / n)
+    nu, nw = 2 * w, 2 * h  # the midpoint rule at twice the map's resolution: O(texels), not O(max side^2)
+    uu, ww = np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nw) + 0.5) / nw)
     rgb = lookup(tex, np.stack([uu, ww], -1))
-    d_omega = (2 * np.pi / (2 * n)) * (np.pi / n) * np.sin(np.pi * ww)
+    d_omega = (2 * np.pi / nu) * (np.pi / nw) * np.sin(np.pi * ww)
     return (rgb * d_omega[..., None]).sum((0, 1))
 
 
