@@ -22,7 +22,7 @@ import warp as wp
 from .camera import THINLENS, CameraParams, camera_ray
 from .materials import (ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample, is_delta,
                         lobe_is_delta, upload_bsdf_table)
-from .sampling import coordinate_system, cosine_hemisphere, onb_from
+from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
 from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
@@ -145,6 +145,15 @@ def light_slots(sh: SceneShading, light_samples: int) -> int:
 
 
 @wp.func
+def receiver_cos(n: wp.vec3, wi: wp.vec3, both_sides: int) -> float:
+    """The shading point's cosine towards a light; both_sides: its magnitude (a BSDF that transmits)."""
+    c = wp.dot(n, wi)
+    if both_sides != 0:
+        return wp.abs(c)
+    return c
+
+
+@wp.func
 def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: int, po: wp.vec3, n: wp.vec3,
                     u: wp.vec3, both_sides: int):
     """Shadow-ray sample `slot` of the shading point po (already offset) with normal n, from the
@@ -170,9 +179,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         dist2 = wp.dot(to_l, to_l)
         dist = wp.sqrt(dist2)
         wi = to_l / dist
-        cos_s = wp.dot(n, wi)
-        if both_sides != 0:
-            cos_s = wp.abs(cos_s)
+        cos_s = receiver_cos(n, wi, both_sides)
         if cos_s > 0.0:
             t_max = dist * (1.0 - 1.0e-5)
             le = sh.point_intensity[slot]
@@ -183,9 +190,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
     elif slot < sh.num_points + sh.num_dir:
         k = slot - sh.num_points
         wi = -sh.dir_dir[k]
-        cos_s = wp.dot(n, wi)
-        if both_sides != 0:
-            cos_s = wp.abs(cos_s)
+        cos_s = receiver_cos(n, wi, both_sides)
         if cos_s > 0.0:
             t_max = 3.0e38
             le = sh.dir_irr[k]
@@ -201,9 +206,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         dist2 = wp.dot(to_l, to_l)
         dist = wp.sqrt(dist2)
         wi = to_l / dist
-        cos_s = wp.dot(n, wi)
-        if both_sides != 0:
-            cos_s = wp.abs(cos_s)
+        cos_s = receiver_cos(n, wi, both_sides)
         cos_l = -wp.dot(nl, wi)
         if cos_s > 0.0 and cos_l > 0.0:
             t_max = dist * (1.0 - 1.0e-4)
@@ -213,9 +216,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
     elif sh.envmap.has != 0:
         # the environment map, importance-sampled by luminance (engine/scene/envmap.py)
         wi, pdf = envmap_sample(sh.envmap, u[0], u[1])
-        cos_s = wp.dot(n, wi)
-        if both_sides != 0:
-            cos_s = wp.abs(cos_s)
+        cos_s = receiver_cos(n, wi, both_sides)
         if cos_s > 0.0 and pdf > 0.0:
             t_max = 3.0e38
             le = envmap_eval(sh.envmap, wi)
@@ -248,16 +249,6 @@ def power_heuristic(n_a: float, pdf_a: float, n_b: float, pdf_b: float) -> float
     if a <= 0.0:
         return 0.0
     return a * a / (a * a + b * b)
-
-
-@wp.func
-def to_local(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
-    return wp.vec3(wp.dot(v, s), wp.dot(v, t), zs * wp.dot(v, n))
-
-
-@wp.func
-def to_world(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
-    return s * v[0] + t * v[1] + n * (zs * v[2])
 
 
 @wp.func

@@ -25,6 +25,17 @@ def onb_from(n: wp.vec3, local: wp.vec3) -> wp.vec3:
 
 
 @wp.func
+def to_local(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
+    """v in the frame (s, t, zs n): a two-sided BSDF seen from the back flips z alone (Mitsuba)."""
+    return wp.vec3(wp.dot(v, s), wp.dot(v, t), zs * wp.dot(v, n))
+
+
+@wp.func
+def to_world(v: wp.vec3, s: wp.vec3, t: wp.vec3, n: wp.vec3, zs: float) -> wp.vec3:
+    return s * v[0] + t * v[1] + n * (zs * v[2])
+
+
+@wp.func
 def cosine_hemisphere(u: float, v: float) -> wp.vec3:
     """Cosine-weighted direction about +z (pdf cos/pi); polar map, continuous in v."""
     r = wp.sqrt(u)

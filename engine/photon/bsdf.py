@@ -15,7 +15,8 @@ import warp as wp
 
 from ..materials import BsdfTable, bsdf_eval, upload_bsdf_table
 from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
-from ..sampling import coordinate_system, cosine_hemisphere, onb_from  # noqa: F401  (the photon modules take them from here)
+from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
+                        to_world)                                                  # modules take them from here)
 from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
@@ -111,13 +112,13 @@ def refract(wi: wp.vec3, n: wp.vec3, cos_theta_t: float, eta_ti: float) -> wp.ve
 def local_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
     """v in the BSDF frame about n (Mitsuba's tangents, engine/sampling.coordinate_system)."""
     s, t = coordinate_system(n)
-    return wp.vec3(wp.dot(v, s), wp.dot(v, t), wp.dot(v, n))
+    return to_local(v, s, t, n, 1.0)
 
 
 @wp.func
 def world_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
     s, t = coordinate_system(n)
-    return s * v[0] + t * v[1] + n * v[2]
+    return to_world(v, s, t, n, 1.0)
 
 
 @wp.func

@@ -63,7 +63,7 @@ class VisiblePoints:
     gathers evaluate a non-Lambertian point's BSDF per photon)."""
     BYTES = 4 * 12 + 4 + 16
 
-    def __init__(self, n: int, device, tab=None):
+    def __init__(self, n: int, device, tab):
         self.n = n
         self.tab = tab
         self.pos = wp.empty(n, dtype=wp.vec3, device=device)
