@@ -20,8 +20,8 @@ import numpy as np
 import warp as wp
 
 from .camera import THINLENS, CameraParams, camera_ray
-from .materials import (ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample, is_delta,
-                        lobe_is_delta, upload_bsdf_table)
+from .materials import (BLEND, ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample,
+                        is_delta, lobe_is_delta, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
 from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
@@ -317,14 +317,16 @@ def _direct_kernel(closest, any_hit):
             nf = n * zs
             fs, ft = coordinate_system(n)
             wi_l = to_local(-d, fs, ft, n, zs)
-            if wi_l[2] <= 0.0 and kind != DIELECTRIC and kind != ROUGHDIELECTRIC and kind != THINDIELECTRIC:
+            # (blendbsdf, principled: kinds >= BLEND, may transmit; their BSDFs give 0 where they do not)
+            if (wi_l[2] <= 0.0 and kind != DIELECTRIC and kind != ROUGHDIELECTRIC and kind != THINDIELECTRIC
+                    and kind < BLEND):
                 continue
             alb = wp.vec3(0.0)
             if kind == DIFFUSE:
                 alb = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
                                      accel.v2[prim], p)
             both = int(0)
-            if kind == ROUGHDIELECTRIC:
+            if kind == ROUGHDIELECTRIC or kind >= BLEND:
                 both = 1
             po = offset_origin(p, ng, -d, sh.eps)  # the eye's side
             # Light samples (point lights, area lights, environment), MIS-weighted against the

@@ -88,7 +88,7 @@ def test_bad_input_one_line_error(tmp_path, capsys, argv, message):
         "scene = {'type': 'scene', 'box': {'type': 'cube'}, 'sensor': {'type': 'perspective', "
         "'film': {'type': 'hdrfilm', 'width': 8, 'height': 8}}}\n")
     (tmp_path / "sphere.py").write_text(  # spheres are tessellated now; a rough BSDF is not supported
-        "scene = {'type': 'scene', 'ball': {'type': 'sphere', 'bsdf': {'type': 'blendbsdf', 'weight': 0.5, 'a': {'type': 'diffuse'}, 'b': {'type': 'conductor'}}}, "
+        "scene = {'type': 'scene', 'ball': {'type': 'sphere', 'bsdf': {'type': 'mask', 'opacity': 0.5, 'bsdf': {'type': 'diffuse'}}}, "
         "'sensor': {'type': 'perspective'}}\n")
     argv = [a.format(d=tmp_path, o=tmp_path / "out") for a in argv]
     assert run_cli(*argv) == 2

@@ -27,7 +27,11 @@ def test_equal_time_every_estimator(tmp_path):
     df = pd.read_csv(tmp_path / "cornell-glass.csv")
     for col in ("scene", "method", "setting", "seconds", "relMSE", "mean_ratio", "device", "git_commit", "estimator"):
         assert col in df
-    assert set(df.estimator.dropna()) == {"direct-vis", "nee", "final-gather", "sppm"}
+    assert set(df.estimator.dropna()) == {"direct-vis", "nee", "final-gather", "sppm", "vcm", "bdpt", "bpm", "lt"}
+    for est in ("vcm", "bdpt", "bpm", "lt"):  # their own series: light subpaths, camera subpaths per pixel
+        rows = df[df.estimator == est]
+        assert list(rows.method.unique()) == [f"{est} 1K/pass, radius x1", f"{est} 1K/pass, 4 spp, radius x1"]
+        assert list(rows.setting) == [1, 2] * 2 and (rows.relMSE > 0).all()
     for est in ("nee", "final-gather", "sppm"):
         rows = df[df.estimator == est]
         # the 1-eye-sample series, then the eye series (fewer photons, more eye samples per pass),

@@ -42,7 +42,15 @@ SETTINGS = {
     "nee": dict(photons=1_000_000, radius=0.02),
     "final-gather": dict(photons=400_000, radius=0.04, estimator_params={"gather_rays": 16}),
     "sppm": dict(photons=1_000_000, passes=16, radius=0.04),
+    # the bidirectional estimators (engine/photon/vcm): light subpaths, the merging radius
+    "vcm": dict(photons=262144, radius=0.02),
+    "bdpt": dict(photons=65536),
+    "bpm": dict(photons=262144, radius=0.02),
+    "lt": dict(photons=262144),
 }
+# Light tracing cannot sample a path whose first camera vertex is a Dirac surface (the glass
+# ball seen directly): tests/test_vcm.py checks it against bdpt everywhere else.
+UNSAMPLED = {("cornell-glass", "lt")}
 DEFAULT_SETTINGS = dict(photons=1_000_000, radius=0.02)  # an estimator registered later
 
 
@@ -80,6 +88,8 @@ def relmse_threshold(ref, var, spp_ref, k=PATH_SPP_EQUIVALENT) -> float:
 @pytest.mark.parametrize("estimator", sorted(ESTIMATORS))
 @pytest.mark.parametrize("scene", SCENES)
 def test_estimator_matches_mitsuba(scene, estimator, tracers, references):
+    if (scene, estimator) in UNSAMPLED:
+        pytest.skip(f"{estimator} cannot sample {scene}'s paths seen through glass (tests/test_vcm.py)")
     ref, var, spp_ref = references[scene]
     img, st = pm(tracers[scene], spp=64, seed=1, estimator=estimator, **SETTINGS.get(estimator, DEFAULT_SETTINGS))
     assert img.shape == ref.shape and img.dtype == np.float32 and np.isfinite(img).all()
@@ -237,7 +247,7 @@ def test_passes_on_several_devices_equal_one(tracers):
 # -- parameters ---------------------------------------------------------------------------------
 def test_estimator_parameters_have_one_home():
     """Each estimator's Params owns its defaults, converts CLI strings and rejects unknown keys."""
-    assert set(ESTIMATORS) == {"direct-vis", "nee", "final-gather", "sppm"}
+    assert set(ESTIMATORS) == {"direct-vis", "nee", "final-gather", "sppm", "vcm", "bdpt", "bpm", "lt"}
     assert PhotonParams().estimator == "direct-vis"
     fg = estimator_params("final-gather", {"gather_rays": "25", "caustic_radius": "0.25"})
     assert (fg.gather_rays, fg.caustic_radius, fg.light_samples) == (25, 0.25, 1)
@@ -253,7 +263,7 @@ def test_estimator_parameters_have_one_home():
         with pytest.raises(PhotonbenchError) as e:
             PhotonParams.from_params(dict(estimator=name, estimator_params=d))
         assert str(e.value).startswith(f"estimator {name}: ") and "\n" not in str(e.value)
-    with pytest.raises(UnknownNameError, match="final-gather, nee, sppm"):
+    with pytest.raises(UnknownNameError, match="final-gather, lt, nee, sppm, vcm"):
         PhotonParams.from_params(dict(estimator="photon-beams"))
     with pytest.raises(PhotonbenchError, match="sppm shrinks its own"):
         PhotonParams.from_params(dict(estimator="sppm", progressive=True))

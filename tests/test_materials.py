@@ -447,7 +447,7 @@ def test_params_from_mitsuba_reads_named_conductor_and_settings(mi):
     ({"type": "plastic", "diffuse_reflectance": {"type": "checkerboard"}}, "plastic"),
     ({"type": "diffuse", "reflectance": {"type": "checkerboard"}}, "diffuse"),
     ({"type": "twosided", "bsdf": {"type": "diffuse"}}, "TwoSided"),
-    ({"type": "blendbsdf", "weight": 0.5, "bsdf_0": {"type": "diffuse"}, "bsdf_1": {"type": "conductor"}}, "BlendBSDF"),
+    ({"type": "mask", "opacity": 0.5, "bsdf": {"type": "diffuse"}}, "MaskBSDF"),
 ])
 def test_params_from_mitsuba_refuses_what_it_cannot_represent(mi, d, plugin):
     with pytest.raises(ValueError, match=plugin):

@@ -79,8 +79,7 @@ def test_unsupported_analytic_shape_named(tmp_path):
 
 
 @pytest.mark.parametrize("shape, match", [
-    ({"type": "rectangle", "bsdf": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
-                                    "b": {"type": "conductor"}}}, r"BlendBSDF"),
+    ({"type": "rectangle", "bsdf": {"type": "mask", "opacity": 0.5, "bsdf": {"type": "diffuse"}}}, r"MaskBSDF"),
     ({"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "mesh_attribute",
                                                                         "name": "vertex_color"}}}, r"texture"),
 ])

@@ -128,13 +128,13 @@ def test_check_lists_contents_of_a_good_scene(tmp_path, capsys):
 
 
 def test_check_refused_scene(tmp_path, capsys):
-    p = write_scene(tmp_path / "blend.xml", bsdf='<bsdf type="blendbsdf"><float name="weight" value="0.5"/>'
-                                                 '<bsdf type="diffuse"/><bsdf type="conductor"/></bsdf>')
+    p = write_scene(tmp_path / "mask.xml", bsdf='<bsdf type="mask"><float name="opacity" value="0.5"/>'
+                                                '<bsdf type="diffuse"/></bsdf>')
     assert run_cli("scenes", "--check", p) == 2
     cap = capsys.readouterr()
-    assert "blendbsdf 1" in cap.out and cap.out.splitlines()[-1] == "loads: no"
+    assert "mask 1" in cap.out and cap.out.splitlines()[-1] == "loads: no"
     err = cap.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and "unsupported plugin" in err[0] and "BlendBSDF" in err[0]
+    assert len(err) == 1 and err[0].startswith("error: ") and "unsupported plugin" in err[0] and "MaskBSDF" in err[0]
     # A parameter without a value: nothing loads, the same one line.
     assert run_cli("scenes", "--check", write_scene(tmp_path / "w.xml", size='value="$width"')) == 2
     cap = capsys.readouterr()

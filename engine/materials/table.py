@@ -7,6 +7,14 @@ plastic's sampling weight and fdr_int, roughplastic's rough-coating tables), and
 `upload_bsdf_table` packs a list of dicts into a `BsdfTable`.
 
 Kind codes 0-2 are the existing engine's DIFFUSE / MIRROR (smooth conductor) / DIELECTRIC.
+
+`blendbsdf` (BLEND) mixes two other materials of the table: Warp functions cannot recurse, so
+its two nested BSDFs are rows of their own (upload_bsdf_table appends them after the listed
+materials; `children` holds their rows) and the public bsdf_eval / bsdf_pdf / bsdf_sample
+handle BLEND around a leaf dispatch (_leaf_eval / _leaf_pdf / _leaf_sample) over every other
+kind, as Mitsuba's blendbsdf.cpp does. A blend's children may not be blends themselves.
+`principled` (PRINCIPLED, principled.py) keeps its parameters in the flat float array that
+roughplastic's tables use (`external_transmittance`, from `transmittance_offset`).
 """
 from __future__ import annotations
 
@@ -17,6 +25,7 @@ import warp as wp
 
 from . import microfacet as mf
 from . import plastic as pl
+from . import principled as pr
 from . import roughconductor as rc
 from . import roughdielectric as rd
 from . import thindielectric as td
@@ -24,16 +33,21 @@ from .microfacet import BsdfSample
 
 DIFFUSE, CONDUCTOR, DIELECTRIC = 0, 1, 2
 ROUGHCONDUCTOR, ROUGHDIELECTRIC, PLASTIC, ROUGHPLASTIC, THINDIELECTRIC = 3, 4, 5, 6, 7
+BLEND, PRINCIPLED = 8, 9
 KIND_NAMES = {DIFFUSE: "diffuse", CONDUCTOR: "conductor", DIELECTRIC: "dielectric",
               ROUGHCONDUCTOR: "roughconductor", ROUGHDIELECTRIC: "roughdielectric", PLASTIC: "plastic",
-              ROUGHPLASTIC: "roughplastic", THINDIELECTRIC: "thindielectric"}
+              ROUGHPLASTIC: "roughplastic", THINDIELECTRIC: "thindielectric", BLEND: "blendbsdf",
+              PRINCIPLED: "principled"}
 MITSUBA_CLASSES = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": CONDUCTOR, "SmoothDielectric": DIELECTRIC,
                    "RoughConductor": ROUGHCONDUCTOR, "RoughDielectric": ROUGHDIELECTRIC,
-                   "SmoothPlastic": PLASTIC, "RoughPlastic": ROUGHPLASTIC, "ThinDielectric": THINDIELECTRIC}
+                   "SmoothPlastic": PLASTIC, "RoughPlastic": ROUGHPLASTIC, "ThinDielectric": THINDIELECTRIC,
+                   "BlendBSDF": BLEND, "Principled": PRINCIPLED}
 
 _DIFFUSE, _CONDUCTOR, _DIELECTRIC = wp.constant(DIFFUSE), wp.constant(CONDUCTOR), wp.constant(DIELECTRIC)
 _ROUGHCONDUCTOR, _ROUGHDIELECTRIC = wp.constant(ROUGHCONDUCTOR), wp.constant(ROUGHDIELECTRIC)
 _PLASTIC, _ROUGHPLASTIC, _THINDIELECTRIC = wp.constant(PLASTIC), wp.constant(ROUGHPLASTIC), wp.constant(THINDIELECTRIC)
+_BLEND, _PRINCIPLED = wp.constant(BLEND), wp.constant(PRINCIPLED)
+_PR_SPEC_TRANS = wp.constant(2 + pr.FIELDS.index("spec_trans"))   # in principled's block (base_color: 3 floats)
 
 # Mitsuba's defaults (bk7 / air for the dielectrics, polypropylene / air for the plastics)
 _ETA_GLASS = float(np.float32(1.5046) / np.float32(1.000277))
@@ -42,6 +56,15 @@ DEFAULTS = {"diffuse_reflectance": (0.5, 0.5, 0.5), "specular_reflectance": (1.0
             "specular_transmittance": (1.0, 1.0, 1.0), "eta": None, "conductor_eta": (0.0, 0.0, 0.0),
             "conductor_k": (1.0, 1.0, 1.0), "distribution": mf.BECKMANN, "alpha_u": 0.1, "alpha_v": 0.1,
             "sample_visible": 1, "nonlinear": 0}
+# the kinds' own parameters (only their dicts carry them): blendbsdf's weight and its two nested
+# BSDFs' parameter dicts, principled's (Mitsuba's names and defaults; `specular` sets eta)
+KIND_DEFAULTS = {
+    BLEND: {"weight": 0.5, "children": None},
+    PRINCIPLED: {"base_color": (0.5, 0.5, 0.5), "roughness": 0.5, "anisotropic": 0.0, "metallic": 0.0,
+                 "spec_trans": 0.0, "specular": None, "spec_tint": 0.0, "sheen": 0.0, "sheen_tint": 0.0,
+                 "flatness": 0.0, "clearcoat": 0.0, "clearcoat_gloss": 0.0, "main_specular_sampling_rate": 1.0,
+                 "clearcoat_sampling_rate": 1.0, "diffuse_reflectance_sampling_rate": 1.0},
+}
 
 
 @wp.struct
@@ -61,8 +84,11 @@ class BsdfTable:
     specular_sampling_weight: wp.array(dtype=float)
     fdr_int: wp.array(dtype=float)                    # plastic
     internal_reflectance: wp.array(dtype=float)       # roughplastic
-    transmittance_offset: wp.array(dtype=wp.int32)    # roughplastic: start in external_transmittance
-    external_transmittance: wp.array(dtype=float)     # ROUGH_TRANSMITTANCE_RES per roughplastic
+    transmittance_offset: wp.array(dtype=wp.int32)    # roughplastic, principled: start in external_transmittance
+    external_transmittance: wp.array(dtype=float)     # ROUGH_TRANSMITTANCE_RES per roughplastic, pr.SIZE
+    #                                                   per principled (its parameters, pr.FIELDS order)
+    children: wp.array(dtype=wp.vec2i)                # blendbsdf: the rows of its two nested BSDFs
+    blend_weight: wp.array(dtype=float)               # blendbsdf: weight, clipped to [0, 1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -84,16 +110,22 @@ def _mean(rgb) -> np.float32:
 
 def make_params(kind: int, **values) -> dict:
     """One material's full parameter dict: defaults filled, derived values precomputed.
-    `alpha` sets alpha_u = alpha_v (isotropic), as in Mitsuba."""
+    `alpha` sets alpha_u = alpha_v (isotropic), as in Mitsuba. BLEND: `weight` and `children`
+    (bsdf_0's and bsdf_1's dicts, neither a blend); PRINCIPLED: Mitsuba's parameter names
+    (KIND_DEFAULTS; `eta` or `specular`)."""
     values = dict(values)
     alpha = values.pop("alpha", None)
     if alpha is not None:
         values.update(alpha_u=alpha, alpha_v=alpha)
-    unknown = set(values) - set(DEFAULTS)
+    own = KIND_DEFAULTS.get(kind, {})
+    unknown = set(values) - set(DEFAULTS) - set(own)
     if unknown:
         raise ValueError(f"{KIND_NAMES.get(kind, kind)}: unknown parameters {sorted(unknown)}")
     p = dict(DEFAULTS)
+    p.update(own)
     p.update({k: v for k, v in values.items() if v is not None})
+    if kind == PRINCIPLED:
+        p["eta"] = _principled_eta(values.get("eta"), values.get("specular"), p["spec_trans"])
     if p["eta"] is None:
         p["eta"] = _ETA_PLASTIC if kind in (PLASTIC, ROUGHPLASTIC) else _ETA_GLASS
     for k in ("diffuse_reflectance", "specular_reflectance", "specular_transmittance", "conductor_eta",
@@ -114,7 +146,40 @@ def make_params(kind: int, **values) -> dict:
             raise ValueError("roughplastic: anisotropic roughness is not supported (nor by Mitsuba)")
         p["external_transmittance"], p["internal_reflectance"] = pl.roughplastic_tables(
             p["distribution"], p["alpha_u"], p["eta"])
+    if kind == BLEND:
+        p["weight"] = float(f(p["weight"]))
+        kids = p["children"]
+        if kids is None or len(kids) != 2 or not all(isinstance(c, dict) and "kind" in c for c in kids):
+            raise ValueError("blendbsdf: needs exactly two nested BSDFs ('children': two make_params dicts)")
+        for i, c in enumerate(kids):
+            if c["kind"] == BLEND:
+                raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}' is itself a blendbsdf; only one level of "
+                                 "blending is supported")
+        p["children"] = [dict(c) for c in kids]
+    if kind == PRINCIPLED:
+        p["base_color"] = _rgb(p["base_color"])
+        for k in pr.FIELDS[1:]:
+            if k != "eta":
+                p[k] = float(f(p[k]))
+        del p["specular"]   # an input only: eta (computed from it) is the parameter
     return p
+
+
+def _principled_eta(eta, specular, spec_trans) -> float:
+    """principled's int_ior / ext_ior as its constructor sets it: `eta`, or from `specular`
+    (default 0.5) by 2 / (1 - sqrt(0.08 specular)) - 1; with a transmission lobe eta = 1 becomes
+    1.001 and specular = 0 becomes 1e-3 (float32, as Mitsuba computes it)."""
+    f = np.float32
+    if eta is not None and specular is not None:
+        raise ValueError("principled: give either 'eta' or 'specular', not both (as in Mitsuba)")
+    has_spec_trans = float(spec_trans or 0.0) != 0.0
+    if eta is not None:
+        eta = f(eta)
+        return float(f(1.001) if has_spec_trans and eta == 1 else eta)
+    s = f(0.5 if specular is None else specular)
+    if has_spec_trans and s == 0:
+        s = f(1e-3)
+    return float(f(2) * (f(1) / (f(1) - np.sqrt(f(0.08) * s))) - f(1))
 
 
 def _texture(params, name: str, plugin: str):
@@ -157,6 +222,10 @@ def params_from_mitsuba(mi, bsdf, prefix: str = "", cls: str | None = None) -> d
     kind = MITSUBA_CLASSES[cls]
     plugin = KIND_NAMES[kind]
     params = mi.traverse(bsdf)
+    if kind == BLEND:
+        return _blend_from_mitsuba(mi, params, prefix)
+    if kind == PRINCIPLED:
+        return _principled_from_mitsuba(params, prefix)
     text = str(bsdf)
     tex = {n: _texture(params, prefix + n, plugin) for n in ("reflectance", "diffuse_reflectance", "specular_reflectance",
                                                       "specular_transmittance", "eta", "k", "alpha",
@@ -185,6 +254,45 @@ def params_from_mitsuba(mi, bsdf, prefix: str = "", cls: str | None = None) -> d
     return make_params(kind, **v)
 
 
+def _blend_from_mitsuba(mi, params, prefix: str) -> dict:
+    """blendbsdf: its weight, and its two nested BSDFs read from their own plugin objects (the
+    BSDF nodes one level below the blend in mi.traverse's hierarchy, in bsdf_0, bsdf_1 order)."""
+    w = _scalar(_texture(params, prefix + "weight", "blendbsdf"), "blendbsdf", "weight")
+    depth = prefix.count(".") + 1   # its nested BSDFs: one level below the blend (at its prefix's depth)
+    nodes = [n for n, (_, d) in params.hierarchy.items() if d == depth and isinstance(n, mi.BSDF)]
+    if len(nodes) == 1:             # the same BSDF (a reference) in both places
+        nodes = nodes * 2
+    if len(nodes) != 2:
+        raise ValueError(f"blendbsdf: expected two nested BSDFs, found {len(nodes)}")
+    kids = []
+    for i, n in enumerate(nodes):
+        cls = n.class_name()
+        if cls == "BlendBSDF":
+            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}' is itself a blendbsdf; only one level of "
+                             "blending is supported")
+        if cls not in MITSUBA_CLASSES:
+            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}' ({cls}) has no Warp counterpart (supported "
+                             f"inside a blend: {', '.join(KIND_NAMES[k] for k in sorted(KIND_NAMES) if k != BLEND)})")
+        try:
+            kids.append(params_from_mitsuba(mi, n))
+        except ValueError as e:
+            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}': {e}") from None
+    return make_params(BLEND, weight=w, children=kids)
+
+
+def _principled_from_mitsuba(params, prefix: str) -> dict:
+    plugin = "principled"
+    v = {"base_color": _texture(params, prefix + "base_color", plugin)}
+    for name in pr.FIELDS[1:]:
+        if name != "eta":
+            v[name] = _scalar(_texture(params, prefix + name, plugin), plugin, name)
+    # only one of eta / specular is exposed: the one the plugin was given (already adjusted
+    # for a transmission lobe by Mitsuba)
+    v["eta"] = _scalar(_texture(params, prefix + "eta", plugin), plugin, "eta")
+    v["specular"] = _scalar(_texture(params, prefix + "specular", plugin), plugin, "specular")
+    return make_params(PRINCIPLED, **v)
+
+
 def mitsuba_dict(p: dict) -> dict:
     """One material's parameters back as a Mitsuba BSDF dict (the inverse of params_from_mitsuba,
     for references rendered from the converted scene)."""
@@ -192,6 +300,14 @@ def mitsuba_dict(p: dict) -> dict:
         return {"type": "rgb", "value": [float(x) for x in v]}
     kind = p["kind"]
     d = {"type": KIND_NAMES[kind]}
+    if kind == BLEND:
+        a, b = p["children"]
+        d.update(weight=float(p["weight"]), bsdf_0=mitsuba_dict(a), bsdf_1=mitsuba_dict(b))
+        return d
+    if kind == PRINCIPLED:   # eta as the engine has it (equivalent to the specular it may come from)
+        d["base_color"] = rgb(p["base_color"])
+        d.update({k: float(p[k]) for k in pr.FIELDS[1:]})
+        return d
     if kind == DIFFUSE:
         d["reflectance"] = rgb(p["diffuse_reflectance"])
         return d
@@ -219,6 +335,24 @@ def upload_bsdf_table(materials: list, device) -> BsdfTable:
     if not materials:
         raise ValueError("upload_bsdf_table: no materials")
     t = BsdfTable()
+    # a blend's nested BSDFs become rows of their own after the listed materials
+    materials = list(materials)
+    children = [(-1, -1)] * len(materials)
+    weights = [0.0] * len(materials)
+    for i in range(len(materials)):
+        m = materials[i]
+        if m["kind"] != BLEND:
+            continue
+        kids = m.get("children") or []
+        if len(kids) != 2 or any(c["kind"] == BLEND for c in kids):
+            raise ValueError("upload_bsdf_table: a blendbsdf needs two nested BSDFs that are not blends")
+        children[i] = (len(materials), len(materials) + 1)
+        weights[i] = float(np.clip(np.float32(m["weight"]), 0, 1))
+        materials += list(kids)
+        children += [(-1, -1)] * 2
+        weights += [0.0, 0.0]
+    t.children = wp.array(np.array(children, np.int32).reshape(-1, 2), dtype=wp.vec2i, device=device)
+    t.blend_weight = wp.array(np.array(weights, np.float32), dtype=float, device=device)
 
     def col(key, dtype, np_dtype):
         return wp.array(np.array([m[key] for m in materials], np_dtype), dtype=dtype, device=device)
@@ -237,6 +371,10 @@ def upload_bsdf_table(materials: list, device) -> BsdfTable:
         if m["kind"] == ROUGHPLASTIC:
             tables.append(np.asarray(m["external_transmittance"], np.float32))
             n += pl.ROUGH_TRANSMITTANCE_RES
+        elif m["kind"] == PRINCIPLED:
+            tables.append(np.concatenate([np.asarray(m["base_color"], np.float32),
+                                          np.array([m[k] for k in pr.FIELDS[1:]], np.float32)]))
+            n += pr.SIZE
     flat = np.concatenate(tables) if tables else np.zeros(1, np.float32)
     t.transmittance_offset = wp.array(np.array(offsets, np.int32), dtype=wp.int32, device=device)
     t.external_transmittance = wp.array(flat, dtype=float, device=device)
@@ -335,12 +473,34 @@ def _thindielectric(tab: BsdfTable, mat: int) -> td.ThinDielectricParams:
     return p
 
 
+@wp.func
+def _principled(tab: BsdfTable, mat: int) -> pr.PrincipledParams:
+    d = tab.external_transmittance
+    o = tab.transmittance_offset[mat]
+    p = pr.PrincipledParams()
+    p.base_color = wp.vec3(d[o], d[o + 1], d[o + 2])
+    p.roughness = d[o + 3]
+    p.anisotropic = d[o + 4]
+    p.metallic = d[o + 5]
+    p.spec_trans = d[o + 6]
+    p.spec_tint = d[o + 7]
+    p.sheen = d[o + 8]
+    p.sheen_tint = d[o + 9]
+    p.flatness = d[o + 10]
+    p.clearcoat = d[o + 11]
+    p.clearcoat_gloss = d[o + 12]
+    p.eta = d[o + 13]
+    p.spec_srate = d[o + 14]
+    p.clearcoat_srate = d[o + 15]
+    p.diff_refl_srate = d[o + 16]
+    return p
+
+
 # ---------------------------------------------------------------------------------------------
-# dispatch
+# leaf dispatch: every kind but BLEND
 
 @wp.func
-def bsdf_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
-    """f(wi, wo) |cos theta_o| in the local frame; adjoint = 1: importance transport."""
+def _leaf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
     kind = tab.kind[mat]
     if kind == _DIFFUSE:
         return pl.eval(_diffuse(tab, mat), wi, wo)
@@ -352,18 +512,13 @@ def bsdf_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: 
         return pl.eval(_plastic(tab, mat), wi, wo)
     if kind == _ROUGHPLASTIC:
         return pl.eval(_roughplastic(tab, mat), wi, wo)
+    if kind == _PRINCIPLED:
+        return pr.eval(_principled(tab, mat), wi, wo, adjoint)
     return wp.vec3(0.0)   # the Dirac-only kinds
 
 
 @wp.func
-def bsdf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
-    """f(wi, wo) |cos theta_o|, radiance transport (Mitsuba's default BSDFContext)."""
-    return bsdf_eval_mode(tab, mat, wi, wo, 0)
-
-
-@wp.func
-def bsdf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
-    """Solid-angle density of bsdf_sample's continuous lobes (the same in both modes)."""
+def _leaf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
     kind = tab.kind[mat]
     if kind == _DIFFUSE:
         return pl.pdf(_diffuse(tab, mat), wi, wo)
@@ -375,12 +530,13 @@ def bsdf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
         return pl.pdf(_plastic(tab, mat), wi, wo)
     if kind == _ROUGHPLASTIC:
         return pl.pdf(_roughplastic(tab, mat), wi, wo)
+    if kind == _PRINCIPLED:
+        return pr.pdf(_principled(tab, mat), wi, wo)
     return 0.0
 
 
 @wp.func
-def bsdf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
-    """Sample wo: u1 picks the lobe, u2 the direction (Mitsuba's sample1 / sample2)."""
+def _leaf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
     kind = tab.kind[mat]
     if kind == _DIFFUSE:
         return pl.sample(_diffuse(tab, mat), wi, u1, u2)
@@ -396,29 +552,185 @@ def bsdf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, a
         return pl.sample(_plastic(tab, mat), wi, u1, u2)
     if kind == _ROUGHPLASTIC:
         return pl.sample(_roughplastic(tab, mat), wi, u1, u2)
+    if kind == _PRINCIPLED:
+        return pr.sample(_principled(tab, mat), wi, u1, u2, adjoint)
     return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)
 
 
 @wp.func
-def is_delta(tab: BsdfTable, mat: int) -> bool:
-    """Every lobe a Dirac (no photon is stored here): smooth conductor / dielectric, thindielectric."""
-    kind = tab.kind[mat]
+def _kind_is_delta(kind: int) -> bool:
     return kind == _CONDUCTOR or kind == _DIELECTRIC or kind == _THINDIELECTRIC
 
 
 @wp.func
+def _kind_has_delta(kind: int) -> bool:
+    return _kind_is_delta(kind) or kind == _PLASTIC
+
+
+@wp.func
+def _kind_has_diffuse(kind: int) -> bool:
+    return kind == _DIFFUSE or kind == _PLASTIC or kind == _ROUGHPLASTIC or kind == _PRINCIPLED
+
+
+@wp.func
+def _leaf_has_transmission(tab: BsdfTable, mat: int) -> bool:
+    kind = tab.kind[mat]
+    if kind == _PRINCIPLED:
+        return tab.external_transmittance[tab.transmittance_offset[mat] + _PR_SPEC_TRANS] != 0.0
+    return kind == _DIELECTRIC or kind == _ROUGHDIELECTRIC or kind == _THINDIELECTRIC
+
+
+@wp.func
+def _kind_has_glossy(kind: int) -> bool:
+    return kind == _ROUGHCONDUCTOR or kind == _ROUGHDIELECTRIC or kind == _ROUGHPLASTIC or kind == _PRINCIPLED
+
+
+# ---------------------------------------------------------------------------------------------
+# dispatch (blendbsdf around the leaves; one call site of each leaf function, so a kernel's
+# code and registers grow little for scenes without blends)
+
+@wp.func
+def bsdf_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
+    """f(wi, wo) |cos theta_o| in the local frame; adjoint = 1: importance transport.
+    A blend: (1 - w) f_0 + w f_1."""
+    kind = tab.kind[mat]
+    n = int(1)
+    w = float(0.0)
+    if kind == _BLEND:
+        n = 2
+        w = tab.blend_weight[mat]
+    result = wp.vec3(0.0)
+    for i in range(n):
+        m = mat
+        s = float(1.0)
+        if kind == _BLEND:
+            c = tab.children[mat]
+            m = c[0]
+            s = 1.0 - w
+            if i == 1:
+                m = c[1]
+                s = w
+        result = result + _leaf_eval(tab, m, wi, wo, adjoint) * s
+    return result
+
+
+@wp.func
+def bsdf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
+    """f(wi, wo) |cos theta_o|, radiance transport (Mitsuba's default BSDFContext)."""
+    return bsdf_eval_mode(tab, mat, wi, wo, 0)
+
+
+@wp.func
+def bsdf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
+    """Solid-angle density of bsdf_sample's continuous lobes (the same in both modes).
+    A blend: (1 - w) pdf_0 + w pdf_1."""
+    kind = tab.kind[mat]
+    n = int(1)
+    w = float(0.0)
+    if kind == _BLEND:
+        n = 2
+        w = tab.blend_weight[mat]
+    result = float(0.0)
+    for i in range(n):
+        m = mat
+        s = float(1.0)
+        if kind == _BLEND:
+            c = tab.children[mat]
+            m = c[0]
+            s = 1.0 - w
+            if i == 1:
+                m = c[1]
+                s = w
+        result = result + _leaf_pdf(tab, m, wi, wo) * s
+    return result
+
+
+@wp.func
+def bsdf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
+    """Sample wo: u1 picks the lobe, u2 the direction (Mitsuba's sample1 / sample2).
+    A blend (Mitsuba's blendbsdf): u1 > w samples bsdf_0 with u1 -> (u1 - w) / (1 - w), else
+    bsdf_1 with u1 / w; the other BSDF's eval and pdf at the sampled wo then make the sample a
+    one-sample mixture: pdf = (1 - w) pdf_0 + w pdf_1, weight = ((1 - w) f_0 + w f_1) / pdf
+    (the chosen one's f = its weight times its pdf). lobe / component: the chosen BSDF's."""
+    kind = tab.kind[mat]
+    m = mat
+    other = mat
+    u = u1
+    w_self = float(1.0)
+    w_other = float(0.0)
+    if kind == _BLEND:
+        c = tab.children[mat]
+        w = tab.blend_weight[mat]
+        if u1 > w:
+            m = c[0]
+            other = c[1]
+            u = (u1 - w) / (1.0 - w)
+            w_self = 1.0 - w
+            w_other = w
+        else:
+            m = c[1]
+            other = c[0]
+            u = u1 / w
+            w_self = w
+            w_other = 1.0 - w
+    bs = _leaf_sample(tab, m, wi, u, u2, adjoint)
+    if kind == _BLEND:
+        f_other = _leaf_eval(tab, other, wi, bs.wo, adjoint)
+        pdf_other = _leaf_pdf(tab, other, wi, bs.wo)
+        pdf_weighted = w_other * pdf_other + w_self * bs.pdf
+        inv = float(0.0)
+        if pdf_weighted > 0.0:
+            inv = 1.0 / pdf_weighted
+        bs.weight = (w_other * f_other + w_self * bs.weight * bs.pdf) * inv
+        bs.pdf = pdf_weighted
+    return bs
+
+
+@wp.func
+def is_delta(tab: BsdfTable, mat: int) -> bool:
+    """Every lobe a Dirac (no photon is stored here): smooth conductor / dielectric, thindielectric
+    (a blend: both of its BSDFs)."""
+    kind = tab.kind[mat]
+    if kind == _BLEND:
+        c = tab.children[mat]
+        return _kind_is_delta(tab.kind[c[0]]) and _kind_is_delta(tab.kind[c[1]])
+    return _kind_is_delta(kind)
+
+
+@wp.func
 def has_delta(tab: BsdfTable, mat: int) -> bool:
-    """Some lobe is a Dirac (adds smooth plastic's coating reflection)."""
-    return is_delta(tab, mat) or tab.kind[mat] == _PLASTIC
+    """Some lobe is a Dirac (adds smooth plastic's coating reflection; a blend: either BSDF's)."""
+    kind = tab.kind[mat]
+    if kind == _BLEND:
+        c = tab.children[mat]
+        return _kind_has_delta(tab.kind[c[0]]) or _kind_has_delta(tab.kind[c[1]])
+    return _kind_has_delta(kind)
 
 
 @wp.func
 def has_diffuse(tab: BsdfTable, mat: int) -> bool:
     kind = tab.kind[mat]
-    return kind == _DIFFUSE or kind == _PLASTIC or kind == _ROUGHPLASTIC
+    if kind == _BLEND:
+        c = tab.children[mat]
+        return _kind_has_diffuse(tab.kind[c[0]]) or _kind_has_diffuse(tab.kind[c[1]])
+    return _kind_has_diffuse(kind)
 
 
 @wp.func
 def has_glossy(tab: BsdfTable, mat: int) -> bool:
     kind = tab.kind[mat]
-    return kind == _ROUGHCONDUCTOR or kind == _ROUGHDIELECTRIC or kind == _ROUGHPLASTIC
+    if kind == _BLEND:
+        c = tab.children[mat]
+        return _kind_has_glossy(tab.kind[c[0]]) or _kind_has_glossy(tab.kind[c[1]])
+    return _kind_has_glossy(kind)
+
+
+@wp.func
+def has_transmission(tab: BsdfTable, mat: int) -> bool:
+    """Some lobe transmits (Mitsuba's BSDFFlags::Transmission): the dielectrics, principled with
+    spec_trans, a blend with such a BSDF; wi and wo may then lie on opposite sides."""
+    kind = tab.kind[mat]
+    if kind == _BLEND:
+        c = tab.children[mat]
+        return _leaf_has_transmission(tab, c[0]) or _leaf_has_transmission(tab, c[1])
+    return _leaf_has_transmission(tab, mat)

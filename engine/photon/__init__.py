@@ -7,7 +7,11 @@
   index/        photon indexes by name: kd-cells (the paper's), hashgrid (Warp's)
   gather.py     the photon test of a fixed-radius gather
   bsdf.py       surfaces and scattering functions (Mitsuba's formulas)
-  estimators/   radiance estimators by name: direct-vis (the paper's), nee, final-gather, sppm
+  estimators/   radiance estimators by name: direct-vis (the paper's), nee, final-gather, sppm,
+                and the bidirectional vcm, bdpt, bpm, lt
+  vcm/          vertex connection and merging: lights with their densities, the subpath
+                kernels, one device's passes (the bidirectional estimators' pass runner)
+  images.py     pass images summed into the image
   seeds.py      the random streams of a render
   mapper.py     parameters, passes, blocks, devices: render_photonmap
 

@@ -16,7 +16,9 @@ rays, trace them with their own kernels and hand the hits back (the same image, 
 on the CPU).
 What the passes estimate is the estimator's (engine/photon/estimators, by name: direct-vis,
 the paper's and the default; nee; final-gather; sppm): its gather points, shadow and gather
-rays, photon maps and image; photon tracing, indexes and gathers are the same for all.
+rays, photon maps and image; photon tracing, indexes and gathers are the same for all. The
+bidirectional estimators (vcm, bdpt, bpm, lt) bring their own pass runner
+(engine/photon/vcm/runner.py), which the passes, devices and cluster drive the same way.
 """
 from __future__ import annotations
 
@@ -41,11 +43,13 @@ from .emission import emit_photons, total_power, upload_lights
 from .estimators import ESTIMATORS, estimator_params, get_estimator
 from .eye import (EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_advance_kernel, eye_begin, eye_end, eye_flags, eye_kernel,
                   resolve_pixels, tiled_pixels)
+from .images import STAGES, PassSum, accumulate_image, sum_in_pass_order  # noqa: F401  (sum_in_pass_order: public)
 from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_records
 from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
 from .tracing import apply_photon_hits, bounce_kernel, photon_rays, trace_kernel
+from .vcm.runner import BidirectionalRunner
 
 log = logging.getLogger("photonbench")
 
@@ -91,7 +95,7 @@ class PhotonParams:
     max_depth: int | None = None    # Mitsuba's max_depth (segments, camera's included; -1 unlimited); None: the scene's
     progressive: bool = False       # shrink the radius per pass (Knaus & Zwicker 2011)
     alpha: float = 2.0 / 3.0        # progressive and sppm: fraction of photons kept per pass
-    estimator: str = "direct-vis"   # radiance estimator (engine/photon/estimators): direct-vis | nee | final-gather | sppm
+    estimator: str = "direct-vis"   # radiance estimator (engine/photon/estimators): direct-vis | nee | final-gather | sppm | vcm | bdpt | bpm | lt
     estimator_params: dict | None = None  # the estimator's own parameters (its Params dataclass), e.g. {gather_rays = 16}
     photon_index: str = "kd-cells"  # kd-cells (the paper's) | hashgrid (wp.HashGrid)
     cell_factor: float = 1.0        # photon-index cell edge / gather radius ("comparable to the radius")
@@ -215,8 +219,6 @@ def check_max_depth(d: int):
         raise PhotonbenchError(f"photon mapping: max_depth must be >= 1 or -1 (unlimited), got {d}")
 
 
-# Per-stage seconds in the stats; eye_s includes an estimator's shadow and gather rays.
-STAGES = ("eye_s", "emit_s", "trace_s", "index_s", "gather_s")
 
 
 def runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int) -> "_PassRunner":
@@ -228,7 +230,8 @@ def runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int)
            params.layout, params.estimator, params.estimator_config())
     r = cache.get(key)
     if r is None:
-        r = cache[key] = _PassRunner(tracer, params, max_depth, block_photons)
+        cls = BidirectionalRunner if ESTIMATORS[params.estimator].bidirectional else _PassRunner
+        r = cache[key] = cls(tracer, params, max_depth, block_photons)
     r.params = params
     r.timer.reset()
     r.counts = {k: 0 for k in r.counts}
@@ -237,7 +240,7 @@ def runner_for(tracer, params: PhotonParams, max_depth: int, block_photons: int)
     return r
 
 
-class _PassRunner:
+class _PassRunner(PassSum):
     """One device's buffers and kernels; renders whole passes."""
 
     def __init__(self, tracer, params: PhotonParams, max_depth: int, block_photons: int):
@@ -305,16 +308,6 @@ class _PassRunner:
         """Seconds per stage of this frame (synchronises)."""
         ms = self.timer.ms()
         return {name: ms.get(name, 0.0) * 1e-3 for name in STAGES}
-
-    def add_to_sum(self, first: bool):
-        """acc (+)= img in float64, on the device: the host's pass-order sum, bit for bit."""
-        if self.acc is None:
-            self.acc = wp.empty(self.pixels, dtype=wp.vec3d, device=self.device)
-        self.launch(accumulate_image, self.pixels, [self.img, self.acc, int(first)])
-
-    def mean_of_sum(self, passes: int) -> wp.array:
-        self.launch(mean_image, self.pixels, [self.acc, float(passes), self.img])
-        return self.img
 
     # -- what the estimators call (engine/photon/estimators) ---------------------------------
     def render_seed(self, purpose: int) -> int:
@@ -447,15 +440,6 @@ class _PassRunner:
         with self._stage("gather_s"):
             est.resolve(self)
         return self.img
-
-
-def sum_in_pass_order(images: dict, passes: int, shape) -> np.ndarray:
-    """The mean of the pass images {k: (H, W, 3)}, summed in float64 in pass order: the same
-    image whichever device or worker rendered a pass."""
-    acc = np.zeros(shape, np.float64)
-    for k in range(passes):
-        acc += np.asarray(images[k]).reshape(shape)
-    return (acc if passes == 1 else acc / passes).astype(np.float32)
 
 
 def frame_stats(params, counts, radii, depth, block_photons, stage_times: list, work_counts: list, stored: int,
@@ -608,23 +592,6 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
                                   photons_stored=int(n)) for m, n in zip(maps, per_map)}
     stats.update(runners[0].estimator.stats())
     return img, stats
-
-
-@wp.kernel
-def accumulate_image(img: wp.array(dtype=wp.vec3), acc: wp.array(dtype=wp.vec3d), first: int):
-    i = wp.tid()
-    c = img[i]
-    v = wp.vec3d(wp.float64(c[0]), wp.float64(c[1]), wp.float64(c[2]))
-    if first == 0:
-        v = acc[i] + v
-    acc[i] = v
-
-
-@wp.kernel
-def mean_image(acc: wp.array(dtype=wp.vec3d), passes: wp.float64, img: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    m = acc[i] / passes
-    img[i] = wp.vec3(wp.float32(m[0]), wp.float32(m[1]), wp.float32(m[2]))
 
 
 def _one_thread_per_device(devices: list[str]) -> bool:

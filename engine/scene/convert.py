@@ -3,10 +3,17 @@
 The result is a `Scene` of plain arrays (engine/scene/record.py). Analytic spheres, disks and
 cylinders become triangles to a stated accuracy (engine/scene/tessellate.py; an emitting one
 becomes an area light on its triangles); diffuse reflectance may be a bitmap texture
-(engine/scene/textures.py); vertex normals are kept where Mitsuba shades with them
-(engine/scene/normals.py); a `constant` emitter is the environment. The conversion refuses
-what the renderer cannot reproduce (other analytic shapes, textures other than a diffuse
-bitmap or checkerboard, blended or masked BSDFs, environment maps) with a message that names the plugin, its id and the file.
+(engine/scene/textures.py), or a checkerboard, a mesh_attribute or a `volume` texture of a
+gridvolume (engine/scene/volume_texture.py: looked up at the hit point through the grid's
+to_world); vertex normals are kept where Mitsuba shades with them, and a `normalmap` or `bumpmap` BSDF wrapper on a mesh with
+texture coordinates becomes its nested BSDF, the material, and the map on the shape's
+triangles, which perturbs their shading normal as Mitsuba's frame does
+(engine/scene/normals.py; its flip_invalid_normals and shadowing term are not reproduced, and
+are logged where on); a `constant` emitter is the environment. The conversion refuses
+what the renderer cannot reproduce (other analytic shapes, textures other than those above,
+maps on analytic or emitting shapes or without uvs, a twosided around a map, a blendbsdf
+with a textured weight or a blend inside it, textured principled parameters, masked BSDFs)
+with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
 
@@ -21,17 +28,21 @@ from ..camera import Camera
 from ..errors import SceneError
 from ..mitsuba_util import set_variant
 from . import parse
-from ..materials import MITSUBA_CLASSES, PLASTIC, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params, params_from_mitsuba
+from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params,
+                         params_from_mitsuba)
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
 from .envmap import convert_envmap
-from .normals import corner_normals, face_corner_normals
+from .normals import MAP_CLASSES, convert_surface_map, corner_normals, face_corner_normals, map_effect, pack_maps, \
+    uv_partials
 from .tessellate import check_rel, default_rel, tessellate_shape
 from .textures import attribute_texture, needs_uv, pack_textures
+from .volume_texture import pack_volumes
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "8"  # bump when the conversion changes, to invalidate caches (8: mesh_attribute; 7: every
-#                           BSDF's parameters kept, rough and layered BSDFs converted)
+CONVERTER_VERSION = "9"  # bump when the conversion changes, to invalidate caches (9: normalmap, bumpmap and volume
+#                           textures; 8: mesh_attribute; 7: every BSDF's parameters kept, rough and layered BSDFs
+#                           converted)
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -67,7 +78,7 @@ def _convert_bsdf(mi, bsdf, source: str):
     if kind is None:
         raise SceneError(f"unsupported plugin: BSDF {_where(bsdf, source)}; supported: diffuse, conductor, "
                          f"roughconductor, dielectric, roughdielectric, thindielectric, plastic, roughplastic, "
-                         f"twosided")
+                         f"principled, blendbsdf (of two of these, constant weight), twosided")
     what = f"BSDF {_where(bsdf, source)}"
     one, zero = np.ones(3, np.float32), np.zeros(3, np.float32)
     if kind == DIFFUSE:  # a bitmap or checkerboard reflectance; other textures are refused there
@@ -90,12 +101,69 @@ def _convert_bsdf(mi, bsdf, source: str):
     if kind == DIELECTRIC:
         eta = float(params[prefix + "eta"])
         return kind, one, np.full(3, eta, np.float32), zero, twosided, None, p
-    # rough and layered BSDFs: the table alone describes them (the benchmark frame's albedo aside)
-    albedo = p["diffuse_reflectance"] if kind in (PLASTIC, ROUGHPLASTIC) else p["specular_reflectance"]
-    eta = p["conductor_eta"] if kind == ROUGHCONDUCTOR else (p["eta"],) * 3
-    k = p["conductor_k"] if kind == ROUGHCONDUCTOR else zero
+    # rough, layered, blended and principled BSDFs: the table alone describes them (the benchmark
+    # frame's albedo, eta and k aside)
+
+    def frame_values(p: dict):
+        """(albedo, eta, k): a plastic's diffuse reflectance, principled's base colour, a blend's
+        weighted mean of its two BSDFs' albedos (eta and k of the one with the larger weight),
+        otherwise the specular reflectance; a conductor's eta and k, otherwise (eta, eta, eta), 0."""
+        kind = p["kind"]
+        if kind == BLEND:
+            a, b = (frame_values(c) for c in p["children"])
+            w = float(np.clip(p["weight"], 0.0, 1.0))
+            albedo = (1.0 - w) * np.asarray(a[0], np.float64) + w * np.asarray(b[0], np.float64)
+            return (albedo,) + (b if w > 0.5 else a)[1:]
+        if kind == PRINCIPLED:
+            return p["base_color"], (p["eta"],) * 3, zero
+        albedo = p["diffuse_reflectance"] if kind in (DIFFUSE, PLASTIC, ROUGHPLASTIC) else p["specular_reflectance"]
+        conductor = kind in (MIRROR, ROUGHCONDUCTOR)
+        return albedo, p["conductor_eta"] if conductor else (p["eta"],) * 3, p["conductor_k"] if conductor else zero
+
+    albedo, eta, k = frame_values(p)
     return (kind, np.asarray(albedo, np.float32), np.asarray(eta, np.float32), np.asarray(k, np.float32), twosided,
             None, p)
+
+
+def _unwrap_map(mi, bsdf, source: str):
+    """(the BSDF to convert, the normalmap / bumpmap wrapping it or None): a wrapper's nested
+    BSDF is the material, the wrapper itself the map (engine/scene/normals.py). SceneError for
+    a twosided around a map (its back side mirrors the map's frame, which the kernels cannot)
+    and for a map inside a map."""
+    from .textures import _child
+    name = bsdf.class_name()
+    if name == "TwoSidedBRDF":
+        inner = _child(mi, bsdf, "brdf_0")
+        if inner is not None and hasattr(inner, "class_name") and inner.class_name() in MAP_CLASSES:
+            raise SceneError(f"unsupported plugin: twosided around {_where(inner, source)}, BSDF "
+                             f"{_where(bsdf, source)}; put the twosided inside the map (a normalmap or bumpmap of a "
+                             f"twosided BSDF)")
+        return bsdf, None
+    if name not in MAP_CLASSES:
+        return bsdf, None
+    nested = _child(mi, bsdf, "nested_bsdf")
+    if nested is None or not hasattr(nested, "class_name"):
+        raise SceneError(f"BSDF {_where(bsdf, source)}: could not reach its nested BSDF")
+    if nested.class_name() in MAP_CLASSES:
+        raise SceneError(f"unsupported plugin: {_where(nested, source)} inside BSDF {_where(bsdf, source)}; "
+                         f"only one normal or bump map per BSDF is supported")
+    return nested, bsdf
+
+
+def _convert_map(mi, wrapper, source: str):
+    """A normalmap / bumpmap wrapper -> SurfaceMap, with a warning where Mitsuba's flags that
+    the renderers do not reproduce are on."""
+    m = convert_surface_map(mi, wrapper, _where(wrapper, source))
+    if m.shadowing or m.flip:
+        dim = map_effect(m)
+        flags = (("use_shadowing_function", m.shadowing), ("flip_invalid_normals", m.flip))
+        on = " and ".join(x for x, f in flags if f)
+        log.warning("BSDF %s: %s (Mitsuba's defaults) not reproduced: the renderers shade with the perturbed normal "
+                    "alone%s (engine/scene/normals.py); set them false for Mitsuba to shade as photonbench does",
+                    _where(wrapper, source), on,
+                    f"; Mitsuba's shadowing term dims light 60 degrees off the surface normal by up to "
+                    f"{100 * dim:.1f}% on this map" if m.shadowing and dim is not None else "")
+    return m
 
 
 def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
@@ -108,12 +176,15 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     kinds, albedos, etas, ks, twos, mat_names, shape_names = [], [], [], [], [], [], []
     mat_tex, textures, uvs, normals, bsdf_params = [], [], [], [], []
     attrs = []  # per shape: its triangles' mesh-attribute colours (n,3,3), or None (engine/scene/textures.py)
+    maps, map_index, tri_maps, dpdus = [], {}, [], []  # normal and bump maps (engine/scene/normals.py)
+    alive = []  # the BSDF objects keyed by id() below, kept alive so that no id is reused
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
     tess = {"rel": rel, "tolerance": rel * diag, "shapes": []}
     for si, shape in enumerate(scene.shapes()):
-        bsdf = shape.bsdf()
+        bsdf, wrapper = _unwrap_map(mi, shape.bsdf(), source)  # a normalmap / bumpmap: its nested BSDF
+        alive.append((bsdf, wrapper))
         key = id(bsdf)  # BSDFs shared by reference become one material
         if key not in mat_index:
             kind, alb, eta, k, two, tex, bp = _convert_bsdf(mi, bsdf, source)
@@ -125,7 +196,23 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if tex is not None:
                 textures.append(tex)
         tex = textures[mat_tex[mat_index[key]]] if mat_tex[mat_index[key]] >= 0 else None
-        textured = needs_uv(tex)  # a bitmap or checkerboard (a mesh_attribute needs no uvs)
+        textured = needs_uv(tex)  # a bitmap or checkerboard (a mesh_attribute or volume needs no uvs)
+        mk = -1  # the shape's normal or bump map
+        if wrapper is not None:
+            if id(wrapper) not in map_index:
+                map_index[id(wrapper)] = len(maps)
+                maps.append(_convert_map(mi, wrapper, source))
+            mk = map_index[id(wrapper)]
+            what = f"shape {_where(shape, source)}: its BSDF {_where(wrapper, source)} has a " \
+                   f"{'normal' if maps[mk].kind == 0 else 'bump'} map"
+            if shape.emitter() is not None:
+                raise SceneError(f"{what}; maps on area lights' shapes are not supported")
+            if not shape.is_mesh():
+                raise SceneError(f"{what}; maps on analytic shapes are not supported (only on meshes with texture "
+                                 f"coordinates)")
+            if not shape.has_vertex_texcoords():
+                raise SceneError(f"{what} but the mesh has no texture coordinates")
+        dp = None
         if shape.is_mesh():
             pos = np.array(shape.vertex_positions_buffer(), dtype=np.float64).reshape(-1, 3)
             faces = np.array(shape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
@@ -134,6 +221,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if not np.isfinite(pos).all():
                 bad = int((~np.isfinite(pos)).any(1).sum())
                 raise SceneError(f"shape {_where(shape, source)}: {bad} vertices are NaN or infinite")
+            if mk >= 0:  # Mitsuba's dp/du, dp/dv, from its own face order
+                tc = np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)
+                dp = uv_partials(pos[faces], tc[faces])
             if shape.has_flipped_normals():  # Mitsuba negates both normals at the hit: wind the other way
                 faces = faces[:, ::-1]
             tri = pos[faces]
@@ -147,7 +237,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                 raise SceneError(f"shape {_where(shape, source)}: its BSDF has a texture (bitmap, checkerboard) but the "
                                  f"mesh has no texture coordinates")
             uv = (np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)[faces]
-                  if textured else np.zeros((len(faces), 3, 2), np.float32))
+                  if textured or mk >= 0 else np.zeros((len(faces), 3, 2), np.float32))
             attr = attribute_texture(mi, shape, tex, faces, _where(shape, source))
         else:
             attr = attribute_texture(mi, shape, tex, None, _where(shape, source))  # refuses a mesh_attribute
@@ -169,6 +259,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         attrs.append(attr)
         normals.append(cn)
         n = len(tri)
+        tri_maps.append(np.full(n, mk, np.int32))
+        dpdus.append(np.zeros((n, 2, 3), np.float32) if dp is None else dp)
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
         emis.append(np.broadcast_to(e, (n, 3)))
@@ -258,6 +350,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind,
                      float(sp["aperture_radius"]), float(sp["focus_distance"]))
     tex_arrays, means = pack_textures(textures, uvs, attrs, keep, np.concatenate(mats_of_tri)[keep], mat_tex)
+    if maps and tex_arrays[0] is None:  # the mapped triangles' uvs, with no texture to bring them
+        tex_arrays[0] = np.concatenate(uvs)[keep].astype(np.float32)
+    tex_to_local, tex_depth = pack_volumes(textures)
     for i, mean in means.items():  # a mesh_attribute's mean colour, as a bitmap's mean texel
         albedos[i] = mean
         bsdf_params[i] = make_params(DIFFUSE, diffuse_reflectance=mean)
@@ -272,7 +367,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               None if env is None else np.asarray(env, np.float32), tri_normals=tri_normals,
               spot_frame=spot_frame, spot_cone=spot_cone,
               dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None,
-              env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1])
+              env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1],
+              tex_to_local=tex_to_local, tex_depth=tex_depth, **pack_maps(maps, tri_maps, dpdus, keep))
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

@@ -26,6 +26,11 @@ def _params_json(params: list) -> str:
     return json.dumps(params, sort_keys=True, default=lambda a: np.asarray(a).tolist())
 
 
+# Optional arrays added after env_to_world (volume textures, normal and bump maps): saved,
+# loaded and hashed where present, by name.
+NEW_ARRAYS = ("tex_to_local", "tex_depth", "tri_map", "tri_dpdu", "map_data", "map_info", "map_to_uv", "map_scale")
+
+
 @dataclass
 class Materials:
     kind: np.ndarray         # int32 (M,)   DIFFUSE / MIRROR / DIELECTRIC
@@ -96,6 +101,19 @@ class Scene:
     # and its rotation; None: none (env_radiance may still hold a constant environment).
     env_map: np.ndarray | None = None      # float32 (H,W,3)
     env_to_world: np.ndarray | None = None  # float32 (3,3)
+    # Volume textures (engine/scene/volume_texture.py): per texture the grid's world -> [0,1]^3 map and
+    # its depth Z (zeros for other textures); None: no volume texture.
+    tex_to_local: np.ndarray | None = None  # float32 (T,3,4)
+    tex_depth: np.ndarray | None = None     # int32 (T,)
+    # Normal and bump maps (Mitsuba's normalmap / bumpmap, engine/scene/normals.py); None: none.
+    # tri_uv then holds the uvs of the mapped triangles too.
+    tri_map: np.ndarray | None = None       # int32 (N,) the triangle's map, -1: none
+    tri_dpdu: np.ndarray | None = None      # float32 (N,2,3) Mitsuba's dp/du, dp/dv
+    map_data: np.ndarray | None = None      # float32 (K,3) every map's texels (bump maps: height x3)
+    map_info: np.ndarray | None = None      # int32 (M,8) offset, W, H, wrap, filter, kind (0 normalmap,
+    #                                         1 bumpmap), flip_invalid_normals, use_shadowing_function
+    map_to_uv: np.ndarray | None = None     # float32 (M,2,3) rows 0 and 1 of its bitmap's to_uv
+    map_scale: np.ndarray | None = None     # float32 (M,) a bump map's scale (1 for normal maps)
 
     @property
     def num_triangles(self) -> int:
@@ -123,7 +141,8 @@ class Scene:
                   self.point_intensity, self.camera.to_world):
             h.update(np.ascontiguousarray(a).tobytes())
         for a in (self.materials.tex, self.tri_uv, self.tex_data, self.tex_info, self.tex_to_uv, self.env_radiance,
-                  self.tri_normals, self.spot_frame, self.spot_cone, self.dir_lights, self.env_map, self.env_to_world):
+                  self.tri_normals, self.spot_frame, self.spot_cone, self.dir_lights, self.env_map, self.env_to_world,
+                  *(getattr(self, k, None) for k in NEW_ARRAYS)):
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
         if self.materials.params is not None and (self.materials.kind > DIELECTRIC).any():
@@ -170,7 +189,7 @@ class Scene:
                      ("tex_info", self.tex_info), ("tex_to_uv", self.tex_to_uv), ("env_radiance", self.env_radiance),
                      ("tri_normals", self.tri_normals), ("spot_frame", self.spot_frame),
                      ("spot_cone", self.spot_cone), ("dir_lights", self.dir_lights), ("env_map", self.env_map),
-                     ("env_to_world", self.env_to_world)):
+                     ("env_to_world", self.env_to_world), *((k, getattr(self, k, None)) for k in NEW_ARRAYS)):
             if a is not None:
                 arrays[k] = a
         meta = dict(name=self.name, source=self.source, shape_names=self.shape_names,
@@ -192,7 +211,7 @@ class Scene:
         x_fov, w, h, near, far, *lens = meta["cam"]  # lens: [kind, aperture, focus]; none: perspective
         opt = {k: (z[k] if k in z.files else None)
                for k in ("mat_tex", "tri_uv", "tex_data", "tex_info", "tex_to_uv", "env_radiance", "tri_normals",
-                         "spot_frame", "spot_cone", "dir_lights", "env_map", "env_to_world")}
+                         "spot_frame", "spot_cone", "dir_lights", "env_map", "env_to_world", *NEW_ARRAYS)}
         mats = Materials(z["mat_kind"], z["mat_albedo"], z["mat_eta"], z["mat_k"], z["mat_twosided"],
                          meta["mat_names"], opt["mat_tex"], meta.get("mat_params"))
         return cls(meta["name"], meta["source"], z["v0"], z["v1"], z["v2"], z["tri_material"],
@@ -201,4 +220,4 @@ class Scene:
                    meta["max_depth"], meta["dropped_degenerate"], meta.get("tessellation"),
                    opt["tri_uv"], opt["tex_data"], opt["tex_info"], opt["tex_to_uv"], opt["env_radiance"],
                    meta.get("ignored_integrators", []), opt["tri_normals"], opt["spot_frame"], opt["spot_cone"],
-                   opt["dir_lights"], opt["env_map"], opt["env_to_world"])
+                   opt["dir_lights"], opt["env_map"], opt["env_to_world"], **{k: opt[k] for k in NEW_ARRAYS})

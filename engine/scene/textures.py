@@ -1,5 +1,6 @@
-"""Bitmap, checkerboard and mesh-attribute textures on diffuse reflectance, looked up as
-Mitsuba 3's `bitmap`, `checkerboard` and `mesh_attribute` textures do.
+"""Bitmap, checkerboard, mesh-attribute and volume textures on diffuse reflectance, looked up
+as Mitsuba 3's `bitmap`, `checkerboard`, `mesh_attribute` and `volume` textures do (the
+`volume` texture, a grid read at the hit point: engine/scene/volume_texture.py).
 
 Mitsuba's lookup (scalar_rgb): uv' = to_uv * uv (the mesh's per-vertex texture coordinates,
 interpolated with the hit's barycentrics); texel space x = u' W - 0.5, y = v' H - 0.5 (row 0
@@ -41,7 +42,8 @@ the kernels take no new branch for untextured materials.
 
 The kernels see a `Textures` struct: per material a texture index (-1: constant albedo),
 per triangle three uvs, the texels of every texture back to back (linear RGB) and, per
-texture, (offset, W, H, wrap, filter) and the 2x3 affine `to_uv`.
+texture, (offset, W, H, wrap, filter), the 2x3 affine `to_uv` and a volume's map and depth.
+`texel_lookup` and `texel_gradient` read any such table (engine/scene/normals.py's maps too).
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError
-from .normals import barycentrics
+from .volume_texture import VOLUME_FILTERS, convert_volume, is_volume, volume_rgb, wrap_index, wrap_indices
 
 WRAP_MODES = {"repeat": 0, "mirror": 1, "clamp": 2}
 FILTERS = {"bilinear": 0, "nearest": 1}  # Mitsuba's bitmap filter_type
@@ -71,15 +73,6 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
 
 
 # -- host-side lookup (the reference for the kernel and for the probes) ------------------
-def _wrap(i: np.ndarray, n: int, mode: int) -> np.ndarray:
-    if mode == 0:
-        return np.mod(i, n)
-    if mode == 1:
-        i = np.mod(i, 2 * n)
-        return np.where(i >= n, 2 * n - 1 - i, i)
-    return np.clip(i, 0, n - 1)
-
-
 def to_uv_f32(uv: np.ndarray, to_uv: np.ndarray | None) -> np.ndarray:
     """uv (...,2) -> float32 (...,2) through the 3x3 affine to_uv, rounded as Mitsuba's float32
     transform_affine: fma(m01, v, fma(m00, u, m02)) (the products are exact in float64)."""
@@ -105,6 +98,8 @@ def lookup(texels: np.ndarray, uv: np.ndarray, wrap: int, filt: int, to_uv: np.n
     filt == CHECKERBOARD, its checkerboard of colours texels[0, 0] and texels[0, 1])."""
     if filt in ATTRIBUTE_FILTERS:
         raise ValueError("a mesh_attribute texture is looked up per triangle: attribute_lookup")
+    if filt in VOLUME_FILTERS:
+        raise ValueError("a volume texture is looked up at the hit point: volume_lookup")
     if filt == CHECKERBOARD:
         c = np.asarray(texels).reshape(-1, 3)
         return checkerboard(c[0], c[1], uv, to_uv)
@@ -113,17 +108,45 @@ def lookup(texels: np.ndarray, uv: np.ndarray, wrap: int, filt: int, to_uv: np.n
         uv = uv @ np.asarray(to_uv, np.float64)[:2, :2].T + np.asarray(to_uv, np.float64)[:2, 2]
     h, w = texels.shape[:2]
     if filt == 1:
-        x = _wrap(np.floor(uv[..., 0] * w).astype(np.int64), w, wrap)
-        y = _wrap(np.floor(uv[..., 1] * h).astype(np.int64), h, wrap)
+        x = wrap_indices(np.floor(uv[..., 0] * w).astype(np.int64), w, wrap)
+        y = wrap_indices(np.floor(uv[..., 1] * h).astype(np.int64), h, wrap)
         return texels[y, x]
     px, py = uv[..., 0] * w - 0.5, uv[..., 1] * h - 0.5
     x0, y0 = np.floor(px), np.floor(py)
     fx, fy = (px - x0)[..., None], (py - y0)[..., None]
     x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-    xa, xb = _wrap(x0, w, wrap), _wrap(x0 + 1, w, wrap)
-    ya, yb = _wrap(y0, h, wrap), _wrap(y0 + 1, h, wrap)
+    xa, xb = wrap_indices(x0, w, wrap), wrap_indices(x0 + 1, w, wrap)
+    ya, yb = wrap_indices(y0, h, wrap), wrap_indices(y0 + 1, h, wrap)
     return ((1 - fx) * (1 - fy) * texels[ya, xa] + fx * (1 - fy) * texels[ya, xb]
             + (1 - fx) * fy * texels[yb, xa] + fx * fy * texels[yb, xb])
+
+
+def lookup_gradient(heights: np.ndarray, uv: np.ndarray, wrap: int, filt: int,
+                    to_uv: np.ndarray | None = None) -> np.ndarray:
+    """heights (H,W), uv (...,2) -> (...,2): the uv gradient of a scalar bitmap as Mitsuba's
+    bitmap eval_1_grad computes it (src/textures/bitmap.cpp; a bumpmap's perturbation): zero
+    for a nearest filter; else the bilinear partials in texel space, df/dx = w0y (f10 - f00) +
+    w1y (f11 - f01) and df/dy = w0x (f01 - f00) + w1x (f11 - f10), taken through the transpose
+    of to_uv's linear part and then scaled by the resolution, (W (m00 fx + m10 fy), H (m01 fx +
+    m11 fy)) (Mitsuba's order: the true chain rule scales fx by W and fy by H before the
+    transpose; the two agree for the identity or a square image)."""
+    uv = np.asarray(uv, np.float64)
+    if filt != 0:
+        return np.zeros(uv.shape[:-1] + (2,))
+    m = np.eye(3) if to_uv is None else np.asarray(to_uv, np.float64)
+    q = to_uv_f32(uv, m).astype(np.float64)
+    h, w = heights.shape[:2]
+    f = np.asarray(heights, np.float64).reshape(h, w)
+    px, py = q[..., 0] * w - 0.5, q[..., 1] * h - 0.5
+    x0, y0 = np.floor(px), np.floor(py)
+    fx, fy = px - x0, py - y0
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    xa, xb = wrap_indices(x0, w, wrap), wrap_indices(x0 + 1, w, wrap)
+    ya, yb = wrap_indices(y0, h, wrap), wrap_indices(y0 + 1, h, wrap)
+    f00, f10, f01, f11 = f[ya, xa], f[ya, xb], f[yb, xa], f[yb, xb]
+    gx = (1 - fy) * (f10 - f00) + fy * (f11 - f01)
+    gy = (1 - fx) * (f01 - f00) + fx * (f11 - f10)
+    return np.stack([w * (m[0, 0] * gx + m[1, 0] * gy), h * (m[0, 1] * gx + m[1, 1] * gy)], -1)
 
 
 def triangle_barycentrics(a: np.ndarray, b: np.ndarray, c: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -162,15 +185,14 @@ def mitsuba_reflectance(mi, bsdf, uv: np.ndarray) -> np.ndarray:
     return want
 
 
-def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarray, int, int, np.ndarray]:
-    """A diffuse BSDF's bitmap reflectance -> (texels (H,W,3) float32 linear, wrap, filter,
-    to_uv (3,3)), checked against Mitsuba's own evaluation."""
-    data = np.array(params[prefix + "reflectance.data"])
+def bitmap_texels(data: np.ndarray, raw: bool) -> np.ndarray:
+    """A bitmap texture's stored data (H,W[,C]) -> its linear texels (H,W,3) float32, as Mitsuba
+    reads them: 8/16-bit values scaled to [0, 1] and sRGB-decoded unless `raw`, luminance (and
+    alpha) images made grey."""
+    data = np.asarray(data)
     if data.ndim == 2:
         data = data[..., None]
-    h, w, c = data.shape
-    to_uv = np.array(mi.ScalarTransform3f(params[prefix + "reflectance.to_uv"]).matrix, np.float64)
-    raw = "raw = 1" in str(bsdf)
+    c = data.shape[2]
     if np.issubdtype(data.dtype, np.integer):
         x = data.astype(np.float64) / np.iinfo(data.dtype).max
         x = x if raw else srgb_to_linear(x)
@@ -178,15 +200,23 @@ def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarra
         x = data.astype(np.float64)
     if c == 1 or c == 2:  # luminance (+ alpha)
         x = np.repeat(x[..., :1], 3, axis=-1)
-    texels = x[..., :3].astype(np.float32)
-    # Probe Mitsuba at points in and around the image (in the mesh's uv space).
+    return x[..., :3].astype(np.float32)
+
+
+def bitmap_probe_uvs(w: int, h: int, to_uv: np.ndarray) -> np.ndarray:
+    """(64,2) points in the mesh's uv space, in and around a W x H image under to_uv: where a
+    converted bitmap is checked against Mitsuba's own evaluation."""
     rng = np.random.default_rng(1)
     q = np.concatenate([rng.uniform(-1.7, 2.7, (48, 2)),
                         (np.stack([rng.integers(-2 * w, 3 * w, 16), rng.integers(-2 * h, 3 * h, 16)], 1) + 0.5)
                         / [w, h]])  # texel centres, where bilinear = nearest = the texel
     inv = np.linalg.inv(to_uv)
-    uv = q @ inv[:2, :2].T + inv[:2, 2]
-    want = mitsuba_reflectance(mi, bsdf, uv)
+    return q @ inv[:2, :2].T + inv[:2, 2]
+
+
+def fit_bitmap(texels: np.ndarray, to_uv: np.ndarray, uv: np.ndarray, want: np.ndarray, what: str) -> tuple[int, int]:
+    """The (wrap, filter) whose lookup of texels at uv reproduces Mitsuba's values `want`
+    (Mitsuba keeps both modes to itself); SceneError naming `what` where none does."""
     best = None
     for fname, filt in FILTERS.items():
         for wname, wrap in WRAP_MODES.items():
@@ -195,8 +225,20 @@ def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarra
                 best = (err, wrap, filt)
     err, wrap, filt = best
     if err > 1e-3 * max(1.0, float(np.abs(want).max())):
-        raise SceneError(f"texture of BSDF {where}: could not reproduce Mitsuba's bitmap lookup "
+        raise SceneError(f"{what}: could not reproduce Mitsuba's bitmap lookup "
                          f"(off by {err:.3g}); supported: bitmap with repeat/mirror/clamp, bilinear/nearest")
+    return wrap, filt
+
+
+def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarray, int, int, np.ndarray]:
+    """A diffuse BSDF's bitmap reflectance -> (texels (H,W,3) float32 linear, wrap, filter,
+    to_uv (3,3)), checked against Mitsuba's own evaluation."""
+    texels = bitmap_texels(np.array(params[prefix + "reflectance.data"]), "raw = 1" in str(bsdf))
+    h, w = texels.shape[:2]
+    to_uv = np.array(mi.ScalarTransform3f(params[prefix + "reflectance.to_uv"]).matrix, np.float64)
+    # Probe Mitsuba at points in and around the image (in the mesh's uv space).
+    uv = bitmap_probe_uvs(w, h, to_uv)
+    wrap, filt = fit_bitmap(texels, to_uv, uv, mitsuba_reflectance(mi, bsdf, uv), f"texture of BSDF {where}")
     return texels, wrap, filt, to_uv
 
 
@@ -279,8 +321,8 @@ def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attribute
     """A diffuse BSDF's reflectance: None where it is a constant (read as such by the caller),
     the texture tuple (texels (H,W,3), wrap, filter, to_uv (3,3)) of a bitmap or checkerboard,
     with `attributes` (a converter that calls attribute_texture per shape and packs with
-    pack_textures) a MeshAttributeTexture for a mesh_attribute, or SceneError naming any other
-    texture."""
+    pack_textures and volume_texture.pack_volumes) a MeshAttributeTexture for a mesh_attribute and a
+    VolumeTexture for a volume texture, or SceneError naming any other texture."""
     base = prefix + "reflectance"
     if base + ".value" in params or not any(k.startswith(base + ".") for k in params.keys()):
         return None
@@ -291,9 +333,12 @@ def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attribute
         return convert_checkerboard(mi, bsdf, params, prefix, where)
     if attributes and name.startswith("MeshAttribute"):
         return convert_mesh_attribute(mi, bsdf, params, prefix, where)
+    if attributes and name.startswith("VolumeAdapter"):
+        return convert_volume(mi, bsdf, params, prefix, f"texture {name} as the reflectance of BSDF {where}",
+                              _child(mi, _texture_object(mi, bsdf, base), "volume"))
     raise SceneError(f"unsupported plugin: texture {name} as the reflectance of BSDF {where}; "
                      f"supported there: constant colours, bitmap, checkerboard (of constant colours)"
-                     + (", mesh_attribute" if attributes else ""))
+                     + (", mesh_attribute, volume (of a gridvolume)" if attributes else ""))
 
 
 # -- mesh attributes -------------------------------------------------------------------------
@@ -317,7 +362,7 @@ def is_attribute(tex) -> bool:
 
 def needs_uv(tex) -> bool:
     """Whether a material's converted texture (None: none) is looked up at the mesh's uvs."""
-    return tex is not None and not is_attribute(tex)
+    return tex is not None and not is_attribute(tex) and not is_volume(tex)
 
 
 def convert_mesh_attribute(mi, bsdf, params, prefix: str, where: str) -> MeshAttributeTexture:
@@ -433,7 +478,7 @@ def pack_textures(textures: list, uvs: list, attrs: list, keep: np.ndarray, tri_
         offs.append(None if is_attribute(t) else off)
         if not is_attribute(t):
             parts.append(np.asarray(t[0], np.float32).reshape(-1, 3))
-            off += t[0].shape[0] * t[0].shape[1]
+            off += parts[-1].shape[0]  # H*W texels of an image, Z*Y*X of a volume
     means = {}
     if any(is_attribute(t) for t in textures):
         table = np.concatenate([np.zeros((len(u), 3, 3), np.float32) if a is None else np.asarray(a, np.float32)
@@ -444,8 +489,8 @@ def pack_textures(textures: list, uvs: list, attrs: list, keep: np.ndarray, tri_
             sel = tri_tex == k
             if k >= 0 and is_attribute(textures[k]) and sel.any():
                 means[i] = table[sel].reshape(-1, 3).mean(0, dtype=np.float64).astype(np.float32)
-    info = np.array([[off, n, 3, 0, t[2]] if o is None else [o, t[0].shape[1], t[0].shape[0], t[1], t[2]]
-                     for t, o in zip(textures, offs)], np.int32)
+    info = np.array([[off, n, 3, 0, t[2]] if o is None else [o, t[0].shape[-2], t[0].shape[-3], t[1], t[2]]
+                     for t, o in zip(textures, offs)], np.int32)  # a volume's W, H: its X, Y (Z: pack_volumes)
     return [np.concatenate(uvs)[keep].astype(np.float32), np.concatenate(parts).astype(np.float32), info,
             np.array([np.asarray(t[3])[:2] for t in textures], np.float32)], means
 
@@ -453,8 +498,11 @@ def pack_textures(textures: list, uvs: list, attrs: list, keep: np.ndarray, tri_
 def attribute_reflectance(scene, k: int) -> dict | None:
     """For converted_dict: texture k of a converted Scene as a Mitsuba mesh_attribute dict
     (the colours written by write_attribute_ply, scale folded in), or None if it is no
-    mesh_attribute."""
+    mesh_attribute; SceneError for a volume texture, which converted_dict cannot write."""
     filt = int(scene.tex_info[k][4])
+    if filt in VOLUME_FILTERS:  # it would need a .vol file and a Mitsuba transform, which converted_dict lacks
+        raise SceneError(f"{scene.source}: a converted scene with a volume texture cannot be written back to Mitsuba "
+                         f"(render the scene as written)")
     if filt not in ATTRIBUTE_FILTERS:
         return None
     return {"type": "mesh_attribute", "name": "vertex_color" if filt == VERTEX_ATTRIBUTE else "face_color"}
@@ -504,8 +552,11 @@ class Textures:
     tri_uv: wp.array(dtype=wp.vec2)       # 3 per triangle
     texels: wp.array(dtype=wp.vec3)       # every texture's texels, row-major, back to back
     info: wp.array(dtype=wp.int32)        # 5 per texture: offset, W, H, wrap, filter (2: checkerboard,
-    #                                       3 / 4: vertex / face attribute, texels 3 per triangle)
+    #                                       3 / 4: vertex / face attribute, texels 3 per triangle,
+    #                                       5 / 6: volume trilinear / nearest, W, H its X, Y)
     to_uv: wp.array(dtype=wp.float32)     # 6 per texture: rows 0 and 1 of the 3x3 to_uv
+    to_local: wp.array(dtype=wp.float32)  # 12 per texture: a volume's world -> [0,1]^3 (3 rows of 4)
+    depth: wp.array(dtype=wp.int32)       # per texture: a volume's Z
 
 
 def upload_textures(scene, device) -> Textures:
@@ -520,29 +571,33 @@ def upload_textures(scene, device) -> Textures:
     t.info = wp.array(scene.tex_info.reshape(-1) if has else np.zeros(5, np.int32), dtype=wp.int32, device=device)
     t.to_uv = wp.array(scene.tex_to_uv.reshape(-1) if has else np.zeros(6, np.float32), dtype=wp.float32,
                        device=device)
+    vol = has and getattr(scene, "tex_to_local", None) is not None
+    t.to_local = wp.array(np.ascontiguousarray(scene.tex_to_local, np.float32).reshape(-1) if vol
+                          else np.zeros(12, np.float32), dtype=wp.float32, device=device)
+    t.depth = wp.array(np.ascontiguousarray(scene.tex_depth, np.int32) if vol else np.zeros(1, np.int32),
+                       dtype=wp.int32, device=device)
     return t
 
 
 @wp.func
-def _wrap_index(i: int, n: int, mode: int) -> int:
-    if mode == 0:
-        r = i % n
-        if r < 0:
-            r += n
-        return r
-    if mode == 1:
-        r = i % (2 * n)
-        if r < 0:
-            r += 2 * n
-        if r >= n:
-            r = 2 * n - 1 - r
-        return r
-    return wp.clamp(i, 0, n - 1)
+def barycentrics(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> wp.vec2:
+    """(b1, b2) of point p on triangle (a, b, c): p = a (1 - b1 - b2) + b b1 + c b2 (the hit
+    point lies on the triangle up to rounding). (Also engine/scene/normals.py's.)"""
+    e0 = b - a
+    e1 = c - a
+    vp = p - a
+    d00 = wp.dot(e0, e0)
+    d01 = wp.dot(e0, e1)
+    d11 = wp.dot(e1, e1)
+    d20 = wp.dot(vp, e0)
+    d21 = wp.dot(vp, e1)
+    den = d00 * d11 - d01 * d01
+    return wp.vec2((d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den)
 
 
 @wp.func
-def _texel(tx: Textures, off: int, w: int, h: int, mode: int, x: int, y: int) -> wp.vec3:
-    return tx.texels[off + _wrap_index(y, h, mode) * w + _wrap_index(x, w, mode)]
+def _texel(texels: wp.array(dtype=wp.vec3), off: int, w: int, h: int, mode: int, x: int, y: int) -> wp.vec3:
+    return texels[off + wrap_index(y, h, mode) * w + wrap_index(x, w, mode)]
 
 
 @wp.func
@@ -554,15 +609,18 @@ def _affine_row(m0: float, m1: float, m2: float, x: float, y: float) -> float:
 
 
 @wp.func
-def texture_rgb(tx: Textures, k: int, uv: wp.vec2) -> wp.vec3:
-    """Texture k at the mesh's texture coordinates uv (bitmap or checkerboard, module docstring)."""
-    u = _affine_row(tx.to_uv[6 * k], tx.to_uv[6 * k + 1], tx.to_uv[6 * k + 2], uv[0], uv[1])
-    v = _affine_row(tx.to_uv[6 * k + 3], tx.to_uv[6 * k + 4], tx.to_uv[6 * k + 5], uv[0], uv[1])
-    off = tx.info[5 * k]
-    w = tx.info[5 * k + 1]
-    h = tx.info[5 * k + 2]
-    mode = tx.info[5 * k + 3]
-    filt = tx.info[5 * k + 4]
+def texel_lookup(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32), to_uv: wp.array(dtype=wp.float32),
+                 k: int, uv: wp.vec2) -> wp.vec3:
+    """Texture k of a table (texels, info 5 per texture, to_uv 6 per texture: the Textures
+    struct's layout) at the mesh's texture coordinates uv (bitmap or checkerboard, module
+    docstring); engine/scene/normals.py looks up normal and bump maps with it too."""
+    u = _affine_row(to_uv[6 * k], to_uv[6 * k + 1], to_uv[6 * k + 2], uv[0], uv[1])
+    v = _affine_row(to_uv[6 * k + 3], to_uv[6 * k + 4], to_uv[6 * k + 5], uv[0], uv[1])
+    off = info[5 * k]
+    w = info[5 * k + 1]
+    h = info[5 * k + 2]
+    mode = info[5 * k + 3]
+    filt = info[5 * k + 4]
     if filt == 2:  # CHECKERBOARD: color0 where fract(u') > 0.5 and fract(v') > 0.5 agree
         hu = int(0)
         hv = int(0)
@@ -571,10 +629,10 @@ def texture_rgb(tx: Textures, k: int, uv: wp.vec2) -> wp.vec3:
         if v - wp.floor(v) > 0.5:
             hv = 1
         if hu == hv:
-            return tx.texels[off]
-        return tx.texels[off + 1]
+            return texels[off]
+        return texels[off + 1]
     if filt == 1:  # nearest
-        return _texel(tx, off, w, h, mode, int(wp.floor(u * float(w))), int(wp.floor(v * float(h))))
+        return _texel(texels, off, w, h, mode, int(wp.floor(u * float(w))), int(wp.floor(v * float(h))))
     px = u * float(w) - 0.5
     py = v * float(h) - 0.5
     fx0 = wp.floor(px)
@@ -583,22 +641,65 @@ def texture_rgb(tx: Textures, k: int, uv: wp.vec2) -> wp.vec3:
     fy = py - fy0
     x0 = int(fx0)
     y0 = int(fy0)
-    return (_texel(tx, off, w, h, mode, x0, y0) * ((1.0 - fx) * (1.0 - fy))
-            + _texel(tx, off, w, h, mode, x0 + 1, y0) * (fx * (1.0 - fy))
-            + _texel(tx, off, w, h, mode, x0, y0 + 1) * ((1.0 - fx) * fy)
-            + _texel(tx, off, w, h, mode, x0 + 1, y0 + 1) * (fx * fy))
+    return (_texel(texels, off, w, h, mode, x0, y0) * ((1.0 - fx) * (1.0 - fy))
+            + _texel(texels, off, w, h, mode, x0 + 1, y0) * (fx * (1.0 - fy))
+            + _texel(texels, off, w, h, mode, x0, y0 + 1) * ((1.0 - fx) * fy)
+            + _texel(texels, off, w, h, mode, x0 + 1, y0 + 1) * (fx * fy))
+
+
+@wp.func
+def texel_gradient(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32),
+                   to_uv: wp.array(dtype=wp.float32), k: int, uv: wp.vec2) -> wp.vec2:
+    """The uv gradient of bitmap k's first channel at uv, as Mitsuba's eval_1_grad (host
+    twin: lookup_gradient): zero for a nearest filter."""
+    if info[5 * k + 4] != 0:
+        return wp.vec2(0.0, 0.0)
+    m00 = to_uv[6 * k]
+    m01 = to_uv[6 * k + 1]
+    m10 = to_uv[6 * k + 3]
+    m11 = to_uv[6 * k + 4]
+    u = _affine_row(m00, m01, to_uv[6 * k + 2], uv[0], uv[1])
+    v = _affine_row(m10, m11, to_uv[6 * k + 5], uv[0], uv[1])
+    off = info[5 * k]
+    w = info[5 * k + 1]
+    h = info[5 * k + 2]
+    mode = info[5 * k + 3]
+    px = u * float(w) - 0.5
+    py = v * float(h) - 0.5
+    fx0 = wp.floor(px)
+    fy0 = wp.floor(py)
+    fx = px - fx0
+    fy = py - fy0
+    x0 = int(fx0)
+    y0 = int(fy0)
+    f00 = _texel(texels, off, w, h, mode, x0, y0)[0]
+    f10 = _texel(texels, off, w, h, mode, x0 + 1, y0)[0]
+    f01 = _texel(texels, off, w, h, mode, x0, y0 + 1)[0]
+    f11 = _texel(texels, off, w, h, mode, x0 + 1, y0 + 1)[0]
+    gx = (1.0 - fy) * (f10 - f00) + fy * (f11 - f01)
+    gy = (1.0 - fx) * (f01 - f00) + fx * (f11 - f10)
+    return wp.vec2(float(w) * (m00 * gx + m10 * gy), float(h) * (m01 * gx + m11 * gy))
+
+
+@wp.func
+def texture_rgb(tx: Textures, k: int, uv: wp.vec2) -> wp.vec3:
+    """Texture k at the mesh's texture coordinates uv (bitmap or checkerboard, module docstring)."""
+    return texel_lookup(tx.texels, tx.info, tx.to_uv, k, uv)
 
 
 @wp.func
 def diffuse_albedo(tx: Textures, albedo: wp.vec3, mat: int, prim: int, a: wp.vec3, b: wp.vec3, c: wp.vec3,
                    p: wp.vec3) -> wp.vec3:
     """The diffuse reflectance at point p of triangle prim (vertices a, b, c): the material's
-    constant albedo, its texture (bitmap or checkerboard) looked up at the interpolated uv, or
-    its mesh attribute (the triangle's corner colours blended, or its face colour)."""
+    constant albedo, its texture (bitmap or checkerboard) looked up at the interpolated uv, its
+    mesh attribute (the triangle's corner colours blended, or its face colour), or its volume
+    texture looked up at p."""
     k = tx.mat_tex[mat]
     if k < 0:
         return albedo
     filt = tx.info[5 * k + 4]
+    if filt >= 5:  # VOLUME, VOLUME_NEAREST: at the point itself
+        return volume_rgb(tx.texels, tx.info, tx.to_local, tx.depth, k, p)
     if filt == 4:  # FACE_ATTRIBUTE: the triangle's colour
         return tx.texels[tx.info[5 * k] + 3 * prim]
     bc = barycentrics(a, b, c, p)

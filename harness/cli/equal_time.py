@@ -42,7 +42,8 @@ def run(args) -> int:
         if args.tiny:
             run_study(sc, args.device, 16, 16, ref_spp=64, spps=(1, 4), photons=(4096, 16384), progressive=((4096, (1, 2)),),
                       out_dir=args.out_dir, estimators=ests, eye_series=((1024, 4, (1, 2), RADIUS_SCALE),
-                                                                          (1024, 4, (1, 2), 1.0)), defines=d)
+                                                                          (1024, 4, (1, 2), 1.0)),
+                      bidirectional_series=((1024, 1, (1, 2), 1.0), (1024, 4, (1, 2), 1.0)), defines=d)
         else:
             run_study(sc, args.device, args.width, args.height, args.ref_spp, out_dir=args.out_dir, estimators=ests,
                       defines=d)

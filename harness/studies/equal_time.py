@@ -33,7 +33,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
               spps=(1, 4, 16, 64, 256, 1024, 4096), photons=(65536, 262144, 1 << 20, 1 << 22),
               progressive=((1 << 20, (1, 4, 16, 64)), (1 << 18, (4, 16, 64, 256))), max_depth: int = 8,
               out_dir: Path | None = None, progress: bool = True, estimators=("direct-vis",),
-              eye_series=None, estimator_series=None, defines: dict[str, str] | None = None):
+              eye_series=None, estimator_series=None, bidirectional_series=None, defines: dict[str, str] | None = None):
     import drjit as dr
     import pandas as pd
 
@@ -108,8 +108,12 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
     series = [(progressive[0][0], 1, progressive[0][1], RADIUS_SCALE, None), *((*s, None) for s in eye_series)]
     own = ESTIMATOR_SERIES if estimator_series is None else estimator_series
     for e in [e for e in estimators if e != "direct-vis"]:
-        shrink = {} if ESTIMATORS[e].stateful else {"progressive": True}  # sppm shrinks its own radii
-        for per_pass, spp, passes, scale, ep in series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series]:
+        bidir = ESTIMATORS[e].bidirectional  # its own series; sppm and the merging ones shrink their own radii
+        shrink = {} if ESTIMATORS[e].stateful or bidir else {"progressive": True}
+        bidir_plan = BIDIRECTIONAL_SERIES if bidirectional_series is None else bidirectional_series
+        plan = ([(*s, None) for s in bidir_plan] if bidir
+                else series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series])
+        for per_pass, spp, passes, scale, ep in plan:
             r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * scale
             est = dict(base, estimator=e, radius=r0, spp=spp, **shrink, **({"estimator_params": ep} if ep else {}))
             render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
@@ -154,6 +158,12 @@ EYE_SERIES = ((1 << 18, 8, (1, 4, 16, 64, 192), RADIUS_SCALE), (1 << 18, 8, (1, 
 # 16) is a path tracer's first bounce ending in the photon map: as cheap per sample as nee
 # plus one ray, with the map's blur one bounce from the eye.
 ESTIMATOR_SERIES = {"final-gather": ({"gather_rays": 1},)}
+# The bidirectional estimators' series (vcm, bdpt, bpm, lt): light subpaths per pass (their
+# photons; a pass keeps all its light vertices, so fewer than the photon maps' photons), camera
+# subpaths per pixel per pass, pass counts, first merging radius over the default. One light
+# subpath per pixel at 256x256 (SmallVCM's choice), and 4x as many with 4 camera subpaths.
+BIDIRECTIONAL = ("vcm", "bdpt", "bpm", "lt")
+BIDIRECTIONAL_SERIES = ((1 << 16, 1, (1, 4, 16, 64, 256, 1024), 1.0), (1 << 18, 4, (1, 4, 16, 64, 256), 1.0))
 
 
 def estimator_method(estimator: str, per_pass: int, spp: int = 1, params: dict | None = None,
@@ -396,7 +406,8 @@ def write_readme(out_dir: Path):
 # fixed-radius and progressive curves each their own), a line per series (1 eye sample a pass
 # solid, more dashed, the default first radius dotted), final gathering's one-ray curves in
 # triangles.
-COLOURS = {"path": "black", "nee": "tab:green", "final-gather": "tab:purple", "sppm": "tab:blue"}
+COLOURS = {"path": "black", "nee": "tab:green", "final-gather": "tab:purple", "sppm": "tab:blue", "vcm": "tab:cyan",
+           "bdpt": "tab:olive", "bpm": "navy", "lt": "darkgoldenrod"}
 DIRECT_VIS_COLOURS = ("tab:brown", "tab:orange", "tab:red", "tab:pink")
 
 
@@ -408,7 +419,7 @@ def curve_style(method: str, estimator, direct_vis_seen: int = 0) -> dict:
     if " spp" in method:
         style["ls"] = "--"
     if "radius x" in method:
-        style["ls"] = ":"
+        style["ls"] = "-." if (" spp" in method and estimator in BIDIRECTIONAL) else ":"
     if "gather_rays=1" in method:
         style["marker"] = "^"
     return style

@@ -44,6 +44,7 @@ MAX_PASSES = 100_000
 # from the default radius (harness/studies/equal_time.py, ESTIMATOR_SERIES, says why).
 _ONE = dict(photons_per_pass=1 << 20, spp=1, radius_scale=2.0)
 _EYE = dict(photons_per_pass=1 << 18, spp=4, radius_scale=2.0)
+_BIDIR = dict(photons_per_pass=1 << 18, spp=1, radius_scale=1.0, memory_budget="2G")
 PASS_SETTINGS = {
     "direct-vis": dict(_ONE, estimator="direct-vis", progressive=True),
     "nee": dict(_ONE, estimator="nee", progressive=True),
@@ -53,6 +54,12 @@ PASS_SETTINGS = {
     "sppm-4spp": dict(_EYE, estimator="sppm", progressive=False),
     "final-gather-1ray-4spp": dict(_EYE, estimator="final-gather", progressive=True, radius_scale=1.0,
                                    estimator_params={"gather_rays": 1}),
+    # the bidirectional estimators: 256K light subpaths and 1 camera subpath a pixel a pass, the
+    # merging radius shrinking on its own; a pass keeps its light vertices (memory_budget)
+    "vcm": dict(_BIDIR, estimator="vcm", progressive=False),
+    "bdpt": dict(_BIDIR, estimator="bdpt", progressive=False),
+    "bpm": dict(_BIDIR, estimator="bpm", progressive=False),
+    "lt": dict(_BIDIR, estimator="lt", progressive=False),
 }
 TINY = dict(photons_per_pass=4096, budget=0.4, max_passes=16)  # --tiny: CPU, a small reference
 COLUMNS = ("scene", "variant", "estimator", "settings", "photons", "passes", "spp", "seconds", "wall_seconds",
@@ -113,7 +120,7 @@ def study_params(variant: str, tracer, max_depth: int, passes: int, photons_per_
     return PhotonParams.from_params(dict(
         photons=per_pass * passes, passes=passes, radius=r0, max_depth=max_depth, spp=s["spp"],
         progressive=s["progressive"], estimator=s["estimator"], estimator_params=s.get("estimator_params"),
-        seed=seed))
+        seed=seed, **({"memory_budget": s["memory_budget"]} if "memory_budget" in s else {})))
 
 
 def settings_text(p) -> str:

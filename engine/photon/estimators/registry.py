@@ -82,6 +82,7 @@ class Estimator:
     name = ""
     Params = NoParams
     stateful = False  # per-pixel state carried from pass to pass: one device, passes in order
+    bidirectional = False  # light and camera subpaths: its own pass runner (engine/photon/vcm)
 
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})

@@ -1,0 +1,441 @@
+"""The kernels of vertex connection and merging (Georgiev, Krivanek, Davidovic, Slusallek 2012).
+
+One pass is three kernels in the uber layout (each thread walks its whole subpath with the
+tracer's traversal): `light_paths` traces N_L light subpaths, keeps every vertex on a surface
+with a non-Dirac lobe together with its MIS quantities and, for `lt` / `bdpt` / `vcm`,
+connects it to the camera (splatted with atomics); `compact_vertices` packs the kept vertices
+for the hash grid that merging queries; `camera_paths` traces the camera subpaths (spp per
+pixel) and at every vertex adds the emission it finds, next-event estimation, connections to
+each vertex of its light subpath (camera path c pairs with light path c mod N_L) and merges
+with every light vertex within the radius.
+
+The MIS quantities are the recursive dVCM, dVC, dVM of the technical report ("Implementing
+vertex connection and merging", 2012, eqs. 31-38) with SmallVCM's structure: `mis(x)` is the
+balance (x) or power (x^2) heuristic; eta_VCM = pi r^2 N_L / 1 relates a merge to a
+connection; vm_weight = [merging] mis(eta_VCM), vc_weight = [connections] mis(1 / eta_VCM).
+Techniques that an estimator leaves out get weight zero through these factors and `use_vc`
+(bdpt: connections and light tracing; bpm: merging only; lt: light tracing only, every weight
+1). Russian roulette is left out of the weights (the same densities for every technique,
+so they still sum to one for every path) and is applied to the throughput only.
+Every BSDF of engine/materials is evaluated, sampled and its pdf taken in both directions
+through the table (radiance mode on camera subpaths, importance mode on light subpaths); a
+Lambertian surface takes its (possibly textured) albedo. With shading normals the light
+subpaths carry Veach's adjoint correction and Mitsuba's leak test, as the photons do
+(engine/photon/tracing.py).
+"""
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+
+from ...camera import CameraParams, camera_ray
+from ...materials import bsdf_eval_mode, bsdf_pdf, bsdf_sample, has_transmission, is_delta, lobe_is_delta
+from ...materials.microfacet import BsdfSample
+from ...sampling import coordinate_system, to_local, to_world
+from ...scene import DIFFUSE
+from ...scene.normals import offset_origin, shading_normal
+from ...scene.textures import diffuse_albedo
+from ...traversal.common import KdAccel, Side, geometric_normal
+from ..bsdf import Surfaces
+from ..eye import pass_sample, pixel_slot, tile_pixel
+from ..qmc import render_sample
+from .lights import VcmLights, emit, illuminate, radiance_hit
+
+
+@wp.func
+def mis(x: float, power: int) -> float:
+    if power != 0:
+        return x * x
+    return x
+
+
+@wp.func
+def max3(v: wp.vec3) -> float:
+    return wp.max(v[0], wp.max(v[1], v[2]))
+
+
+@wp.func
+def mis_scatter(d_vcm: float, d_vc: float, d_vm: float, bs: BsdfSample, pdf_rev: float, use_vc: int,
+                vm_weight: float, vc_weight: float, power: int):
+    """The MIS quantities after a subpath scatters by sample bs (pdf_rev: the density of the
+    reverse direction; the technical report's eqs. 34-36). A Dirac lobe: no connection or merge
+    there, and its discrete probability cancels from both directions (SmallVCM)."""
+    cos_out = wp.abs(bs.wo[2])
+    if lobe_is_delta(bs.lobe):
+        return 0.0, d_vc * mis(cos_out, power), d_vm * mis(cos_out, power)
+    g = mis(cos_out / bs.pdf, power)
+    return (mis(1.0 / bs.pdf, power), g * (d_vc * mis(pdf_rev, power) + float(use_vc) * d_vcm + vm_weight),
+            g * (d_vm * mis(pdf_rev, power) + d_vcm * vc_weight + 1.0))
+
+
+@wp.func
+def surface_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
+    """The BSDF frame where ray direction d reaches point p of triangle prim: (geometric normal,
+    shading normal, tangents s, t, z sign (-1: a two-sided BSDF seen from the back), material,
+    kind, Lambertian albedo (textured), valid (0: a one-sided BSDF seen from the back, black))."""
+    a = accel.v0[prim]
+    b = accel.v1[prim]
+    c = accel.v2[prim]
+    ng = geometric_normal(a, b, c)
+    n = shading_normal(sf.nrm, prim, a, b, c, p, ng)
+    mat = sf.tri_material[prim]
+    kind = sf.mat_kind[mat]
+    front = wp.dot(n, d) < 0.0
+    zs = float(1.0)
+    if not front and sf.mat_twosided[mat] != 0:
+        zs = -1.0
+    fs, ft = coordinate_system(n)
+    valid = int(1)
+    if not front and zs > 0.0 and not has_transmission(sf.bsdf, mat):
+        valid = 0
+    alb = wp.vec3(0.0)
+    if kind == DIFFUSE:
+        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, a, b, c, p)
+    return ng, n, fs, ft, zs, mat, kind, alb, valid
+
+
+@wp.func
+def vertex_eval(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, wo: wp.vec3, adjoint: int):
+    """(f(wi, wo) |cos wo|, pdf of sampling wo from wi, pdf of sampling wi from wo), local frame."""
+    if kind == DIFFUSE:
+        if wi[2] <= 0.0 or wo[2] <= 0.0:
+            return wp.vec3(0.0), 0.0, 0.0
+        return alb * (wo[2] / wp.pi), wo[2] / wp.pi, wi[2] / wp.pi
+    return (bsdf_eval_mode(sf.bsdf, mat, wi, wo, adjoint), bsdf_pdf(sf.bsdf, mat, wi, wo),
+            bsdf_pdf(sf.bsdf, mat, wo, wi))
+
+
+@wp.func
+def vertex_sample(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, u1: float, u2: wp.vec2,
+                  adjoint: int) -> BsdfSample:
+    bs = bsdf_sample(sf.bsdf, mat, wi, u1, u2, adjoint)
+    if kind == DIFFUSE:
+        bs.weight = alb
+    return bs
+
+
+@wp.func
+def adjoint_factor(sf: Surfaces, ng: wp.vec3, n: wp.vec3, wo: wp.vec3) -> float:
+    """A light subpath leaving along wo: cos_g(wo) / cos_s(wo) of Veach's adjoint BSDF (the
+    arrival's cos_s / cos_g is in the vertex's throughput), 0 where the two sides disagree."""
+    if sf.nrm.has == 0:
+        return 1.0
+    cg = wp.dot(ng, wo)
+    cs = wp.dot(n, wo)
+    if cg * cs <= 0.0:
+        return 0.0
+    return cg / cs
+
+
+@wp.func
+def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
+    """Film position (sx, sy) in [0, 1)^2 of world point p seen by the pinhole (-1: behind it)."""
+    q = cam_inv * (p - cam.origin)
+    if q[2] <= 0.0:
+        return wp.vec2(-1.0, -1.0)
+    return wp.vec2(0.5 * (1.0 - q[0] / (q[2] * cam.tan_x)), 0.5 * (1.0 - q[1] / (q[2] * cam.tan_y)))
+
+
+@functools.cache
+def vcm_kernels(closest, any_hit):
+    """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks."""
+
+    @wp.kernel(module="unique")
+    def light_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, cam_inv: wp.mat33, a_pix: float,
+                    n_light: float, spp: int, seed: int, max_len: int, rr_depth: int, slots: int, power: int,
+                    vm_weight: float, vc_weight: float, use_vc: int, store: int, connect: int, lt_only: int,
+                    side: Side, splat: wp.array(dtype=wp.vec3),
+                    lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
+                    lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32),
+                    lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        rng = wp.rand_init(seed, i)
+        ul = wp.randf(rng)
+        u1 = wp.randf(rng)
+        u2 = wp.randf(rng)
+        u3 = wp.randf(rng)
+        u4 = wp.randf(rng)
+        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, ul, u1, u2, u3, u4)
+        count = int(0)
+        rays = int(0)
+        if emission_pdf > 0.0 and max3(energy) > 0.0:
+            thr = energy / emission_pdf
+            d_vcm = mis(direct_pdf / emission_pdf, power)
+            d_vc = float(0.0)
+            if delta == 0:
+                used_cos = cos_light
+                if finite == 0:
+                    used_cos = 1.0
+                d_vc = mis(used_cos / emission_pdf, power)
+            d_vm = d_vc * vc_weight
+            for length in range(1, max_len):
+                t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
+                rays += 1
+                if prim < 0:
+                    break
+                p = o + d * t
+                ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
+                if valid == 0:
+                    break
+                wi_l = to_local(-d, fs, ft, n, zs)
+                cos_in = wp.abs(wi_l[2])
+                if cos_in <= 0.0:
+                    break
+                if length > 1 or finite != 0:
+                    d_vcm *= mis(t * t, power)
+                d_vcm /= mis(cos_in, power)
+                d_vc /= mis(cos_in, power)
+                d_vm /= mis(cos_in, power)
+                if sf.nrm.has != 0:  # Mitsuba's ptracer: no leaks; the arrival half of the adjoint BSDF
+                    cg = wp.dot(ng, d)
+                    cs = wp.dot(n, d)
+                    if cg * cs <= 0.0:
+                        break
+                    thr = thr * (cs / cg)
+                if not is_delta(sf.bsdf, mat):
+                    if store != 0 and count < slots:
+                        j = i * slots + count
+                        lv_pos[j] = p
+                        lv_thr[j] = thr
+                        lv_wi[j] = -d
+                        lv_mis[j] = wp.vec3(d_vcm, d_vc, d_vm)
+                        lv_prim[j] = prim
+                        lv_len[j] = length
+                        count += 1
+                    if connect != 0:
+                        # light tracing: the vertex seen by the camera (a path of length + 1 segments)
+                        sxy = raster(cam, cam_inv, p)
+                        if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:
+                            to_cam = cam.origin - p
+                            dist2 = wp.dot(to_cam, to_cam)
+                            dist = wp.sqrt(dist2)
+                            dc = to_cam / dist
+                            wo_l = to_local(dc, fs, ft, n, zs)
+                            fcos, pdf_dir, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 1)
+                            fcos = fcos * adjoint_factor(sf, ng, n, dc)
+                            cos_cam = -wp.dot(dc, cam.axis)
+                            if max3(fcos) > 0.0 and cos_cam > 0.0:
+                                to_solid = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)  # film area -> solid angle
+                                w = float(1.0)
+                                if lt_only == 0:
+                                    camera_pdf = to_solid * wp.abs(wo_l[2]) / dist2 * float(spp)
+                                    w_light = mis(camera_pdf / n_light, power) * (vm_weight + d_vcm + d_vc * mis(pdf_rev, power))
+                                    w = 1.0 / (w_light + 1.0)
+                                c = wp.cw_mul(thr, fcos) * (w * to_solid / (dist2 * n_light))
+                                ts, ps = any_hit(accel, side, i, offset_origin(p, ng, dc, sf.eps), dc, 0.0,
+                                                 dist * (1.0 - 1.0e-4))
+                                rays += 1
+                                if ps < 0:
+                                    px = wp.min(int(sxy[0] * float(cam.width)), cam.width - 1)
+                                    py = wp.min(int(sxy[1] * float(cam.height)), cam.height - 1)
+                                    wp.atomic_add(splat, py * cam.width + px, c)
+                if length + 2 > max_len:
+                    break
+                bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+                if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+                    break
+                wo = to_world(bs.wo, fs, ft, n, zs)
+                adj = adjoint_factor(sf, ng, n, wo)
+                if adj == 0.0:
+                    break
+                thr = wp.cw_mul(thr, bs.weight) * adj
+                if length >= rr_depth:
+                    q = wp.min(max3(bs.weight), 0.95)
+                    if wp.randf(rng) >= q:
+                        break
+                    thr = thr / q
+                pdf_rev = float(0.0)
+                if not lobe_is_delta(bs.lobe):
+                    f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 1)
+                d_vcm, d_vc, d_vm = mis_scatter(d_vcm, d_vc, d_vm, bs, pdf_rev, use_vc, vm_weight, vc_weight, power)
+                o = offset_origin(p, ng, wo, sf.eps)
+                d = wo
+        lv_count[i] = count
+        wp.atomic_add(side.rays, 0, wp.int64(rays))
+
+    @wp.kernel(module="unique")
+    def camera_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, a_pix: float, n_light: float,
+                     num_light: int, spp: int, seed: int, pass_k: int, seq_seed: int, max_len: int, rr_depth: int, slots: int, power: int,
+                     vm_weight: float, vc_weight: float, use_vc: int, use_vm: int, lt_only: int, vm_norm: float,
+                     radius: float, grid: wp.uint64, merge_slot: wp.array(dtype=wp.int32), side: Side,
+                     lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
+                     lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32),
+                     lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32),
+                     out: wp.array(dtype=wp.vec3)):
+        c = wp.tid()
+        xy = tile_pixel(c / spp, cam.width)
+        out[c] = wp.vec3(0.0)
+        if xy[0] >= cam.width or xy[1] >= cam.height:
+            return
+        rng = wp.rand_init(seed, c)
+        jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
+        sx = (float(xy[0]) + jit[0]) / float(cam.width)
+        sy = (float(xy[1]) + jit[1]) / float(cam.height)
+        o, d = camera_ray(cam, sx, sy, wp.vec2(0.5, 0.5))
+        cos_cam = wp.dot(d, cam.axis)
+        camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
+        thr = wp.vec3(1.0)
+        d_vcm = mis(n_light / (float(spp) * camera_pdf), power)
+        d_vc = float(0.0)
+        d_vm = float(0.0)
+        color = wp.vec3(0.0)
+        lp = c % num_light
+        r2 = radius * radius
+        rays = int(0)
+        for length in range(1, max_len + 1):
+            t, prim = closest(accel, side, c, o, d, 0.0, 3.0e38)
+            rays += 1
+            if prim < 0:
+                le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, o, d)
+                if max3(le) > 0.0:
+                    w = float(1.0)
+                    if length > 1:
+                        w = 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * d_vcm
+                                   + mis(emission_pdf, power) * d_vc)
+                    color += wp.cw_mul(thr, le) * w
+                break
+            p = o + d * t
+            ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
+            wi_l = to_local(-d, fs, ft, n, zs)
+            cos_in = wp.abs(wi_l[2])
+            if cos_in <= 0.0:
+                break
+            d_vcm *= mis(t * t, power)
+            d_vcm /= mis(cos_in, power)
+            d_vc /= mis(cos_in, power)
+            d_vm /= mis(cos_in, power)
+            le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, p, d)
+            if max3(le) > 0.0:
+                w = float(1.0)
+                if length > 1:
+                    w = 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * d_vcm + mis(emission_pdf, power) * d_vc)
+                color += wp.cw_mul(thr, le) * w
+            if lt_only != 0 or length >= max_len or valid == 0:
+                break
+            if not is_delta(sf.bsdf, mat):
+                if use_vc != 0:
+                    # next-event estimation: a vertex on a light (technique s = 1)
+                    wl, dist, lr, l_direct, l_emission, cos_l, l_delta, pick = illuminate(
+                        L, accel, p, wp.randf(rng), wp.randf(rng), wp.randf(rng))
+                    if l_direct > 0.0 and max3(lr) > 0.0:
+                        wo_l = to_local(wl, fs, ft, n, zs)
+                        fcos, pdf_dir, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
+                        if max3(fcos) > 0.0:
+                            if l_delta != 0:
+                                pdf_dir = 0.0
+                            w_light = mis(pdf_dir / (pick * l_direct), power)
+                            w_camera = mis(l_emission * wp.abs(wo_l[2]) / (l_direct * cos_l), power) * (
+                                vm_weight + d_vcm + d_vc * mis(pdf_rev, power))
+                            w = 1.0 / (w_light + 1.0 + w_camera)
+                            tmax = dist * (1.0 - 1.0e-4)
+                            if dist > 1.0e37:
+                                tmax = 3.0e38
+                            ts, ps = any_hit(accel, side, c, offset_origin(p, ng, wl, sf.eps), wl, 0.0, tmax)
+                            rays += 1
+                            if ps < 0:
+                                color += wp.cw_mul(thr, wp.cw_mul(fcos, lr)) * (w / (pick * l_direct))
+                    # connections to every vertex of the paired light subpath (s >= 2)
+                    for k in range(lv_count[lp]):
+                        j = lp * slots + k
+                        if lv_len[j] + 1 + length > max_len:
+                            break
+                        q = lv_pos[j]
+                        dv = q - p
+                        dist2 = wp.dot(dv, dv)
+                        if dist2 <= 0.0:
+                            continue
+                        dist = wp.sqrt(dist2)
+                        dv = dv / dist
+                        wo_l = to_local(dv, fs, ft, n, zs)
+                        fc, pc_dir, pc_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
+                        if max3(fc) <= 0.0:
+                            continue
+                        lwi = lv_wi[j]
+                        lprim = lv_prim[j]
+                        lng, ln, lfs, lft, lzs, lmat, lkind, lalb, lvalid = surface_at(accel, sf, lprim, q, -lwi)
+                        lwi_l = to_local(lwi, lfs, lft, ln, lzs)
+                        lwo_l = to_local(-dv, lfs, lft, ln, lzs)
+                        fl, pl_dir, pl_rev = vertex_eval(sf, lmat, lkind, lalb, lwi_l, lwo_l, 1)
+                        fl = fl * adjoint_factor(sf, lng, ln, -dv)
+                        if max3(fl) <= 0.0:
+                            continue
+                        lm = lv_mis[j]
+                        cam_pdf_a = pc_dir * wp.abs(lwo_l[2]) / dist2
+                        light_pdf_a = pl_dir * wp.abs(wo_l[2]) / dist2
+                        w_light = mis(cam_pdf_a, power) * (vm_weight + lm[0] + lm[1] * mis(pl_rev, power))
+                        w_camera = mis(light_pdf_a, power) * (vm_weight + d_vcm + d_vc * mis(pc_rev, power))
+                        w = 1.0 / (w_light + 1.0 + w_camera)
+                        ts, ps = any_hit(accel, side, c, offset_origin(p, ng, dv, sf.eps), dv, 0.0,
+                                         dist * (1.0 - 1.0e-4))
+                        rays += 1
+                        if ps < 0:
+                            color += wp.cw_mul(thr, wp.cw_mul(wp.cw_mul(fc, fl), lv_thr[j])) * (w / dist2)
+                if use_vm != 0:
+                    # merging with the light vertices of every subpath within the radius
+                    acc = wp.vec3(0.0)
+                    query = wp.hash_grid_query(grid, p, radius)
+                    m = int(0)
+                    while wp.hash_grid_query_next(query, m):
+                        j = merge_slot[m]
+                        dq = lv_pos[j] - p
+                        if wp.dot(dq, dq) > r2 or lv_len[j] + length > max_len:
+                            continue
+                        wo_l = to_local(lv_wi[j], fs, ft, n, zs)
+                        fc, pc_dir, pc_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
+                        cos_o = wp.abs(wo_l[2])
+                        if max3(fc) <= 0.0 or cos_o <= 0.0:
+                            continue
+                        lm = lv_mis[j]
+                        w_light = lm[0] * vc_weight + lm[2] * mis(pc_dir, power)
+                        w_camera = d_vcm * vc_weight + d_vm * mis(pc_rev, power)
+                        acc += wp.cw_mul(fc, lv_thr[j]) * (1.0 / (cos_o * (w_light + 1.0 + w_camera)))
+                    color += wp.cw_mul(thr, acc) * vm_norm
+            bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+            if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+                break
+            thr = wp.cw_mul(thr, bs.weight)
+            if length >= rr_depth:
+                qr = wp.min(max3(bs.weight), 0.95)
+                if wp.randf(rng) >= qr:
+                    break
+                thr = thr / qr
+            wo = to_world(bs.wo, fs, ft, n, zs)
+            pdf_rev = float(0.0)
+            if not lobe_is_delta(bs.lobe):
+                f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 0)
+            d_vcm, d_vc, d_vm = mis_scatter(d_vcm, d_vc, d_vm, bs, pdf_rev, use_vc, vm_weight, vc_weight, power)
+            o = offset_origin(p, ng, wo, sf.eps)
+            d = wo
+        out[c] = color
+        wp.atomic_add(side.rays, 0, wp.int64(rays))
+
+    return light_paths, camera_paths
+
+
+@wp.kernel
+def compact_vertices(slots: int, lv_count: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32),
+                     lv_pos: wp.array(dtype=wp.vec3), merge_pos: wp.array(dtype=wp.vec3),
+                     merge_slot: wp.array(dtype=wp.int32)):
+    """Light path i's vertices to merge_pos[offsets[i] ...] (an exclusive scan of the counts):
+    the same order whichever thread ran first."""
+    i = wp.tid()
+    base = offsets[i]
+    for k in range(lv_count[i]):
+        j = i * slots + k
+        merge_pos[base + k] = lv_pos[j]
+        merge_slot[base + k] = j
+
+
+@wp.kernel
+def resolve_vcm(colors: wp.array(dtype=wp.vec3), splat: wp.array(dtype=wp.vec3), spp: int, width: int,
+                img: wp.array(dtype=wp.vec3)):
+    """Pixel p: the mean of its camera subpaths plus the light tracing splatted onto it."""
+    p = wp.tid()
+    x = p % width
+    y = p // width
+    j = pixel_slot(x, y, width)  # its camera paths: j * spp ... (tile order, engine/photon/eye.py)
+    s = wp.vec3(0.0)
+    for k in range(spp):
+        s += colors[j * spp + k]
+    img[p] = s / float(spp) + splat[p]

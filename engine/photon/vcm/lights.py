@@ -1,0 +1,242 @@
+"""The lights of vertex connection and merging: emission, illumination and the densities of both.
+
+Bidirectional estimators need, for every light, three samplings and their densities in one
+consistent set of measures (Georgiev et al. 2012, "Implementing vertex connection and
+merging", section 5; SmallVCM's lights): `emit` (a light subpath's first vertex and direction:
+emission density per solid angle, times the density of its position per area), `illuminate`
+(a point's next-event sample: the direct density per solid angle at the receiver, and the
+emission density the light would have had for the same ray) and `radiance_hit` (a camera
+subpath that lands on a light: both densities of that light for the vertex it found). Lights
+are chosen by power (engine/photon/emission.light_powers, the photons' choice), the choice's
+probability folded into every density, so each technique's weight sees the same choice.
+
+Lights: area-light triangles (Lambertian, front side of the shading normal, as Mitsuba's area
+light), point lights (a Dirac in position and in the direct density) and a constant
+environment (a uniform direction; positions on the disk of the scene's bounding sphere that
+faces it; infinite: its direct density stays per solid angle). Spot, directional and
+environment-map lights are refused by `upload_vcm_lights`, as are the emitters of a scene
+that photonbench cannot express with these three.
+"""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ...direct import sample_cdf, sample_triangle
+from ...errors import PhotonbenchError
+from ...sampling import cosine_hemisphere, onb_from
+from ...scene.normals import Normals, offset_origin, shading_normal, upload_normals
+from ...traversal.common import KdAccel, geometric_normal
+from ..bsdf import uniform_sphere
+from ..emission import ENV_CODE, env_sphere, light_powers
+
+INV_4PI = wp.constant(1.0 / (4.0 * np.pi))
+
+
+@wp.struct
+class VcmLights:
+    cdf: wp.array(dtype=wp.float32)        # lights chosen in proportion to their power
+    code: wp.array(dtype=wp.int32)         # triangle, -1 - k for point light k, ENV_CODE
+    prob: wp.array(dtype=wp.float32)       # each light's choice probability
+    tri_light: wp.array(dtype=wp.int32)    # per triangle: its light index, or -1
+    env_light: int                         # the environment's light index, or -1
+    count: int
+    tri_emission: wp.array(dtype=wp.vec3)
+    point_pos: wp.array(dtype=wp.vec3)
+    point_intensity: wp.array(dtype=wp.vec3)
+    env: wp.vec3                           # constant environment radiance
+    env_centre: wp.vec3                    # the scene's bounding sphere
+    env_radius: float
+    nrm: Normals                           # area lights emit about the shading normal
+    eps: float
+
+
+def check_vcm_lights(scene, estimator: str):
+    """One-line refusals of the lights the bidirectional estimators do not sample yet."""
+    if getattr(scene, "spot_cone", None) is not None:
+        raise PhotonbenchError(f"{estimator}: spot lights are not supported by the bidirectional estimators "
+                               f"(point, area and constant environment lights are)")
+    dl = getattr(scene, "dir_lights", None)
+    if dl is not None and len(dl):
+        raise PhotonbenchError(f"{estimator}: directional lights are not supported by the bidirectional "
+                               f"estimators (point, area and constant environment lights are)")
+    if getattr(scene, "env_map", None) is not None:
+        raise PhotonbenchError(f"{estimator}: environment maps are not supported by the bidirectional "
+                               f"estimators (a constant environment is)")
+
+
+def upload_vcm_lights(scene, device, eps: float, estimator: str = "vcm") -> VcmLights:
+    check_vcm_lights(scene, estimator)
+    codes, power = light_powers(scene)
+    scalar = power.mean(1)
+    keep = scalar > 0
+    codes, scalar = codes[keep], scalar[keep]
+    if not len(codes):
+        raise PhotonbenchError(f"{estimator}: scene '{scene.name}' has no lights")
+    prob = scalar / scalar.sum()
+    cdf = np.cumsum(prob)
+    cdf[-1] = 1.0
+    L = VcmLights()
+    L.cdf = wp.array(cdf.astype(np.float32), dtype=wp.float32, device=device)
+    L.code = wp.array(codes.astype(np.int32), dtype=wp.int32, device=device)
+    L.prob = wp.array(prob.astype(np.float32), dtype=wp.float32, device=device)
+    tri_light = np.full(len(scene.tri_material), -1, np.int32)
+    tris = codes >= 0
+    tri_light[codes[tris]] = np.flatnonzero(tris)
+    L.tri_light = wp.array(tri_light, dtype=wp.int32, device=device)
+    env = np.flatnonzero(codes == int(ENV_CODE))
+    L.env_light = int(env[0]) if len(env) else -1
+    L.count = len(codes)
+    L.tri_emission = wp.array(np.ascontiguousarray(scene.tri_emission, np.float32), dtype=wp.vec3, device=device)
+    pp = scene.point_pos if len(scene.point_pos) else np.zeros((1, 3), np.float32)
+    pi = scene.point_intensity if len(scene.point_intensity) else np.zeros((1, 3), np.float32)
+    L.point_pos = wp.array(np.ascontiguousarray(pp, np.float32), dtype=wp.vec3, device=device)
+    L.point_intensity = wp.array(np.ascontiguousarray(pi, np.float32), dtype=wp.vec3, device=device)
+    e = scene.env_radiance if scene.env_radiance is not None else np.zeros(3)
+    L.env = wp.vec3(*np.asarray(e, np.float64).tolist())
+    c, r = env_sphere(scene)
+    L.env_centre = wp.vec3(*c.tolist())
+    L.env_radius = float(r)
+    L.nrm = upload_normals(scene, device)
+    L.eps = float(eps)
+    return L
+
+
+@wp.func
+def triangle_area(accel: KdAccel, e: int) -> float:
+    return 0.5 * wp.length(wp.cross(accel.v1[e] - accel.v0[e], accel.v2[e] - accel.v0[e]))
+
+
+@wp.func
+def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3: float, u4: float):
+    """A light subpath's start: (origin, direction, energy, emission pdf per solid angle (times
+    the position's per area), direct pdf per area (per solid angle for the environment), the
+    cosine at the light, finite (0: the environment), delta (1: a point light)); the light's
+    choice probability included. throughput = energy / emission pdf."""
+    li = sample_cdf(L.cdf, L.count, u_light)
+    code = L.code[li]
+    pick = L.prob[li]
+    o = wp.vec3(0.0)
+    d = wp.vec3(0.0, 0.0, 1.0)
+    energy = wp.vec3(0.0)
+    emission_pdf = float(0.0)
+    direct_pdf = float(0.0)
+    cos_light = float(1.0)
+    finite = int(1)
+    delta = int(0)
+    if code == ENV_CODE:
+        d = -uniform_sphere(u1, u2)
+        r = L.env_radius * wp.sqrt(u3)
+        phi = 2.0 * wp.pi * u4
+        o = L.env_centre - d * L.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
+        energy = L.env
+        direct_pdf = INV_4PI * pick
+        emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius) * pick
+        finite = 0
+    elif code < 0:
+        k = -1 - code
+        o = L.point_pos[k]
+        d = uniform_sphere(u1, u2)
+        energy = L.point_intensity[k]
+        emission_pdf = INV_4PI * pick
+        direct_pdf = pick
+        delta = 1
+    else:
+        p0 = accel.v0[code]
+        p1 = accel.v1[code]
+        p2 = accel.v2[code]
+        q = sample_triangle(p0, p1, p2, u3, u4)
+        ng = geometric_normal(p0, p1, p2)
+        n = shading_normal(L.nrm, code, p0, p1, p2, q, ng)
+        local = cosine_hemisphere(u1, u2)
+        d = wp.normalize(onb_from(n, local))
+        cos_light = local[2]
+        inv_area = 1.0 / triangle_area(accel, code)
+        energy = L.tri_emission[code] * cos_light
+        emission_pdf = inv_area * cos_light / wp.pi * pick
+        direct_pdf = inv_area * pick
+        o = offset_origin(q, ng, d, L.eps)
+    return o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta
+
+
+@wp.func
+def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: float, u2: float):
+    """Next-event sample from point p: (unit direction to the light, distance (3e38: the
+    environment), radiance, direct pdf per solid angle at p, emission pdf of the same ray,
+    cosine at the light, delta (point light), the light's choice probability)."""
+    li = sample_cdf(L.cdf, L.count, u_light)
+    code = L.code[li]
+    pick = L.prob[li]
+    wi = wp.vec3(0.0, 0.0, 1.0)
+    dist = float(0.0)
+    radiance = wp.vec3(0.0)
+    direct_pdf = float(0.0)
+    emission_pdf = float(0.0)
+    cos_light = float(1.0)
+    delta = int(0)
+    if code == ENV_CODE:
+        wi = uniform_sphere(u1, u2)
+        dist = 3.0e38
+        radiance = L.env
+        direct_pdf = INV_4PI
+        emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius)
+    elif code < 0:
+        k = -1 - code
+        to_l = L.point_pos[k] - p
+        dist2 = wp.dot(to_l, to_l)
+        dist = wp.sqrt(dist2)
+        wi = to_l / dist
+        radiance = L.point_intensity[k]
+        direct_pdf = dist2
+        emission_pdf = INV_4PI
+        delta = 1
+    else:
+        p0 = accel.v0[code]
+        p1 = accel.v1[code]
+        p2 = accel.v2[code]
+        q = sample_triangle(p0, p1, p2, u1, u2)
+        n = shading_normal(L.nrm, code, p0, p1, p2, q, geometric_normal(p0, p1, p2))
+        to_l = q - p
+        dist2 = wp.dot(to_l, to_l)
+        dist = wp.sqrt(dist2)
+        wi = to_l / dist
+        cos_l = -wp.dot(n, wi)
+        if cos_l > 0.0:
+            inv_area = 1.0 / triangle_area(accel, code)
+            radiance = L.tri_emission[code]
+            direct_pdf = inv_area * dist2 / cos_l
+            emission_pdf = inv_area * cos_l / wp.pi
+            cos_light = cos_l
+    return wi, dist, radiance, direct_pdf, emission_pdf, cos_light, delta, pick
+
+
+@wp.func
+def radiance_hit(L: VcmLights, accel: KdAccel, prim: int, q: wp.vec3, d: wp.vec3):
+    """What a camera subpath's ray d finds at triangle prim's point q (prim < 0: the
+    environment): (radiance, direct pdf per area (per solid angle for the environment), emission
+    pdf), both densities with the light's choice probability."""
+    radiance = wp.vec3(0.0)
+    direct_pdf = float(0.0)
+    emission_pdf = float(0.0)
+    if prim < 0:
+        if L.env_light >= 0:
+            pick = L.prob[L.env_light]
+            radiance = L.env
+            direct_pdf = INV_4PI * pick
+            emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius) * pick
+        return radiance, direct_pdf, emission_pdf
+    li = L.tri_light[prim]
+    if li < 0:
+        return radiance, direct_pdf, emission_pdf
+    p0 = accel.v0[prim]
+    p1 = accel.v1[prim]
+    p2 = accel.v2[prim]
+    n = shading_normal(L.nrm, prim, p0, p1, p2, q, geometric_normal(p0, p1, p2))
+    cos_l = -wp.dot(n, d)
+    if cos_l > 0.0:
+        pick = L.prob[li]
+        inv_area = 1.0 / triangle_area(accel, prim)
+        radiance = L.tri_emission[prim]
+        direct_pdf = inv_area * pick
+        emission_pdf = inv_area * cos_l / wp.pi * pick
+    return radiance, direct_pdf, emission_pdf
