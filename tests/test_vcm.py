@@ -5,9 +5,9 @@ downsampled to 32x32 as tests/test_estimators.py does, which also checks every e
 and relMSE at one pass): the unbiased ones (bdpt, lt) converge as 1 / N in relMSE over passes,
 the consistent ones (vcm, bpm: the merging radius shrinks with alpha) reach the reference's
 mean within 1% at 64 passes, and light tracing misses exactly the paths it cannot sample (those
-seen through glass). The MIS weights summing to one shows as agreement of every estimator's
-mean (each path's techniques weighed by weights that did not sum to one would move it), and of
-the balance and the power heuristic's.
+seen through glass). The MIS weights are checked against the heuristics written out in
+tests/test_vcm_mis.py; here their sum to one shows as every estimator's mean agreeing, and the
+balance and power heuristics' agreeing.
 """
 import math
 

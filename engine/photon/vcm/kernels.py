@@ -55,18 +55,93 @@ def max3(v: wp.vec3) -> float:
     return wp.max(v[0], wp.max(v[1], v[2]))
 
 
+# The MIS quantities m = (dVCM, dVC, dVM) of a subpath vertex and each technique's weight
+# (Georgiev 2012's technical report, eqs. 31-38 and 40-49; SmallVCM's names). Every weight is
+# 1 / (the technique's own (n p)^mis plus the others'), each term a ratio carried by m.
+
 @wp.func
-def mis_scatter(d_vcm: float, d_vc: float, d_vm: float, bs: BsdfSample, pdf_rev: float, use_vc: int,
-                vm_weight: float, vc_weight: float, power: int):
-    """The MIS quantities after a subpath scatters by sample bs (pdf_rev: the density of the
-    reverse direction; the technical report's eqs. 34-36). A Dirac lobe: no connection or merge
-    there, and its discrete probability cancels from both directions (SmallVCM)."""
-    cos_out = wp.abs(bs.wo[2])
-    if lobe_is_delta(bs.lobe):
-        return 0.0, d_vc * mis(cos_out, power), d_vm * mis(cos_out, power)
-    g = mis(cos_out / bs.pdf, power)
-    return (mis(1.0 / bs.pdf, power), g * (d_vc * mis(pdf_rev, power) + float(use_vc) * d_vcm + vm_weight),
-            g * (d_vm * mis(pdf_rev, power) + d_vcm * vc_weight + 1.0))
+def mis_emit(direct_pdf: float, emission_pdf: float, cos_light: float, finite: int, delta: int,
+             hit_weight: float, power: int) -> wp.vec3:
+    """A light subpath's start (eqs. 31-33): delta lights have no connection to their vertex.
+    dVC here stands for the camera subpath finding this light (a technique of every estimator);
+    hit_weight = mis(1 / eta_VCM) scales it against merging, 0 without merging. (SmallVCM scales
+    it by the connections' factor, which leaves it out of bpm's merge weights: their sum with
+    the light hit's weight then exceeds one.)"""
+    d_vc = float(0.0)
+    if delta == 0:
+        used_cos = cos_light
+        if finite == 0:
+            used_cos = 1.0
+        d_vc = mis(used_cos / emission_pdf, power)
+    return wp.vec3(mis(direct_pdf / emission_pdf, power), d_vc, d_vc * hit_weight)
+
+
+@wp.func
+def mis_camera_start(n_light: float, spp: int, camera_pdf: float, power: int) -> wp.vec3:
+    """A camera subpath's start: light tracing's N_L samples against the pixel's spp."""
+    return wp.vec3(mis(n_light / (float(spp) * camera_pdf), power), 0.0, 0.0)
+
+
+@wp.func
+def mis_arrive(m: wp.vec3, dist2: float, cos_in: float, power: int) -> wp.vec3:
+    """At the next vertex (dist2 1: an infinite light's first segment, whose density stays per
+    solid angle)."""
+    c = mis(cos_in, power)
+    return wp.vec3(m[0] * mis(dist2, power) / c, m[1] / c, m[2] / c)
+
+
+@wp.func
+def mis_scatter(m: wp.vec3, cos_out: float, pdf: float, pdf_rev: float, delta: bool, use_vc: int, vm_weight: float,
+                vc_weight: float, power: int) -> wp.vec3:
+    """After scattering with density pdf (pdf_rev: the reverse direction's; eqs. 34-36). A Dirac
+    lobe: no connection or merge there, its probability cancelling in both directions."""
+    if delta:
+        return wp.vec3(0.0, m[1] * mis(cos_out, power), m[2] * mis(cos_out, power))
+    g = mis(cos_out / pdf, power)
+    return wp.vec3(mis(1.0 / pdf, power), g * (m[1] * mis(pdf_rev, power) + float(use_vc) * m[0] + vm_weight),
+                   g * (m[2] * mis(pdf_rev, power) + m[0] * vc_weight + 1.0))
+
+
+@wp.func
+def weight_hit(m: wp.vec3, direct_pdf: float, emission_pdf: float, use_vc: int, power: int) -> float:
+    """A camera subpath that finds a light (densities with the light's choice)."""
+    return 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * m[0] + mis(emission_pdf, power) * m[1])
+
+
+@wp.func
+def weight_nee(m: wp.vec3, pdf_dir: float, pdf_rev: float, direct_pdf: float, emission_ratio: float,
+               vm_weight: float, power: int) -> float:
+    """Next-event estimation: direct_pdf with the light's choice; emission_ratio = emission pdf x
+    cos at the receiver / (direct pdf x cos at the light); pdf_dir 0 for a delta light."""
+    w_light = mis(pdf_dir / direct_pdf, power)
+    w_camera = mis(emission_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power))
+    return 1.0 / (w_light + 1.0 + w_camera)
+
+
+@wp.func
+def weight_connect(ml: wp.vec3, mc: wp.vec3, cam_pdf_a: float, light_pdf_a: float, pl_rev: float, pc_rev: float,
+                   vm_weight: float, power: int) -> float:
+    """A light vertex connected to a camera vertex: cam_pdf_a / light_pdf_a the area densities of
+    each side sampling the other's vertex."""
+    w_light = mis(cam_pdf_a, power) * (vm_weight + ml[0] + ml[1] * mis(pl_rev, power))
+    w_camera = mis(light_pdf_a, power) * (vm_weight + mc[0] + mc[1] * mis(pc_rev, power))
+    return 1.0 / (w_light + 1.0 + w_camera)
+
+
+@wp.func
+def weight_merge(ml: wp.vec3, mc: wp.vec3, pc_dir: float, pc_rev: float, vc_weight: float, power: int) -> float:
+    """A light vertex merged at a camera vertex: pc_dir / pc_rev the camera BSDF's densities
+    towards the light vertex's predecessor and back."""
+    w_light = ml[0] * vc_weight + ml[2] * mis(pc_dir, power)
+    w_camera = mc[0] * vc_weight + mc[2] * mis(pc_rev, power)
+    return 1.0 / (w_light + 1.0 + w_camera)
+
+
+@wp.func
+def weight_camera(m: wp.vec3, camera_ratio: float, pdf_rev: float, vm_weight: float, power: int) -> float:
+    """Light tracing: a light vertex connected to the camera; camera_ratio = spp x the camera's
+    area density at the vertex / N_L."""
+    return 1.0 / (mis(camera_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power)) + 1.0)
 
 
 @wp.func
@@ -144,7 +219,8 @@ def vcm_kernels(closest, any_hit):
     @wp.kernel(module="unique")
     def light_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, cam_inv: wp.mat33, a_pix: float,
                     n_light: float, spp: int, seed: int, max_len: int, rr_depth: int, slots: int, power: int,
-                    vm_weight: float, vc_weight: float, use_vc: int, store: int, connect: int, lt_only: int,
+                    vm_weight: float, vc_weight: float, hit_weight: float, use_vc: int, store: int, connect: int,
+                    lt_only: int,
                     side: Side, splat: wp.array(dtype=wp.vec3),
                     lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
                     lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32),
@@ -161,14 +237,7 @@ def vcm_kernels(closest, any_hit):
         rays = int(0)
         if emission_pdf > 0.0 and max3(energy) > 0.0:
             thr = energy / emission_pdf
-            d_vcm = mis(direct_pdf / emission_pdf, power)
-            d_vc = float(0.0)
-            if delta == 0:
-                used_cos = cos_light
-                if finite == 0:
-                    used_cos = 1.0
-                d_vc = mis(used_cos / emission_pdf, power)
-            d_vm = d_vc * vc_weight
+            m = mis_emit(direct_pdf, emission_pdf, cos_light, finite, delta, hit_weight, power)
             for length in range(1, max_len):
                 t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
                 rays += 1
@@ -182,11 +251,10 @@ def vcm_kernels(closest, any_hit):
                 cos_in = wp.abs(wi_l[2])
                 if cos_in <= 0.0:
                     break
+                dist2 = float(1.0)
                 if length > 1 or finite != 0:
-                    d_vcm *= mis(t * t, power)
-                d_vcm /= mis(cos_in, power)
-                d_vc /= mis(cos_in, power)
-                d_vm /= mis(cos_in, power)
+                    dist2 = t * t
+                m = mis_arrive(m, dist2, cos_in, power)
                 if sf.nrm.has != 0:  # Mitsuba's ptracer: no leaks; the arrival half of the adjoint BSDF
                     cg = wp.dot(ng, d)
                     cs = wp.dot(n, d)
@@ -199,7 +267,7 @@ def vcm_kernels(closest, any_hit):
                         lv_pos[j] = p
                         lv_thr[j] = thr
                         lv_wi[j] = -d
-                        lv_mis[j] = wp.vec3(d_vcm, d_vc, d_vm)
+                        lv_mis[j] = m
                         lv_prim[j] = prim
                         lv_len[j] = length
                         count += 1
@@ -219,9 +287,8 @@ def vcm_kernels(closest, any_hit):
                                 to_solid = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)  # film area -> solid angle
                                 w = float(1.0)
                                 if lt_only == 0:
-                                    camera_pdf = to_solid * wp.abs(wo_l[2]) / dist2 * float(spp)
-                                    w_light = mis(camera_pdf / n_light, power) * (vm_weight + d_vcm + d_vc * mis(pdf_rev, power))
-                                    w = 1.0 / (w_light + 1.0)
+                                    camera_ratio = to_solid * wp.abs(wo_l[2]) / dist2 * float(spp) / n_light
+                                    w = weight_camera(m, camera_ratio, pdf_rev, vm_weight, power)
                                 c = wp.cw_mul(thr, fcos) * (w * to_solid / (dist2 * n_light))
                                 ts, ps = any_hit(accel, side, i, offset_origin(p, ng, dc, sf.eps), dc, 0.0,
                                                  dist * (1.0 - 1.0e-4))
@@ -248,7 +315,8 @@ def vcm_kernels(closest, any_hit):
                 pdf_rev = float(0.0)
                 if not lobe_is_delta(bs.lobe):
                     f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 1)
-                d_vcm, d_vc, d_vm = mis_scatter(d_vcm, d_vc, d_vm, bs, pdf_rev, use_vc, vm_weight, vc_weight, power)
+                m = mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
+                                power)
                 o = offset_origin(p, ng, wo, sf.eps)
                 d = wo
         lv_count[i] = count
@@ -276,9 +344,7 @@ def vcm_kernels(closest, any_hit):
         cos_cam = wp.dot(d, cam.axis)
         camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
         thr = wp.vec3(1.0)
-        d_vcm = mis(n_light / (float(spp) * camera_pdf), power)
-        d_vc = float(0.0)
-        d_vm = float(0.0)
+        m = mis_camera_start(n_light, spp, camera_pdf, power)
         color = wp.vec3(0.0)
         lp = c % num_light
         r2 = radius * radius
@@ -291,8 +357,7 @@ def vcm_kernels(closest, any_hit):
                 if max3(le) > 0.0:
                     w = float(1.0)
                     if length > 1:
-                        w = 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * d_vcm
-                                   + mis(emission_pdf, power) * d_vc)
+                        w = weight_hit(m, direct_pdf, emission_pdf, use_vc, power)
                     color += wp.cw_mul(thr, le) * w
                 break
             p = o + d * t
@@ -301,15 +366,12 @@ def vcm_kernels(closest, any_hit):
             cos_in = wp.abs(wi_l[2])
             if cos_in <= 0.0:
                 break
-            d_vcm *= mis(t * t, power)
-            d_vcm /= mis(cos_in, power)
-            d_vc /= mis(cos_in, power)
-            d_vm /= mis(cos_in, power)
+            m = mis_arrive(m, t * t, cos_in, power)
             le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, p, d)
             if max3(le) > 0.0:
                 w = float(1.0)
                 if length > 1:
-                    w = 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * d_vcm + mis(emission_pdf, power) * d_vc)
+                    w = weight_hit(m, direct_pdf, emission_pdf, use_vc, power)
                 color += wp.cw_mul(thr, le) * w
             if lt_only != 0 or length >= max_len or valid == 0:
                 break
@@ -324,10 +386,8 @@ def vcm_kernels(closest, any_hit):
                         if max3(fcos) > 0.0:
                             if l_delta != 0:
                                 pdf_dir = 0.0
-                            w_light = mis(pdf_dir / (pick * l_direct), power)
-                            w_camera = mis(l_emission * wp.abs(wo_l[2]) / (l_direct * cos_l), power) * (
-                                vm_weight + d_vcm + d_vc * mis(pdf_rev, power))
-                            w = 1.0 / (w_light + 1.0 + w_camera)
+                            w = weight_nee(m, pdf_dir, pdf_rev, pick * l_direct,
+                                           l_emission * wp.abs(wo_l[2]) / (l_direct * cos_l), vm_weight, power)
                             tmax = dist * (1.0 - 1.0e-4)
                             if dist > 1.0e37:
                                 tmax = 3.0e38
@@ -363,9 +423,7 @@ def vcm_kernels(closest, any_hit):
                         lm = lv_mis[j]
                         cam_pdf_a = pc_dir * wp.abs(lwo_l[2]) / dist2
                         light_pdf_a = pl_dir * wp.abs(wo_l[2]) / dist2
-                        w_light = mis(cam_pdf_a, power) * (vm_weight + lm[0] + lm[1] * mis(pl_rev, power))
-                        w_camera = mis(light_pdf_a, power) * (vm_weight + d_vcm + d_vc * mis(pc_rev, power))
-                        w = 1.0 / (w_light + 1.0 + w_camera)
+                        w = weight_connect(lm, m, cam_pdf_a, light_pdf_a, pl_rev, pc_rev, vm_weight, power)
                         ts, ps = any_hit(accel, side, c, offset_origin(p, ng, dv, sf.eps), dv, 0.0,
                                          dist * (1.0 - 1.0e-4))
                         rays += 1
@@ -375,9 +433,9 @@ def vcm_kernels(closest, any_hit):
                     # merging with the light vertices of every subpath within the radius
                     acc = wp.vec3(0.0)
                     query = wp.hash_grid_query(grid, p, radius)
-                    m = int(0)
-                    while wp.hash_grid_query_next(query, m):
-                        j = merge_slot[m]
+                    qi = int(0)
+                    while wp.hash_grid_query_next(query, qi):
+                        j = merge_slot[qi]
                         dq = lv_pos[j] - p
                         if wp.dot(dq, dq) > r2 or lv_len[j] + length > max_len:
                             continue
@@ -386,10 +444,8 @@ def vcm_kernels(closest, any_hit):
                         cos_o = wp.abs(wo_l[2])
                         if max3(fc) <= 0.0 or cos_o <= 0.0:
                             continue
-                        lm = lv_mis[j]
-                        w_light = lm[0] * vc_weight + lm[2] * mis(pc_dir, power)
-                        w_camera = d_vcm * vc_weight + d_vm * mis(pc_rev, power)
-                        acc += wp.cw_mul(fc, lv_thr[j]) * (1.0 / (cos_o * (w_light + 1.0 + w_camera)))
+                        w = weight_merge(lv_mis[j], m, pc_dir, pc_rev, vc_weight, power)
+                        acc += wp.cw_mul(fc, lv_thr[j]) * (w / cos_o)
                     color += wp.cw_mul(thr, acc) * vm_norm
             bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
             if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
@@ -404,7 +460,8 @@ def vcm_kernels(closest, any_hit):
             pdf_rev = float(0.0)
             if not lobe_is_delta(bs.lobe):
                 f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 0)
-            d_vcm, d_vc, d_vm = mis_scatter(d_vcm, d_vc, d_vm, bs, pdf_rev, use_vc, vm_weight, vc_weight, power)
+            m = mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
+                            power)
             o = offset_origin(p, ng, wo, sf.eps)
             d = wo
         out[c] = color

@@ -150,6 +150,7 @@ class BidirectionalRunner(PassSum):
         mis = (lambda x: x * x) if power else (lambda x: x)
         vm_weight = mis(eta) if self.use_vm else 0.0
         vc_weight = mis(1.0 / eta) if self.use_vc and self.use_vm else 0.0
+        hit_weight = mis(1.0 / eta) if self.use_vm else 0.0  # the light hit against merging (kernels.mis_emit)
         connect = int(self.use_vc or self.lt_only)
         accel = self.tracer.accel
         lv = [self.lv_pos, self.lv_thr, self.lv_wi, self.lv_mis, self.lv_prim, self.lv_len, self.lv_count]
@@ -157,7 +158,8 @@ class BidirectionalRunner(PassSum):
         with self.timer.stage("trace_s"):
             self.launch(self.k_light, n_light, [
                 accel, self.sf, self.lights, self.cam, self.cam_inv, self.a_pix, float(n_light), p.spp,
-                mix(pass_seed, EMIT), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, self.use_vc,
+                mix(pass_seed, EMIT), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
+                self.use_vc,
                 self.store, connect, self.lt_only, self.side, self.splat, *lv])
         use_vm, grid_id = self.use_vm, 0
         if self.use_vm:
