@@ -59,13 +59,16 @@ def ref_noise(ref, var) -> float:
 @pytest.mark.parametrize("estimator", ["bdpt", "lt"])
 def test_unbiased_error_falls_as_one_over_n(estimator, tracers, refs):
     """relMSE (less the reference's own noise) over 1, 4 and 16 passes: slope -1 +- 0.15 in log-log,
-    as an unbiased estimator's variance; measured -0.98 (bdpt) and -1.0 (lt)."""
+    as an unbiased estimator's variance, with independent light subpaths; measured -1.07 (bdpt)
+    and -1.02 (lt). (Coherent groups, the default, correlate a pass's subpaths and spread the
+    groups over the passes by a low-discrepancy sequence: -1.19 for bdpt.)"""
     ref, var = refs["cornell-box"]
     n_ref = ref_noise(ref, var)
     passes = (1, 4, 16)
     errs = []
     for k in passes:
-        img, _ = render(tracers["cornell-box"], estimator=estimator, photons=4096 * k, passes=k, spp=2, seed=3)
+        img, _ = render(tracers["cornell-box"], estimator=estimator, photons=4096 * k, passes=k, spp=2, seed=3,
+                        photon_groups="independent")
         errs.append(relmse(img, ref) - n_ref)
     slope = np.polyfit(np.log(passes), np.log(errs), 1)[0]
     print(f"{estimator}: relMSE {errs} slope {slope:.3f}")

@@ -39,7 +39,9 @@ from ...scene.textures import diffuse_albedo
 from ...traversal.common import KdAccel, Side, geometric_normal
 from ..bsdf import Surfaces
 from ..eye import pass_sample, pixel_slot, tile_pixel
-from ..qmc import render_sample
+from ..emission import square_sample
+from ..qmc import r3_point, render_sample
+from ..record import GROUP
 from .lights import VcmLights, emit, illuminate, radiance_hit
 
 
@@ -218,7 +220,8 @@ def vcm_kernels(closest, any_hit):
 
     @wp.kernel(module="unique")
     def light_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, cam_inv: wp.mat33, a_pix: float,
-                    n_light: float, spp: int, seed: int, max_len: int, rr_depth: int, slots: int, power: int,
+                    n_light: float, spp: int, seed: int, seq_first: wp.uint32, seq_seed: int, coherent: int,
+                    cone: float, max_len: int, rr_depth: int, slots: int, power: int,
                     vm_weight: float, vc_weight: float, hit_weight: float, use_vc: int, store: int, connect: int,
                     lt_only: int,
                     side: Side, splat: wp.array(dtype=wp.vec3),
@@ -227,12 +230,25 @@ def vcm_kernels(closest, any_hit):
                     lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32)):
         i = wp.tid()
         rng = wp.rand_init(seed, i)
-        ul = wp.randf(rng)
-        u1 = wp.randf(rng)
-        u2 = wp.randf(rng)
-        u3 = wp.randf(rng)
-        u4 = wp.randf(rng)
-        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, ul, u1, u2, u3, u4)
+        # The light and the direction's sample as the photons' (engine/photon/emission.py): point
+        # seq_first + unit of the render's R3 sequence, the unit a coherent group of GROUP subpaths
+        # sharing the light and a base point, each shifted by its own offset, or the subpath.
+        unit = i
+        if coherent != 0:
+            unit = i // GROUP
+        u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
+        xi1 = u[1]
+        xi2 = u[2]
+        u0 = float(0.0)
+        v0 = float(0.0)
+        if coherent != 0:
+            u0 = xi1
+            v0 = xi2
+            xi1 = wp.randf(rng)
+            xi2 = wp.randf(rng)
+        uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
+        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, u[0], uv[0], uv[1],
+                                                                                wp.randf(rng), wp.randf(rng))
         count = int(0)
         rays = int(0)
         if emission_pdf > 0.0 and max3(energy) > 0.0:
@@ -346,7 +362,10 @@ def vcm_kernels(closest, any_hit):
         thr = wp.vec3(1.0)
         m = mis_camera_start(n_light, spp, camera_pdf, power)
         color = wp.vec3(0.0)
-        lp = c % num_light
+        # its light subpath: a warp's 32 camera subpaths (neighbouring pixels) pair with 32
+        # different coherent groups, so that a group's likeness is not a pixel tile's
+        groups = wp.max(num_light // GROUP, 1)
+        lp = ((c % GROUP) * groups + (c // GROUP) % groups) % num_light
         r2 = radius * radius
         rays = int(0)
         for length in range(1, max_len + 1):

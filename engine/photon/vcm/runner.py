@@ -27,8 +27,8 @@ from ...traversal.common import make_side
 from ..bsdf import upload_surfaces
 from ..eye import tiled_pixels
 from ..images import STAGES, PassSum, accumulate_image
-from ..record import UNLIMITED
-from ..seeds import EMIT, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix
+from ..record import GROUP_SIZE, UNLIMITED
+from ..seeds import EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix
 from .kernels import compact_vertices, resolve_vcm, vcm_kernels
 from .lights import upload_vcm_lights
 
@@ -139,6 +139,13 @@ class BidirectionalRunner(PassSum):
         ms = self.timer.ms()
         return {name: ms.get(name, 0.0) * 1e-3 for name in STAGES}
 
+    def _seq_first(self, k: int) -> wp.uint32:
+        """Pass k's first point of the emission sequence, as the photon mapper's (run_pass): the
+        passes' groups (or subpaths) together spread over the lights and their directions."""
+        p = self.params
+        most = -(-p.photons // p.passes)
+        return wp.uint32((k * (-(-most // GROUP_SIZE) if p.photon_groups == "coherent" else most)) % (1 << 32))
+
     def run_pass(self, k: int, n_light: int, radius: float, radius_base: float) -> wp.array:
         """Pass k (n_light light subpaths, merging radius) into self.img (on the device)."""
         self._alloc(n_light)
@@ -152,13 +159,15 @@ class BidirectionalRunner(PassSum):
         vc_weight = mis(1.0 / eta) if self.use_vc and self.use_vm else 0.0
         hit_weight = mis(1.0 / eta) if self.use_vm else 0.0  # the light hit against merging (kernels.mis_emit)
         connect = int(self.use_vc or self.lt_only)
+        coherent = int(p.photon_groups == "coherent")
         accel = self.tracer.accel
         lv = [self.lv_pos, self.lv_thr, self.lv_wi, self.lv_mis, self.lv_prim, self.lv_len, self.lv_count]
         self.splat.zero_()
         with self.timer.stage("trace_s"):
             self.launch(self.k_light, n_light, [
                 accel, self.sf, self.lights, self.cam, self.cam_inv, self.a_pix, float(n_light), p.spp,
-                mix(pass_seed, EMIT), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
+                mix(pass_seed, EMIT), self._seq_first(k), mix(p.seed, WHOLE_RENDER, EMIT_SEQUENCE), coherent,
+                p.cone_angle, self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
                 self.use_vc,
                 self.store, connect, self.lt_only, self.side, self.splat, *lv])
         use_vm, grid_id = self.use_vm, 0
