@@ -43,7 +43,8 @@ def _kd_build_row(tree, sc, kd) -> dict:
 
 
 def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", repeats: int = 3, warmup: int = 1,
-                  kd_params: dict | None = None, compare_cpu: bool = True, **_ignored) -> dict:
+                  kd_params: dict | None = None, compare_cpu: bool = True, defines: dict | None = None,
+                  **_ignored) -> dict:
     """Build time of one acceleration structure on one scene (from where BUILD_TIMED_FROM says
     the triangles are; the kd-trees end in host memory, as the tracer takes them).
 
@@ -53,7 +54,8 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
     cache): SAH cost at most SAH_TOLERANCE times its, unless `compare_cpu` is false (scenes
     whose numpy build takes minutes: the structure alone, and the row says so). Warp keeps its
     BVH nodes in native memory: BVH rows, like Mitsuba's, are validated by the built structure's
-    closest hits on a small frame against the reference strategy's."""
+    closest hits on a small frame against the reference strategy's. `defines`: an XML scene's
+    `$name` values (bench --define; Mitsuba's build takes our triangles of that scene)."""
     import warp as wp
 
     from engine.accel import KD_BUILDERS, KdParams
@@ -65,12 +67,13 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
     if "builder" in kd_in:
         raise PhotonbenchError("kind build: the builder is the `builder` parameter (kd-cpu, kd-gpu), "
                                "not kd_params.builder")
-    sc = frames.cached_scene(scene, 16, 16)
+    sc = frames.cached_scene(*frames.scene_key(scene, 16, 16, defines))
+    check_key = frames.scene_key(scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS, defines)  # the checks' frame
     row = {"triangles": sc.num_triangles, "builder": builder, "timed_from": BUILD_TIMED_FROM[builder.partition("-")[0]],
            **device_environment(device)}
     family, _, name = builder.partition("-")
     if family == "mitsuba":
-        fr = frames.frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # before the variant: see below
+        fr = frames.frame_rays(check_key, device)  # before the variant: see below
         build, info = mitsuba_build(sc, device)
         row.update(info)
     elif family == "kd":
@@ -83,7 +86,7 @@ def measure_build(scene: str, builder: str = "kd-gpu", device: str = "best", rep
         if wp.get_device(device).is_cpu and name == "lbvh":
             raise PhotonbenchError("Warp has no LBVH constructor for CPU trees (it falls back to SAH): bvh-lbvh "
                                    "needs a CUDA device")
-        fr = frames.frame_rays((scene, MITSUBA_BUILD_RAYS, MITSUBA_BUILD_RAYS), device)  # the check's rays and answers
+        fr = frames.frame_rays(check_key, device)  # the check's rays and answers
         pts = wp.array(np.stack([sc.v0, sc.v1, sc.v2], 1).reshape(-1, 3), dtype=wp.vec3, device=device)
         idx = wp.array(np.arange(3 * sc.num_triangles, dtype=np.int32), dtype=wp.int32, device=device)
 

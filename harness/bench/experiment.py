@@ -127,10 +127,12 @@ class Experiment:
                                                                                                            "table")
 
     def points(self, tiny: bool = False, device: str | None = None, repeats: int | None = None,
-               kd_builder: str | None = None) -> list[Point]:
+               kd_builder: str | None = None, defines: dict[str, str] | None = None) -> list[Point]:
         """The grid points in file order (duplicates dropped), with --tiny and --device /
-        --repeats applied (the latter two only to kinds that take them), and --kd-builder
-        (to the kd_params of the kinds that trace through a kd-tree, KD_TREE_KINDS)."""
+        --repeats applied (the latter two only to kinds that take them), --kd-builder
+        (to the kd_params of the kinds that trace through a kd-tree, KD_TREE_KINDS) and --define
+        (`defines`, an XML scene's `$name` values: the parameter `defines` of every point, part of
+        its key; none given, the points and their keys are those of a run without)."""
         fixed = dict(self.fixed)
         fixed_where = {k: Where("fixed") for k in fixed}
         blocks = [Block(b.kind, dict(b.axes), b.where) for b in self.blocks]
@@ -160,6 +162,8 @@ class Experiment:
                 if kd_builder is not None and b.kind in KD_TREE_KINDS:
                     params["kd_params"] = {**params.get("kd_params", {}), "builder": kd_builder}
                     origin["kd_params"] = Where("command line")
+                if defines:
+                    params["defines"], origin["defines"] = dict(defines), Where("command line")
                 p = Point(b.kind, params, origin, b.where)
                 out.setdefault(p.key, p)
         return list(out.values())

@@ -22,7 +22,7 @@ import numpy as np
 from engine.errors import PhotonbenchError
 
 __all__ = ["REFERENCE", "T_REL", "MISMATCH_FRACTION", "T_REL_PEER", "PEER_MISMATCH_FRACTION", "PEER_VALIDATION",
-           "TRAVERSAL_RAY_TYPES", "RAY_ORDERS", "TILE", "TIMING_METHODS", "cached_scene", "cache_key",
+           "TRAVERSAL_RAY_TYPES", "RAY_ORDERS", "TILE", "TIMING_METHODS", "cached_scene", "cache_key", "scene_key",
            "cached_tracer", "reference_frame", "compare_hits", "compare_any", "ray_permutation", "frame_rays",
            "device_rays", "no_shadow_rays", "timing_method", "timing_summary"]
 
@@ -34,10 +34,11 @@ MISMATCH_FRACTION = 2e-6
 
 
 @functools.cache
-def cached_scene(name: str, width: int, height: int):
-    """A scene at a film size, loaded once per process."""
+def cached_scene(name: str, width: int, height: int, defines: tuple = ()):
+    """A scene at a film size, loaded once per process; `defines`: an XML scene's `$name` values
+    (bench --define) as a cache_key tuple."""
     from engine.scene import load_scene
-    return load_scene(name, width, height)
+    return load_scene(name, width, height, defines=dict(defines) or None)
 
 
 def cache_key(params: dict | None) -> tuple:
@@ -45,10 +46,17 @@ def cache_key(params: dict | None) -> tuple:
     return tuple(sorted((params or {}).items()))
 
 
+def scene_key(scene: str, width: int | None, height: int | None, defines: dict | None = None) -> tuple:
+    """The key of a scene at a film size for cached_scene / cached_tracer / the frames:
+    (scene, width, height), with the defines (bench --define) as a fourth item where there are any."""
+    key = (scene, None if width is None else int(width), None if height is None else int(height))
+    return key + (cache_key(defines),) if defines else key
+
+
 @functools.cache
 def cached_tracer(scene_key, strategy: str, params: tuple, device: str, kd: tuple = ()):
-    """The tracer of (scene, width, height), a strategy with its parameters and kd-tree parameters
-    (cache_key tuples) on a device, built once per process."""
+    """The tracer of a scene_key ((scene, width, height[, defines])), a strategy with its
+    parameters and kd-tree parameters (cache_key tuples) on a device, built once per process."""
     from engine.accel.kdtree import KdParams
     from engine.tracer import Tracer
     return Tracer(cached_scene(*scene_key), strategy, device, dict(params), KdParams.from_params(dict(kd)))

@@ -18,10 +18,11 @@ __all__ = ["measure_mitsuba_rays"]
 
 def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_type: str = "primary",
                          device: str = "best", repeats: int = 10, warmup: int = 3, ray_order: str = "tiles",
-                         **_ignored) -> dict:
+                         defines: dict | None = None, **_ignored) -> dict:
     """Mitsuba's ray_intersect_preliminary (OptiX on cuda_ad_rgb) and ray_test on exactly our
     rays: the camera rays and, for primary+shadow / any, the frame's shadow rays (same
-    origins, directions, t_max and count). Validated against the reference strategy's hits."""
+    origins, directions, t_max and count). Validated against the reference strategy's hits.
+    `defines`: an XML scene's `$name` values (bench --define), for our scene and Mitsuba's alike."""
     from engine.mitsuba_util import LLVM_HINT, best_variant
     from engine.tracer import resolve_device
     variant = best_variant(prefer_cuda=True)
@@ -32,11 +33,11 @@ def measure_mitsuba_rays(scene: str, width: int = 1024, height: int = 1024, ray_
 
     from reference.mitsuba import load_mitsuba
     ours = resolve_device("cuda:0" if variant.startswith("cuda") else "cpu")
-    key = (scene, int(width), int(height))
+    key = frames.scene_key(scene, width, height, defines)
     sc = frames.cached_scene(*key)
     # For primary / primary+shadow the camera rays go in pixel order, as the frame kernels cast them.
     fr = frames.frame_rays(key, ours, (), ray_order if ray_type in TRAVERSAL_RAY_TYPES else "rows")  # before load_mitsuba: scene conversion sets the scalar variant
-    ms = load_mitsuba(scene, variant, width, height)
+    ms = load_mitsuba(scene, variant, width, height, defines=defines)
     import mitsuba as mi
 
     def mi_rays(o, d, tm):

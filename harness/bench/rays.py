@@ -41,15 +41,16 @@ def measure_rays(scene: str, width: int = 1024, height: int = 1024, strategy: st
                  layout: str = "uber", ray_type: str = "primary", device: str = "best", repeats: int = 10,
                  warmup: int = 3, strategy_params: dict | None = None, layout_params: dict | None = None,
                  leaf_parts: int = 1, kd_params: dict | None = None, ray_order: str = "tiles",
-                 **_ignored) -> dict:
-    """One (strategy, layout) on one frame's rays; `ray_order` orders the traversal-only rays."""
+                 defines: dict | None = None, **_ignored) -> dict:
+    """One (strategy, layout) on one frame's rays; `ray_order` orders the traversal-only rays;
+    `defines`: an XML scene's `$name` values (bench --define)."""
     from engine.layouts import RAY_TYPES, get_layout
     from engine.timing import StageTimer
     from engine.tracer import resolve_device
     if ray_type not in RAY_TYPES + TRAVERSAL_RAY_TYPES:
         raise PhotonbenchError(f'ray type "{ray_type}" unknown (known: {", ".join(RAY_TYPES + TRAVERSAL_RAY_TYPES)})')
     device = resolve_device(device)
-    key = (scene, int(width), int(height))
+    key = frames.scene_key(scene, width, height, defines)
     kd = frames.cache_key(kd_params)
     tr = frames.cached_tracer(key, strategy, frames.cache_key(strategy_params), device, kd)
     lp = dict(layout_params or {})

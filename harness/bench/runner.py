@@ -16,11 +16,18 @@ matched on ``point_key``: the kind and the parameters except ``repeats`` / ``war
 without ``trial`` is trial 0; rows that failed are run again). A measure that raises records
 ``error`` (one line) and the run goes on; KeyboardInterrupt stops it. ``cluster``: the points
 run as Ray tasks (harness.bench.cluster), each row with the environment of its worker.
+``defines`` (``bench --define NAME=VALUE``): an XML scene's ``$name`` values, given to every
+point (its parameter ``defines``, part of its key; the rows' ``defines`` column, JSON, empty
+without) and by the measures to every scene load, ours and Mitsuba's. Before anything is
+measured each scene of the points to run that is an XML file (with defines: every scene) is
+loaded once with them, so a parameter without a value, a define the scene has no parameter for
+or a define on a scene that is no XML file stops the run in one line with no results written.
 """
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import inspect
 import json
 import math
 import os
@@ -39,12 +46,12 @@ __all__ = ["META_COLUMNS", "TEXT_COLUMNS", "MEASURED_META", "run_experiment", "r
            "relative_images", "with_image_path"]
 
 META_COLUMNS = [
-    "experiment", "kind", "scene", "triangles", "resolution", "strategy", "layout", "ray_type",
+    "experiment", "kind", "scene", "defines", "triangles", "resolution", "strategy", "layout", "ray_type",
     "photons", "passes", "device_name", "gpu_memory_gb", "warp_version", "mitsuba_version",
     "driver_version", "git_commit", "date", "wall_s", "error", "point_key", "trial",
 ]
 # Read back as text (a driver "550.00" or a commit "1234567" must not turn into numbers).
-TEXT_COLUMNS = ("experiment", "kind", "scene", "resolution", "strategy", "layout", "ray_type", "device_name",
+TEXT_COLUMNS = ("experiment", "kind", "scene", "defines", "resolution", "strategy", "layout", "ray_type", "device_name",
                 "warp_version", "mitsuba_version", "driver_version", "git_commit", "date", "error", "point_key",
                 "device", "photon_index", "photon_groups", "strategy_params", "layout_params", "kd_params", "kernel",
                 "estimator", "estimator_params",
@@ -184,7 +191,8 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
                    resume: bool = False, overwrite: bool = False, device: str | None = None,
                    repeats: int | None = None, measures: dict[str, Callable[..., dict]] | None = None,
                    progress: bool = True, log: Callable[[str], None] | None = None, trials: int | None = None,
-                   cluster: str | None = None, kd_builder: str | None = None):
+                   cluster: str | None = None, kd_builder: str | None = None,
+                   defines: dict[str, str] | None = None):
     """Run every (grid point, trial) not yet done; returns the whole results table (DataFrame).
 
     Trials are interleaved: every point's trial 0, then every point's trial 1, ... The CSV is
@@ -192,6 +200,8 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     error unless ``overwrite``. ``trials`` overrides the experiment's. ``cluster``: a Ray address
     (harness.bench.cluster): the points run there as tasks and their rows are written as they finish.
     ``kd_builder``: the kd-tree builder of every point that traces (cpu, gpu, auto).
+    ``defines``: an XML scene's ``$name`` values for every point (bench --define; the module's
+    docstring says how they are checked before anything runs).
     """
     import pandas as pd
     from tqdm import tqdm
@@ -207,7 +217,7 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     if kd_builder is not None:
         from engine.accel import KdParams
         KdParams(builder=kd_builder)  # an unknown name: one line listing the known ones
-    points = exp.points(tiny=tiny, device=device, repeats=repeats, kd_builder=kd_builder)
+    points = exp.points(tiny=tiny, device=device, repeats=repeats, kd_builder=kd_builder, defines=defines)
     measures_given = measures is not None
     measures = _resolve_measures(exp, measures)
     env = run_environment()  # refuses (one line) before anything runs when no commit can be told
@@ -235,6 +245,7 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
         # failed rows of (point, trial) pairs that will run again are replaced by the new attempt
         existing = existing[[good or pt not in todo_pairs for pt, good in zip(pairs, ok)]].reset_index(drop=True)
     todo = [(t, p) for t in range(n_trials) for p in points if (p.key, t) not in done]
+    _check_scenes([p for _, p in todo], measures)  # before a row is written
     total = len(points) * n_trials
     summary = (f"{exp.name}: {len(points)} points x {n_trials} trial(s), {total - len(todo)} already done, "
                f"{len(todo)} to run -> {out}")
@@ -280,6 +291,35 @@ def run_experiment(exp: Experiment, *, tiny: bool = False, out: str | os.PathLik
     if not out.exists():  # nothing to run and no file yet: still leave an (empty) table
         write_atomic_text(out, result.to_csv(index=False))
     return result
+
+
+def _scene_of(p: Point, fn) -> str | None:
+    """The scene a point's measure loads: its `scene`, else the measure's default (kernels)."""
+    if p.params.get("scene") is not None:
+        return p.params["scene"]
+    try:
+        par = inspect.signature(fn).parameters.get("scene")
+    except (TypeError, ValueError):
+        return None
+    return par.default if par is not None and isinstance(par.default, str) else None
+
+
+def _check_scenes(points: list, measures: dict):
+    """Each XML scene of the points (with defines: each scene) loaded once, at its first point's
+    film size, with the point's defines (frames.cached_scene: the measures find it there, and
+    in the on-disk scene cache): a scene parameter without a value, a define the scene does not
+    use or one given for a scene that is no XML file (load_scene refuses those, built-in scenes
+    included) raises its one-line SceneError before anything is measured."""
+    seen = set()
+    for p in points:
+        scene, defines = _scene_of(p, measures.get(p.kind)), p.params.get("defines") or {}
+        if not isinstance(scene, str) or (not defines and Path(scene).suffix.lower() != ".xml"):
+            continue
+        if (scene, tuple(sorted(defines.items()))) in seen:
+            continue
+        seen.add((scene, tuple(sorted(defines.items()))))
+        from harness.bench import frames
+        frames.cached_scene(*frames.scene_key(scene, p.params.get("width"), p.params.get("height"), defines))
 
 
 def _preload(points: list, log: Callable[[str], None] | None = None):

@@ -5,6 +5,14 @@ says what it may hold) over its grid -> reports/<name>/results.csv (harness.benc
 of an older results file and exits 1 when any got slower beyond the noise band or stopped
 validating; ``--baseline OLD.csv --against NEW.csv`` compares two files and runs nothing. A
 baseline that cannot be used is refused (exit 2) before anything is measured.
+
+``--define NAME=VALUE`` (``-D``, repeatable, as Mitsuba's ``-D``): the value of ``$NAME`` in
+every scene of the experiment, which must then be Mitsuba XML files (a built-in or .py scene
+with a define is refused, as ``load_scene`` refuses it); our scene and Mitsuba's (peer rows,
+photon validation) load with them, every row records them in its ``defines`` column (JSON,
+empty without) and they are part of the points' keys (``--resume`` matches on them). A scene
+parameter left without a value, or a define a scene has no parameter for, stops the run in one
+line (exit 2) before anything is measured or written.
 """
 from __future__ import annotations
 
@@ -14,13 +22,14 @@ from pathlib import Path
 
 from engine.errors import PhotonbenchError
 from harness.bench import default_results_path, list_experiments, load_experiment, run_experiment
+from harness.cli.args import add_define_arg, defines
 
 __all__ = ["add_parser", "run", "main"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``bench EXPERIMENT [--tiny] [--resume] [--overwrite] [--out CSV] [--device D]
-    [--repeats N] [--list] [--baseline OLD.csv]`` and ``bench --baseline OLD.csv --against NEW.csv``."""
+    [--repeats N] [--define NAME=VALUE] [--list] [--baseline OLD.csv]`` and ``bench --baseline OLD.csv --against NEW.csv``."""
     p = subparsers.add_parser(
         "bench", help="run an experiment (experiments/<name>.toml) over its grid -> results.csv",
         description="Run an experiment's grid of measurements. Rows go to reports/<name>/results.csv "
@@ -41,6 +50,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="who builds the kd-trees of every point that traces (kinds rays, photons, kernels): cpu "
                         "(numpy), gpu (Warp kernels on the point's device) or auto (gpu on CUDA, else cpu); "
                         "sets kd_params.builder, so it is part of the points' keys")
+    add_define_arg(p)
     p.add_argument("--list", action="store_true", help="print the grid points and exit (nothing is measured)")
     p.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="run the points as Ray tasks: local (a Ray instance on this host), auto, ray://HOST:PORT "
@@ -88,16 +98,18 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.resume and args.overwrite:
         raise PhotonbenchError("--resume and --overwrite exclude each other")
+    d = defines(args)  # a malformed NAME=VALUE: one line, before the experiment is read
     exp = load_experiment(args.experiment)
     if args.list:
         n = args.trials if args.trials is not None else exp.trials(args.tiny)
-        for p in exp.points(tiny=args.tiny, device=args.device, repeats=args.repeats, kd_builder=args.kd_builder):
+        for p in exp.points(tiny=args.tiny, device=args.device, repeats=args.repeats, kd_builder=args.kd_builder,
+                            defines=d):
             print(p.label() + (f" x {n} trials" if n > 1 else ""))
         return 0
     table = run_experiment(exp, tiny=args.tiny, out=args.out, resume=args.resume, overwrite=args.overwrite,
                            device=args.device, repeats=args.repeats, trials=args.trials,
                            log=lambda s: print(s, file=sys.stderr), cluster=args.cluster,
-                           kd_builder=args.kd_builder)
+                           kd_builder=args.kd_builder, defines=d)
     out = Path(args.out) if args.out else default_results_path(exp, args.tiny)
     errors = int(table["error"].notna().sum()) if "error" in table.columns else 0
     print(f"{exp.name}: {len(table)} rows ({errors} with errors) -> {out}")

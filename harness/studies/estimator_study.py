@@ -16,11 +16,20 @@ relative-error and HDR-FLIP maps) and README.md (table, goal verdicts, panel, st
 
     python -m harness estimator-study conference --device cuda:0 --budget 1.0
     python -m harness estimator-study cornell-box --tiny        # CPU, the 64x64 reference, seconds
+
+An XML scene's `$name` parameters (`--define NAME=VALUE`, `defines`) go to the scene the photon
+mapper renders and to the reference lookup: the committed reference records in its sidecar the
+defines it was rendered with (reference/render.py, "defines"), and the study runs only with the
+same ones (a mismatch, none given included, is refused in one line naming both); the scene's
+content hash is checked against the sidecar's with them. A define on a built-in or .py scene is
+refused, as load_scene refuses it. results.csv records them (`defines`, JSON; empty without);
+a scene file's outputs are named after its stem.
 """
 from __future__ import annotations
 
 import datetime as _dt
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -64,7 +73,7 @@ PASS_SETTINGS = {
 TINY = dict(photons_per_pass=4096, budget=0.4, max_passes=16)  # --tiny: CPU, a small reference
 COLUMNS = ("scene", "variant", "estimator", "settings", "photons", "passes", "spp", "seconds", "wall_seconds",
            "pass_seconds", "budget", "relMSE", "FLIP", "SSIM", "mean_ratio", "goal_met", "verdict",
-           "reference", "reference_noise_relMSE", "width", "height", "max_depth", "strategy", "tiny", "device",
+           "reference", "defines", "reference_noise_relMSE", "width", "height", "max_depth", "strategy", "tiny", "device",
            "device_name", "warp_version", "mitsuba_version", "driver_version", "git_commit", "date")
 
 
@@ -86,10 +95,24 @@ def goal_verdict(relmse: float, flip: float, seconds: float, budget: float) -> t
 
 
 # -- the reference ----------------------------------------------------------------------------
-def pick_reference(scene: str, tiny: bool = False):
+def scene_name(scene: str) -> str:
+    """What the study's files are named after: a built-in name, or a scene file's stem (as the
+    reference's folder, reference.store.scene_dir_name, and the equal-time study's files)."""
+    return Path(scene).stem if Path(scene).suffix.lower() in (".xml", ".py") else scene
+
+
+def defines_text(defines: dict | None) -> str:
+    """The defines as results.csv records them: JSON with sorted keys, "" without."""
+    import json
+    return json.dumps(dict(defines), sort_keys=True) if defines else ""
+
+
+def pick_reference(scene: str, tiny: bool = False, defines: dict | None = None):
     """The committed `path` reference to compare with: one at the scene's own film size if there
-    is one, else the largest (tiny: the smallest); the highest spp among equals."""
+    is one, else the largest (tiny: the smallest); the highest spp among equals. `defines`: the
+    XML scene's `$name` values, for its own film size."""
     from engine.errors import PhotonbenchError
+    from engine.scene import load_scene
     from reference.store import find_references, resolve_settings
     refs = [s for s in find_references(scene) if s.integrator == "path"]
     if not refs:
@@ -97,9 +120,98 @@ def pick_reference(scene: str, tiny: bool = False):
                                f"(render one with: python -m harness reference {scene} --spp 4096)")
     if tiny:
         return min(refs, key=lambda s: (s.width * s.height, -s.spp))
-    own, _ = resolve_settings(scene)
+    own, _ = resolve_settings(scene, scene=load_scene(scene, defines=defines or None))
     same = [s for s in refs if (s.width, s.height) == (own.width, own.height)]
     return max(same or refs, key=lambda s: (s.width * s.height, s.spp))
+
+
+def recorded_defines(scene: str, want) -> dict | None:
+    """The defines the committed reference `want` (Settings) was rendered with, from its sidecar
+    ({} where it records none; None where the sidecar cannot be read: load_reference says why)."""
+    import json
+
+    from reference.store import reference_path, sidecar_path
+    try:
+        meta = json.loads(sidecar_path(reference_path(scene, want)).read_text())
+        return {str(k): str(v) for k, v in (meta.get("defines") or {}).items()}
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _defines_words(d: dict) -> str:
+    return " ".join(f"--define {k}={v}" for k, v in sorted(d.items())) or "no --define"
+
+
+def committed_reference(scene: str, want, defines: dict | None = None):
+    """(img, var, meta) of the committed reference `want` (Settings), made with `defines` (an XML
+    scene's `$name` values) and none other: a reference rendered with other defines (or with
+    some where none are given, or none where some are) is refused in one line. Without defines
+    this is reference.store.load_reference; with them the same checks (settings, the scene's
+    content hash, the files' hashes) on the scene loaded with them, which load_reference, loading
+    the scene without defines, cannot make."""
+    from engine.errors import PhotonbenchError
+    from reference import store
+    d = dict(defines or {})
+    got = recorded_defines(scene, want)
+    name = f"{store.scene_dir_name(scene)}/{want.string()}"
+    if got is not None and got != d:
+        raise PhotonbenchError(f"estimator-study: the committed reference {name} was rendered with "
+                               f"{_defines_words(got)}, the study is given {_defines_words(d)}: give the same "
+                               f"(or render the reference again with: "
+                               f"{store.regenerate_command(scene, want, defines=d)})")
+    if not d:
+        return store.load_reference(scene, max_depth=want.max_depth, width=want.width, height=want.height,
+                                    spp=want.spp, seed=want.seed)
+    return _load_with_defines(scene, want, d)
+
+
+def _load_with_defines(scene: str, want, defines: dict):
+    """reference.store.load_reference's checks for a reference of an XML scene made with
+    `defines` (its sidecar's defines already compared): files present, sidecar format and
+    settings, the scene's content hash with the defines, the EXRs' hashes and shapes."""
+    import json
+
+    from engine.imageio import ImageError, read_exr
+    from engine.scene import load_scene
+    from reference import store
+    exr = store.reference_path(scene, want)
+    side, var_p = store.sidecar_path(exr), store.variance_path(exr)
+    cmd = store.regenerate_command(scene, want, defines=defines)
+    name = f"{store.scene_dir_name(scene)}/{want.string()}"
+    missing = [p.name for p in (exr, var_p, side) if not p.is_file()]
+    if missing:
+        raise store.MissingReferenceError(f"incomplete reference {name} (missing {', '.join(missing)}); "
+                                          f"render it with: {cmd}")
+    try:
+        meta = json.loads(side.read_text())
+        got = store.Settings(meta["integrator"], meta["max_depth"], int(meta["width"]), int(meta["height"]),
+                             int(meta["spp"]), int(meta["seed"]))
+    except (ValueError, KeyError, TypeError) as e:
+        raise store.StaleReferenceError(f"reference {name}: unreadable sidecar {side.name} ({e}); "
+                                        f"regenerate it with: {cmd}") from None
+    if meta.get("format") != store.FORMAT or got != want:
+        raise store.StaleReferenceError(f"stale reference {name}: its sidecar (format {meta.get('format')}, "
+                                        f"{got.string()}) is not the {want.string()} of format {store.FORMAT}; "
+                                        f"regenerate it with: {cmd}")
+    exact = store.regenerate_command(scene, want, variant=meta.get("variant"), chunk_spp=meta.get("chunk_spp"),
+                                     defines=defines)
+    scene_hash = load_scene(scene, want.width, want.height, defines=defines).content_hash()
+    if meta.get("scene_hash") != scene_hash:
+        raise store.StaleReferenceError(f"stale reference {name}: the scene changed (content hash "
+                                        f"{meta.get('scene_hash')} when rendered, {scene_hash} now); "
+                                        f"regenerate it with: {exact}")
+    for key, p in (("image", exr), ("variance", var_p)):
+        if meta.get("files", {}).get(key, {}).get("sha256") != store.file_sha256(p):
+            raise store.StaleReferenceError(f"inconsistent reference {name}: {p.name} is not the file its "
+                                            f"sidecar describes; regenerate it with: {exact}")
+    try:
+        img, var = read_exr(exr), read_exr(var_p)
+    except ImageError as e:
+        raise store.StaleReferenceError(f"reference {name}: {e}; regenerate it with: {exact}") from None
+    if img.shape != (want.height, want.width, 3) or var.shape != img.shape:
+        raise store.StaleReferenceError(f"reference {name}: image {img.shape} / variance {var.shape} is not "
+                                        f"{want.height}x{want.width}; regenerate it with: {exact}")
+    return img, var, meta
 
 
 # -- rendering --------------------------------------------------------------------------------
@@ -172,7 +284,8 @@ def calibrate_and_render(tracer, variant: str, budget: float, max_depth: int, ph
 
 
 def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=None, out_dir=None,
-              tiny: bool = False, strategy: str = "local-stack", crop=None, progress: bool = True):
+              tiny: bool = False, strategy: str = "local-stack", crop=None, progress: bool = True,
+              defines: dict[str, str] | None = None):
     import pandas as pd
     import warp as wp
 
@@ -183,22 +296,24 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=No
     from harness.studies.equal_time import environment
     from engine.imageio import write_atomic_text, write_image
     from harness.report.metrics import compute_all
-    from reference.store import load_reference
 
     variants = list(dict.fromkeys(variants or PASS_SETTINGS))
     for v in variants:
         if v not in PASS_SETTINGS:
             raise unknown("estimator variant", v, PASS_SETTINGS)
+    defines = dict(defines or {})
+    if defines and Path(scene).suffix.lower() != ".xml":
+        load_scene(scene, defines=defines)  # refuses (one line): only Mitsuba XML scenes have $name parameters
     commit = git_commit()  # refuses before anything runs when no commit can be told
-    want = pick_reference(scene, tiny)
-    ref, var, meta = load_reference(scene, max_depth=want.max_depth, width=want.width, height=want.height,
-                                    spp=want.spp, seed=want.seed)
+    want = pick_reference(scene, tiny, defines)
+    ref, var, meta = committed_reference(scene, want, defines)
     noise = float(np.mean(var / (ref.astype(np.float64) ** 2 + 0.01)))  # relMSE a noise-free image would get
     device = resolve_device(device)
     env = environment(device)
-    tracer = Tracer(load_scene(scene, want.width, want.height), strategy, device)
+    tracer = Tracer(load_scene(scene, want.width, want.height, defines=defines or None), strategy, device)
     rows, images = [], {}
     out_dir = Path(out_dir or DEFAULT_OUT)
+    name = scene_name(scene)
     for var_name in variants:
         img, p, st, t1 = calibrate_and_render(
             tracer, var_name, budget, want.max_depth, TINY["photons_per_pass"] if tiny else None,
@@ -206,13 +321,13 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=No
         secs = _gpu_seconds(st)
         m = compute_all(img, ref, ("relMSE", "FLIP", "SSIM", "mean_ratio"))
         met, text = goal_verdict(m["relMSE"], m["FLIP"], secs, budget)
-        write_image(out_dir / f"{scene}-{var_name}.exr", img)
+        write_image(out_dir / f"{name}-{var_name}.exr", img)
         images[var_name] = img
         rows.append(dict(scene=scene, variant=var_name, estimator=p.estimator, settings=settings_text(p),
                          photons=p.photons, passes=p.passes,
                          spp=p.spp * p.passes, seconds=secs, wall_seconds=float(st["frame_s"]), pass_seconds=t1,
                          budget=budget, **m, goal_met=met, verdict=text, reference=want.string(),
-                         reference_noise_relMSE=noise, width=want.width, height=want.height,
+                         defines=defines_text(defines), reference_noise_relMSE=noise, width=want.width, height=want.height,
                          max_depth=want.max_depth, strategy=strategy, tiny=tiny, device=device,
                          device_name=wp.get_device(device).name, **env, git_commit=commit,
                          date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")))
@@ -221,7 +336,7 @@ def run_study(scene: str, device: str = "best", budget: float = 1.0, variants=No
                   f"FLIP {m['FLIP']:.4f}  SSIM {m['SSIM']:.3f}  mean {m['mean_ratio']:.4f}  goal "
                   f"{'met' if met else 'not met'}")
     df = pd.DataFrame(rows, columns=list(COLUMNS))
-    write_panel(ref, images, rows, out_dir / f"{scene}-panel.png", crop=crop, var=var)
+    write_panel(ref, images, rows, out_dir / f"{name}-panel.png", crop=crop, var=var)
     write_atomic_text(out_dir / "results.csv", df.to_csv(index=False))
     write_readme(out_dir)
     return df
@@ -297,12 +412,13 @@ def write_panel(ref: np.ndarray, images: dict, rows: list[dict], path: Path, cro
 # -- the report -------------------------------------------------------------------------------
 def read_results(out_dir) -> "pd.DataFrame":
     import pandas as pd
-    return pd.read_csv(Path(out_dir) / "results.csv", dtype={"git_commit": str, "driver_version": str})
+    return pd.read_csv(Path(out_dir) / "results.csv", dtype={"git_commit": str, "driver_version": str,
+                                                             "defines": str})
 
 
 def headline(df) -> str:
     """One paragraph: the budget, each estimator's errors and time, and the goal's verdict."""
-    sc, r0 = df.scene.iloc[0], df.iloc[0]
+    sc, r0 = scene_name(df.scene.iloc[0]), df.iloc[0]
     parts = [f"{r.variant} relMSE {r.relMSE:.4f}, HDR-FLIP {r.FLIP:.3f}, SSIM {r.SSIM:.2f} in "
              f"{r.seconds * 1e3:.0f} ms ({r.passes} passes)" for _, r in df.iterrows()]
     met = [r.variant for _, r in df.iterrows() if bool(r.goal_met)]
@@ -316,6 +432,18 @@ def headline(df) -> str:
             f"{r0.budget:g} s): {goal}.")
 
 
+def _recorded(row) -> dict:
+    """The defines a results row records ({} without, or in a results.csv from before them)."""
+    import json
+    v = row.get("defines") if hasattr(row, "get") else None
+    if not isinstance(v, str) or not v.strip():
+        return {}
+    try:
+        return {str(k): str(x) for k, x in json.loads(v).items()}
+    except (ValueError, AttributeError):
+        return {}
+
+
 def _tiny(df) -> bool:
     return "tiny" in df and df.tiny.astype(str).str.lower().eq("true").any()
 
@@ -326,16 +454,20 @@ def write_readme(out_dir) -> Path:
     out_dir = Path(out_dir)
     df = read_results(out_dir)
     sc, r0 = df.scene.iloc[0], df.iloc[0]
+    name = scene_name(sc)
+    d = _recorded(r0)
+    cli_defines = "".join(f" --define {shlex.quote(f'{k}={v}')}" for k, v in sorted(d.items()))
     lines = ["# Estimator study: every estimator at one GPU-time budget", ""]
     if prov := provenance_lines(provenance(df.to_dict("records")), "these results"):
         lines += prov
     lines += [f"Issue 14's goal: {sc} at {r0.width}x{r0.height} within {r0.budget:g} s of GPU time, relMSE <= "
               f"{GOAL['relMSE']:g} and HDR-FLIP <= {GOAL['FLIP']:g} against the committed reference "
-              f"(`reference/{sc}/{r0.reference}.exr`, Mitsuba `path`), the soft shadow edges visible. Each "
+              f"(`reference/{name}/{r0.reference}.exr`, Mitsuba `path`"
+              + (f", rendered with{cli_defines}" if d else "") + "), the soft shadow edges visible. Each "
               "estimator's passes were chosen by timing one pass after a warm-up and filling "
               f"{SAFETY:.0%} of the budget; *ms* is the measured GPU time of the final render (the photon "
               "mapper's stage times: CUDA events on a GPU), *wall ms* its host time. Regenerate with "
-              f"`python -m harness estimator-study {sc} "
+              f"`python -m harness estimator-study {sc}{cli_defines} "
               + ("--tiny`" if _tiny(df) else f"--device cuda:0 --budget {r0.budget:g}`")
               + (" (a CPU smoke run: the times are the CPU's, the goal is Conference's)." if _tiny(df) else "."), "",
               f"{r0.device_name}; warp {r0.warp_version}, mitsuba {r0.mitsuba_version}, driver {r0.driver_version}; "
@@ -353,5 +485,5 @@ def write_readme(out_dir) -> Path:
               "of the relMSE goal.", "",
               "Rows: the reference, then each estimator: the image (the cyan box marks the crop), the crop at full "
               "resolution (where the soft shadow edges are to be seen), the relative squared error on one log "
-              "scale for all rows, and the HDR-FLIP map.", "", f"![{sc}]({sc}-panel.png)", ""]
+              "scale for all rows, and the HDR-FLIP map.", "", f"![{name}]({name}-panel.png)", ""]
     return write_atomic_text(out_dir / "README.md", "\n".join(lines))
