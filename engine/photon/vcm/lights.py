@@ -108,6 +108,17 @@ def triangle_area(accel: KdAccel, e: int) -> float:
 
 
 @wp.func
+def light_point(L: VcmLights, accel: KdAccel, e: int, u1: float, u2: float):
+    """A uniform point of emitting triangle e: (point, geometric normal, shading normal, 1 / area)."""
+    p0 = accel.v0[e]
+    p1 = accel.v1[e]
+    p2 = accel.v2[e]
+    q = sample_triangle(p0, p1, p2, u1, u2)
+    ng = geometric_normal(p0, p1, p2)
+    return q, ng, shading_normal(L.nrm, e, p0, p1, p2, q, ng), 1.0 / triangle_area(accel, e)
+
+
+@wp.func
 def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3: float, u4: float):
     """A light subpath's start: (origin, direction, energy, emission pdf per solid angle (times
     the position's per area), direct pdf per area (per solid angle for the environment), the
@@ -142,16 +153,10 @@ def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3:
         direct_pdf = pick
         delta = 1
     else:
-        p0 = accel.v0[code]
-        p1 = accel.v1[code]
-        p2 = accel.v2[code]
-        q = sample_triangle(p0, p1, p2, u3, u4)
-        ng = geometric_normal(p0, p1, p2)
-        n = shading_normal(L.nrm, code, p0, p1, p2, q, ng)
+        q, ng, n, inv_area = light_point(L, accel, code, u3, u4)
         local = cosine_hemisphere(u1, u2)
         d = wp.normalize(onb_from(n, local))
         cos_light = local[2]
-        inv_area = 1.0 / triangle_area(accel, code)
         energy = L.tri_emission[code] * cos_light
         emission_pdf = inv_area * cos_light / wp.pi * pick
         direct_pdf = inv_area * pick
@@ -191,18 +196,13 @@ def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: flo
         emission_pdf = INV_4PI
         delta = 1
     else:
-        p0 = accel.v0[code]
-        p1 = accel.v1[code]
-        p2 = accel.v2[code]
-        q = sample_triangle(p0, p1, p2, u1, u2)
-        n = shading_normal(L.nrm, code, p0, p1, p2, q, geometric_normal(p0, p1, p2))
+        q, ng, n, inv_area = light_point(L, accel, code, u1, u2)
         to_l = q - p
         dist2 = wp.dot(to_l, to_l)
         dist = wp.sqrt(dist2)
         wi = to_l / dist
         cos_l = -wp.dot(n, wi)
         if cos_l > 0.0:
-            inv_area = 1.0 / triangle_area(accel, code)
             radiance = L.tri_emission[code]
             direct_pdf = inv_area * dist2 / cos_l
             emission_pdf = inv_area * cos_l / wp.pi
