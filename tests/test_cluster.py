@@ -63,6 +63,17 @@ def test_library_render_two_workers(address, single):
     assert st["workers"] == 2 and st["passes"] == 4 and st["photons_emitted"] == 4000
 
 
+def test_bidirectional_passes_on_the_cluster(address):
+    """vcm's pass runner (engine/photon/vcm) on the workers: the single-process image bit for bit."""
+    scene = load_scene("cornell-box", RES, RES)
+    p = PhotonParams.from_params(dict(PARAMS, estimator="vcm"))
+    local, _ = render_photonmap(Tracer(scene, "local-stack", "cpu"), p, progress=False)
+    with hc.connect(address):
+        img, st = hc.render(scene, "local-stack", "cpu", None, p, progress=False)
+    assert img.tobytes() == local.tobytes()
+    assert st["workers"] == 2 and st["estimator"] == "vcm" and st["light_paths"] == 4000
+
+
 def test_worker_killed_mid_pass_same_image(address, single, tmp_path, monkeypatch):
     marker = tmp_path / "killed"
     monkeypatch.setenv(hc.KILL_ENV, f"1:{marker}")
