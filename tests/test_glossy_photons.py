@@ -9,6 +9,8 @@ followed like a mirror, with Mitsuba's lobe probability. Reference: Mitsuba's pa
 sample a point light seen through a Dirac lobe (its caustics on the wall), so its image lacks
 light that the photons carry (measured: +2.5% with a point light over a smooth-conductor floor).
 Tolerances: mean within 2% of the reference (measured 0.1-1.6%, thin glass the largest), finite everywhere.
+The bidirectional vcm, bdpt and bpm: 0.1-1.7% at one pass (plastic at 8 passes against a 4096-spp
+reference: bdpt 1.0003, vcm 1.0005).
 """
 import numpy as np
 import pytest
@@ -44,6 +46,11 @@ SETTINGS = {
     "nee": dict(photons=500_000, radius=0.05),
     "final-gather": dict(photons=200_000, radius=0.1, estimator_params={"gather_rays": 8}),
     "sppm": dict(photons=500_000, radius=0.1, passes=8),
+    # the bidirectional estimators (engine/photon/vcm): light subpaths (lt cannot see a Dirac
+    # floor: tests/test_vcm.py)
+    "vcm": dict(photons=65536, radius=0.05),
+    "bdpt": dict(photons=65536),
+    "bpm": dict(photons=65536, radius=0.05),
 }
 
 
