@@ -3,18 +3,21 @@
 Modules: `microfacet` (Beckmann / GGX distribution, Fresnel, warps, BsdfSample, lobe codes),
 `roughconductor` (+ smooth conductor), `roughdielectric` (+ smooth dielectric), `plastic`
 (diffuse, plastic, roughplastic), `thindielectric`, `principled` (Mitsuba's Disney-style
-principled BSDF), and `table` (per-material arrays, the Mitsuba reader and the dispatching
-bsdf_eval / bsdf_pdf / bsdf_sample, which also mixes two of them for a `blendbsdf`).
+principled BSDF), `table` (per-material arrays and the dispatching bsdf_eval / bsdf_pdf /
+bsdf_sample, which also mixes two of them for a `blendbsdf`, and `dispatch(kinds)`, the same
+compiled for a set of kinds only) and `mitsuba_io` (a material from a loaded Mitsuba BSDF, and
+back as a Mitsuba dict).
 """
 from .microfacet import (BECKMANN, GGX, LOBE_DELTA, LOBE_DELTA_REFLECTION, LOBE_DELTA_TRANSMISSION,
                          LOBE_DIFFUSE, LOBE_DIFFUSE_REFLECTION, LOBE_DIFFUSE_TRANSMISSION, LOBE_GLOSSY,
                          LOBE_GLOSSY_REFLECTION, LOBE_GLOSSY_TRANSMISSION, LOBE_NONE, LOBE_NULL,
                          LOBE_REFLECTION, LOBE_TRANSMISSION, BsdfSample, MicrofacetDistribution,
                          lobe_is_delta, lobe_is_diffuse, lobe_is_glossy, lobe_is_transmission)
-from .table import (BLEND, CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC, PRINCIPLED,
-                    ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_eval_mode,
-                    bsdf_pdf, bsdf_sample, has_delta, has_diffuse, has_glossy, has_transmission, is_delta, make_params,
-                    mitsuba_dict, params_from_mitsuba, upload_bsdf_table)
+from .table import (ALL_KINDS, BLEND, CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC,
+                    PRINCIPLED, ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfDispatch, BsdfTable,
+                    bsdf_eval, bsdf_eval_mode, bsdf_pdf, bsdf_sample, dispatch, has_delta, has_diffuse, has_glossy,
+                    has_transmission, is_delta, make_params, upload_bsdf_table)
+from .mitsuba_io import mitsuba_dict, params_from_mitsuba
 
 __all__ = [
     "BECKMANN", "GGX", "LOBE_NONE", "LOBE_NULL", "LOBE_DIFFUSE_REFLECTION", "LOBE_DIFFUSE_TRANSMISSION",
@@ -25,5 +28,5 @@ __all__ = [
     "THINDIELECTRIC", "BLEND", "PRINCIPLED", "KIND_NAMES", "MITSUBA_CLASSES", "BsdfTable", "make_params",
     "mitsuba_dict", "params_from_mitsuba",
     "upload_bsdf_table", "bsdf_eval", "bsdf_eval_mode", "bsdf_pdf", "bsdf_sample", "is_delta", "has_delta",
-    "has_diffuse", "has_glossy", "has_transmission",
+    "has_diffuse", "has_glossy", "has_transmission", "ALL_KINDS", "BsdfDispatch", "dispatch",
 ]

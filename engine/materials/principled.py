@@ -14,7 +14,7 @@ exactly as Mitsuba's sample() does.
 
 Mitsuba switches lobes on when their parameter is given (`m_has_*`, get_flag()); for
 constants that is the same as the value being non-zero, which is what is tested here.
-Textured parameters are refused by engine/materials/table.py (params_from_mitsuba), so
+Textured parameters are refused by engine/materials/mitsuba_io.py (params_from_mitsuba), so
 every parameter is a constant of the material.
 
 `adjoint` = 1 (importance transport) drops the transmission's 1/eta^2 radiance scale, as

@@ -1,9 +1,9 @@
 """Per-material BSDF parameters on the device and one dispatching interface over every BSDF
 kind, so an integrator calls bsdf_eval / bsdf_pdf / bsdf_sample without knowing the plugin.
 
-Host side: `params_from_mitsuba` reads a loaded Mitsuba BSDF (scalar_rgb) into one material's
-parameter dict, `make_params` builds one from values (and does the load-time precomputation:
-plastic's sampling weight and fdr_int, roughplastic's rough-coating tables), and
+Host side: `make_params` builds one material's parameter dict from values (and does the
+load-time precomputation: plastic's sampling weight and fdr_int, roughplastic's rough-coating
+tables; engine/materials/mitsuba_io.py reads one from a loaded Mitsuba BSDF), and
 `upload_bsdf_table` packs a list of dicts into a `BsdfTable`.
 
 Kind codes 0-2 are the existing engine's DIFFUSE / MIRROR (smooth conductor) / DIELECTRIC.
@@ -13,12 +13,16 @@ its two nested BSDFs are rows of their own (upload_bsdf_table appends them after
 materials; `children` holds their rows) and the public bsdf_eval / bsdf_pdf / bsdf_sample
 handle BLEND around a leaf dispatch (_leaf_eval / _leaf_pdf / _leaf_sample) over every other
 kind, as Mitsuba's blendbsdf.cpp does. A blend's children may not be blends themselves.
+`dispatch(kinds)` builds the same functions with only the given kinds' branches compiled in
+(the photon mapper's kernel variant per set of kinds a scene uses); the module-level ones are
+dispatch(ALL_KINDS)'s.
 `principled` (PRINCIPLED, principled.py) keeps its parameters in the flat float array that
 roughplastic's tables use (`external_transmittance`, from `transmittance_offset`).
 """
 from __future__ import annotations
 
-import re
+import functools
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -180,154 +184,6 @@ def _principled_eta(eta, specular, spec_trans) -> float:
     if has_spec_trans and s == 0:
         s = f(1e-3)
     return float(f(2) * (f(1) / (f(1) - np.sqrt(f(0.08) * s))) - f(1))
-
-
-def _texture(params, name: str, plugin: str):
-    """A constant texture's value from mi.traverse (None if absent); anything else is refused."""
-    key = f"{name}.value"
-    if key in params:
-        v = params[key]
-        return float(v) if isinstance(v, (int, float)) else np.asarray(v, np.float32).reshape(-1).tolist()
-    if name in params:
-        return params[name]
-    if any(k.startswith(name + ".") for k in params.keys()):
-        raise ValueError(f"{plugin}: parameter '{name}' is a non-constant texture, which this "
-                         "BSDF table cannot represent")
-    return None
-
-
-def _scalar(v, plugin: str, name: str):
-    if v is None or isinstance(v, float):
-        return v
-    if len(v) == 1:
-        return float(v[0])
-    raise ValueError(f"{plugin}: parameter '{name}' must be a scalar")
-
-
-def _repr_field(text: str, field: str, plugin: str) -> str:
-    """Plugin settings that mi.traverse does not expose, read from the plugin's to_string()."""
-    m = re.search(rf"\b{field} = (\w+)", text)
-    if not m:
-        raise ValueError(f"{plugin}: cannot find '{field}' in the plugin's description")
-    return m.group(1)
-
-
-def params_from_mitsuba(mi, bsdf, prefix: str = "", cls: str | None = None) -> dict:
-    """One material's parameters from a loaded Mitsuba BSDF object (scalar_rgb variant).
-    A `twosided` wrapper's inner BSDF: prefix "brdf_0." (its mi.traverse keys) and cls its
-    class name (the plugin's description then holds the inner one's settings)."""
-    cls = cls or bsdf.class_name()
-    if cls not in MITSUBA_CLASSES:
-        raise ValueError(f"{cls}: no Warp counterpart for this Mitsuba BSDF plugin")
-    kind = MITSUBA_CLASSES[cls]
-    plugin = KIND_NAMES[kind]
-    params = mi.traverse(bsdf)
-    if kind == BLEND:
-        return _blend_from_mitsuba(mi, params, prefix)
-    if kind == PRINCIPLED:
-        return _principled_from_mitsuba(params, prefix)
-    text = str(bsdf)
-    tex = {n: _texture(params, prefix + n, plugin) for n in ("reflectance", "diffuse_reflectance", "specular_reflectance",
-                                                      "specular_transmittance", "eta", "k", "alpha",
-                                                      "alpha_u", "alpha_v")}
-    v = {"specular_reflectance": tex["specular_reflectance"]}
-    if kind == DIFFUSE:
-        v["diffuse_reflectance"] = tex["reflectance"]
-    if kind in (CONDUCTOR, ROUGHCONDUCTOR):
-        v["conductor_eta"], v["conductor_k"] = tex["eta"], tex["k"]
-    else:
-        v["eta"] = _scalar(tex["eta"], plugin, "eta")
-    if kind in (DIELECTRIC, ROUGHDIELECTRIC, THINDIELECTRIC):
-        v["specular_transmittance"] = tex["specular_transmittance"]
-    if kind in (PLASTIC, ROUGHPLASTIC):
-        v["diffuse_reflectance"] = tex["diffuse_reflectance"]
-        v["nonlinear"] = int(_repr_field(text, "nonlinear", plugin))
-    if kind in (ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC):
-        dist = _repr_field(text, "distribution", plugin).lower()
-        if dist not in ("beckmann", "ggx"):
-            raise ValueError(f"{plugin}: unknown microfacet distribution {dist!r}")
-        v["distribution"] = mf.BECKMANN if dist == "beckmann" else mf.GGX
-        v["sample_visible"] = int(_repr_field(text, "sample_visible", plugin))
-        a = _scalar(tex["alpha"], plugin, "alpha")
-        v["alpha_u"] = a if a is not None else _scalar(tex["alpha_u"], plugin, "alpha_u")
-        v["alpha_v"] = a if a is not None else _scalar(tex["alpha_v"], plugin, "alpha_v")
-    return make_params(kind, **v)
-
-
-def _blend_from_mitsuba(mi, params, prefix: str) -> dict:
-    """blendbsdf: its weight, and its two nested BSDFs read from their own plugin objects (the
-    BSDF nodes one level below the blend in mi.traverse's hierarchy, in bsdf_0, bsdf_1 order)."""
-    w = _scalar(_texture(params, prefix + "weight", "blendbsdf"), "blendbsdf", "weight")
-    depth = prefix.count(".") + 1   # its nested BSDFs: one level below the blend (at its prefix's depth)
-    nodes = [n for n, (_, d) in params.hierarchy.items() if d == depth and isinstance(n, mi.BSDF)]
-    if len(nodes) == 1:             # the same BSDF (a reference) in both places
-        nodes = nodes * 2
-    if len(nodes) != 2:
-        raise ValueError(f"blendbsdf: expected two nested BSDFs, found {len(nodes)}")
-    kids = []
-    for i, n in enumerate(nodes):
-        cls = n.class_name()
-        if cls == "BlendBSDF":
-            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}' is itself a blendbsdf; only one level of "
-                             "blending is supported")
-        if cls not in MITSUBA_CLASSES:
-            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}' ({cls}) has no Warp counterpart (supported "
-                             f"inside a blend: {', '.join(KIND_NAMES[k] for k in sorted(KIND_NAMES) if k != BLEND)})")
-        try:
-            kids.append(params_from_mitsuba(mi, n))
-        except ValueError as e:
-            raise ValueError(f"blendbsdf: nested BSDF 'bsdf_{i}': {e}") from None
-    return make_params(BLEND, weight=w, children=kids)
-
-
-def _principled_from_mitsuba(params, prefix: str) -> dict:
-    plugin = "principled"
-    v = {"base_color": _texture(params, prefix + "base_color", plugin)}
-    for name in pr.FIELDS[1:]:
-        if name != "eta":
-            v[name] = _scalar(_texture(params, prefix + name, plugin), plugin, name)
-    # only one of eta / specular is exposed: the one the plugin was given (already adjusted
-    # for a transmission lobe by Mitsuba)
-    v["eta"] = _scalar(_texture(params, prefix + "eta", plugin), plugin, "eta")
-    v["specular"] = _scalar(_texture(params, prefix + "specular", plugin), plugin, "specular")
-    return make_params(PRINCIPLED, **v)
-
-
-def mitsuba_dict(p: dict) -> dict:
-    """One material's parameters back as a Mitsuba BSDF dict (the inverse of params_from_mitsuba,
-    for references rendered from the converted scene)."""
-    def rgb(v):
-        return {"type": "rgb", "value": [float(x) for x in v]}
-    kind = p["kind"]
-    d = {"type": KIND_NAMES[kind]}
-    if kind == BLEND:
-        a, b = p["children"]
-        d.update(weight=float(p["weight"]), bsdf_0=mitsuba_dict(a), bsdf_1=mitsuba_dict(b))
-        return d
-    if kind == PRINCIPLED:   # eta as the engine has it (equivalent to the specular it may come from)
-        d["base_color"] = rgb(p["base_color"])
-        d.update({k: float(p[k]) for k in pr.FIELDS[1:]})
-        return d
-    if kind == DIFFUSE:
-        d["reflectance"] = rgb(p["diffuse_reflectance"])
-        return d
-    d["specular_reflectance"] = rgb(p["specular_reflectance"])
-    if kind in (CONDUCTOR, ROUGHCONDUCTOR):
-        d.update(eta=rgb(p["conductor_eta"]), k=rgb(p["conductor_k"]))
-    else:
-        d.update(int_ior=float(p["eta"]), ext_ior=1.0)
-    if kind in (DIELECTRIC, ROUGHDIELECTRIC, THINDIELECTRIC):
-        d["specular_transmittance"] = rgb(p["specular_transmittance"])
-    if kind in (PLASTIC, ROUGHPLASTIC):
-        d.update(diffuse_reflectance=rgb(p["diffuse_reflectance"]), nonlinear=bool(p["nonlinear"]))
-    if kind in (ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC):
-        d.update(distribution="beckmann" if p["distribution"] == mf.BECKMANN else "ggx",
-                 sample_visible=bool(p["sample_visible"]))
-        if kind == ROUGHPLASTIC:
-            d["alpha"] = float(p["alpha_u"])
-        else:
-            d.update(alpha_u=float(p["alpha_u"]), alpha_v=float(p["alpha_v"]))
-    return d
 
 
 def upload_bsdf_table(materials: list, device) -> BsdfTable:
@@ -497,65 +353,7 @@ def _principled(tab: BsdfTable, mat: int) -> pr.PrincipledParams:
 
 
 # ---------------------------------------------------------------------------------------------
-# leaf dispatch: every kind but BLEND
-
-@wp.func
-def _leaf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
-    kind = tab.kind[mat]
-    if kind == _DIFFUSE:
-        return pl.eval(_diffuse(tab, mat), wi, wo)
-    if kind == _ROUGHCONDUCTOR:
-        return rc.eval(_roughconductor(tab, mat), wi, wo)
-    if kind == _ROUGHDIELECTRIC:
-        return rd.eval(_roughdielectric(tab, mat), wi, wo, adjoint)
-    if kind == _PLASTIC:
-        return pl.eval(_plastic(tab, mat), wi, wo)
-    if kind == _ROUGHPLASTIC:
-        return pl.eval(_roughplastic(tab, mat), wi, wo)
-    if kind == _PRINCIPLED:
-        return pr.eval(_principled(tab, mat), wi, wo, adjoint)
-    return wp.vec3(0.0)   # the Dirac-only kinds
-
-
-@wp.func
-def _leaf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
-    kind = tab.kind[mat]
-    if kind == _DIFFUSE:
-        return pl.pdf(_diffuse(tab, mat), wi, wo)
-    if kind == _ROUGHCONDUCTOR:
-        return rc.pdf(_roughconductor(tab, mat), wi, wo)
-    if kind == _ROUGHDIELECTRIC:
-        return rd.pdf(_roughdielectric(tab, mat), wi, wo)
-    if kind == _PLASTIC:
-        return pl.pdf(_plastic(tab, mat), wi, wo)
-    if kind == _ROUGHPLASTIC:
-        return pl.pdf(_roughplastic(tab, mat), wi, wo)
-    if kind == _PRINCIPLED:
-        return pr.pdf(_principled(tab, mat), wi, wo)
-    return 0.0
-
-
-@wp.func
-def _leaf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
-    kind = tab.kind[mat]
-    if kind == _DIFFUSE:
-        return pl.sample(_diffuse(tab, mat), wi, u1, u2)
-    if kind == _CONDUCTOR:
-        return rc.sample(_conductor(tab, mat), wi, u1, u2)
-    if kind == _DIELECTRIC:
-        return rd.sample(_dielectric(tab, mat), wi, u1, u2, adjoint)
-    if kind == _ROUGHCONDUCTOR:
-        return rc.sample(_roughconductor(tab, mat), wi, u1, u2)
-    if kind == _ROUGHDIELECTRIC:
-        return rd.sample(_roughdielectric(tab, mat), wi, u1, u2, adjoint)
-    if kind == _PLASTIC:
-        return pl.sample(_plastic(tab, mat), wi, u1, u2)
-    if kind == _ROUGHPLASTIC:
-        return pl.sample(_roughplastic(tab, mat), wi, u1, u2)
-    if kind == _PRINCIPLED:
-        return pr.sample(_principled(tab, mat), wi, u1, u2, adjoint)
-    return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)
-
+# the kinds' flags (any material: the Dirac-only and transmitting kinds are tested by kind)
 
 @wp.func
 def _kind_is_delta(kind: int) -> bool:
@@ -581,156 +379,305 @@ def _leaf_has_transmission(tab: BsdfTable, mat: int) -> bool:
 
 
 @wp.func
+def _kind_has_transmission(kind: int) -> bool:
+    return kind == _DIELECTRIC or kind == _ROUGHDIELECTRIC or kind == _THINDIELECTRIC
+
+
+@wp.func
 def _kind_has_glossy(kind: int) -> bool:
     return kind == _ROUGHCONDUCTOR or kind == _ROUGHDIELECTRIC or kind == _ROUGHPLASTIC or kind == _PRINCIPLED
 
 
 # ---------------------------------------------------------------------------------------------
-# dispatch (blendbsdf around the leaves; one call site of each leaf function, so a kernel's
-# code and registers grow little for scenes without blends)
+# dispatch: a leaf dispatch over every kind but BLEND, and blendbsdf around the leaves (one call
+# site of each leaf function, so a kernel's code and registers grow little for scenes without
+# blends); `dispatch(kinds)` compiles only the given kinds' branches
 
-@wp.func
-def bsdf_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
-    """f(wi, wo) |cos theta_o| in the local frame; adjoint = 1: importance transport.
-    A blend: (1 - w) f_0 + w f_1."""
-    kind = tab.kind[mat]
-    n = int(1)
-    w = float(0.0)
-    if kind == _BLEND:
-        n = 2
-        w = tab.blend_weight[mat]
-    result = wp.vec3(0.0)
-    for i in range(n):
-        m = mat
-        s = float(1.0)
-        if kind == _BLEND:
-            c = tab.children[mat]
-            m = c[0]
-            s = 1.0 - w
-            if i == 1:
-                m = c[1]
-                s = w
-        result = result + _leaf_eval(tab, m, wi, wo, adjoint) * s
-    return result
+ALL_KINDS = tuple(sorted(KIND_NAMES))
 
 
-@wp.func
-def bsdf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
-    """f(wi, wo) |cos theta_o|, radiance transport (Mitsuba's default BSDFContext)."""
-    return bsdf_eval_mode(tab, mat, wi, wo, 0)
+class BsdfDispatch(NamedTuple):
+    """One dispatch's Warp functions (the module-level bsdf_eval_mode ... has_transmission are
+    dispatch(ALL_KINDS)'s)."""
+    kinds: tuple
+    eval_mode: object
+    eval: object
+    pdf: object
+    sample: object
+    is_delta: object
+    has_delta: object
+    has_diffuse: object
+    has_glossy: object
+    has_transmission: object
+    leaf_eval: object
+    leaf_pdf: object
+    leaf_sample: object
 
 
-@wp.func
-def bsdf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
-    """Solid-angle density of bsdf_sample's continuous lobes (the same in both modes).
-    A blend: (1 - w) pdf_0 + w pdf_1."""
-    kind = tab.kind[mat]
-    n = int(1)
-    w = float(0.0)
-    if kind == _BLEND:
-        n = 2
-        w = tab.blend_weight[mat]
-    result = float(0.0)
-    for i in range(n):
-        m = mat
-        s = float(1.0)
-        if kind == _BLEND:
-            c = tab.children[mat]
-            m = c[0]
-            s = 1.0 - w
-            if i == 1:
-                m = c[1]
-                s = w
-        result = result + _leaf_pdf(tab, m, wi, wo) * s
-    return result
+def dispatch(kinds, sample_kinds=None) -> BsdfDispatch:
+    """bsdf_eval_mode / bsdf_eval / bsdf_pdf / bsdf_sample and the flags compiled for the given
+    kinds only (a kernel variant per set of kinds a scene uses: engine/photon/bsdf.non_lambertian
+    lists them, a blend's nested BSDFs' kinds included). A material of another kind evaluates
+    as black and samples nothing, except in the flags, which test the Dirac-only and
+    transmitting kinds by kind for any material (a blend or a principled material of a kind
+    left out reads as a plain one). sample_kinds: the kinds that sample may pick a lobe of, if
+    fewer (a blend's other BSDF is still evaluated with every kind). dispatch(ALL_KINDS) is the
+    full one."""
+    kinds = tuple(sorted(set(int(k) for k in kinds)))
+    sampled = kinds if sample_kinds is None else tuple(sorted(set(int(k) for k in sample_kinds) & set(kinds)))
+    return _dispatch(kinds, sampled)
 
 
-@wp.func
-def bsdf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
-    """Sample wo: u1 picks the lobe, u2 the direction (Mitsuba's sample1 / sample2).
-    A blend (Mitsuba's blendbsdf): u1 > w samples bsdf_0 with u1 -> (u1 - w) / (1 - w), else
-    bsdf_1 with u1 / w; the other BSDF's eval and pdf at the sampled wo then make the sample a
-    one-sample mixture: pdf = (1 - w) pdf_0 + w pdf_1, weight = ((1 - w) f_0 + w f_1) / pdf
-    (the chosen one's f = its weight times its pdf). lobe / component: the chosen BSDF's."""
-    kind = tab.kind[mat]
-    m = mat
-    other = mat
-    u = u1
-    w_self = float(1.0)
-    w_other = float(0.0)
-    if kind == _BLEND:
-        c = tab.children[mat]
-        w = tab.blend_weight[mat]
-        if u1 > w:
-            m = c[0]
-            other = c[1]
-            u = (u1 - w) / (1.0 - w)
-            w_self = 1.0 - w
-            w_other = w
+@functools.cache
+def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
+    diffuse, roughconductor, roughdielectric = DIFFUSE in kinds, ROUGHCONDUCTOR in kinds, ROUGHDIELECTRIC in kinds
+    plastic, roughplastic = PLASTIC in kinds, ROUGHPLASTIC in kinds
+    blend, principled = BLEND in kinds, PRINCIPLED in kinds
+    s_diffuse, s_conductor, s_dielectric = DIFFUSE in sampled, CONDUCTOR in sampled, DIELECTRIC in sampled
+    s_roughconductor, s_roughdielectric = ROUGHCONDUCTOR in sampled, ROUGHDIELECTRIC in sampled
+    s_plastic, s_roughplastic = PLASTIC in sampled, ROUGHPLASTIC in sampled
+    s_thindielectric, s_principled = THINDIELECTRIC in sampled, PRINCIPLED in sampled
+    every = set(sampled) >= set(ALL_KINDS) - {BLEND}   # every leaf kind sampled: none to test for last
+
+    @wp.func
+    def leaf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
+        kind = tab.kind[mat]
+        if wp.static(diffuse):
+            if kind == _DIFFUSE:
+                return pl.eval(_diffuse(tab, mat), wi, wo)
+        if wp.static(roughconductor):
+            if kind == _ROUGHCONDUCTOR:
+                return rc.eval(_roughconductor(tab, mat), wi, wo)
+        if wp.static(roughdielectric):
+            if kind == _ROUGHDIELECTRIC:
+                return rd.eval(_roughdielectric(tab, mat), wi, wo, adjoint)
+        if wp.static(plastic):
+            if kind == _PLASTIC:
+                return pl.eval(_plastic(tab, mat), wi, wo)
+        if wp.static(roughplastic):
+            if kind == _ROUGHPLASTIC:
+                return pl.eval(_roughplastic(tab, mat), wi, wo)
+        if wp.static(principled):
+            if kind == _PRINCIPLED:
+                return pr.eval(_principled(tab, mat), wi, wo, adjoint)
+        return wp.vec3(0.0)   # the Dirac-only kinds
+
+    @wp.func
+    def leaf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
+        kind = tab.kind[mat]
+        if wp.static(diffuse):
+            if kind == _DIFFUSE:
+                return pl.pdf(_diffuse(tab, mat), wi, wo)
+        if wp.static(roughconductor):
+            if kind == _ROUGHCONDUCTOR:
+                return rc.pdf(_roughconductor(tab, mat), wi, wo)
+        if wp.static(roughdielectric):
+            if kind == _ROUGHDIELECTRIC:
+                return rd.pdf(_roughdielectric(tab, mat), wi, wo)
+        if wp.static(plastic):
+            if kind == _PLASTIC:
+                return pl.pdf(_plastic(tab, mat), wi, wo)
+        if wp.static(roughplastic):
+            if kind == _ROUGHPLASTIC:
+                return pl.pdf(_roughplastic(tab, mat), wi, wo)
+        if wp.static(principled):
+            if kind == _PRINCIPLED:
+                return pr.pdf(_principled(tab, mat), wi, wo)
+        return 0.0
+
+    @wp.func
+    def leaf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
+        kind = tab.kind[mat]
+        if wp.static(s_diffuse):
+            if kind == _DIFFUSE:
+                return pl.sample(_diffuse(tab, mat), wi, u1, u2)
+        if wp.static(s_conductor):
+            if kind == _CONDUCTOR:
+                return rc.sample(_conductor(tab, mat), wi, u1, u2)
+        if wp.static(s_dielectric):
+            if kind == _DIELECTRIC:
+                return rd.sample(_dielectric(tab, mat), wi, u1, u2, adjoint)
+        if wp.static(s_roughconductor):
+            if kind == _ROUGHCONDUCTOR:
+                return rc.sample(_roughconductor(tab, mat), wi, u1, u2)
+        if wp.static(s_roughdielectric):
+            if kind == _ROUGHDIELECTRIC:
+                return rd.sample(_roughdielectric(tab, mat), wi, u1, u2, adjoint)
+        if wp.static(s_plastic):
+            if kind == _PLASTIC:
+                return pl.sample(_plastic(tab, mat), wi, u1, u2)
+        if wp.static(s_roughplastic):
+            if kind == _ROUGHPLASTIC:
+                return pl.sample(_roughplastic(tab, mat), wi, u1, u2)
+        if wp.static(s_principled):
+            if kind == _PRINCIPLED:
+                return pr.sample(_principled(tab, mat), wi, u1, u2, adjoint)
+        if wp.static(s_thindielectric and every):
+            return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)   # the last kind left
         else:
-            m = c[1]
-            other = c[0]
-            u = u1 / w
-            w_self = w
-            w_other = 1.0 - w
-    bs = _leaf_sample(tab, m, wi, u, u2, adjoint)
-    if kind == _BLEND:
-        f_other = _leaf_eval(tab, other, wi, bs.wo, adjoint)
-        pdf_other = _leaf_pdf(tab, other, wi, bs.wo)
-        pdf_weighted = w_other * pdf_other + w_self * bs.pdf
-        inv = float(0.0)
-        if pdf_weighted > 0.0:
-            inv = 1.0 / pdf_weighted
-        bs.weight = (w_other * f_other + w_self * bs.weight * bs.pdf) * inv
-        bs.pdf = pdf_weighted
-    return bs
+            if wp.static(s_thindielectric):
+                if kind == _THINDIELECTRIC:
+                    return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)
+            return BsdfSample()
+
+    @wp.func
+    def blend_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
+        """f(wi, wo) |cos theta_o| in the local frame; adjoint = 1: importance transport.
+        A blend: (1 - w) f_0 + w f_1."""
+        kind = tab.kind[mat]
+        n = int(1)
+        w = float(0.0)
+        if kind == _BLEND:
+            n = 2
+            w = tab.blend_weight[mat]
+        result = wp.vec3(0.0)
+        for i in range(n):
+            m = mat
+            s = float(1.0)
+            if kind == _BLEND:
+                c = tab.children[mat]
+                m = c[0]
+                s = 1.0 - w
+                if i == 1:
+                    m = c[1]
+                    s = w
+            result = result + leaf_eval(tab, m, wi, wo, adjoint) * s
+        return result
+
+    @wp.func
+    def blend_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
+        """Solid-angle density of bsdf_sample's continuous lobes (the same in both modes).
+        A blend: (1 - w) pdf_0 + w pdf_1."""
+        kind = tab.kind[mat]
+        n = int(1)
+        w = float(0.0)
+        if kind == _BLEND:
+            n = 2
+            w = tab.blend_weight[mat]
+        result = float(0.0)
+        for i in range(n):
+            m = mat
+            s = float(1.0)
+            if kind == _BLEND:
+                c = tab.children[mat]
+                m = c[0]
+                s = 1.0 - w
+                if i == 1:
+                    m = c[1]
+                    s = w
+            result = result + leaf_pdf(tab, m, wi, wo) * s
+        return result
+
+    @wp.func
+    def blend_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
+        """Sample wo: u1 picks the lobe, u2 the direction (Mitsuba's sample1 / sample2).
+        A blend (Mitsuba's blendbsdf): u1 > w samples bsdf_0 with u1 -> (u1 - w) / (1 - w), else
+        bsdf_1 with u1 / w; the other BSDF's eval and pdf at the sampled wo then make the sample a
+        one-sample mixture: pdf = (1 - w) pdf_0 + w pdf_1, weight = ((1 - w) f_0 + w f_1) / pdf
+        (the chosen one's f = its weight times its pdf). lobe / component: the chosen BSDF's."""
+        kind = tab.kind[mat]
+        m = mat
+        other = mat
+        u = u1
+        w_self = float(1.0)
+        w_other = float(0.0)
+        if kind == _BLEND:
+            c = tab.children[mat]
+            w = tab.blend_weight[mat]
+            if u1 > w:
+                m = c[0]
+                other = c[1]
+                u = (u1 - w) / (1.0 - w)
+                w_self = 1.0 - w
+                w_other = w
+            else:
+                m = c[1]
+                other = c[0]
+                u = u1 / w
+                w_self = w
+                w_other = 1.0 - w
+        bs = leaf_sample(tab, m, wi, u, u2, adjoint)
+        if kind == _BLEND:
+            f_other = leaf_eval(tab, other, wi, bs.wo, adjoint)
+            pdf_other = leaf_pdf(tab, other, wi, bs.wo)
+            pdf_weighted = w_other * pdf_other + w_self * bs.pdf
+            inv = float(0.0)
+            if pdf_weighted > 0.0:
+                inv = 1.0 / pdf_weighted
+            bs.weight = (w_other * f_other + w_self * bs.weight * bs.pdf) * inv
+            bs.pdf = pdf_weighted
+        return bs
+
+    eval_mode, pdf, sample = (blend_eval_mode, blend_pdf, blend_sample) if blend else (leaf_eval, leaf_pdf,
+                                                                                       leaf_sample)
+
+    @wp.func
+    def eval_radiance(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
+        """f(wi, wo) |cos theta_o|, radiance transport (Mitsuba's default BSDFContext)."""
+        return eval_mode(tab, mat, wi, wo, 0)
+
+    @wp.func
+    def is_delta(tab: BsdfTable, mat: int) -> bool:
+        """Every lobe a Dirac (no photon is stored here): smooth conductor / dielectric, thindielectric
+        (a blend: both of its BSDFs)."""
+        kind = tab.kind[mat]
+        if wp.static(blend):
+            if kind == _BLEND:
+                c = tab.children[mat]
+                return _kind_is_delta(tab.kind[c[0]]) and _kind_is_delta(tab.kind[c[1]])
+        return _kind_is_delta(kind)
+
+    @wp.func
+    def has_delta(tab: BsdfTable, mat: int) -> bool:
+        """Some lobe is a Dirac (adds smooth plastic's coating reflection; a blend: either BSDF's)."""
+        kind = tab.kind[mat]
+        if wp.static(blend):
+            if kind == _BLEND:
+                c = tab.children[mat]
+                return _kind_has_delta(tab.kind[c[0]]) or _kind_has_delta(tab.kind[c[1]])
+        return _kind_has_delta(kind)
+
+    @wp.func
+    def has_diffuse(tab: BsdfTable, mat: int) -> bool:
+        kind = tab.kind[mat]
+        if wp.static(blend):
+            if kind == _BLEND:
+                c = tab.children[mat]
+                return _kind_has_diffuse(tab.kind[c[0]]) or _kind_has_diffuse(tab.kind[c[1]])
+        return _kind_has_diffuse(kind)
+
+    @wp.func
+    def has_glossy(tab: BsdfTable, mat: int) -> bool:
+        kind = tab.kind[mat]
+        if wp.static(blend):
+            if kind == _BLEND:
+                c = tab.children[mat]
+                return _kind_has_glossy(tab.kind[c[0]]) or _kind_has_glossy(tab.kind[c[1]])
+        return _kind_has_glossy(kind)
+
+    @wp.func
+    def has_transmission(tab: BsdfTable, mat: int) -> bool:
+        """Some lobe transmits (Mitsuba's BSDFFlags::Transmission): the dielectrics, principled with
+        spec_trans, a blend with such a BSDF; wi and wo may then lie on opposite sides."""
+        if wp.static(blend):
+            if tab.kind[mat] == _BLEND:
+                c = tab.children[mat]
+                if wp.static(principled):
+                    return _leaf_has_transmission(tab, c[0]) or _leaf_has_transmission(tab, c[1])
+                else:
+                    return _kind_has_transmission(tab.kind[c[0]]) or _kind_has_transmission(tab.kind[c[1]])
+        if wp.static(principled):
+            return _leaf_has_transmission(tab, mat)
+        else:
+            return _kind_has_transmission(tab.kind[mat])
+
+    return BsdfDispatch(kinds, eval_mode, eval_radiance, pdf, sample, is_delta, has_delta, has_diffuse, has_glossy,
+                        has_transmission, leaf_eval, leaf_pdf, leaf_sample)
 
 
-@wp.func
-def is_delta(tab: BsdfTable, mat: int) -> bool:
-    """Every lobe a Dirac (no photon is stored here): smooth conductor / dielectric, thindielectric
-    (a blend: both of its BSDFs)."""
-    kind = tab.kind[mat]
-    if kind == _BLEND:
-        c = tab.children[mat]
-        return _kind_is_delta(tab.kind[c[0]]) and _kind_is_delta(tab.kind[c[1]])
-    return _kind_is_delta(kind)
-
-
-@wp.func
-def has_delta(tab: BsdfTable, mat: int) -> bool:
-    """Some lobe is a Dirac (adds smooth plastic's coating reflection; a blend: either BSDF's)."""
-    kind = tab.kind[mat]
-    if kind == _BLEND:
-        c = tab.children[mat]
-        return _kind_has_delta(tab.kind[c[0]]) or _kind_has_delta(tab.kind[c[1]])
-    return _kind_has_delta(kind)
-
-
-@wp.func
-def has_diffuse(tab: BsdfTable, mat: int) -> bool:
-    kind = tab.kind[mat]
-    if kind == _BLEND:
-        c = tab.children[mat]
-        return _kind_has_diffuse(tab.kind[c[0]]) or _kind_has_diffuse(tab.kind[c[1]])
-    return _kind_has_diffuse(kind)
-
-
-@wp.func
-def has_glossy(tab: BsdfTable, mat: int) -> bool:
-    kind = tab.kind[mat]
-    if kind == _BLEND:
-        c = tab.children[mat]
-        return _kind_has_glossy(tab.kind[c[0]]) or _kind_has_glossy(tab.kind[c[1]])
-    return _kind_has_glossy(kind)
-
-
-@wp.func
-def has_transmission(tab: BsdfTable, mat: int) -> bool:
-    """Some lobe transmits (Mitsuba's BSDFFlags::Transmission): the dielectrics, principled with
-    spec_trans, a blend with such a BSDF; wi and wo may then lie on opposite sides."""
-    kind = tab.kind[mat]
-    if kind == _BLEND:
-        c = tab.children[mat]
-        return _leaf_has_transmission(tab, c[0]) or _leaf_has_transmission(tab, c[1])
-    return _leaf_has_transmission(tab, mat)
+# the full dispatch: every kind (engine/direct.py, the photon mapper's VCM, the tests)
+_FULL = dispatch(ALL_KINDS)
+_leaf_eval, _leaf_pdf, _leaf_sample = _FULL.leaf_eval, _FULL.leaf_pdf, _FULL.leaf_sample
+bsdf_eval_mode, bsdf_eval, bsdf_pdf, bsdf_sample = _FULL.eval_mode, _FULL.eval, _FULL.pdf, _FULL.sample
+is_delta, has_delta, has_diffuse, has_glossy = _FULL.is_delta, _FULL.has_delta, _FULL.has_diffuse, _FULL.has_glossy
+has_transmission = _FULL.has_transmission

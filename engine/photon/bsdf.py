@@ -10,13 +10,16 @@ Sample warps take (u, v) in [0, 1)^2 and are continuous in v across the seam v =
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import warp as wp
 
-from ..materials import BsdfTable, bsdf_eval, upload_bsdf_table
+from ..materials import ALL_KINDS, PLASTIC, THINDIELECTRIC, BsdfTable, dispatch, upload_bsdf_table
 from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
 from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
                         to_world)                                                  # modules take them from here)
+from ..scene import DIELECTRIC, MIRROR
 from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
@@ -39,12 +42,33 @@ class Surfaces:
     envmap: EnvMap                        # an environment map (engine/scene/envmap.py), if any
 
 
-def non_lambertian(scene) -> bool:
-    """Whether a triangle's BSDF is one of engine/materials' rough or layered kinds (or thin
-    glass): the kernels that need BSDF evaluation or sampling for them are compiled only then."""
-    from ..materials import ROUGHCONDUCTOR
-    used = np.unique(scene.tri_material)
-    return bool(len(used)) and bool((scene.materials.kind[used] >= ROUGHCONDUCTOR).any())
+def non_lambertian(scene) -> tuple:
+    """The BSDF kinds that a scene's kernels evaluate or sample through engine/materials' table:
+    every used material of a rough or layered kind (thin glass, blendbsdf and principled
+    included) and the kinds of a blend's two nested BSDFs (diffuse, mirror or glass among them),
+    sorted. Empty (false) for a scene of diffuse, mirror and glass only: the kernels that need
+    BSDF evaluation or sampling are compiled only for a non-empty one (the kernel factories
+    take this tuple, `bsdf_kinds`), so a Lambertian scene's kernels stay as they were."""
+    from ..materials import BLEND, ROUGHCONDUCTOR
+    m = scene.materials
+    kinds = set()
+    for i in np.unique(scene.tri_material):
+        k = int(m.kind[i])
+        if k >= ROUGHCONDUCTOR:
+            kinds.add(k)
+        if k == BLEND:
+            kinds.update(int(c["kind"]) for c in m.params[i]["children"])
+    return tuple(sorted(kinds))
+
+
+def bsdf_kinds(kinds) -> tuple:
+    """A kernel factory's key: non_lambertian's tuple as it is; a bool (the old flag) as every
+    kind (True) or none (False)."""
+    if kinds is True:
+        return ALL_KINDS
+    if not kinds:
+        return ()
+    return tuple(sorted(set(int(k) for k in kinds)))
 
 
 def upload_surfaces(scene, device) -> Surfaces:
@@ -121,16 +145,26 @@ def world_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
     return to_world(v, s, t, n, 1.0)
 
 
-@wp.func
-def photon_bsdf(tab: BsdfTable, mat: int, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
-    """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n and
-    eye direction wi (world, pointing away): the photon's power already carries the cosine
-    (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is divided by it."""
-    wo = local_dir(-ph_dir, n)
-    c = wp.abs(wo[2])
-    if c <= 0.0:
-        return wp.vec3(0.0)
-    return bsdf_eval(tab, mat, local_dir(wi, n), wo) / c
+@functools.cache
+def photon_bsdf_func(kinds: tuple = ALL_KINDS):
+    """photon_bsdf with the BSDF dispatch of the given kinds only (engine/materials.dispatch)."""
+    bsdf_eval = dispatch(kinds).eval
+
+    @wp.func
+    def photon_bsdf(tab: BsdfTable, mat: int, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
+        """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n and
+        eye direction wi (world, pointing away): the photon's power already carries the cosine
+        (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is divided by it."""
+        wo = local_dir(-ph_dir, n)
+        c = wp.abs(wo[2])
+        if c <= 0.0:
+            return wp.vec3(0.0)
+        return bsdf_eval(tab, mat, local_dir(wi, n), wo) / c
+
+    return photon_bsdf
+
+
+photon_bsdf = photon_bsdf_func(ALL_KINDS)  # every kind (engine/materials' full dispatch)
 
 
 @wp.func
@@ -141,3 +175,35 @@ def plastic_coat_probability(tab: BsdfTable, mat: int, cos_i: float) -> float:
     ps = f * tab.specular_sampling_weight[mat]
     pd = (1.0 - f) * (1.0 - tab.specular_sampling_weight[mat])
     return ps / (ps + pd)
+
+
+@wp.func
+def leaf_delta_probability(tab: BsdfTable, mat: int, cos_i: float) -> float:
+    """The probability that bsdf_sample picks a Dirac lobe of the non-blend material mat at
+    incidence cos_i (the local z of wi): 1 for the Dirac-only kinds (smooth conductor, glass,
+    thin glass), plastic's coating probability on its front side, 0 otherwise."""
+    kind = tab.kind[mat]
+    if kind == MIRROR or kind == DIELECTRIC or kind == THINDIELECTRIC:
+        return 1.0
+    if kind == PLASTIC and cos_i > 0.0:
+        return plastic_coat_probability(tab, mat, cos_i)
+    return 0.0
+
+
+@wp.func
+def blend_delta_choice(tab: BsdfTable, mat: int, cos_i: float, u1: float) -> wp.vec2:
+    """Blend mat at incidence cos_i: (the probability that bsdf_sample with a uniform u1 picks a
+    Dirac lobe of one of its BSDFs, 1 if this u1 does, else 0), from the blend's own split of u1
+    (u1 > w: bsdf_0 with (u1 - w) / (1 - w), else bsdf_1 with u1 / w; table.bsdf_sample) and
+    each BSDF's (plastic: u < its coating probability)."""
+    c = tab.children[mat]
+    w = tab.blend_weight[mat]
+    p0 = leaf_delta_probability(tab, c[0], cos_i)
+    p1 = leaf_delta_probability(tab, c[1], cos_i)
+    dirac = float(0.0)
+    if u1 > w:
+        if p0 >= 1.0 or (u1 - w) / (1.0 - w) < p0:
+            dirac = 1.0
+    elif p1 >= 1.0 or u1 / w < p1:
+        dirac = 1.0
+    return wp.vec2((1.0 - w) * p0 + w * p1, dirac)

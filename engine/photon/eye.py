@@ -15,15 +15,16 @@ import functools
 import warp as wp
 
 from ..camera import THINLENS, CameraParams, camera_ray
-from ..materials import PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC
+from ..materials import (BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, dispatch,
+                         has_transmission, lobe_is_delta)
 from ..materials import thindielectric as td
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.envmap import env_radiance
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, fresnel_conductor, fresnel_dielectric, local_dir, non_lambertian, offset_origin,
-                   plastic_coat_probability,
+from .bsdf import (Surfaces, blend_delta_choice, bsdf_kinds, fresnel_conductor, fresnel_dielectric, local_dir,
+                   non_lambertian, offset_origin, plastic_coat_probability,
                    reflect, refract, world_dir)
 from .qmc import r2_sample, render_sample
 
@@ -130,18 +131,30 @@ def eye_start(cam: CameraParams, i: int, spp: int, seed: int, pass_k: int, seq_s
     return s
 
 
+def eye_hit_func(kinds, envmap: bool):
+    """eye_hit, with the rough and layered BSDFs' handling (kinds: engine/photon/bsdf.non_lambertian's
+    tuple, or a bool) and the environment map's lookup (envmap) compiled in only for a scene
+    that has them: they would cost every scene registers (Scene.env_map)."""
+    return _eye_hit_func(bsdf_kinds(kinds), bool(envmap))
+
+
 @functools.cache
-def eye_hit_func(glossy: bool, envmap: bool):
-    """eye_hit, with the rough and layered BSDFs' handling (glossy) and the environment map's
-    lookup (envmap) compiled in only for a scene that has them: they would cost every scene
-    registers (engine/photon/bsdf.non_lambertian, Scene.env_map)."""
+def _eye_hit_func(kinds: tuple, envmap: bool):
+    glossy = bool(kinds)
+    # a blend's Dirac BSDF (mirror, glass, thin glass, plastic's coating), sampled through the
+    # dispatch of the scene's kinds: compiled only where a blend may have one
+    dirac_kinds = (MIRROR, DIELECTRIC, THINDIELECTRIC, PLASTIC)
+    blends = BLEND in kinds and any(k in kinds for k in dirac_kinds)
+    bsdf_sample = dispatch(kinds, sample_kinds=dirac_kinds).sample  # (the other BSDF: any kind)
+
     @wp.func
     def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
         """The path after its segment hit `prim` at t (< 0: missed): add emission seen on a front
         side, end at the first non-Dirac surface (its visible point, if the depth allows a photon:
         Lambertian with albedo / pi in its weight, any other BSDF evaluated per photon) or continue
         through a Dirac lobe (mirror; glass and thin glass with the Fresnel choice; plastic's
-        coating, chosen with Mitsuba's probability) as the next segment."""
+        coating, chosen with Mitsuba's probability; a blend's Dirac BSDF, chosen and sampled as
+        Mitsuba's blendbsdf samples it) as the next segment."""
         out = s
         if prim < 0:
             if wp.static(envmap):
@@ -161,6 +174,8 @@ def eye_hit_func(glossy: bool, envmap: bool):
         mat = sf.tri_material[prim]
         kind = sf.mat_kind[mat]
         transmits = kind == DIELECTRIC or kind == THINDIELECTRIC or kind == ROUGHDIELECTRIC
+        if wp.static(glossy):
+            transmits = has_transmission(sf.bsdf, mat)  # also principled with spec_trans, a blend with glass
         if not transmits and not front and sf.mat_twosided[mat] == 0:
             out.done = 1  # one-sided BSDF seen from the back: black, as in Mitsuba
             return out
@@ -184,11 +199,20 @@ def eye_hit_func(glossy: bool, envmap: bool):
         if wp.static(glossy):
             if kind >= ROUGHCONDUCTOR and kind != THINDIELECTRIC:
                 # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
-                # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's).
+                # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's)
+                # or a blend's Dirac BSDF (the blend's own choice of BSDF and lobe by u1).
                 coat = float(0.0)
                 if kind == PLASTIC:
                     coat = plastic_coat_probability(sf.bsdf, mat, wp.abs(cos_i))
-                if wp.randf(rng) >= coat:
+                u1 = wp.randf(rng)
+                dirac = u1 < coat
+                if wp.static(blends):
+                    wi = local_dir(-d, nb)
+                    if kind == BLEND:
+                        choice = blend_delta_choice(sf.bsdf, mat, wi[2], u1)
+                        coat = choice[0]
+                        dirac = choice[1] > 0.0
+                if not dirac:
                     out.rng = rng
                     if s.e < max_depth:
                         out.pos = hp
@@ -198,10 +222,20 @@ def eye_hit_func(glossy: bool, envmap: bool):
                         out.max_seg = max_depth - s.e
                     out.done = 1
                     return out
-                out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
-                    fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
+                if wp.static(blends):
+                    if kind == BLEND:
+                        # Mitsuba's blendbsdf sample (radiance mode): the Dirac BSDF's lobe, weighted by
+                        # the mixture of both BSDFs (table.bsdf_sample); its probability is in u1's choice
+                        bs = bsdf_sample(sf.bsdf, mat, wi, u1, wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+                        out.w = wp.cw_mul(s.w, bs.weight)
+                        if bs.pdf <= 0.0 or not lobe_is_delta(bs.lobe):
+                            out.w = wp.vec3(0.0)
+                        d = world_dir(bs.wo, nb)
+                if kind == PLASTIC:
+                    out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
+                        fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
+                    d = reflect(d, ns)
                 out.rng = rng
-                d = reflect(d, ns)
         if s.e >= max_depth:
             out.done = 1
             return out
@@ -234,8 +268,8 @@ def eye_hit_func(glossy: bool, envmap: bool):
     return eye_hit
 
 
-def eye_flags(scene) -> tuple[bool, bool]:
-    """(glossy, envmap): the eye_hit_func variant of a scene."""
+def eye_flags(scene) -> tuple[tuple, bool]:
+    """(kinds, envmap): the eye_hit_func variant of a scene (kinds: bsdf.non_lambertian's)."""
     return non_lambertian(scene), getattr(scene, "env_map", None) is not None
 
 
@@ -251,10 +285,14 @@ def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_
     vp_acc[i] = s.emitted
 
 
+def eye_kernel(walk, kinds=(), envmap: bool = False):
+    """The uber layout: a sample's whole specular chain in one kernel (kinds, envmap: eye_flags)."""
+    return _eye_kernel(walk, bsdf_kinds(kinds), bool(envmap))
+
+
 @functools.cache
-def eye_kernel(walk, glossy: bool = False, envmap: bool = False):
-    """The uber layout: a sample's whole specular chain in one kernel."""
-    eye_hit = eye_hit_func(glossy, envmap)
+def _eye_kernel(walk, kinds: tuple, envmap: bool):
+    eye_hit = eye_hit_func(kinds, envmap)
 
     @wp.kernel(module="unique")
     def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, seed: int, pass_k: int,
@@ -293,9 +331,13 @@ def eye_begin(cam: CameraParams, spp: int, seed: int, pass_k: int, seq_seed: int
     first_ray(eye_start(cam, i, spp, seed, pass_k, seq_seed), i, paths, o, d, t_max)
 
 
+def eye_advance_kernel(kinds=(), envmap: bool = False):
+    return _eye_advance_kernel(bsdf_kinds(kinds), bool(envmap))
+
+
 @functools.cache
-def eye_advance_kernel(glossy: bool = False, envmap: bool = False):
-    eye_hit = eye_hit_func(glossy, envmap)
+def _eye_advance_kernel(kinds: tuple, envmap: bool):
+    eye_hit = eye_hit_func(kinds, envmap)
 
     @wp.kernel(module="unique")
     def eye_advance(accel: KdAccel, sf: Surfaces, side: Side, max_depth: int, paths: wp.array(dtype=EyePath),

@@ -14,10 +14,12 @@ photons, so they give the same image up to the order of the float sums.
 """
 from __future__ import annotations
 
+import functools
+
 import warp as wp
 
-from ..materials import ROUGHDIELECTRIC, BsdfTable
-from .bsdf import photon_bsdf
+from ..materials import ALL_KINDS, BsdfTable, has_transmission
+from .bsdf import photon_bsdf_func
 
 GATHER_FIELDS = ("pos", "dir", "power")  # what the gathers read of a photon
 # A gather point on a non-Lambertian BSDF (a rough conductor, plastic, ...) weighs every photon
@@ -56,21 +58,33 @@ def photon_counts(x: wp.vec3, n: wp.vec3, max_seg: int, r2: float, ph_pos: wp.ar
 
 @wp.func
 def point_sided(tab: BsdfTable, wo: wp.vec4) -> int:
-    """0 where the gather point's BSDF transmits (photons from both sides count), else 1."""
+    """0 where the gather point's BSDF transmits (photons from both sides count: rough glass,
+    principled with spec_trans, a blend with a dielectric), else 1."""
     mat = int(wo[3])
     if mat >= 0:
-        if tab.kind[mat] == ROUGHDIELECTRIC:
+        if has_transmission(tab, mat):
             return 0
     return 1
 
 
-@wp.func
-def photon_gathered(tab: BsdfTable, n: wp.vec3, wo: wp.vec4, ph_dir: wp.array(dtype=wp.vec3),
-                    ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
-    """What photon j (that counts) brings the gather point: its power, times the point's BSDF
-    for its direction where the point is not Lambertian (wo: the eye direction and, in w, the
-    material; -1: Lambertian, the point's weight holds albedo / pi)."""
-    mat = int(wo[3])
-    if mat < 0:
-        return ph_power[j]
-    return wp.cw_mul(photon_bsdf(tab, mat, n, wp.vec3(wo[0], wo[1], wo[2]), ph_dir[j]), ph_power[j])
+@functools.cache
+def photon_gathered_func(kinds: tuple = ALL_KINDS):
+    """photon_gathered with the BSDF dispatch of the given kinds only (the gathers' variant for a
+    scene's kinds: engine/photon/bsdf.non_lambertian)."""
+    photon_bsdf = photon_bsdf_func(kinds)
+
+    @wp.func
+    def photon_gathered(tab: BsdfTable, n: wp.vec3, wo: wp.vec4, ph_dir: wp.array(dtype=wp.vec3),
+                        ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
+        """What photon j (that counts) brings the gather point: its power, times the point's BSDF
+        for its direction where the point is not Lambertian (wo: the eye direction and, in w, the
+        material; -1: Lambertian, the point's weight holds albedo / pi)."""
+        mat = int(wo[3])
+        if mat < 0:
+            return ph_power[j]
+        return wp.cw_mul(photon_bsdf(tab, mat, n, wp.vec3(wo[0], wo[1], wo[2]), ph_dir[j]), ph_power[j])
+
+    return photon_gathered
+
+
+photon_gathered = photon_gathered_func(ALL_KINDS)  # every kind

@@ -48,7 +48,7 @@ from .index import INDEXES, get_index
 from .index.base import MAX_MAPS
 from .record import CLASS_NAMES, GROUP_SIZE, PHOTON_BYTES, UNLIMITED, WORK_BYTES, PhotonBlock, permute_records
 from .seeds import BOUNCE, BOUNCE_GROUP, EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix as _mix
-from .tracing import apply_photon_hits, bounce_kernel, photon_rays, trace_kernel
+from .tracing import apply_hits_kernel, bounce_kernel, photon_rays, trace_kernel
 from .vcm.runner import BidirectionalRunner
 
 log = logging.getLogger("photonbench")
@@ -193,8 +193,11 @@ class PhotonParams:
         return (self.memory_budget // WORK_BYTES) // GROUP_SIZE * GROUP_SIZE
 
     def default_radius(self, scene) -> float:
+        """radius_factor x the scene's diagonal / sqrt(photons per pass), times the estimator's
+        radius_scale (vcm merges at a fraction of a photon map's radius)."""
         diag = float(np.linalg.norm(scene.bounds[1].astype(np.float64) - scene.bounds[0]))
-        return self.radius_factor * diag / math.sqrt(max(self.pass_photons()))
+        scale = ESTIMATORS[self.estimator].radius_scale
+        return self.radius_factor * scale * diag / math.sqrt(max(self.pass_photons()))
 
     def radii(self, r0: float, progressive: bool | None = None) -> list[float]:
         """Gather radius of every pass: fixed, or shrinking (progressive)."""
@@ -253,8 +256,10 @@ class _PassRunner(PassSum):
         self.pixels = cam.width * cam.height
         self.rr_power_total = total_power(scene)
         self.walk = walk = tracer.strategy.walk("closest", False)
-        self.k_trace = trace_kernel(walk)
-        self.k_bounce = bounce_kernel(non_lambertian(scene))
+        kinds = non_lambertian(scene)
+        self.k_trace = trace_kernel(walk, bool(kinds))
+        self.k_apply_hits = apply_hits_kernel(bool(kinds))
+        self.k_bounce = bounce_kernel(kinds)
         self.eye_flags = eye_flags(scene)
         self.k_eye = eye_kernel(walk, *self.eye_flags)
         self.k_advance = eye_advance_kernel(*self.eye_flags)
@@ -296,7 +301,7 @@ class _PassRunner(PassSum):
         t0 = time.perf_counter()
         kernels = (self.k_trace, self.k_eye, emit_photons, self.k_bounce, permute_records, resolve_pixels,
                    accumulate_image, *self.index.kernels, *self.estimator.kernels(self),
-                   *([self.k_advance] if self.layout is not None else []))
+                   *([self.k_advance, self.k_apply_hits] if self.layout is not None else []))
         for k in kernels:
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
@@ -375,7 +380,7 @@ class _PassRunner(PassSum):
         o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
         self.launch(photon_rays, n, [b.pos, b.dir, b.flags, o, d, tm])
         t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
-        self.launch(apply_photon_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.power,
+        self.launch(self.k_apply_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.power,
                                            b.prim, b.flags])
 
     def run_pass(self, k: int, n_photons: int, radius: float, radius_base: float) -> wp.array:
@@ -503,8 +508,9 @@ def render_photonmap(tracer_or_tracers, params: PhotonParams | dict | None = Non
     r0 = params.radius
     if r0 is None:
         r0 = params.default_radius(scene)
-        msg = (f"photon mapping: gather radius {r0:.4g} (default: {params.radius_factor:g} x scene diagonal / "
-               f"sqrt({max(counts)} photons per pass))")
+        scale = ESTIMATORS[params.estimator].radius_scale
+        msg = (f"photon mapping: gather radius {r0:.4g} (default: {params.radius_factor:g}"
+               f"{f' x {scale:g}' if scale != 1 else ''} x scene diagonal / sqrt({max(counts)} photons per pass))")
         log.info(msg)
         if progress:
             print(msg, file=sys.stderr)

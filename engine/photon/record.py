@@ -63,16 +63,20 @@ CLASS_NAMES = ("direct", "caustic", "indirect")
 
 def caustics_possible(scene) -> bool:
     """Whether a photon can be a CAUSTIC_PHOTON: only if some triangle has a Dirac lobe (a mirror,
-    glass, thin glass, plastic's coating; a rough BSDF's lobes count as diffuse for the photon
-    classes). Without one the caustic map is empty in every pass, and the estimators leave it
-    out (its gathers would find nothing, at the cost of a cell search per gather point)."""
+    glass, thin glass, plastic's coating, a blend with one of those; a rough BSDF's lobes count
+    as diffuse for the photon classes). Without one the caustic map is empty in every pass, and
+    the estimators leave it out (its gathers would find nothing, at the cost of a cell search
+    per gather point)."""
     import numpy as np
 
-    from ..materials import PLASTIC, THINDIELECTRIC
+    from ..materials import BLEND, PLASTIC, THINDIELECTRIC
     from ..scene import DIELECTRIC, MIRROR
+    dirac = (MIRROR, DIELECTRIC, THINDIELECTRIC, PLASTIC)
     used = np.unique(scene.tri_material)
-    return bool(len(used)) and bool(np.isin(scene.materials.kind[used], (MIRROR, DIELECTRIC, THINDIELECTRIC,
-                                                                          PLASTIC)).any())
+    m = scene.materials
+    if bool(len(used)) and bool(np.isin(m.kind[used], dirac).any()):
+        return True
+    return any(m.kind[i] == BLEND and any(c["kind"] in dirac for c in m.params[i]["children"]) for i in used)
 
 
 @wp.func

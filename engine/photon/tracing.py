@@ -1,8 +1,9 @@
 """Photon tracing (paper section 5): one segment per photon in flight, then a bounce.
 
 A photon is stored at a front (or two-sided) hit on any BSDF with a non-Dirac lobe (diffuse,
-rough conductor, plastics; a rough dielectric from either side), stays in flight after a
-Dirac-only one (mirror, glass, thin glass), and dies otherwise; survivors scatter in place
+rough conductor, plastics, blends, principled; one that transmits, such as a rough dielectric,
+from either side), stays in flight after a Dirac-only one (mirror, glass, thin glass, a blend
+of two), and dies otherwise; survivors scatter in place
 (diffuse: cosine hemisphere, in coherent groups as at emission, engine/photon/emission.py;
 mirror: Fresnel-weighted reflection; glass: the Fresnel choice; the rest: their own
 importance-mode sampling, engine/materials), with Russian roulette from rr_depth on.
@@ -13,62 +14,85 @@ import functools
 
 import warp as wp
 
-from ..materials import ROUGHDIELECTRIC, THINDIELECTRIC, bsdf_sample, lobe_is_delta
+from ..materials import ROUGHDIELECTRIC, THINDIELECTRIC, dispatch, has_transmission, is_delta, lobe_is_delta
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, local_dir, offset_origin,
-                   onb_from, reflect, refract, world_dir)
+from .bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, local_dir,
+                   offset_origin, onb_from, reflect, refract, world_dir)
 from .emission import square_sample
 from .record import (DEAD, DIFFUSE_BIT, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state,
                      with_segments, xyz)
 
 
-@wp.func
-def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
-               pos: wp.array(dtype=wp.vec4), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
-               flags: wp.array(dtype=wp.int32), i: int):
-    """Photon i (state f, not dead) after its segment o + t d hit triangle `hit` (< 0: missed):
-    stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise.
-    With shading normals (engine/scene/normals.py) the side is the shading normal's, a photon
-    whose shading and geometric sides disagree dies (Mitsuba's ptracer: no light leaks), and a
-    stored photon carries its flux times |cos_s / cos_g| of its arrival: the gather's density
-    estimate is then the irradiance about the shading normal, as Mitsuba's path tracer
-    integrates it (the first half of Veach's adjoint correction; bounce_photons has the rest)."""
-    seg = photon_segments(f) + 1
-    state = DEAD
-    if hit >= 0:
-        p = o + d * t
-        ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
-        n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
-        front = wp.dot(n, d) < 0.0
-        mat = sf.tri_material[hit]
-        kind = sf.mat_kind[mat]
-        if kind == DIELECTRIC or kind == THINDIELECTRIC:
-            state = FLIGHT
-        elif kind == ROUGHDIELECTRIC:
-            state = STORED
-        elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
-            if kind == MIRROR:
-                state = FLIGHT
+@functools.cache
+def photon_hit_func(glossy: bool = False):
+    """photon_hit, with engine/materials' BSDF flags (which BSDF transmits, which is Dirac only:
+    blends and principled) compiled in only for a scene that has such BSDFs (glossy:
+    engine/photon/bsdf.non_lambertian); a Lambertian scene's kernels stay as they were."""
+    @wp.func
+    def photon_hit(accel: KdAccel, sf: Surfaces, o: wp.vec3, d: wp.vec3, t: float, hit: int, f: int,
+                   pos: wp.array(dtype=wp.vec4), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                   flags: wp.array(dtype=wp.int32), i: int):
+        """Photon i (state f, not dead) after its segment o + t d hit triangle `hit` (< 0: missed):
+        stored at a diffuse front (or two-sided) hit, in flight after a specular one, dead otherwise.
+        With shading normals (engine/scene/normals.py) the side is the shading normal's, a photon
+        whose shading and geometric sides disagree dies (Mitsuba's ptracer: no light leaks), and a
+        stored photon carries its flux times |cos_s / cos_g| of its arrival: the gather's density
+        estimate is then the irradiance about the shading normal, as Mitsuba's path tracer
+        integrates it (the first half of Veach's adjoint correction; bounce_photons has the rest)."""
+        seg = photon_segments(f) + 1
+        state = DEAD
+        if hit >= 0:
+            p = o + d * t
+            ng = geometric_normal(accel.v0[hit], accel.v1[hit], accel.v2[hit])
+            n = shading_normal(sf.nrm, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p, ng)
+            front = wp.dot(n, d) < 0.0
+            mat = sf.tri_material[hit]
+            kind = sf.mat_kind[mat]
+            if wp.static(glossy):
+                # Mitsuba's flags: a BSDF that transmits (glass, rough glass, principled with
+                # spec_trans, a blend with one) takes light from either side, one with only Dirac
+                # lobes (mirror, glass, thin glass, a blend of two) keeps the photon in flight,
+                # any other stores it (a non-Dirac lobe: a blend's Dirac BSDF is sampled in the bounce)
+                if front or sf.mat_twosided[mat] != 0 or has_transmission(sf.bsdf, mat):
+                    if is_delta(sf.bsdf, mat):
+                        state = FLIGHT
+                    else:
+                        state = STORED
             else:
-                state = STORED  # every BSDF with a non-Dirac lobe (diffuse, glossy, plastics)
-        if sf.nrm.has != 0:
-            cg = wp.dot(ng, d)
-            cs = wp.dot(n, d)
-            if cg * cs <= 0.0:
-                state = DEAD
-            elif state == STORED:
-                power[i] = power[i] * (cs / cg)
-        pos[i] = with_segments(p, seg)
-        prim[i] = hit
-    flags[i] = make_flags(seg, state) | (f & DIFFUSE_BIT)
+                if kind == DIELECTRIC or kind == THINDIELECTRIC:
+                    state = FLIGHT
+                elif kind == ROUGHDIELECTRIC:
+                    state = STORED
+                elif front or sf.mat_twosided[mat] != 0:  # one-sided BSDFs absorb from the back
+                    if kind == MIRROR:
+                        state = FLIGHT
+                    else:
+                        state = STORED  # every BSDF with a non-Dirac lobe (diffuse, glossy, plastics)
+            if sf.nrm.has != 0:
+                cg = wp.dot(ng, d)
+                cs = wp.dot(n, d)
+                if cg * cs <= 0.0:
+                    state = DEAD
+                elif state == STORED:
+                    power[i] = power[i] * (cs / cg)
+            pos[i] = with_segments(p, seg)
+            prim[i] = hit
+        flags[i] = make_flags(seg, state) | (f & DIFFUSE_BIT)
+
+    return photon_hit
+
+
+photon_hit = photon_hit_func(False)
 
 
 @functools.cache
-def trace_kernel(walk):
-    """The uber layout: walk and photon_hit in one kernel."""
+def trace_kernel(walk, glossy: bool = False):
+    """The uber layout: walk and photon_hit in one kernel (glossy: photon_hit_func's)."""
+    photon_hit = photon_hit_func(bool(glossy))
+
     @wp.kernel(module="unique")
     def trace_photons(accel: KdAccel, sf: Surfaces, side: Side, pos: wp.array(dtype=wp.vec4),
                       dir: wp.array(dtype=wp.vec3), power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
@@ -112,9 +136,41 @@ def apply_photon_hits(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtyp
 
 
 @functools.cache
-def bounce_kernel(glossy: bool):
+def apply_hits_kernel(glossy: bool = False):
+    """apply_photon_hits, or for a scene with engine/materials' BSDFs (glossy) its variant with
+    photon_hit_func(True)."""
+    if not glossy:
+        return apply_photon_hits
+    photon_hit = photon_hit_func(True)
+
+    @wp.kernel(module="unique")
+    def apply_photon_hits_glossy(accel: KdAccel, sf: Surfaces, side: Side, o: wp.array(dtype=wp.vec3),
+                                 d: wp.array(dtype=wp.vec3), t: wp.array(dtype=wp.float32),
+                                 hit: wp.array(dtype=wp.int32), pos: wp.array(dtype=wp.vec4),
+                                 power: wp.array(dtype=wp.vec3), prim: wp.array(dtype=wp.int32),
+                                 flags: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        f = flags[i]
+        if photon_state(f) == DEAD:
+            return
+        wp.atomic_add(side.rays, 0, wp.int64(1))
+        photon_hit(accel, sf, o[i], d[i], t[i], hit[i], f, pos, power, prim, flags, i)
+
+    return apply_photon_hits_glossy
+
+
+def bounce_kernel(kinds=()):
     """bounce_photons, with engine/materials' BSDF sampling compiled in only for a scene that
-    has a rough or layered BSDF (it would more than triple the kernel's registers)."""
+    has a rough or layered BSDF (it would more than triple the kernel's registers): kinds is
+    engine/photon/bsdf.non_lambertian's tuple (or a bool, bsdf_kinds)."""
+    return _bounce_kernel(bsdf_kinds(kinds))
+
+
+@functools.cache
+def _bounce_kernel(kinds: tuple):
+    glossy = bool(kinds)
+    bsdf_sample = dispatch(kinds).sample  # the scene's kinds only (a full dispatch would spill registers)
+
     @wp.kernel(module="unique")
     def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
                        rr_depth: int, rr_power: float, pos: wp.array(dtype=wp.vec4), dir: wp.array(dtype=wp.vec3),

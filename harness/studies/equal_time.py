@@ -114,7 +114,7 @@ def run_study(scene: str, device: str = "best", width: int = 256, height: int = 
         plan = ([(*s, None) for s in bidir_plan] if bidir
                 else series + [(*s, ep) for ep in own.get(e, ()) for s in eye_series])
         for per_pass, spp, passes, scale, ep in plan:
-            r0 = PhotonParams.from_params(dict(base, photons=per_pass)).default_radius(tr.scene) * scale
+            r0 = PhotonParams.from_params(dict(base, photons=per_pass, estimator=e)).default_radius(tr.scene) * scale
             est = dict(base, estimator=e, radius=r0, spp=spp, **shrink, **({"estimator_params": ep} if ep else {}))
             render_photonmap(tr, PhotonParams.from_params(dict(est, photons=per_pass)), progress=False)  # compile
             for k in passes:

@@ -227,8 +227,9 @@ def study_params(variant: str, tracer, max_depth: int, passes: int, photons_per_
     from engine.photon import PhotonParams
     s = PASS_SETTINGS[variant]
     per_pass = photons_per_pass or s["photons_per_pass"]
-    base = PhotonParams.from_params(dict(photons=per_pass, max_depth=max_depth))
-    r0 = base.default_radius(tracer.scene) * s["radius_scale"]
+    base = PhotonParams.from_params(dict(photons=per_pass, max_depth=max_depth, estimator=s["estimator"],
+                                         **({"memory_budget": s["memory_budget"]} if "memory_budget" in s else {})))
+    r0 = base.default_radius(tracer.scene) * s["radius_scale"]  # (the estimator's own radius_scale included)
     return PhotonParams.from_params(dict(
         photons=per_pass * passes, passes=passes, radius=r0, max_depth=max_depth, spp=s["spp"],
         progressive=s["progressive"], estimator=s["estimator"], estimator_params=s.get("estimator_params"),

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 import warp as wp
 
 from ...traversal.common import KdAccel, Side
-from ...materials import bsdf_sample, lobe_is_delta
-from ..bsdf import Surfaces, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from, world_dir
+from ...materials import dispatch, lobe_is_delta
+from ..bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from,
+                    world_dir)
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, first_ray, pixel_slot, write_visible_point
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -38,10 +39,17 @@ from .registry import Estimator, EstimatorParams, register
 MAX_GATHER_RAYS = 4096
 
 
-@functools.cache
-def gather_start_func(glossy: bool):
+def gather_start_func(kinds):
     """gather_start, with BSDF sampling at non-Lambertian points compiled in only for a scene
-    that has them (engine/photon/bsdf.non_lambertian)."""
+    that has them (kinds: engine/photon/bsdf.non_lambertian's tuple, or a bool)."""
+    return _gather_start_func(bsdf_kinds(kinds))
+
+
+@functools.cache
+def _gather_start_func(kinds: tuple):
+    glossy = bool(kinds)
+    bsdf_sample = dispatch(kinds).sample
+
     @wp.func
     def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
@@ -87,11 +95,16 @@ def gather_start_func(glossy: bool):
     return gather_start
 
 
+def gather_rays_kernel(walk, kinds, envmap: bool = False):
+    """The uber layout: start, follow and end every gather ray in one kernel (kinds, envmap:
+    engine/photon/eye.eye_flags)."""
+    return _gather_rays_kernel(walk, bsdf_kinds(kinds), bool(envmap))
+
+
 @functools.cache
-def gather_rays_kernel(walk, glossy: bool, envmap: bool = False):
-    """The uber layout: start, follow and end every gather ray in one kernel."""
-    start = gather_start_func(glossy)
-    eye_hit = eye_hit_func(glossy, envmap)
+def _gather_rays_kernel(walk, kinds: tuple, envmap: bool):
+    start = gather_start_func(kinds)
+    eye_hit = eye_hit_func(kinds, envmap)
 
     @wp.kernel(module="unique")
     def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
@@ -115,9 +128,13 @@ def gather_rays_kernel(walk, glossy: bool, envmap: bool = False):
     return trace_gather_rays
 
 
+def gather_begin_kernel(kinds):
+    return _gather_begin_kernel(bsdf_kinds(kinds))
+
+
 @functools.cache
-def gather_begin_kernel(glossy: bool):
-    start = gather_start_func(glossy)
+def _gather_begin_kernel(kinds: tuple):
+    start = gather_start_func(kinds)
 
     @wp.kernel(module="unique")
     def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,

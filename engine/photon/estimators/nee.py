@@ -27,9 +27,9 @@ import warp as wp
 
 from ...direct import light_sample_at, light_slots, upload_shading
 from ...direct import SceneShading
-from ...materials import ROUGHDIELECTRIC
+from ...materials import has_transmission
 from ...scene.normals import offset_origin
-from ..bsdf import non_lambertian, photon_bsdf
+from ..bsdf import bsdf_kinds, non_lambertian, photon_bsdf_func
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -40,10 +40,17 @@ from .registry import Estimator, EstimatorParams, register
 MAX_LIGHT_SAMPLES = 1024
 
 
-@functools.cache
-def shadow_setup_kernel(glossy: bool):
+def shadow_setup_kernel(kinds=()):
     """shadow_rays_setup, with the BSDF evaluation of non-Lambertian points compiled in only
-    for a scene that has them (engine/photon/bsdf.non_lambertian)."""
+    for a scene that has them (kinds: engine/photon/bsdf.non_lambertian's tuple, or a bool)."""
+    return _shadow_setup_kernel(bsdf_kinds(kinds))
+
+
+@functools.cache
+def _shadow_setup_kernel(kinds: tuple):
+    glossy = bool(kinds)
+    photon_bsdf = photon_bsdf_func(kinds)
+
     @wp.kernel(module="unique")
     def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
                           seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
@@ -70,7 +77,7 @@ def shadow_setup_kernel(glossy: bool):
         both = int(0)
         if wp.static(glossy):
             if mat >= 0:
-                if sh.bsdf.kind[mat] == ROUGHDIELECTRIC:
+                if has_transmission(sh.bsdf, mat):
                     both = 1  # light through the surface counts too
         first = render_sample(i, spp, pass_k) * slots
         for s in range(slots):

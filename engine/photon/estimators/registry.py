@@ -83,6 +83,7 @@ class Estimator:
     Params = NoParams
     stateful = False  # per-pixel state carried from pass to pass: one device, passes in order
     bidirectional = False  # light and camera subpaths: its own pass runner (engine/photon/vcm)
+    radius_scale = 1.0     # its default radius over the photon maps' (PhotonParams.default_radius)
 
     def __init__(self, params=None):
         self.params = params if params is not None else self.Params.from_params({})

@@ -62,10 +62,16 @@ class Bidirectional(Estimator):
         return pm.radii(r0, progressive=cls.merges)
 
 
+# Default merging radii over the photon maps' default (radius_factor x diagonal / sqrt(photons
+# a pass)), measured on the CPU (cornell-glass and cornell-box, 64x64, 16K light subpaths x 2
+# spp x 8 passes, relMSE against the 16K-spp references): vcm 0.0067 / 0.0054 at 0.1-0.2x
+# against 0.016 / 0.012 at 1x (merging there blurs what connections sample well); bpm 0.013
+# at 0.5x against 0.016 at 1x on cornell-glass.
 @register
 class Vcm(Bidirectional):
     name = technique = "vcm"
     merges = True
+    radius_scale = 0.15
 
 
 @register
@@ -77,6 +83,7 @@ class Bdpt(Bidirectional):
 class Bpm(Bidirectional):
     name = technique = "bpm"
     merges = True
+    radius_scale = 0.5
 
 
 @register

@@ -11,8 +11,8 @@ import math
 import warp as wp
 
 from ...materials import BsdfTable
-from ..bsdf import non_lambertian
-from ..gather import photon_counts, photon_gathered, point_sided
+from ..bsdf import bsdf_kinds, non_lambertian
+from ..gather import photon_counts, photon_gathered_func, point_sided
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import MAX_MAPS, PhotonIndex, register
 
@@ -26,10 +26,17 @@ def map_keys(classes: int, m: int, flags: wp.array(dtype=wp.int32), keys: wp.arr
         keys[i] = m
 
 
-@functools.cache
-def gather_kernels(glossy: bool):
+def gather_kernels(kinds):
     """The gathers (fixed radius, counted), with the per-photon BSDF evaluation compiled in
     only for a scene with non-Lambertian BSDFs (as kd_cells.gather_kernels)."""
+    return _gather_kernels(bsdf_kinds(kinds))
+
+
+@functools.cache
+def _gather_kernels(kinds: tuple):
+    glossy = bool(kinds)
+    photon_gathered = photon_gathered_func(kinds)
+
     @wp.func
     def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
                        radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),

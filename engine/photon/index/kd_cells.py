@@ -23,8 +23,8 @@ import warp as wp
 from ...accel.kdtree import node_boxes
 from ...traversal.common import LEAF, stack_int
 from ...materials import BsdfTable
-from ..bsdf import non_lambertian
-from ..gather import photon_counts, photon_gathered, point_sided
+from ..bsdf import bsdf_kinds, non_lambertian
+from ..gather import photon_counts, photon_gathered_func, point_sided
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import PhotonIndex, register
 
@@ -131,11 +131,18 @@ def kd_cells_keys(cells: KdCells, classes: int, pos: wp.array(dtype=wp.vec4), fl
         keys[i] = cells.leaf_base[leaf] + (cz * dm[1] + cy) * dm[0] + cx
 
 
-@functools.cache
-def gather_kernels(glossy: bool):
+def gather_kernels(kinds):
     """The gathers (fixed radius, counted) of a scene with (glossy) or without non-Lambertian
     BSDFs: without, the per-photon BSDF evaluation is not compiled in (it would more than
     double the kernels' registers for nothing)."""
+    return _gather_kernels(bsdf_kinds(kinds))
+
+
+@functools.cache
+def _gather_kernels(kinds: tuple):
+    glossy = bool(kinds)
+    photon_gathered = photon_gathered_func(kinds)
+
     @wp.func
     def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, tab: BsdfTable, max_seg: int,
                        radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),

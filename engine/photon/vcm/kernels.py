@@ -30,7 +30,7 @@ import functools
 import warp as wp
 
 from ...camera import CameraParams, camera_ray
-from ...materials import bsdf_eval_mode, bsdf_pdf, bsdf_sample, has_transmission, is_delta, lobe_is_delta
+from ...materials import dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
 from ...sampling import coordinate_system, to_local, to_world
 from ...scene import DIFFUSE
@@ -146,50 +146,59 @@ def weight_camera(m: wp.vec3, camera_ratio: float, pdf_rev: float, vm_weight: fl
     return 1.0 / (mis(camera_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power)) + 1.0)
 
 
-@wp.func
-def surface_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
-    """The BSDF frame where ray direction d reaches point p of triangle prim: (geometric normal,
-    shading normal, tangents s, t, z sign (-1: a two-sided BSDF seen from the back), material,
-    kind, Lambertian albedo (textured), valid (0: a one-sided BSDF seen from the back, black))."""
-    a = accel.v0[prim]
-    b = accel.v1[prim]
-    c = accel.v2[prim]
-    ng = geometric_normal(a, b, c)
-    n = shading_normal(sf.nrm, prim, a, b, c, p, ng)
-    mat = sf.tri_material[prim]
-    kind = sf.mat_kind[mat]
-    front = wp.dot(n, d) < 0.0
-    zs = float(1.0)
-    if not front and sf.mat_twosided[mat] != 0:
-        zs = -1.0
-    fs, ft = coordinate_system(n)
-    valid = int(1)
-    if not front and zs > 0.0 and not has_transmission(sf.bsdf, mat):
-        valid = 0
-    alb = wp.vec3(0.0)
-    if kind == DIFFUSE:
-        alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, a, b, c, p)
-    return ng, n, fs, ft, zs, mat, kind, alb, valid
+@functools.cache
+def vertex_funcs(kinds: tuple):
+    """(surface_at, vertex_eval, vertex_sample) with the BSDF table's dispatch compiled for the
+    scene's kinds only (engine/materials.dispatch): the full one would more than double the
+    path kernels' registers for BSDFs a scene does not have."""
+    D = dispatch(kinds)
+
+    @wp.func
+    def surface_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
+        """The BSDF frame where ray direction d reaches point p of triangle prim: (geometric normal,
+        shading normal, tangents s, t, z sign (-1: a two-sided BSDF seen from the back), material,
+        kind, Lambertian albedo (textured), valid (0: a one-sided BSDF seen from the back, black))."""
+        a = accel.v0[prim]
+        b = accel.v1[prim]
+        c = accel.v2[prim]
+        ng = geometric_normal(a, b, c)
+        n = shading_normal(sf.nrm, prim, a, b, c, p, ng)
+        mat = sf.tri_material[prim]
+        kind = sf.mat_kind[mat]
+        front = wp.dot(n, d) < 0.0
+        zs = float(1.0)
+        if not front and sf.mat_twosided[mat] != 0:
+            zs = -1.0
+        fs, ft = coordinate_system(n)
+        valid = int(1)
+        if not front and zs > 0.0 and not D.has_transmission(sf.bsdf, mat):
+            valid = 0
+        alb = wp.vec3(0.0)
+        if kind == DIFFUSE:
+            alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, a, b, c, p)
+        return ng, n, fs, ft, zs, mat, kind, alb, valid
 
 
-@wp.func
-def vertex_eval(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, wo: wp.vec3, adjoint: int):
-    """(f(wi, wo) |cos wo|, pdf of sampling wo from wi, pdf of sampling wi from wo), local frame."""
-    if kind == DIFFUSE:
-        if wi[2] <= 0.0 or wo[2] <= 0.0:
-            return wp.vec3(0.0), 0.0, 0.0
-        return alb * (wo[2] / wp.pi), wo[2] / wp.pi, wi[2] / wp.pi
-    return (bsdf_eval_mode(sf.bsdf, mat, wi, wo, adjoint), bsdf_pdf(sf.bsdf, mat, wi, wo),
-            bsdf_pdf(sf.bsdf, mat, wo, wi))
+    @wp.func
+    def vertex_eval(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, wo: wp.vec3, adjoint: int):
+        """(f(wi, wo) |cos wo|, pdf of sampling wo from wi, pdf of sampling wi from wo), local frame."""
+        if kind == DIFFUSE:
+            if wi[2] <= 0.0 or wo[2] <= 0.0:
+                return wp.vec3(0.0), 0.0, 0.0
+            return alb * (wo[2] / wp.pi), wo[2] / wp.pi, wi[2] / wp.pi
+        return (D.eval_mode(sf.bsdf, mat, wi, wo, adjoint), D.pdf(sf.bsdf, mat, wi, wo),
+                D.pdf(sf.bsdf, mat, wo, wi))
 
 
-@wp.func
-def vertex_sample(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, u1: float, u2: wp.vec2,
-                  adjoint: int) -> BsdfSample:
-    bs = bsdf_sample(sf.bsdf, mat, wi, u1, u2, adjoint)
-    if kind == DIFFUSE:
-        bs.weight = alb
-    return bs
+    @wp.func
+    def vertex_sample(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, u1: float, u2: wp.vec2,
+                      adjoint: int) -> BsdfSample:
+        bs = D.sample(sf.bsdf, mat, wi, u1, u2, adjoint)
+        if kind == DIFFUSE:
+            bs.weight = alb
+        return bs
+
+    return surface_at, vertex_eval, vertex_sample
 
 
 @wp.func
@@ -215,8 +224,11 @@ def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
 
 
 @functools.cache
-def vcm_kernels(closest, any_hit):
-    """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks."""
+def vcm_kernels(closest, any_hit, kinds: tuple):
+    """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks and the scene's
+    BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds)."""
+    surface_at, vertex_eval, vertex_sample = vertex_funcs(kinds)
+    is_delta = dispatch(kinds).is_delta
 
     @wp.kernel(module="unique")
     def light_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, cam_inv: wp.mat33, a_pix: float,

@@ -24,7 +24,7 @@ from ...errors import PhotonbenchError
 from ...launcher import Launcher
 from ...timing import StageTimer
 from ...traversal.common import make_side
-from ..bsdf import upload_surfaces
+from ..bsdf import non_lambertian, upload_surfaces
 from ..eye import tiled_pixels
 from ..images import STAGES, PassSum, accumulate_image
 from ..record import GROUP_SIZE, UNLIMITED
@@ -43,6 +43,14 @@ HASH_DIM = 128      # wp.HashGrid cells per axis (hashed: any scene size)
 def path_segments(depth: int) -> int:
     """The longest path in segments for a max_depth (UNLIMITED: MAX_SEGMENTS)."""
     return MAX_SEGMENTS if depth >= UNLIMITED else int(depth)
+
+
+def used_kinds(scene) -> tuple:
+    """Every BSDF kind a triangle's material has, a blend's two nested ones included: the kinds
+    the path kernels' dispatch is compiled for."""
+    m = scene.materials
+    kinds = {int(k) for k in m.kind[np.unique(scene.tri_material)]}
+    return tuple(sorted(kinds | set(non_lambertian(scene))))
 
 
 def check_camera(scene, estimator: str):
@@ -87,7 +95,7 @@ class BidirectionalRunner(PassSum):
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_vcm_lights(scene, dev, self.sf.eps, name)
         self.k_light, self.k_camera = vcm_kernels(tracer.strategy.walk("closest", False),
-                                                  tracer.strategy.walk("any", False))
+                                                  tracer.strategy.walk("any", False), used_kinds(scene))
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
         self.capacity = 0
