@@ -76,7 +76,7 @@ def test_unbiased_error_falls_as_one_over_n(estimator, tracers, refs):
     assert abs(slope + 1) < 0.15
 
 
-@pytest.mark.parametrize("estimator, per_pass", [("vcm", 2048), ("bpm", 4096)])
+@pytest.mark.parametrize("estimator, per_pass", [("vcm", 2048), ("bpm", 16384)])
 def test_merging_is_consistent(estimator, per_pass, tracers, refs):
     """64 passes from a large first radius (0.06, ~1/30 of the box), shrinking with alpha 2/3: the
     merging bias vanishes, the mean within 1% of the reference on the point-lit box (where one

@@ -157,6 +157,21 @@ def square_sample(coherent: int, u0: float, v0: float, cone: float, xi1: float, 
     return wp.vec2(frac01(u0 + cone * (xi1 - 0.5)), frac01(v0 + cone * (xi2 - 0.5) / (2.0 * wp.pi)))
 
 
+@wp.func
+def emission_sample(pid: int, seq_first: wp.uint32, seq_seed: int, coherent: int, cone: float, r: wp.vec2) -> wp.vec3:
+    """(the emitter's uniform, the direction's (u, v)) of photon pid: point seq_first + unit of
+    the render's R3 sequence, the unit being the photon's group (coherent: the group's base
+    point shifted by the photon's own offset r) or the photon itself (independent; r unused)."""
+    unit = pid
+    if coherent != 0:
+        unit = pid // GROUP
+    u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
+    if coherent == 0:
+        return u
+    uv = square_sample(1, u[1], u[2], cone, r[0], r[1])
+    return wp.vec3(u[0], uv[0], uv[1])
+
+
 @wp.kernel
 def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, seed: int, seq_first: wp.uint32,
                  seq_seed: int, coherent: int, cone: float, inv_count: float,
@@ -165,26 +180,13 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
     i = wp.tid()
     pid = id0 + i
     rng = wp.rand_init(seed, pid)
-    # The emitter and the direction's sample: point seq_first + unit of the render's R3 sequence,
-    # the unit being the photon's group (coherent: the group's base point; the photon's own
-    # offset xi) or the photon itself (independent).
-    unit = pid
+    offset = wp.vec2(0.0)
     if coherent != 0:
-        unit = pid // GROUP
-    u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
-    ul = u[0]
-    xi1 = u[1]
-    xi2 = u[2]
-    u0 = float(0.0)
-    v0 = float(0.0)
-    if coherent != 0:
-        u0 = xi1
-        v0 = xi2
-        xi1 = wp.randf(rng)
-        xi2 = wp.randf(rng)
-    e = sample_cdf(lights.cdf, lights.count, ul)
+        offset = wp.vec2(wp.randf(rng), wp.randf(rng))
+    es = emission_sample(pid, seq_first, seq_seed, coherent, cone, offset)
+    e = sample_cdf(lights.cdf, lights.count, es[0])
     code = lights.prim[e]
-    uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
+    uv = wp.vec2(es[1], es[2])
     o = wp.vec3(0.0)
     d = wp.vec3(0.0)
     spot_w = float(1.0)

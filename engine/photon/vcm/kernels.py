@@ -39,8 +39,8 @@ from ...scene.textures import diffuse_albedo
 from ...traversal.common import KdAccel, Side, geometric_normal
 from ..bsdf import Surfaces
 from ..eye import pass_sample, pixel_slot, tile_pixel
-from ..emission import square_sample
-from ..qmc import r3_point, render_sample
+from ..emission import emission_sample
+from ..qmc import render_sample
 from ..record import GROUP
 from .lights import VcmLights, emit, illuminate, radiance_hit
 
@@ -146,11 +146,23 @@ def weight_camera(m: wp.vec3, camera_ratio: float, pdf_rev: float, vm_weight: fl
     return 1.0 / (mis(camera_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power)) + 1.0)
 
 
+@wp.func
+def survival(weight: wp.vec3, length: int, rr_depth: int, u: float) -> float:
+    """Russian roulette from rr_depth segments on, by the sample's weight: the survival
+    probability, 0 where the path ends (1 before rr_depth)."""
+    if length < rr_depth:
+        return 1.0
+    q = wp.min(max3(weight), 0.95)
+    if u >= q:
+        return 0.0
+    return q
+
+
 @functools.cache
 def vertex_funcs(kinds: tuple):
-    """(surface_at, vertex_eval, vertex_sample) with the BSDF table's dispatch compiled for the
-    scene's kinds only (engine/materials.dispatch): the full one would more than double the
-    path kernels' registers for BSDFs a scene does not have."""
+    """(surface_at, vertex_eval, vertex_sample, vertex_scatter) with the BSDF table's dispatch
+    compiled for the scene's kinds only (engine/materials.dispatch): the full one would more
+    than double the path kernels' registers for BSDFs a scene does not have."""
     D = dispatch(kinds)
 
     @wp.func
@@ -198,7 +210,17 @@ def vertex_funcs(kinds: tuple):
             bs.weight = alb
         return bs
 
-    return surface_at, vertex_eval, vertex_sample
+    @wp.func
+    def vertex_scatter(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, bs: BsdfSample, m: wp.vec3,
+                       use_vc: int, vm_weight: float, vc_weight: float, power: int, adjoint: int) -> wp.vec3:
+        """The MIS quantities after the subpath scattered by bs (the reverse density evaluated here)."""
+        pdf_rev = float(0.0)
+        if not lobe_is_delta(bs.lobe):
+            f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi, bs.wo, adjoint)
+        return mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
+                           power)
+
+    return surface_at, vertex_eval, vertex_sample, vertex_scatter
 
 
 @wp.func
@@ -227,7 +249,7 @@ def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
 def vcm_kernels(closest, any_hit, kinds: tuple):
     """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks and the scene's
     BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds)."""
-    surface_at, vertex_eval, vertex_sample = vertex_funcs(kinds)
+    surface_at, vertex_eval, vertex_sample, vertex_scatter = vertex_funcs(kinds)
     is_delta = dispatch(kinds).is_delta
 
     @wp.kernel(module="unique")
@@ -242,24 +264,12 @@ def vcm_kernels(closest, any_hit, kinds: tuple):
                     lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32)):
         i = wp.tid()
         rng = wp.rand_init(seed, i)
-        # The light and the direction's sample as the photons' (engine/photon/emission.py): point
-        # seq_first + unit of the render's R3 sequence, the unit a coherent group of GROUP subpaths
-        # sharing the light and a base point, each shifted by its own offset, or the subpath.
-        unit = i
+        # the light and the direction's sample as the photons' (coherent groups or independent)
+        offset = wp.vec2(0.0)
         if coherent != 0:
-            unit = i // GROUP
-        u = r3_point(seq_first + wp.uint32(unit), seq_seed, 0)
-        xi1 = u[1]
-        xi2 = u[2]
-        u0 = float(0.0)
-        v0 = float(0.0)
-        if coherent != 0:
-            u0 = xi1
-            v0 = xi2
-            xi1 = wp.randf(rng)
-            xi2 = wp.randf(rng)
-        uv = square_sample(coherent, u0, v0, cone, xi1, xi2)
-        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, u[0], uv[0], uv[1],
+            offset = wp.vec2(wp.randf(rng), wp.randf(rng))
+        es = emission_sample(i, seq_first, seq_seed, coherent, cone, offset)
+        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, es[0], es[1], es[2],
                                                                                 wp.randf(rng), wp.randf(rng))
         count = int(0)
         rays = int(0)
@@ -334,17 +344,11 @@ def vcm_kernels(closest, any_hit, kinds: tuple):
                 adj = adjoint_factor(sf, ng, n, wo)
                 if adj == 0.0:
                     break
-                thr = wp.cw_mul(thr, bs.weight) * adj
-                if length >= rr_depth:
-                    q = wp.min(max3(bs.weight), 0.95)
-                    if wp.randf(rng) >= q:
-                        break
-                    thr = thr / q
-                pdf_rev = float(0.0)
-                if not lobe_is_delta(bs.lobe):
-                    f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 1)
-                m = mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
-                                power)
+                keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
+                if keep == 0.0:
+                    break
+                thr = wp.cw_mul(thr, bs.weight) * (adj / keep)
+                m = vertex_scatter(sf, mat, kind, alb, wi_l, bs, m, use_vc, vm_weight, vc_weight, power, 1)
                 o = offset_origin(p, ng, wo, sf.eps)
                 d = wo
         lv_count[i] = count
@@ -481,18 +485,12 @@ def vcm_kernels(closest, any_hit, kinds: tuple):
             bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
             if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
                 break
-            thr = wp.cw_mul(thr, bs.weight)
-            if length >= rr_depth:
-                qr = wp.min(max3(bs.weight), 0.95)
-                if wp.randf(rng) >= qr:
-                    break
-                thr = thr / qr
+            keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
+            if keep == 0.0:
+                break
+            thr = wp.cw_mul(thr, bs.weight) / keep
             wo = to_world(bs.wo, fs, ft, n, zs)
-            pdf_rev = float(0.0)
-            if not lobe_is_delta(bs.lobe):
-                f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, bs.wo, 0)
-            m = mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
-                            power)
+            m = vertex_scatter(sf, mat, kind, alb, wi_l, bs, m, use_vc, vm_weight, vc_weight, power, 0)
             o = offset_origin(p, ng, wo, sf.eps)
             d = wo
         out[c] = color
