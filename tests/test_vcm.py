@@ -146,7 +146,21 @@ def test_stats_and_radius(tracers):
     assert np.isfinite(img).all() and img.mean() > 0
     assert st["light_paths"] == 8192 and st["camera_paths"] > 0 and st["photons_stored"] > 0
     assert st["radius"][0] == 0.05 and st["radius"][1] == pytest.approx(0.05 * math.sqrt((1 + 2 / 3) / 2))
-    assert st["index"] == {"merge_index": "hashgrid"}
+    assert st["index"]["merge_index"] == "kd-cells" and st["index"]["merge_cells"] > 0
+
+
+def test_kd_cells_and_hash_grid_merge_the_same_vertices(tracers):
+    """The paper's kd-cells index and Warp's hash grid find the same light vertices for every
+    merge: the same image up to the order of the sums."""
+    tr = tracers["cornell-glass"]
+    imgs = []
+    for index in ("kd-cells", "hashgrid"):
+        img, st = render(tr, estimator="bpm", photons=8192 * 2, passes=2, spp=2, radius=0.05, seed=6,
+                         photon_index=index)
+        assert st["index"]["merge_index"] == index
+        imgs.append(img)
+    assert imgs[0].mean() > 0
+    np.testing.assert_allclose(imgs[0], imgs[1], rtol=2e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("kw, msg", [

@@ -6,7 +6,7 @@ tracing's connections with photon mapping's merging by multiple importance sampl
 converges like bidirectional path tracing where a connection can sample a path, and like
 progressive photon mapping where only merging can (caustics seen through glass). Each is an
 estimator of render_photonmap with its own pass runner (engine/photon/vcm: light subpaths,
-camera subpaths, a hash grid over the light vertices):
+camera subpaths, the light vertices indexed for merging by --photon-index):
 
   vcm   every technique: camera subpaths hitting lights, next-event estimation, connections
         to the vertices of a light subpath, light tracing to the camera, merging

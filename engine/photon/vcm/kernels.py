@@ -4,7 +4,7 @@ One pass is three kernels in the uber layout (each thread walks its whole subpat
 tracer's traversal): `light_paths` traces N_L light subpaths, keeps every vertex on a surface
 with a non-Dirac lobe together with its MIS quantities and, for `lt` / `bdpt` / `vcm`,
 connects it to the camera (splatted with atomics); `compact_vertices` packs the kept vertices
-for the hash grid that merging queries; `camera_paths` traces the camera subpaths (spp per
+for the index that merging queries (merge_index.py); `camera_paths` traces the camera subpaths (spp per
 pixel) and at every vertex adds the emission it finds, next-event estimation, connections to
 each vertex of its light subpath (camera path c pairs with light path c mod N_L) and merges
 with every light vertex within the radius.
@@ -40,9 +40,11 @@ from ...traversal.common import KdAccel, Side, geometric_normal
 from ..bsdf import Surfaces
 from ..eye import pass_sample, pixel_slot, tile_pixel
 from ..emission import emission_sample
+from ..index.kd_cells import KdCells
 from ..qmc import render_sample
 from ..record import GROUP
 from .lights import VcmLights, emit, illuminate, radiance_hit
+from .merge_index import MergeCtx, for_each_funcs
 
 
 @wp.func
@@ -220,7 +222,21 @@ def vertex_funcs(kinds: tuple):
         return mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
                            power)
 
-    return surface_at, vertex_eval, vertex_sample, vertex_scatter
+    @wp.func
+    def merge_visit(c: MergeCtx, j: int) -> wp.vec3:
+        """Light vertex j merged at the camera vertex c (0 beyond the radius or the path length)."""
+        dq = c.lv_pos[j] - c.p
+        if wp.dot(dq, dq) > c.r2 or c.lv_len[j] + c.length > c.max_len:
+            return wp.vec3(0.0)
+        wo_l = to_local(c.lv_wi[j], c.fs, c.ft, c.n, c.zs)
+        fc, pc_dir, pc_rev = vertex_eval(c.sf, c.mat, c.kind, c.alb, c.wi, wo_l, 0)
+        cos_o = wp.abs(wo_l[2])
+        if max3(fc) <= 0.0 or cos_o <= 0.0:
+            return wp.vec3(0.0)
+        w = weight_merge(c.lv_mis[j], c.m, pc_dir, pc_rev, c.vc_weight, c.power)
+        return wp.cw_mul(fc, c.lv_thr[j]) * (w / cos_o)
+
+    return surface_at, vertex_eval, vertex_sample, vertex_scatter, merge_visit
 
 
 @wp.func
@@ -246,10 +262,13 @@ def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
 
 
 @functools.cache
-def vcm_kernels(closest, any_hit, kinds: tuple):
-    """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks and the scene's
-    BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds)."""
-    surface_at, vertex_eval, vertex_sample, vertex_scatter = vertex_funcs(kinds)
+def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
+    """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks, the scene's
+    BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds) and the merging index
+    (engine/photon/vcm/merge_index.py: kd-cells or hashgrid)."""
+    surface_at, vertex_eval, vertex_sample, vertex_scatter, merge_visit = vertex_funcs(kinds)
+    kd_cells_for_each, hashgrid_for_each = for_each_funcs(merge_visit)
+    use_cells = merge == "kd-cells"
     is_delta = dispatch(kinds).is_delta
 
     @wp.kernel(module="unique")
@@ -358,7 +377,8 @@ def vcm_kernels(closest, any_hit, kinds: tuple):
     def camera_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, a_pix: float, n_light: float,
                      num_light: int, spp: int, seed: int, pass_k: int, seq_seed: int, max_len: int, rr_depth: int, slots: int, power: int,
                      vm_weight: float, vc_weight: float, use_vc: int, use_vm: int, lt_only: int, vm_norm: float,
-                     radius: float, grid: wp.uint64, merge_slot: wp.array(dtype=wp.int32), side: Side,
+                     radius: float, cells: KdCells, grid: wp.uint64, merge_slot: wp.array(dtype=wp.int32),
+                     side: Side,
                      lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
                      lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32),
                      lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32),
@@ -466,21 +486,33 @@ def vcm_kernels(closest, any_hit, kinds: tuple):
                             color += wp.cw_mul(thr, wp.cw_mul(wp.cw_mul(fc, fl), lv_thr[j])) * (w / dist2)
                 if use_vm != 0:
                     # merging with the light vertices of every subpath within the radius
+                    mc = MergeCtx()
+                    mc.sf = sf
+                    mc.p = p
+                    mc.fs = fs
+                    mc.ft = ft
+                    mc.n = n
+                    mc.zs = zs
+                    mc.mat = mat
+                    mc.kind = kind
+                    mc.alb = alb
+                    mc.wi = wi_l
+                    mc.m = m
+                    mc.r2 = r2
+                    mc.length = length
+                    mc.max_len = max_len
+                    mc.vc_weight = vc_weight
+                    mc.power = power
+                    mc.lv_pos = lv_pos
+                    mc.lv_thr = lv_thr
+                    mc.lv_wi = lv_wi
+                    mc.lv_mis = lv_mis
+                    mc.lv_len = lv_len
                     acc = wp.vec3(0.0)
-                    query = wp.hash_grid_query(grid, p, radius)
-                    qi = int(0)
-                    while wp.hash_grid_query_next(query, qi):
-                        j = merge_slot[qi]
-                        dq = lv_pos[j] - p
-                        if wp.dot(dq, dq) > r2 or lv_len[j] + length > max_len:
-                            continue
-                        wo_l = to_local(lv_wi[j], fs, ft, n, zs)
-                        fc, pc_dir, pc_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
-                        cos_o = wp.abs(wo_l[2])
-                        if max3(fc) <= 0.0 or cos_o <= 0.0:
-                            continue
-                        w = weight_merge(lv_mis[j], m, pc_dir, pc_rev, vc_weight, power)
-                        acc += wp.cw_mul(fc, lv_thr[j]) * (w / cos_o)
+                    if wp.static(use_cells):
+                        acc = kd_cells_for_each(cells, merge_slot, p, radius, mc)
+                    else:
+                        acc = hashgrid_for_each(grid, merge_slot, p, radius, mc)
                     color += wp.cw_mul(thr, acc) * vm_norm
             bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
             if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:

@@ -8,7 +8,8 @@ per pixel (engine/photon/vcm/kernels.py). Merging (vcm, bpm) takes the pass's ra
 render's first radius shrunk as progressive photon mapping shrinks it (alpha; Knaus & Zwicker
 2011), so that merging's bias vanishes over the passes (Georgiev et al. 2012, section 4.3) while
 the weights of merges against connections follow it (eta_VCM = pi r^2 N_L). Light vertices are
-merged through a hash grid (wp.HashGrid) rebuilt every pass over the compacted vertices. A
+merged through the photon maps' index (--photon-index: the paper's kd-cells, or a hash grid;
+merge_index.py) rebuilt every pass over the compacted vertices. A
 pass keeps all its light vertices at once (VERTEX_BYTES each, max_depth - 1 per subpath):
 `memory_budget` bounds them, and a pass that would exceed it is refused with the passes it needs.
 """
@@ -31,13 +32,13 @@ from ..record import GROUP_SIZE, UNLIMITED
 from ..seeds import EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix
 from .kernels import compact_vertices, resolve_vcm, vcm_kernels
 from .lights import upload_vcm_lights
+from .merge_index import MergeIndex, dummy_cells
 
 # The techniques of each estimator: (connections: next-event, light subpath vertices, light
 # tracing; merging; light tracing alone, every weight 1).
 TECHNIQUES = {"vcm": (1, 1, 0), "bdpt": (1, 0, 0), "bpm": (0, 1, 0), "lt": (0, 0, 1)}
 MAX_SEGMENTS = 32   # max_depth -1 (unlimited): at most this many segments (Russian roulette ends paths far sooner)
 VERTEX_BYTES = 4 * 12 + 2 * 4  # position, throughput, direction, MIS triple; prim, length
-HASH_DIM = 128      # wp.HashGrid cells per axis (hashed: any scene size)
 
 
 def path_segments(depth: int) -> int:
@@ -64,14 +65,6 @@ def check_camera(scene, estimator: str):
                                f"to_world, which must be a rotation (no scale or shear)")
 
 
-class _NoIndex:
-    """The photon index slot of the runner interface: merging has its own hash grid."""
-    maps: tuple = ()
-
-    def stats(self) -> dict:
-        return {"merge_index": "hashgrid"}
-
-
 class BidirectionalRunner(PassSum):
     """One device's buffers and kernels for a bidirectional estimator; renders whole passes."""
 
@@ -94,8 +87,9 @@ class BidirectionalRunner(PassSum):
         self.n_camera = tiled_pixels(cam.width, cam.height) * params.spp
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_vcm_lights(scene, dev, self.sf.eps, name)
+        merge = params.photon_index  # the photon maps' index serves the merges (merge_index.py)
         self.k_light, self.k_camera = vcm_kernels(tracer.strategy.walk("closest", False),
-                                                  tracer.strategy.walk("any", False), used_kinds(scene))
+                                                  tracer.strategy.walk("any", False), used_kinds(scene), merge)
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
         self.capacity = 0
@@ -104,8 +98,9 @@ class BidirectionalRunner(PassSum):
         self.img = wp.zeros(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.stored = wp.zeros(3, dtype=wp.int64, device=dev)  # [0]: light vertices kept (the photon mapper's slot)
-        self.grid = wp.HashGrid(HASH_DIM, HASH_DIM, HASH_DIM, device=dev) if self.use_vm else None
-        self.index = _NoIndex()
+        self.merge = MergeIndex(tracer, merge, params.cell_factor, params.cut_factor) if self.use_vm else None
+        self.no_cells = dummy_cells(dev)
+        self.index = self  # the runner interface's index: its stats()
         self.timer = StageTimer(dev)
         self.launch = Launcher(dev)
         self.counts = dict(light_paths=0, camera_paths=0)
@@ -147,6 +142,18 @@ class BidirectionalRunner(PassSum):
         ms = self.timer.ms()
         return {name: ms.get(name, 0.0) * 1e-3 for name in STAGES}
 
+    maps: tuple = ()  # the runner interface's index: no photon maps
+
+    def stats(self) -> dict:
+        return self.merge.stats() if self.merge is not None else {}
+
+    def _merge_args(self, use_vm: int) -> list:
+        """The camera kernel's (cells, grid, slots) of this pass's merging index."""
+        m = self.merge
+        if not use_vm:
+            return [self.no_cells, wp.uint64(0), self.merge_slot]
+        return [m.cells if m.cells is not None else self.no_cells, wp.uint64(m.grid_id), m.slots]
+
     def _seq_first(self, k: int) -> wp.uint32:
         """Pass k's first point of the emission sequence, as the photon mapper's (run_pass): the
         passes' groups (or subpaths) together spread over the lights and their directions."""
@@ -178,7 +185,7 @@ class BidirectionalRunner(PassSum):
                 p.cone_angle, self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
                 self.use_vc,
                 self.store, connect, self.lt_only, self.side, self.splat, *lv])
-        use_vm, grid_id = self.use_vm, 0
+        use_vm = self.use_vm
         if self.use_vm:
             with self.timer.stage("index_s"):
                 wp.utils.array_scan(self.lv_count[:n_light], self.offsets[:n_light], inclusive=False)
@@ -188,8 +195,7 @@ class BidirectionalRunner(PassSum):
                 if total > 0:
                     self.launch(compact_vertices, n_light, [self.slots, self.lv_count, self.offsets, self.lv_pos,
                                                             self.merge_pos, self.merge_slot])
-                    self.grid.build(self.merge_pos[:total], radius)
-                    grid_id = self.grid.id
+                    self.merge.build(self.launch, self.merge_pos, self.merge_slot, total, radius, radius_base)
                 else:
                     use_vm = 0
         self.counts["light_paths"] += n_light
@@ -198,7 +204,7 @@ class BidirectionalRunner(PassSum):
             self.launch(self.k_camera, self.n_camera, [
                 accel, self.sf, self.lights, self.cam, self.a_pix, float(n_light), int(n_light), p.spp,
                 mix(pass_seed, EYE), k, mix(p.seed, WHOLE_RENDER, EYE_SEQUENCE), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, self.use_vc,
-                use_vm, self.lt_only, 1.0 / eta, float(radius), wp.uint64(grid_id), self.merge_slot, self.side, *lv,
+                use_vm, self.lt_only, 1.0 / eta, float(radius), *self._merge_args(use_vm), self.side, *lv,
                 self.colors])
             self.launch(resolve_vcm, self.pixels, [self.colors, self.splat, p.spp, self.tracer.scene.camera.width,
                                                    self.img])
