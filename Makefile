@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: system-deps $(STAMP)
-	$(BIN)/python -m harness render cornell-box --out out/demo.exr
+	$(BIN)/python -m harness render cornell-box --estimator nee --progressive --passes 8 --photons 1M --spp 1 --out out/demo.exr
 
 # lint-imports: the layering of pyproject.toml's [tool.importlinter] (README, "Architecture")
 test: system-deps $(STAMP)

@@ -19,7 +19,7 @@ from engine.imageio import read_exr  # noqa: E402
 
 RES = 16
 PARAMS = dict(photons=4000, passes=4, spp=1, seed=3, max_depth=4)
-RENDER_ARGS = ["cornell-box", "--device", "cpu", "--width", RES, "--height", RES, "--photons", 4000,
+RENDER_ARGS = ["cornell-box", "--estimator", "direct-vis", "--device", "cpu", "--width", RES, "--height", RES, "--photons", 4000,
                "--passes", 4, "--spp", 1, "--seed", 3, "--max-depth", 4, "--quiet"]
 
 

@@ -619,8 +619,8 @@ def _add(parser, flag: str, **kw):
         parser.add_argument(flag, **kw)
 
 
-def add_photon_args(parser):
-    """The photon-mapping flags (defaults: PhotonParams)."""
+def add_photon_args(parser, estimator: str | None = None):
+    """The photon-mapping flags (defaults: PhotonParams; `estimator`: this verb's own default)."""
     d = PhotonParams
     _add(parser, "--photons", default=None, help=f"photons per image, e.g. 260K, 1M, 70M (default {d.photons:,})")
     _add(parser, "--passes", type=int, default=None, help=f"passes (photons per pass = photons / passes; default {d.passes})")
@@ -638,8 +638,8 @@ def add_photon_args(parser):
     _add(parser, "--seed", type=int, default=None, help=f"random seed (default {d.seed})")
     _add(parser, "--spp", type=int, default=None, help=f"eye samples per pixel (default {d.spp})")
     _add(parser, "--memory-budget", default=None, help="bytes for one block of photons, e.g. 256M (default 256M)")
-    _add(parser, "--estimator", default=None, choices=sorted(ESTIMATORS),
-         help=f"radiance estimator (default {d.estimator}): " + "; ".join(
+    _add(parser, "--estimator", default=estimator, choices=sorted(ESTIMATORS),
+         help=f"radiance estimator (default {estimator or d.estimator}): " + "; ".join(
              f"{name}: {estimator_help(name)}" for name in sorted(ESTIMATORS)))
     _add(parser, "--estimator-param", action="append", default=None, metavar="KEY=VALUE",
          help="an estimator parameter (repeatable), e.g. gather_rays=32 for final-gather")

@@ -8,9 +8,17 @@ from harness.cli.args import (add_scene_args, add_strategy_args, check_out, kd_p
                               parse_strategy, print_stages)
 
 
+# render's estimator: the cleanest image for its time at render's defaults (1M photons, one
+# pass, 4 spp), measured on the CPU at cornell-box's 256x256 against a 2048-spp Mitsuba render
+# (relMSE): nee 0.0081 in 1.55 s, direct-vis 0.0092 in 1.64 s; progressive nee, 8 passes of
+# 128K photons x 1 spp (make demo): 0.0042 in 2.0 s. The library and the experiments keep the
+# paper's direct visualisation (PhotonParams.estimator).
+RENDER_ESTIMATOR = "nee"
+
+
 def add_parser(sub):
-    p = sub.add_parser("render", help="photon-mapped render (--estimator direct-vis|nee|final-gather|sppm; or "
-                                      "--direct light) to EXR (+ PNG beside it)")
+    p = sub.add_parser("render", help="photon-mapped render (--estimator nee (default), direct-vis, final-gather, "
+                                      "sppm, vcm, bdpt, bpm, lt; or --direct light) to EXR (+ PNG beside it)")
     add_scene_args(p)
     add_strategy_args(p)
     p.add_argument("--out", required=True, help="output .exr (a .png is written beside it)")
@@ -21,7 +29,7 @@ def add_parser(sub):
                    help="photon passes on a Ray cluster: local (a Ray instance on this host), auto, "
                         "ray://HOST:PORT or HOST:PORT (see README, 'Running on a Ray cluster')")
     from engine.photon import add_photon_args
-    add_photon_args(p)
+    add_photon_args(p, estimator=RENDER_ESTIMATOR)
     p.set_defaults(func=run)
     return p
 
