@@ -4,8 +4,10 @@ Matches Mitsuba's `direct` integrator with a box pixel filter: `spp` uniform sam
 pixel, emission seen directly, and at every hit, for any BSDF of engine/materials (diffuse,
 rough and smooth conductors and dielectrics, plastics; the diffuse albedo may be a bitmap
 texture, engine/scene/textures.py), light samples and one BSDF sample combined by the power
-heuristic as Mitsuba's `direct` does: one shadow ray per point light, `light_samples`
-area-light samples (triangles chosen by area, uniform on the triangle) and, under a constant
+heuristic as Mitsuba's `direct` does: one shadow ray per point light (a spot's falloff, a
+projector's texture over cos^3: engine/scene/emission_texture.py), `light_samples`
+area-light samples (triangles chosen by area, uniform on the triangle; a textured radiance
+looked up at the point, as wherever emission is seen) and, under a constant
 environment, `light_samples` cosine-weighted shadow rays to it; the BSDF sample adds the
 emission (area light or environment) where it lands, with weight 1 for a Dirac lobe (a
 mirror's or glass's reflection of a light is seen only this way). Frames are the shading
@@ -24,6 +26,7 @@ from .materials import (BLEND, ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_
                         is_delta, lobe_is_delta, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
+from .scene.emission_texture import EmitterTextures, emitted_radiance, projector_weight, upload_emitter_textures
 from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from .scene.textures import Textures, diffuse_albedo, upload_textures
@@ -57,6 +60,7 @@ class SceneShading:
     num_dir: int                          # directional lights: travel direction, irradiance
     dir_dir: wp.array(dtype=wp.vec3)
     dir_irr: wp.array(dtype=wp.vec3)
+    et: EmitterTextures                   # textured area lights, projectors (engine/scene/emission_texture.py)
 
 
 def upload_shading(scene, device) -> SceneShading:
@@ -94,6 +98,7 @@ def upload_shading(scene, device) -> SceneShading:
     dl = dl if s.num_dir else np.zeros((1, 6), np.float32)
     s.dir_dir = wp.array(np.ascontiguousarray(dl[:, :3]), dtype=wp.vec3, device=device)
     s.dir_irr = wp.array(np.ascontiguousarray(dl[:, 3:]), dtype=wp.vec3, device=device)
+    s.et = upload_emitter_textures(scene, device)
     return s
 
 
@@ -186,6 +191,8 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
             if sh.has_spot != 0:
                 axis = wp.vec3(sh.spot_frame[slot][0, 2], sh.spot_frame[slot][1, 2], sh.spot_frame[slot][2, 2])
                 le = le * spot_falloff(sh.spot_cone[slot], -wp.dot(axis, wi))
+                if sh.et.has_proj != 0:  # a projector's texture and cos^3 (engine/scene/emission_texture.py)
+                    le = wp.cw_mul(le, projector_weight(sh.et, sh.tex, slot, sh.spot_frame[slot], -wi))
             w = cos_s / dist2
     elif slot < sh.num_points + sh.num_dir:
         k = slot - sh.num_points
@@ -210,7 +217,7 @@ def light_sample_at(accel: KdAccel, sh: SceneShading, slot: int, light_samples: 
         cos_l = -wp.dot(nl, wi)
         if cos_s > 0.0 and cos_l > 0.0:
             t_max = dist * (1.0 - 1.0e-4)
-            le = sh.tri_emission[e]
+            le = emitted_radiance(sh.et, sh.tex, sh.tri_emission, e, q0, q1, q2, q)
             w = cos_s * cos_l / dist2 * sh.emit_area / float(light_samples)
             pdf = dist2 / (cos_l * sh.emit_area)
     elif sh.envmap.has != 0:
@@ -306,7 +313,8 @@ def _direct_kernel(closest, any_hit):
             n = shading_normal(sh.nrm, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], p, ng)
             front = wp.dot(n, d) < 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
             if front:
-                acc += sh.tri_emission[prim]  # area lights emit on their front side
+                acc += emitted_radiance(sh.et, sh.tex, sh.tri_emission, prim, accel.v0[prim], accel.v1[prim],
+                                        accel.v2[prim], p)  # area lights emit on their front side
             mat = sh.tri_material[prim]
             kind = sh.mat_kind[mat]
             # The BSDF's frame: the shading normal, its z flipped for a two-sided BSDF seen from
@@ -375,7 +383,8 @@ def _direct_kernel(closest, any_hit):
                     ngb = geometric_normal(accel.v0[pb], accel.v1[pb], accel.v2[pb])
                     nb = shading_normal(sh.nrm, pb, accel.v0[pb], accel.v1[pb], accel.v2[pb], qb, ngb)
                     if wp.dot(nb, wo) < 0.0:
-                        le = sh.tri_emission[pb]
+                        le = emitted_radiance(sh.et, sh.tex, sh.tri_emission, pb, accel.v0[pb], accel.v1[pb],
+                                              accel.v2[pb], qb)
                 if wp.max(le[0], wp.max(le[1], le[2])) > 0.0:
                     mis = float(1.0)
                     if not lobe_is_delta(bs.lobe):

@@ -14,8 +14,9 @@ def converted_dict(scene) -> dict:
     """The converted `Scene` written back as a Mitsuba scene dict: one PLY mesh per source
     shape (its triangles exactly as the engine sees them, with its corner normals where it
     shades smooth, face normals otherwise), its material and
-    area emitter, the point lights, the camera and a path integrator of the scene's
-    max_depth. The PLY files go to the cache, keyed by the scene's content hash."""
+    area emitter (a textured radiance: its texture, one mesh per texture), the point lights
+    (spots, projectors), the camera and a path integrator of the scene's max_depth. The PLY
+    files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
     from engine.scene.builtin import write_ply
     from engine.scene.textures import attribute_reflectance, write_attribute_ply
@@ -75,9 +76,13 @@ def converted_dict(scene) -> dict:
                     "sampler": {"type": "independent", "sample_count": 16}}}
     for i in range(len(m.kind)):  # shared by reference, as in the source scene
         d[f"material{i}"] = bsdf(i)
-    # One mesh per (source shape, material, emission): a shape's triangles share both.
-    groups = np.stack([scene.tri_shape.astype(np.float64), scene.tri_material.astype(np.float64),
-                       *scene.tri_emission.T.astype(np.float64)], 1)
+    # One mesh per (source shape, material, emission): a shape's triangles share both (a textured
+    # radiance's triangles: its texture k, as -1 - k, not their means).
+    emission = scene.tri_emission.T.astype(np.float64)
+    emit_tex = getattr(scene, "tri_emit_tex", None)
+    if emit_tex is not None:
+        emission = np.where(emit_tex >= 0, -1.0 - emit_tex, emission)
+    groups = np.stack([scene.tri_shape.astype(np.float64), scene.tri_material.astype(np.float64), *emission], 1)
     keys, inv = np.unique(groups, axis=0, return_inverse=True)
     smooth = getattr(scene, "tri_normals", None)  # corner normals where the engine shades smooth
     for g, key in enumerate(keys):
@@ -85,7 +90,7 @@ def converted_dict(scene) -> dict:
         tri = np.stack([scene.v0[sel], scene.v1[sel], scene.v2[sel]], 1).reshape(-1, 3)
         path = folder / f"mesh{g}.ply"
         mat = int(key[1])
-        textured = m.tex is not None and m.tex[mat] >= 0
+        textured = (m.tex is not None and m.tex[mat] >= 0) or key[2] < 0
         if not path.exists() and not write_attribute_ply(path, scene, sel,  # its mesh-attribute colours
                                                          None if smooth is None else smooth[sel].reshape(-1, 3)):
             write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
@@ -96,6 +101,8 @@ def converted_dict(scene) -> dict:
                  "bsdf": {"type": "ref", "id": f"material{mat}"}}
         if key[2:].max() > 0:
             shape["emitter"] = {"type": "area", "radiance": rgb(key[2:])}
+        elif key[2] < 0:
+            shape["emitter"] = {"type": "area", "radiance": bitmap(int(-1 - key[2]))}
         d[f"mesh{g}-{sname or 'shape'}"] = shape
     if scene.env_radiance is not None:
         d["environment"] = {"type": "constant", "radiance": rgb(scene.env_radiance)}
@@ -108,8 +115,15 @@ def converted_dict(scene) -> dict:
         m[:3, :3] = scene.env_to_world
         d["environment"] = {"type": "envmap", "filename": str(path), "to_world": m.tolist()}
     cones = getattr(scene, "spot_cone", None)
+    point_tex = getattr(scene, "point_tex", None)
     for i, (pos, inten) in enumerate(zip(scene.point_pos, scene.point_intensity)):
-        if cones is not None and float(cones[i, 0]) < np.pi:
+        if point_tex is not None and point_tex[i] >= 0:  # intensity pi scale, the frustum's tan (emission_texture.py)
+            m = np.eye(4)
+            m[:3, :3], m[:3, 3] = scene.spot_frame[i], pos
+            d[f"point{i}"] = {"type": "projector", "to_world": m.tolist(), "irradiance": bitmap(int(point_tex[i])),
+                              "scale": float(inten[0]) / np.pi, "fov_axis": "x",
+                              "fov": float(np.degrees(2 * np.arctan(float(scene.proj_tan[i, 0]))))}
+        elif cones is not None and float(cones[i, 0]) < np.pi:
             m = np.eye(4)
             m[:3, :3], m[:3, 3] = scene.spot_frame[i], pos
             d[f"point{i}"] = {"type": "spot", "to_world": m.tolist(), "intensity": rgb(inten),
@@ -125,16 +139,19 @@ def converted_dict(scene) -> dict:
 
 
 def to_mitsuba_transforms(mi, d: dict):
-    """Bitmap `to_uv` and spot-light `to_world` matrices in a converted_dict (lists,
-    variant-free) as Mitsuba transforms."""
+    """Bitmap `to_uv` (reflectance, area-light radiance, projector irradiance) and spot-light and
+    projector `to_world` matrices in a converted_dict (lists, variant-free) as Mitsuba transforms."""
     for v in d.values():
-        if isinstance(v, dict) and v.get("type") in ("spot", "envmap") and isinstance(v.get("to_world"), list):
+        if isinstance(v, dict) and v.get("type") in ("spot", "envmap", "projector") and isinstance(v.get("to_world"),
+                                                                                                 list):
             v["to_world"] = mi.ScalarTransform4f(v["to_world"])
         if isinstance(v, dict):
             b = v.get("bsdf", v)
-            refl = b.get("reflectance") if isinstance(b, dict) else None
-            if isinstance(refl, dict) and isinstance(refl.get("to_uv"), list):
-                refl["to_uv"] = mi.ScalarTransform4f(refl["to_uv"])
+            em = v.get("emitter")
+            for tex in (b.get("reflectance") if isinstance(b, dict) else None, v.get("irradiance"),
+                        em.get("radiance") if isinstance(em, dict) else None):
+                if isinstance(tex, dict) and isinstance(tex.get("to_uv"), list):
+                    tex["to_uv"] = mi.ScalarTransform4f(tex["to_uv"])
 
 
 def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None,

@@ -88,17 +88,14 @@ def test_unsupported_plugins_are_named(shape, match):
         scene_from_dict(_base(thing=shape), "t", "test.py")
 
 
-def _tiny_bitmap():
-    import mitsuba as mi
-    return mi.Bitmap(np.ones((2, 4, 3), np.float32))
-
-
 def test_other_emitters_refused():
     """A `constant` environment is supported (tests/test_scene_shapes.py), spot, directional
-    lights and envmaps too (tests/test_lights.py, tests/test_envmap.py); others are named."""
-    with pytest.raises(SceneError, match=r"Projector"):
-        scene_from_dict(_base(r={"type": "rectangle"}, beam={"type": "projector", "irradiance": {
-            "type": "bitmap", "bitmap": _tiny_bitmap()}}), "t", "test.py")
+    lights and envmaps too (tests/test_lights.py, tests/test_envmap.py), projectors and textured
+    area lights (tests/test_emitter_textures.py); others are named."""
+    with pytest.raises(SceneError, match=r"SunskyEmitter"):
+        scene_from_dict(_base(r={"type": "rectangle"}, sky={"type": "sunsky"}), "t", "test.py")
+    with pytest.raises(SceneError, match=r"DirectionalArea"):
+        scene_from_dict(_base(r={"type": "rectangle", "emitter": {"type": "directionalarea"}}), "t", "test.py")
     s = scene_from_dict(_base(r={"type": "rectangle"}, env={"type": "constant"}), "t", "test.py")
     np.testing.assert_allclose(s.env_radiance, [1, 1, 1])
 

@@ -165,7 +165,6 @@ def test_kd_cells_and_hash_grid_merge_the_same_vertices(tracers):
 
 @pytest.mark.parametrize("kw, msg", [
     (dict(progressive=True), "shrinks its merging radius itself"),
-    (dict(layout="split"), "uber layout only"),
     (dict(estimator_params={"heuristic": "max"}), "heuristic must be one of"),
     (dict(memory_budget="1M", photons=65536), "over memory_budget"),
 ])

@@ -20,6 +20,7 @@ from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon 
 from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
                         to_world)                                                  # modules take them from here)
 from ..scene import DIELECTRIC, MIRROR
+from ..scene.emission_texture import EmitterTextures, upload_emitter_textures
 from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, upload_textures
@@ -40,6 +41,7 @@ class Surfaces:
     nrm: Normals                          # shading normals (engine/scene/normals.py)
     bsdf: BsdfTable                       # every material's BSDF (engine/materials): the rough ones
     envmap: EnvMap                        # an environment map (engine/scene/envmap.py), if any
+    et: EmitterTextures                   # textured area lights, projectors (engine/scene/emission_texture.py)
 
 
 def non_lambertian(scene) -> tuple:
@@ -87,6 +89,7 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.nrm = upload_normals(scene, device)
     s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
     s.envmap = upload_envmap(scene, device)
+    s.et = upload_emitter_textures(scene, device)
     return s
 
 

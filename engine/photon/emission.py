@@ -32,6 +32,7 @@ import warp as wp
 
 from ..direct import sample_cdf, sample_triangle, spot_falloff, upload_spots
 from ..errors import PhotonbenchError
+from ..scene.emission_texture import emission_weight, is_projector, projector_photon, projector_power, unit_powers
 from ..scene.envmap import EnvMap, envmap_eval, envmap_power, envmap_sample, upload_envmap
 from ..scene.normals import shading_normal
 from ..traversal.common import KdAccel, geometric_normal
@@ -71,8 +72,10 @@ def env_sphere(scene) -> tuple[np.ndarray, float]:
 
 def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
     """(prim code, RGB power Phi in W) of every emitter: 4 pi I for point lights (a spot:
-    I times its cone's solid angle 2 pi (1 - cos cutoff), the falloff applied per photon),
-    pi * A * L for area-light triangles (a Lambertian emitter, front side only), E pi R^2 for a
+    I times its cone's solid angle 2 pi (1 - cos cutoff), the falloff applied per photon; a
+    projector: pi scale A times its irradiance's mean over the film, engine/scene/emission_texture.py),
+    pi * A * L for area-light triangles (a Lambertian emitter, front side only; a textured one:
+    L its mean over the triangle, the photon's power its texture at the point), E pi R^2 for a
     directional light of irradiance E through the bounding sphere's cross-section and, for a
     constant environment L, the flux through that cross-section from all directions,
     4 pi * pi R^2 * L (ENV_CODE)."""
@@ -89,6 +92,9 @@ def light_powers(scene) -> tuple[np.ndarray, np.ndarray]:
     for k, inten in enumerate(scene.point_intensity):
         codes.append(-1 - k)
         solid = 4.0 * np.pi if cones is None else 2 * np.pi * (1 - np.cos(np.float64(cones[k, 0])))
+        if is_projector(scene, k):  # its film's mean irradiance (engine/scene/emission_texture.py)
+            power.append(projector_power(scene, k))
+            continue
         power.append(solid * inten.astype(np.float64))
     dl = getattr(scene, "dir_lights", None)
     for k in range(0 if dl is None else len(dl)):
@@ -123,8 +129,9 @@ def upload_lights(scene, device) -> PhotonLights:
     lights = PhotonLights()
     lights.cdf = wp.array(cdf.astype(np.float32), dtype=wp.float32, device=device)
     lights.prim = wp.array(codes, dtype=wp.int32, device=device)
-    lights.power_over_pdf = wp.array((power / (scalar / total)[:, None]).astype(np.float32), dtype=wp.vec3,
-                                     device=device)
+    # (a textured light's: per unit of its texture, which the kernel multiplies in: emission_texture.unit_powers)
+    lights.power_over_pdf = wp.array((unit_powers(scene, codes, power) / (scalar / total)[:, None]).astype(np.float32),
+                                     dtype=wp.vec3, device=device)
     pp = scene.point_pos if len(scene.point_pos) else np.zeros((1, 3), np.float32)
     lights.point_pos = wp.array(np.ascontiguousarray(pp, np.float32), dtype=wp.vec3, device=device)
     lights.count = len(codes)
@@ -229,6 +236,11 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
             phi = 2.0 * wp.pi * uv[1]
             d = lights.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
             spot_w = spot_falloff(sc, z)
+            if sf.et.has_proj != 0:
+                if sf.et.point_tex[k] >= 0:  # a projector: uniform over its film, its texture in the power
+                    d, tw = projector_photon(sf.et, sf.tex, k, lights.spot_frame[k], uv)
+                    pw_e = wp.cw_mul(pw_e, tw)
+                    spot_w = 1.0
     else:
         p0 = accel.v0[code]
         p1 = accel.v1[code]
@@ -238,6 +250,8 @@ def emit_photons(lights: PhotonLights, accel: KdAccel, sf: Surfaces, id0: int, s
         n = shading_normal(sf.nrm, code, p0, p1, p2, q, ng)  # Mitsuba's area light: about the shading normal
         d = wp.normalize(onb_from(n, cosine_hemisphere(uv[0], uv[1])))
         o = offset_origin(q, ng, d, sf.eps)
+        if sf.et.has_tri != 0:  # a textured radiance: its value at q (emission_texture.emission_weight)
+            pw_e = wp.cw_mul(pw_e, emission_weight(sf.et, sf.tex, sf.tri_emission, code, p0, p1, p2, q))
     pos[i] = with_segments(o, 0)
     dir[i] = d
     power[i] = pw_e * (inv_count * spot_w)

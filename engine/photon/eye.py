@@ -19,6 +19,7 @@ from ..materials import (BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDI
                          has_transmission, lobe_is_delta)
 from ..materials import thindielectric as td
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..scene.emission_texture import emitted_radiance
 from ..scene.envmap import env_radiance
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
@@ -170,7 +171,9 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
         cos_i = -wp.dot(n, d)
         front = cos_i > 0.0  # the shading side, as Mitsuba's BSDFs and area lights see it
         if front:
-            out.emitted = s.emitted + wp.cw_mul(s.w, sf.tri_emission[prim])  # area lights emit on their front side
+            le = emitted_radiance(sf.et, sf.tex, sf.tri_emission, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim],
+                                  hp)
+            out.emitted = s.emitted + wp.cw_mul(s.w, le)  # area lights emit on their front side
         mat = sf.tri_material[prim]
         kind = sf.mat_kind[mat]
         transmits = kind == DIELECTRIC or kind == THINDIELECTRIC or kind == ROUGHDIELECTRIC

@@ -9,7 +9,11 @@ to_world); vertex normals are kept where Mitsuba shades with them, and a `normal
 texture coordinates becomes its nested BSDF, the material, and the map on the shape's
 triangles, which perturbs their shading normal as Mitsuba's frame does
 (engine/scene/normals.py; its flip_invalid_normals and shadowing term are not reproduced, and
-are logged where on); a `constant` emitter is the environment. The conversion refuses
+are logged where on); a `constant` emitter is the environment. Emitters: area lights (a constant
+radiance, or a bitmap or checkerboard one on a mesh with uvs: engine/scene/emission_texture.py,
+each triangle's mean radiance kept as its power), point, spot and projector lights (a projector:
+a point light with its frame, irradiance texture and frustum), directional lights, `constant`
+and `envmap` environments. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than those above,
 maps on analytic or emitting shapes or without uvs, a twosided around a map, a blendbsdf
 with a textured weight or a blend inside it, textured principled parameters, masked BSDFs)
@@ -31,6 +35,7 @@ from . import parse
 from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params,
                          params_from_mitsuba)
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
+from .emission_texture import area_radiance_texture, convert_projector, triangle_means
 from .envmap import convert_envmap
 from .normals import MAP_CLASSES, convert_surface_map, corner_normals, face_corner_normals, map_effect, pack_maps, \
     uv_partials
@@ -40,9 +45,9 @@ from .volume_texture import pack_volumes
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "9"  # bump when the conversion changes, to invalidate caches (9: normalmap, bumpmap and volume
-#                           textures; 8: mesh_attribute; 7: every BSDF's parameters kept, rough and layered BSDFs
-#                           converted)
+CONVERTER_VERSION = "10"  # bump when the conversion changes, to invalidate caches (10: textured area-light
+#                            radiance and projectors; 9: normalmap, bumpmap and volume textures; 8: mesh_attribute;
+#                            7: every BSDF's parameters kept, rough and layered BSDFs converted)
 
 
 # -- conversion from a loaded Mitsuba scene --------------------------------------------
@@ -177,6 +182,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     mat_tex, textures, uvs, normals, bsdf_params = [], [], [], [], []
     attrs = []  # per shape: its triangles' mesh-attribute colours (n,3,3), or None (engine/scene/textures.py)
     maps, map_index, tri_maps, dpdus = [], {}, [], []  # normal and bump maps (engine/scene/normals.py)
+    emit_tex = []  # per shape: its triangles' radiance texture, -1: constant (engine/scene/emission_texture.py)
     alive = []  # the BSDF objects keyed by id() below, kept alive so that no id is reused
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
@@ -212,6 +218,12 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                                  f"coordinates)")
             if not shape.has_vertex_texcoords():
                 raise SceneError(f"{what} but the mesh has no texture coordinates")
+        etex = None  # the area light's radiance texture (bitmap, checkerboard), None: a constant
+        if shape.emitter() is not None:
+            etex = area_radiance_texture(mi, shape.emitter(), _where(shape.emitter(), source))
+            if etex is not None and not (shape.is_mesh() and shape.has_vertex_texcoords()):
+                raise SceneError(f"shape {_where(shape, source)}: its area light's radiance is a texture (bitmap, "
+                                 f"checkerboard), which is supported on meshes with texture coordinates only")
         dp = None
         if shape.is_mesh():
             pos = np.array(shape.vertex_positions_buffer(), dtype=np.float64).reshape(-1, 3)
@@ -237,7 +249,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                 raise SceneError(f"shape {_where(shape, source)}: its BSDF has a texture (bitmap, checkerboard) but the "
                                  f"mesh has no texture coordinates")
             uv = (np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)[faces]
-                  if textured or mk >= 0 else np.zeros((len(faces), 3, 2), np.float32))
+                  if textured or mk >= 0 or etex is not None else np.zeros((len(faces), 3, 2), np.float32))
             attr = attribute_texture(mi, shape, tex, faces, _where(shape, source))
         else:
             attr = attribute_texture(mi, shape, tex, None, _where(shape, source))  # refuses a mesh_attribute
@@ -251,7 +263,10 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                      info["triangles"], info["max_error"], tess["tolerance"], rel)
             uv = np.zeros((len(tri), 3, 2), np.float32)
         e = np.zeros(3, np.float32)
-        if shape.emitter() is not None:
+        if etex is not None:  # each triangle's mean radiance: its power (engine/scene/emission_texture.py)
+            e = triangle_means(etex, uv)
+            textures.append(etex)
+        elif shape.emitter() is not None:
             em = shape.emitter()
             e = _color(mi.traverse(em), "radiance.value", f"emitter {_where(em, source)}")
         vs.append(tri)
@@ -264,6 +279,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
         emis.append(np.broadcast_to(e, (n, 3)))
+        emit_tex.append(np.full(n, -1 if etex is None else len(textures) - 1, np.int32))
         shape_names.append(shape.id())
     if not vs:
         raise SceneError(f"{source}: the scene has no triangles")
@@ -282,7 +298,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                                       for v, cn in zip(vs, normals)])[keep].astype(np.float32)
     tri = tri[keep].astype(np.float32)
 
-    pp, pi, spots, dirs = [], [], [], []
+    pp, pi, spots, dirs, projs = [], [], [], [], []  # projs: per point light (texture index, tan) or None
     env = env_map = None
     for em in scene.emitters():
         cname = em.class_name()
@@ -303,9 +319,19 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             d = m[:3, :3] @ np.array([0.0, 0.0, 1.0])
             dirs.append(np.concatenate([d / np.linalg.norm(d), _color(p, "irradiance.value", what)]))
             continue
-        if cname not in ("PointLight", "SpotLight"):
+        if cname not in ("PointLight", "SpotLight", "Projector"):
             raise SceneError(f"unsupported plugin: emitter {_where(em, source)}; supported: area "
-                             f"lights on meshes and analytic shapes, point, spot, directional, constant, envmap")
+                             f"lights on meshes and analytic shapes, point, spot, projector, directional, constant, "
+                             f"envmap")
+        if cname == "Projector":  # a point light through a frustum (engine/scene/emission_texture.py)
+            pj = convert_projector(mi, em, _where(em, source))
+            pp.append(pj["pos"])
+            pi.append(pj["intensity"])
+            spots.append((pj["frame"], (np.pi, np.pi)))
+            textures.append(pj["tex"])
+            projs.append((len(textures) - 1, pj["tan"]))
+            continue
+        projs.append(None)
         if cname == "PointLight":
             pp.append(np.array(p["position"], np.float32).reshape(3))
             pi.append(_color(p, "intensity.value", what))
@@ -321,9 +347,14 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         pi.append(_color(p, "intensity.value", what))
         spots.append((lin, (np.radians(float(p["cutoff_angle"])), np.radians(float(p["beam_width"])))))
     spot_frame = spot_cone = None
-    if any(c != (np.pi, np.pi) for _, c in spots):
+    if any(c != (np.pi, np.pi) for _, c in spots) or any(projs):
         spot_frame = np.array([f for f, _ in spots], np.float32)
         spot_cone = np.array([c for _, c in spots], np.float32)
+    proj = {}  # projectors among the point lights: their textures and frustums
+    if any(projs):
+        proj = dict(point_tex=np.array([-1 if q is None else q[0] for q in projs], np.int32),
+                    proj_tan=np.array([np.zeros(2) if q is None else q[1] for q in projs], np.float32))
+    tri_emit_tex = np.concatenate(emit_tex)[keep] if (np.concatenate(emit_tex) >= 0).any() else None
 
     sensors = scene.sensors()
     if not sensors:
@@ -368,7 +399,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               spot_frame=spot_frame, spot_cone=spot_cone,
               dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None,
               env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1],
-              tex_to_local=tex_to_local, tex_depth=tex_depth, **pack_maps(maps, tri_maps, dpdus, keep))
+              tex_to_local=tex_to_local, tex_depth=tex_depth, **pack_maps(maps, tri_maps, dpdus, keep),
+              tri_emit_tex=tri_emit_tex, **proj)
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

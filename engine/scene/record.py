@@ -28,7 +28,8 @@ def _params_json(params: list) -> str:
 
 # Optional arrays added after env_to_world (volume textures, normal and bump maps): saved,
 # loaded and hashed where present, by name.
-NEW_ARRAYS = ("tex_to_local", "tex_depth", "tri_map", "tri_dpdu", "map_data", "map_info", "map_to_uv", "map_scale")
+NEW_ARRAYS = ("tex_to_local", "tex_depth", "tri_map", "tri_dpdu", "map_data", "map_info", "map_to_uv", "map_scale",
+              "tri_emit_tex", "point_tex", "proj_tan")
 
 
 @dataclass
@@ -69,7 +70,7 @@ class Scene:
     v2: np.ndarray
     tri_material: np.ndarray  # int32 (N,)
     tri_shape: np.ndarray     # int32 (N,)
-    tri_emission: np.ndarray  # float32 (N,3) area-light radiance (0 where not emitting)
+    tri_emission: np.ndarray  # float32 (N,3) area-light radiance (0 where not emitting; textured: its mean)
     materials: Materials
     point_pos: np.ndarray     # float32 (P,3)
     point_intensity: np.ndarray  # float32 (P,3) radiant intensity (W/sr)
@@ -114,6 +115,13 @@ class Scene:
     #                                         1 bumpmap), flip_invalid_normals, use_shadowing_function
     map_to_uv: np.ndarray | None = None     # float32 (M,2,3) rows 0 and 1 of its bitmap's to_uv
     map_scale: np.ndarray | None = None     # float32 (M,) a bump map's scale (1 for normal maps)
+    # Textured emitters (engine/scene/emission_texture.py); None: none. An area light's radiance
+    # texture per triangle (tri_emission then holds its mean over the triangle); projectors among
+    # the point lights (Mitsuba's `projector`: point_intensity pi scale, its frame in spot_frame):
+    # the irradiance texture and the frustum's tan(half angle) in x and y.
+    tri_emit_tex: np.ndarray | None = None  # int32 (N,) texture index, -1: constant radiance
+    point_tex: np.ndarray | None = None     # int32 (P,) texture index, -1: a point or spot light
+    proj_tan: np.ndarray | None = None      # float32 (P,2)
 
     @property
     def num_triangles(self) -> int:

@@ -230,15 +230,19 @@ def fit_bitmap(texels: np.ndarray, to_uv: np.ndarray, uv: np.ndarray, want: np.n
     return wrap, filt
 
 
-def convert_bitmap(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarray, int, int, np.ndarray]:
+def convert_bitmap(mi, bsdf, params, prefix: str, where: str, slot: str = "reflectance", evaluate=None,
+                   owner: str = "BSDF") -> tuple[np.ndarray, int, int, np.ndarray]:
     """A diffuse BSDF's bitmap reflectance -> (texels (H,W,3) float32 linear, wrap, filter,
-    to_uv (3,3)), checked against Mitsuba's own evaluation."""
-    texels = bitmap_texels(np.array(params[prefix + "reflectance.data"]), "raw = 1" in str(bsdf))
+    to_uv (3,3)), checked against Mitsuba's own evaluation. (Another plugin's texture: its
+    parameter `slot`, `evaluate(uv (N,2))` Mitsuba's values there, `owner` its kind in messages;
+    engine/scene/emission_texture.py's emitters.)"""
+    texels = bitmap_texels(np.array(params[prefix + slot + ".data"]), "raw = 1" in str(bsdf))
     h, w = texels.shape[:2]
-    to_uv = np.array(mi.ScalarTransform3f(params[prefix + "reflectance.to_uv"]).matrix, np.float64)
+    to_uv = np.array(mi.ScalarTransform3f(params[prefix + slot + ".to_uv"]).matrix, np.float64)
     # Probe Mitsuba at points in and around the image (in the mesh's uv space).
     uv = bitmap_probe_uvs(w, h, to_uv)
-    wrap, filt = fit_bitmap(texels, to_uv, uv, mitsuba_reflectance(mi, bsdf, uv), f"texture of BSDF {where}")
+    want = mitsuba_reflectance(mi, bsdf, uv) if evaluate is None else evaluate(uv)
+    wrap, filt = fit_bitmap(texels, to_uv, uv, want, f"texture of {owner} {where}")
     return texels, wrap, filt, to_uv
 
 
@@ -289,15 +293,17 @@ def _constant_rgb(params, key: str):
     return np.broadcast_to(v, (3,)) if v.size == 1 else v[:3]
 
 
-def convert_checkerboard(mi, bsdf, params, prefix: str, where: str) -> tuple[np.ndarray, int, int, np.ndarray]:
+def convert_checkerboard(mi, bsdf, params, prefix: str, where: str, slot: str = "reflectance", evaluate=None,
+                         owner: str = "BSDF") -> tuple[np.ndarray, int, int, np.ndarray]:
     """A diffuse BSDF's checkerboard reflectance -> (texels (1,2,3) float32: color0, color1;
-    wrap 0; CHECKERBOARD; to_uv (3,3)), checked against Mitsuba's own evaluation."""
-    base = prefix + "reflectance."
+    wrap 0; CHECKERBOARD; to_uv (3,3)), checked against Mitsuba's own evaluation (slot,
+    evaluate, owner: as convert_bitmap's)."""
+    base = prefix + slot + "."
     cols = []
     for c in ("color0", "color1"):
         if base + c + ".value" not in params:
             raise SceneError(f"unsupported plugin: texture {_texture_name(mi, bsdf, base + c)} as {c} of the "
-                             f"checkerboard reflectance of BSDF {where}; only constant colours are supported there")
+                             f"checkerboard {slot} of {owner} {where}; only constant colours are supported there")
         cols.append(_constant_rgb(params, base + c + ".value"))
     to_uv = np.array(mi.ScalarTransform3f(params[base + "to_uv"]).matrix, np.float64)
     texels = np.stack(cols)[None].astype(np.float32)
@@ -307,36 +313,38 @@ def convert_checkerboard(mi, bsdf, params, prefix: str, where: str) -> tuple[np.
     try:
         inv = np.linalg.inv(to_uv)
     except np.linalg.LinAlgError:
-        raise SceneError(f"texture of BSDF {where}: the checkerboard's to_uv is singular") from None
+        raise SceneError(f"texture of {owner} {where}: the checkerboard's to_uv is singular") from None
     uv = q @ inv[:2, :2].T + inv[:2, 2]
-    want = mitsuba_reflectance(mi, bsdf, uv)
+    want = mitsuba_reflectance(mi, bsdf, uv) if evaluate is None else evaluate(uv)
     err = float(np.abs(lookup(texels, uv, 0, CHECKERBOARD, to_uv) - want).max())
     if err > 1e-5 * max(1.0, float(np.abs(want).max())):
-        raise SceneError(f"texture of BSDF {where}: could not reproduce Mitsuba's checkerboard lookup "
+        raise SceneError(f"texture of {owner} {where}: could not reproduce Mitsuba's checkerboard lookup "
                          f"(off by {err:.3g})")
     return texels, 0, CHECKERBOARD, to_uv
 
 
-def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attributes: bool = False):
+def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attributes: bool = False,
+                            slot: str = "reflectance", evaluate=None, owner: str = "BSDF"):
     """A diffuse BSDF's reflectance: None where it is a constant (read as such by the caller),
     the texture tuple (texels (H,W,3), wrap, filter, to_uv (3,3)) of a bitmap or checkerboard,
     with `attributes` (a converter that calls attribute_texture per shape and packs with
     pack_textures and volume_texture.pack_volumes) a MeshAttributeTexture for a mesh_attribute and a
-    VolumeTexture for a volume texture, or SceneError naming any other texture."""
-    base = prefix + "reflectance"
+    VolumeTexture for a volume texture, or SceneError naming any other texture. (slot, evaluate,
+    owner: another plugin's texture, as convert_bitmap's.)"""
+    base = prefix + slot
     if base + ".value" in params or not any(k.startswith(base + ".") for k in params.keys()):
         return None
     if base + ".data" in params:
-        return convert_bitmap(mi, bsdf, params, prefix, where)
+        return convert_bitmap(mi, bsdf, params, prefix, where, slot, evaluate, owner)
     name = _texture_name(mi, bsdf, base)
     if name.startswith("Checkerboard") and base + ".to_uv" in params:
-        return convert_checkerboard(mi, bsdf, params, prefix, where)
+        return convert_checkerboard(mi, bsdf, params, prefix, where, slot, evaluate, owner)
     if attributes and name.startswith("MeshAttribute"):
         return convert_mesh_attribute(mi, bsdf, params, prefix, where)
     if attributes and name.startswith("VolumeAdapter"):
         return convert_volume(mi, bsdf, params, prefix, f"texture {name} as the reflectance of BSDF {where}",
                               _child(mi, _texture_object(mi, bsdf, base), "volume"))
-    raise SceneError(f"unsupported plugin: texture {name} as the reflectance of BSDF {where}; "
+    raise SceneError(f"unsupported plugin: texture {name} as the {slot} of {owner} {where}; "
                      f"supported there: constant colours, bitmap, checkerboard (of constant colours)"
                      + (", mesh_attribute, volume (of a gridvolume)" if attributes else ""))
 

@@ -20,8 +20,10 @@ camera subpaths, the light vertices indexed for merging by --photon-index):
 pixel and pass, `radius` the first merging radius (shrinking with alpha from pass to pass, as
 progressive photon mapping's), `max_depth` and `rr_depth` as for the photon estimators.
 `heuristic`: the MIS heuristic, power (beta 2, Georgiev et al.'s) or balance (SmallVCM's).
-They render in the uber layout (the walks inside the path kernels), from point, area and
-constant-environment lights, through a pinhole camera; anything else is refused.
+They render in every kernel layout of the traversal strategy (uber: the walks inside the path
+kernels; split, multipass, wavefront: the subpaths cut at every ray, engine/photon/vcm/wavefront.py),
+from point, area and constant-environment lights, through a pinhole camera; anything else is
+refused (a layout the strategy does not run in by the pass runner, which knows the strategy).
 """
 from __future__ import annotations
 
@@ -54,8 +56,6 @@ class Bidirectional(Estimator):
         if pm.progressive:
             raise PhotonbenchError(f"photon mapping: {cls.name} shrinks its merging radius itself (alpha); "
                                    f"--progressive is for the photon-map estimators")
-        if pm.layout != "uber":
-            raise PhotonbenchError(f"photon mapping: {cls.name} runs in the uber layout only (got {pm.layout})")
 
     @classmethod
     def pass_radii(cls, pm, r0: float) -> list[float]:

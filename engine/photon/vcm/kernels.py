@@ -7,7 +7,9 @@ connects it to the camera (splatted with atomics); `compact_vertices` packs the 
 for the index that merging queries (merge_index.py); `camera_paths` traces the camera subpaths (spp per
 pixel) and at every vertex adds the emission it finds, next-event estimation, connections to
 each vertex of its light subpath (camera path c pairs with light path c mod N_L) and merges
-with every light vertex within the radius.
+with every light vertex within the radius. The two path kernels are made of the blocks of
+`path_funcs` (a vertex's arrival, its connections, merges and scatter), which the other kernel
+layouts' path kernels share (engine/photon/vcm/wavefront.py).
 
 The MIS quantities are the recursive dVCM, dVC, dVM of the technical report ("Implementing
 vertex connection and merging", 2012, eqs. 31-38) with SmallVCM's structure: `mis(x)` is the
@@ -25,6 +27,7 @@ subpaths carry Veach's adjoint correction and Mitsuba's leak test, as the photon
 """
 from __future__ import annotations
 
+import collections
 import functools
 
 import warp as wp
@@ -261,15 +264,328 @@ def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
     return wp.vec2(0.5 * (1.0 - q[0] / (q[2] * cam.tan_x)), 0.5 * (1.0 - q[1] / (q[2] * cam.tan_y)))
 
 
+@wp.struct
+class PathVertex:
+    """A subpath's vertex on a surface as its blocks below see it: position, triangle, BSDF frame
+    (geometric and shading normals, tangents, z sign), material, kind, Lambertian albedo and the
+    direction back along the subpath in the local frame."""
+    p: wp.vec3
+    prim: int
+    ng: wp.vec3
+    n: wp.vec3
+    fs: wp.vec3
+    ft: wp.vec3
+    zs: float
+    mat: int
+    kind: int
+    alb: wp.vec3
+    wi: wp.vec3
+
+
+@wp.func
+def light_start(L: VcmLights, accel: KdAccel, i: int, seed: int, seq_first: wp.uint32, seq_seed: int,
+                coherent: int, cone: float, hit_weight: float, power: int):
+    """Light subpath i's start, its light and direction sampled as the photons' (coherent groups or
+    independent): (ok (0: nothing emitted), rng after its draws, origin, direction, throughput,
+    MIS quantities, finite)."""
+    rng = wp.rand_init(seed, i)
+    offset = wp.vec2(0.0)
+    if coherent != 0:
+        offset = wp.vec2(wp.randf(rng), wp.randf(rng))
+    es = emission_sample(i, seq_first, seq_seed, coherent, cone, offset)
+    o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, es[0], es[1], es[2],
+                                                                            wp.randf(rng), wp.randf(rng))
+    if emission_pdf > 0.0 and max3(energy) > 0.0:
+        return 1, rng, o, d, energy / emission_pdf, mis_emit(direct_pdf, emission_pdf, cos_light, finite, delta,
+                                                             hit_weight, power), finite
+    return 0, rng, o, d, wp.vec3(0.0), wp.vec3(0.0), finite
+
+
+@wp.func
+def keep_vertex(lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
+                lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32), lv_len: wp.array(dtype=wp.int32),
+                j: int, v: PathVertex, d: wp.vec3, thr: wp.vec3, m: wp.vec3, length: int):
+    """A light vertex to slot j (d: the segment's direction that reached it)."""
+    lv_pos[j] = v.p
+    lv_thr[j] = thr
+    lv_wi[j] = -d
+    lv_mis[j] = m
+    lv_prim[j] = v.prim
+    lv_len[j] = length
+
+
+@wp.func
+def camera_start(cam: CameraParams, a_pix: float, n_light: float, spp: int, c: int, seed: int, pass_k: int,
+                 seq_seed: int, power: int):
+    """Camera subpath c's first ray (its pixel c / spp in tile order, jittered as the photon mapper's
+    eye samples): (ok (0: a tile's pixel off the film), rng, origin, direction, MIS quantities)."""
+    xy = tile_pixel(c / spp, cam.width)
+    if xy[0] >= cam.width or xy[1] >= cam.height:
+        return 0, wp.uint32(0), wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0)
+    rng = wp.rand_init(seed, c)
+    jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
+    sx = (float(xy[0]) + jit[0]) / float(cam.width)
+    sy = (float(xy[1]) + jit[1]) / float(cam.height)
+    o, d = camera_ray(cam, sx, sy, wp.vec2(0.5, 0.5))
+    cos_cam = wp.dot(d, cam.axis)
+    camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
+    return 1, rng, o, d, mis_camera_start(n_light, spp, camera_pdf, power)
+
+
+@wp.func
+def light_partner(c: int, num_light: int) -> int:
+    """Camera subpath c's light subpath: a warp's 32 camera subpaths (neighbouring pixels) pair
+    with 32 different coherent groups, so that a group's likeness is not a pixel tile's."""
+    groups = wp.max(num_light // GROUP, 1)
+    return ((c % GROUP) * groups + (c // GROUP) % groups) % num_light
+
+
+@wp.func
+def emission_term(thr: wp.vec3, le: wp.vec3, m: wp.vec3, direct_pdf: float, emission_pdf: float, length: int,
+                  use_vc: int, power: int) -> wp.vec3:
+    """A camera subpath finding emission le at its length-th vertex (the first: unweighted)."""
+    w = float(1.0)
+    if length > 1:
+        w = weight_hit(m, direct_pdf, emission_pdf, use_vc, power)
+    return wp.cw_mul(thr, le) * w
+
+
+PathFuncs = collections.namedtuple("PathFuncs", "is_delta light_vertex to_camera light_scatter camera_vertex nee "
+                                                "connection merge_term camera_scatter")
+
+
+@functools.cache
+def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
+    """The blocks of the subpath kernels for the scene's BSDF kinds and the merging index: the uber
+    kernels (vcm_kernels) and the other layouts' (engine/photon/vcm/wavefront.py) are made of them.
+    Each takes its random numbers from rng in the uber kernels' order and hands rng back; the
+    blocks that cast a shadow ray return it with what it brings unoccluded instead of tracing it."""
+    surface_at, vertex_eval, vertex_sample, vertex_scatter, merge_visit = vertex_funcs(kinds)
+    kd_cells_for_each, hashgrid_for_each = for_each_funcs(merge_visit)
+    use_cells = merge == "kd-cells"
+
+    @wp.func
+    def frame_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
+        """(valid, the vertex) where ray direction d reaches point p of triangle prim."""
+        ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
+        v = PathVertex()
+        v.p = p
+        v.prim = prim
+        v.ng = ng
+        v.n = n
+        v.fs = fs
+        v.ft = ft
+        v.zs = zs
+        v.mat = mat
+        v.kind = kind
+        v.alb = alb
+        v.wi = to_local(-d, fs, ft, n, zs)
+        return valid, v
+
+    @wp.func
+    def light_vertex(accel: KdAccel, sf: Surfaces, prim: int, o: wp.vec3, d: wp.vec3, t: float, length: int,
+                     finite: int, m: wp.vec3, thr: wp.vec3, power: int):
+        """A light subpath's segment o + t d ending on triangle prim: (ok (0: the subpath ends), the
+        vertex, its MIS quantities and throughput). With shading normals, Mitsuba's ptracer: no
+        leaks, and the arrival half of the adjoint BSDF."""
+        valid, v = frame_at(accel, sf, prim, o + d * t, d)
+        cos_in = wp.abs(v.wi[2])
+        if valid == 0 or cos_in <= 0.0:
+            return 0, v, m, thr
+        dist2 = float(1.0)
+        if length > 1 or finite != 0:
+            dist2 = t * t
+        m_in = mis_arrive(m, dist2, cos_in, power)
+        thr_in = thr
+        if sf.nrm.has != 0:
+            cg = wp.dot(v.ng, d)
+            cs = wp.dot(v.n, d)
+            if cg * cs <= 0.0:
+                return 0, v, m_in, thr
+            thr_in = thr * (cs / cg)
+        return 1, v, m_in, thr_in
+
+    @wp.func
+    def to_camera(sf: Surfaces, cam: CameraParams, cam_inv: wp.mat33, a_pix: float, n_light: float, spp: int,
+                  lt_only: int, vm_weight: float, power: int, v: PathVertex, m: wp.vec3, thr: wp.vec3):
+        """Light tracing: light vertex v seen by the camera (a path of one segment more): (ok, the
+        shadow ray's origin, direction and t_max, what it splats unoccluded, the pixel)."""
+        none = wp.vec3(0.0)
+        sxy = raster(cam, cam_inv, v.p)
+        if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:
+            to_cam = cam.origin - v.p
+            dist2 = wp.dot(to_cam, to_cam)
+            dist = wp.sqrt(dist2)
+            dc = to_cam / dist
+            wo_l = to_local(dc, v.fs, v.ft, v.n, v.zs)
+            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 1)
+            fcos = fcos * adjoint_factor(sf, v.ng, v.n, dc)
+            cos_cam = -wp.dot(dc, cam.axis)
+            if max3(fcos) > 0.0 and cos_cam > 0.0:
+                to_solid = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)  # film area -> solid angle
+                w = float(1.0)
+                if lt_only == 0:
+                    camera_ratio = to_solid * wp.abs(wo_l[2]) / dist2 * float(spp) / n_light
+                    w = weight_camera(m, camera_ratio, pdf_rev, vm_weight, power)
+                c = wp.cw_mul(thr, fcos) * (w * to_solid / (dist2 * n_light))
+                px = wp.min(int(sxy[0] * float(cam.width)), cam.width - 1)
+                py = wp.min(int(sxy[1] * float(cam.height)), cam.height - 1)
+                return 1, offset_origin(v.p, v.ng, dc, sf.eps), dc, dist * (1.0 - 1.0e-4), c, py * cam.width + px
+        return 0, none, none, float(0.0), none, int(0)
+
+    @wp.func
+    def light_scatter(sf: Surfaces, v: PathVertex, thr: wp.vec3, m: wp.vec3, length: int, rr_depth: int,
+                      rng: wp.uint32, use_vc: int, vm_weight: float, vc_weight: float, power: int):
+        """A light subpath scattering at v (importance mode, the adjoint BSDF's departure half, Russian
+        roulette): (ok (0: it ends), rng, throughput, MIS quantities, next origin and direction)."""
+        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+        if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+            return 0, rng, thr, m, v.p, v.p
+        wo = to_world(bs.wo, v.fs, v.ft, v.n, v.zs)
+        adj = adjoint_factor(sf, v.ng, v.n, wo)
+        if adj == 0.0:
+            return 0, rng, thr, m, v.p, v.p
+        keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
+        if keep == 0.0:
+            return 0, rng, thr, m, v.p, v.p
+        return (1, rng, wp.cw_mul(thr, bs.weight) * (adj / keep),
+                vertex_scatter(sf, v.mat, v.kind, v.alb, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 1),
+                offset_origin(v.p, v.ng, wo, sf.eps), wo)
+
+    @wp.func
+    def camera_vertex(accel: KdAccel, sf: Surfaces, prim: int, o: wp.vec3, d: wp.vec3, t: float, m: wp.vec3,
+                      power: int):
+        """A camera subpath's segment o + t d ending on triangle prim: (ok (0: grazing, it ends),
+        valid (0: a one-sided BSDF seen from the back: black), the vertex, its MIS quantities)."""
+        valid, v = frame_at(accel, sf, prim, o + d * t, d)
+        cos_in = wp.abs(v.wi[2])
+        if cos_in <= 0.0:
+            return 0, valid, v, m
+        return 1, valid, v, mis_arrive(m, t * t, cos_in, power)
+
+    @wp.func
+    def nee(L: VcmLights, accel: KdAccel, sf: Surfaces, v: PathVertex, m: wp.vec3, thr: wp.vec3, rng: wp.uint32,
+            vm_weight: float, power: int):
+        """Next-event estimation at camera vertex v, a vertex on a light (technique s = 1): (ok, rng,
+        the shadow ray's origin, direction and t_max, what it brings unoccluded)."""
+        none = wp.vec3(0.0)
+        wl, dist, lr, l_direct, l_emission, cos_l, l_delta, pick = illuminate(
+            L, accel, v.p, wp.randf(rng), wp.randf(rng), wp.randf(rng))
+        if l_direct > 0.0 and max3(lr) > 0.0:
+            wo_l = to_local(wl, v.fs, v.ft, v.n, v.zs)
+            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 0)
+            if max3(fcos) > 0.0:
+                if l_delta != 0:
+                    pdf_dir = 0.0
+                w = weight_nee(m, pdf_dir, pdf_rev, pick * l_direct,
+                               l_emission * wp.abs(wo_l[2]) / (l_direct * cos_l), vm_weight, power)
+                tmax = dist * (1.0 - 1.0e-4)
+                if dist > 1.0e37:
+                    tmax = 3.0e38
+                return (1, rng, offset_origin(v.p, v.ng, wl, sf.eps), wl, tmax,
+                        wp.cw_mul(thr, wp.cw_mul(fcos, lr)) * (w / (pick * l_direct)))
+        return 0, rng, none, none, float(0.0), none
+
+    @wp.func
+    def connection(accel: KdAccel, sf: Surfaces, v: PathVertex, m: wp.vec3, thr: wp.vec3, j: int,
+                   lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3),
+                   lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32), vm_weight: float, power: int):
+        """Camera vertex v connected to light vertex j (s >= 2): (ok, the shadow ray's origin,
+        direction and t_max, what it brings unoccluded)."""
+        none = wp.vec3(0.0)
+        q = lv_pos[j]
+        dv = q - v.p
+        dist2 = wp.dot(dv, dv)
+        if dist2 <= 0.0:
+            return 0, none, none, float(0.0), none
+        dist = wp.sqrt(dist2)
+        dv = dv / dist
+        wo_l = to_local(dv, v.fs, v.ft, v.n, v.zs)
+        fc, pc_dir, pc_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 0)
+        if max3(fc) <= 0.0:
+            return 0, none, none, float(0.0), none
+        lwi = lv_wi[j]
+        lprim = lv_prim[j]
+        lng, ln, lfs, lft, lzs, lmat, lkind, lalb, lvalid = surface_at(accel, sf, lprim, q, -lwi)
+        lwi_l = to_local(lwi, lfs, lft, ln, lzs)
+        lwo_l = to_local(-dv, lfs, lft, ln, lzs)
+        fl, pl_dir, pl_rev = vertex_eval(sf, lmat, lkind, lalb, lwi_l, lwo_l, 1)
+        fl = fl * adjoint_factor(sf, lng, ln, -dv)
+        if max3(fl) <= 0.0:
+            return 0, none, none, float(0.0), none
+        lm = lv_mis[j]
+        cam_pdf_a = pc_dir * wp.abs(lwo_l[2]) / dist2
+        light_pdf_a = pl_dir * wp.abs(wo_l[2]) / dist2
+        w = weight_connect(lm, m, cam_pdf_a, light_pdf_a, pl_rev, pc_rev, vm_weight, power)
+        return (1, offset_origin(v.p, v.ng, dv, sf.eps), dv, dist * (1.0 - 1.0e-4),
+                wp.cw_mul(thr, wp.cw_mul(wp.cw_mul(fc, fl), lv_thr[j])) * (w / dist2))
+
+    @wp.func
+    def merge_term(sf: Surfaces, v: PathVertex, m: wp.vec3, thr: wp.vec3, length: int, max_len: int,
+                   vc_weight: float, power: int, vm_norm: float, radius: float, cells: KdCells, grid: wp.uint64,
+                   merge_slot: wp.array(dtype=wp.int32), lv_pos: wp.array(dtype=wp.vec3),
+                   lv_thr: wp.array(dtype=wp.vec3), lv_wi: wp.array(dtype=wp.vec3), lv_mis: wp.array(dtype=wp.vec3),
+                   lv_len: wp.array(dtype=wp.int32)) -> wp.vec3:
+        """Camera vertex v merged with the light vertices of every subpath within the radius."""
+        mc = MergeCtx()
+        mc.sf = sf
+        mc.p = v.p
+        mc.fs = v.fs
+        mc.ft = v.ft
+        mc.n = v.n
+        mc.zs = v.zs
+        mc.mat = v.mat
+        mc.kind = v.kind
+        mc.alb = v.alb
+        mc.wi = v.wi
+        mc.m = m
+        mc.r2 = radius * radius
+        mc.length = length
+        mc.max_len = max_len
+        mc.vc_weight = vc_weight
+        mc.power = power
+        mc.lv_pos = lv_pos
+        mc.lv_thr = lv_thr
+        mc.lv_wi = lv_wi
+        mc.lv_mis = lv_mis
+        mc.lv_len = lv_len
+        acc = wp.vec3(0.0)
+        if wp.static(use_cells):
+            acc = kd_cells_for_each(cells, merge_slot, v.p, radius, mc)
+        else:
+            acc = hashgrid_for_each(grid, merge_slot, v.p, radius, mc)
+        return wp.cw_mul(thr, acc) * vm_norm
+
+    @wp.func
+    def camera_scatter(sf: Surfaces, v: PathVertex, thr: wp.vec3, m: wp.vec3, length: int, rr_depth: int,
+                       rng: wp.uint32, use_vc: int, vm_weight: float, vc_weight: float, power: int):
+        """A camera subpath scattering at v (radiance mode, Russian roulette): (ok (0: it ends), rng,
+        throughput, MIS quantities, next origin and direction)."""
+        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+        if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+            return 0, rng, thr, m, v.p, v.p
+        keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
+        if keep == 0.0:
+            return 0, rng, thr, m, v.p, v.p
+        thr_out = wp.cw_mul(thr, bs.weight) / keep
+        wo = to_world(bs.wo, v.fs, v.ft, v.n, v.zs)
+        return (1, rng, thr_out,
+                vertex_scatter(sf, v.mat, v.kind, v.alb, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 0),
+                offset_origin(v.p, v.ng, wo, sf.eps), wo)
+
+    return PathFuncs(dispatch(kinds).is_delta, light_vertex, to_camera, light_scatter, camera_vertex, nee, connection,
+                     merge_term, camera_scatter)
+
+
 @functools.cache
 def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
     """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks, the scene's
     BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds) and the merging index
     (engine/photon/vcm/merge_index.py: kd-cells or hashgrid)."""
-    surface_at, vertex_eval, vertex_sample, vertex_scatter, merge_visit = vertex_funcs(kinds)
-    kd_cells_for_each, hashgrid_for_each = for_each_funcs(merge_visit)
-    use_cells = merge == "kd-cells"
-    is_delta = dispatch(kinds).is_delta
+    F = path_funcs(kinds, merge)
+    is_delta, light_vertex, to_camera, light_scatter = F.is_delta, F.light_vertex, F.to_camera, F.light_scatter
+    camera_vertex, nee, connection, merge_term, camera_scatter = (F.camera_vertex, F.nee, F.connection,
+                                                                  F.merge_term, F.camera_scatter)
 
     @wp.kernel(module="unique")
     def light_paths(accel: KdAccel, sf: Surfaces, L: VcmLights, cam: CameraParams, cam_inv: wp.mat33, a_pix: float,
@@ -282,94 +598,38 @@ def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
                     lv_mis: wp.array(dtype=wp.vec3), lv_prim: wp.array(dtype=wp.int32),
                     lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        rng = wp.rand_init(seed, i)
-        # the light and the direction's sample as the photons' (coherent groups or independent)
-        offset = wp.vec2(0.0)
-        if coherent != 0:
-            offset = wp.vec2(wp.randf(rng), wp.randf(rng))
-        es = emission_sample(i, seq_first, seq_seed, coherent, cone, offset)
-        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, es[0], es[1], es[2],
-                                                                                wp.randf(rng), wp.randf(rng))
+        ok, rng, o, d, thr, m, finite = light_start(L, accel, i, seed, seq_first, seq_seed, coherent, cone,
+                                                    hit_weight, power)
         count = int(0)
         rays = int(0)
-        if emission_pdf > 0.0 and max3(energy) > 0.0:
-            thr = energy / emission_pdf
-            m = mis_emit(direct_pdf, emission_pdf, cos_light, finite, delta, hit_weight, power)
+        if ok != 0:
             for length in range(1, max_len):
                 t, prim = closest(accel, side, i, o, d, 0.0, 3.0e38)
                 rays += 1
                 if prim < 0:
                     break
-                p = o + d * t
-                ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
-                if valid == 0:
+                alive, v, m, thr = light_vertex(accel, sf, prim, o, d, t, length, finite, m, thr, power)
+                if alive == 0:
                     break
-                wi_l = to_local(-d, fs, ft, n, zs)
-                cos_in = wp.abs(wi_l[2])
-                if cos_in <= 0.0:
-                    break
-                dist2 = float(1.0)
-                if length > 1 or finite != 0:
-                    dist2 = t * t
-                m = mis_arrive(m, dist2, cos_in, power)
-                if sf.nrm.has != 0:  # Mitsuba's ptracer: no leaks; the arrival half of the adjoint BSDF
-                    cg = wp.dot(ng, d)
-                    cs = wp.dot(n, d)
-                    if cg * cs <= 0.0:
-                        break
-                    thr = thr * (cs / cg)
-                if not is_delta(sf.bsdf, mat):
+                if not is_delta(sf.bsdf, v.mat):
                     if store != 0 and count < slots:
-                        j = i * slots + count
-                        lv_pos[j] = p
-                        lv_thr[j] = thr
-                        lv_wi[j] = -d
-                        lv_mis[j] = m
-                        lv_prim[j] = prim
-                        lv_len[j] = length
+                        keep_vertex(lv_pos, lv_thr, lv_wi, lv_mis, lv_prim, lv_len, i * slots + count, v, d, thr, m,
+                                    length)
                         count += 1
                     if connect != 0:
-                        # light tracing: the vertex seen by the camera (a path of length + 1 segments)
-                        sxy = raster(cam, cam_inv, p)
-                        if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:
-                            to_cam = cam.origin - p
-                            dist2 = wp.dot(to_cam, to_cam)
-                            dist = wp.sqrt(dist2)
-                            dc = to_cam / dist
-                            wo_l = to_local(dc, fs, ft, n, zs)
-                            fcos, pdf_dir, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 1)
-                            fcos = fcos * adjoint_factor(sf, ng, n, dc)
-                            cos_cam = -wp.dot(dc, cam.axis)
-                            if max3(fcos) > 0.0 and cos_cam > 0.0:
-                                to_solid = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)  # film area -> solid angle
-                                w = float(1.0)
-                                if lt_only == 0:
-                                    camera_ratio = to_solid * wp.abs(wo_l[2]) / dist2 * float(spp) / n_light
-                                    w = weight_camera(m, camera_ratio, pdf_rev, vm_weight, power)
-                                c = wp.cw_mul(thr, fcos) * (w * to_solid / (dist2 * n_light))
-                                ts, ps = any_hit(accel, side, i, offset_origin(p, ng, dc, sf.eps), dc, 0.0,
-                                                 dist * (1.0 - 1.0e-4))
-                                rays += 1
-                                if ps < 0:
-                                    px = wp.min(int(sxy[0] * float(cam.width)), cam.width - 1)
-                                    py = wp.min(int(sxy[1] * float(cam.height)), cam.height - 1)
-                                    wp.atomic_add(splat, py * cam.width + px, c)
+                        seen, so, sd, st, c, pixel = to_camera(sf, cam, cam_inv, a_pix, n_light, spp, lt_only,
+                                                               vm_weight, power, v, m, thr)
+                        if seen != 0:
+                            ts, ps = any_hit(accel, side, i, so, sd, 0.0, st)
+                            rays += 1
+                            if ps < 0:
+                                wp.atomic_add(splat, pixel, c)
                 if length + 2 > max_len:
                     break
-                bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
-                if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+                alive, rng, thr, m, o, d = light_scatter(sf, v, thr, m, length, rr_depth, rng, use_vc, vm_weight,
+                                                         vc_weight, power)
+                if alive == 0:
                     break
-                wo = to_world(bs.wo, fs, ft, n, zs)
-                adj = adjoint_factor(sf, ng, n, wo)
-                if adj == 0.0:
-                    break
-                keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
-                if keep == 0.0:
-                    break
-                thr = wp.cw_mul(thr, bs.weight) * (adj / keep)
-                m = vertex_scatter(sf, mat, kind, alb, wi_l, bs, m, use_vc, vm_weight, vc_weight, power, 1)
-                o = offset_origin(p, ng, wo, sf.eps)
-                d = wo
         lv_count[i] = count
         wp.atomic_add(side.rays, 0, wp.int64(rays))
 
@@ -384,25 +644,13 @@ def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
                      lv_len: wp.array(dtype=wp.int32), lv_count: wp.array(dtype=wp.int32),
                      out: wp.array(dtype=wp.vec3)):
         c = wp.tid()
-        xy = tile_pixel(c / spp, cam.width)
         out[c] = wp.vec3(0.0)
-        if xy[0] >= cam.width or xy[1] >= cam.height:
+        ok, rng, o, d, m = camera_start(cam, a_pix, n_light, spp, c, seed, pass_k, seq_seed, power)
+        if ok == 0:
             return
-        rng = wp.rand_init(seed, c)
-        jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
-        sx = (float(xy[0]) + jit[0]) / float(cam.width)
-        sy = (float(xy[1]) + jit[1]) / float(cam.height)
-        o, d = camera_ray(cam, sx, sy, wp.vec2(0.5, 0.5))
-        cos_cam = wp.dot(d, cam.axis)
-        camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
         thr = wp.vec3(1.0)
-        m = mis_camera_start(n_light, spp, camera_pdf, power)
         color = wp.vec3(0.0)
-        # its light subpath: a warp's 32 camera subpaths (neighbouring pixels) pair with 32
-        # different coherent groups, so that a group's likeness is not a pixel tile's
-        groups = wp.max(num_light // GROUP, 1)
-        lp = ((c % GROUP) * groups + (c // GROUP) % groups) % num_light
-        r2 = radius * radius
+        lp = light_partner(c, num_light)
         rays = int(0)
         for length in range(1, max_len + 1):
             t, prim = closest(accel, side, c, o, d, 0.0, 3.0e38)
@@ -410,121 +658,43 @@ def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
             if prim < 0:
                 le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, o, d)
                 if max3(le) > 0.0:
-                    w = float(1.0)
-                    if length > 1:
-                        w = weight_hit(m, direct_pdf, emission_pdf, use_vc, power)
-                    color += wp.cw_mul(thr, le) * w
+                    color += emission_term(thr, le, m, direct_pdf, emission_pdf, length, use_vc, power)
                 break
-            p = o + d * t
-            ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
-            wi_l = to_local(-d, fs, ft, n, zs)
-            cos_in = wp.abs(wi_l[2])
-            if cos_in <= 0.0:
+            alive, valid, v, m = camera_vertex(accel, sf, prim, o, d, t, m, power)
+            if alive == 0:
                 break
-            m = mis_arrive(m, t * t, cos_in, power)
-            le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, p, d)
+            le, direct_pdf, emission_pdf = radiance_hit(L, accel, prim, v.p, d)
             if max3(le) > 0.0:
-                w = float(1.0)
-                if length > 1:
-                    w = weight_hit(m, direct_pdf, emission_pdf, use_vc, power)
-                color += wp.cw_mul(thr, le) * w
+                color += emission_term(thr, le, m, direct_pdf, emission_pdf, length, use_vc, power)
             if lt_only != 0 or length >= max_len or valid == 0:
                 break
-            if not is_delta(sf.bsdf, mat):
+            if not is_delta(sf.bsdf, v.mat):
                 if use_vc != 0:
-                    # next-event estimation: a vertex on a light (technique s = 1)
-                    wl, dist, lr, l_direct, l_emission, cos_l, l_delta, pick = illuminate(
-                        L, accel, p, wp.randf(rng), wp.randf(rng), wp.randf(rng))
-                    if l_direct > 0.0 and max3(lr) > 0.0:
-                        wo_l = to_local(wl, fs, ft, n, zs)
-                        fcos, pdf_dir, pdf_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
-                        if max3(fcos) > 0.0:
-                            if l_delta != 0:
-                                pdf_dir = 0.0
-                            w = weight_nee(m, pdf_dir, pdf_rev, pick * l_direct,
-                                           l_emission * wp.abs(wo_l[2]) / (l_direct * cos_l), vm_weight, power)
-                            tmax = dist * (1.0 - 1.0e-4)
-                            if dist > 1.0e37:
-                                tmax = 3.0e38
-                            ts, ps = any_hit(accel, side, c, offset_origin(p, ng, wl, sf.eps), wl, 0.0, tmax)
-                            rays += 1
-                            if ps < 0:
-                                color += wp.cw_mul(thr, wp.cw_mul(fcos, lr)) * (w / (pick * l_direct))
+                    lit, rng, so, sd, st, cn = nee(L, accel, sf, v, m, thr, rng, vm_weight, power)
+                    if lit != 0:
+                        ts, ps = any_hit(accel, side, c, so, sd, 0.0, st)
+                        rays += 1
+                        if ps < 0:
+                            color += cn
                     # connections to every vertex of the paired light subpath (s >= 2)
                     for k in range(lv_count[lp]):
                         j = lp * slots + k
                         if lv_len[j] + 1 + length > max_len:
                             break
-                        q = lv_pos[j]
-                        dv = q - p
-                        dist2 = wp.dot(dv, dv)
-                        if dist2 <= 0.0:
-                            continue
-                        dist = wp.sqrt(dist2)
-                        dv = dv / dist
-                        wo_l = to_local(dv, fs, ft, n, zs)
-                        fc, pc_dir, pc_rev = vertex_eval(sf, mat, kind, alb, wi_l, wo_l, 0)
-                        if max3(fc) <= 0.0:
-                            continue
-                        lwi = lv_wi[j]
-                        lprim = lv_prim[j]
-                        lng, ln, lfs, lft, lzs, lmat, lkind, lalb, lvalid = surface_at(accel, sf, lprim, q, -lwi)
-                        lwi_l = to_local(lwi, lfs, lft, ln, lzs)
-                        lwo_l = to_local(-dv, lfs, lft, ln, lzs)
-                        fl, pl_dir, pl_rev = vertex_eval(sf, lmat, lkind, lalb, lwi_l, lwo_l, 1)
-                        fl = fl * adjoint_factor(sf, lng, ln, -dv)
-                        if max3(fl) <= 0.0:
-                            continue
-                        lm = lv_mis[j]
-                        cam_pdf_a = pc_dir * wp.abs(lwo_l[2]) / dist2
-                        light_pdf_a = pl_dir * wp.abs(wo_l[2]) / dist2
-                        w = weight_connect(lm, m, cam_pdf_a, light_pdf_a, pl_rev, pc_rev, vm_weight, power)
-                        ts, ps = any_hit(accel, side, c, offset_origin(p, ng, dv, sf.eps), dv, 0.0,
-                                         dist * (1.0 - 1.0e-4))
-                        rays += 1
-                        if ps < 0:
-                            color += wp.cw_mul(thr, wp.cw_mul(wp.cw_mul(fc, fl), lv_thr[j])) * (w / dist2)
+                        linked, so, sd, st, cc = connection(accel, sf, v, m, thr, j, lv_pos, lv_thr, lv_wi, lv_mis,
+                                                            lv_prim, vm_weight, power)
+                        if linked != 0:
+                            ts, ps = any_hit(accel, side, c, so, sd, 0.0, st)
+                            rays += 1
+                            if ps < 0:
+                                color += cc
                 if use_vm != 0:
-                    # merging with the light vertices of every subpath within the radius
-                    mc = MergeCtx()
-                    mc.sf = sf
-                    mc.p = p
-                    mc.fs = fs
-                    mc.ft = ft
-                    mc.n = n
-                    mc.zs = zs
-                    mc.mat = mat
-                    mc.kind = kind
-                    mc.alb = alb
-                    mc.wi = wi_l
-                    mc.m = m
-                    mc.r2 = r2
-                    mc.length = length
-                    mc.max_len = max_len
-                    mc.vc_weight = vc_weight
-                    mc.power = power
-                    mc.lv_pos = lv_pos
-                    mc.lv_thr = lv_thr
-                    mc.lv_wi = lv_wi
-                    mc.lv_mis = lv_mis
-                    mc.lv_len = lv_len
-                    acc = wp.vec3(0.0)
-                    if wp.static(use_cells):
-                        acc = kd_cells_for_each(cells, merge_slot, p, radius, mc)
-                    else:
-                        acc = hashgrid_for_each(grid, merge_slot, p, radius, mc)
-                    color += wp.cw_mul(thr, acc) * vm_norm
-            bs = vertex_sample(sf, mat, kind, alb, wi_l, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
-            if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
+                    color += merge_term(sf, v, m, thr, length, max_len, vc_weight, power, vm_norm, radius, cells,
+                                        grid, merge_slot, lv_pos, lv_thr, lv_wi, lv_mis, lv_len)
+            alive, rng, thr, m, o, d = camera_scatter(sf, v, thr, m, length, rr_depth, rng, use_vc, vm_weight,
+                                                      vc_weight, power)
+            if alive == 0:
                 break
-            keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
-            if keep == 0.0:
-                break
-            thr = wp.cw_mul(thr, bs.weight) / keep
-            wo = to_world(bs.wo, fs, ft, n, zs)
-            m = vertex_scatter(sf, mat, kind, alb, wi_l, bs, m, use_vc, vm_weight, vc_weight, power, 0)
-            o = offset_origin(p, ng, wo, sf.eps)
-            d = wo
         out[c] = color
         wp.atomic_add(side.rays, 0, wp.int64(rays))
 

@@ -13,9 +13,12 @@ probability folded into every density, so each technique's weight sees the same 
 Lights: area-light triangles (Lambertian, front side of the shading normal, as Mitsuba's area
 light), point lights (a Dirac in position and in the direct density) and a constant
 environment (a uniform direction; positions on the disk of the scene's bounding sphere that
-faces it; infinite: its direct density stays per solid angle). Spot, directional and
-environment-map lights are refused by `upload_vcm_lights`, as are the emitters of a scene
-that photonbench cannot express with these three.
+faces it; infinite: its direct density stays per solid angle). An area light's radiance may
+be a texture (engine/scene/emission_texture.py): its choice and its densities stay those of
+its mean's power and its area, the radiance it emits, sees and illuminates with is the
+texture's at the point. Spot, projector, directional and environment-map lights are refused
+by `upload_vcm_lights`, as are the emitters of a scene that photonbench cannot express with
+these three.
 """
 from __future__ import annotations
 
@@ -25,7 +28,9 @@ import warp as wp
 from ...direct import sample_cdf, sample_triangle
 from ...errors import PhotonbenchError
 from ...sampling import cosine_hemisphere, onb_from
+from ...scene.emission_texture import EmitterTextures, emitted_radiance, upload_emitter_textures
 from ...scene.normals import Normals, offset_origin, shading_normal, upload_normals
+from ...scene.textures import Textures, upload_textures
 from ...traversal.common import KdAccel, geometric_normal
 from ..bsdf import uniform_sphere
 from ..emission import ENV_CODE, env_sphere, light_powers
@@ -49,10 +54,16 @@ class VcmLights:
     env_radius: float
     nrm: Normals                           # area lights emit about the shading normal
     eps: float
+    tex: Textures                          # textured radiance (engine/scene/emission_texture.py)
+    et: EmitterTextures
 
 
 def check_vcm_lights(scene, estimator: str):
     """One-line refusals of the lights the bidirectional estimators do not sample yet."""
+    pt = getattr(scene, "point_tex", None)
+    if pt is not None and (pt >= 0).any():
+        raise PhotonbenchError(f"{estimator}: projector lights are not supported by the bidirectional estimators "
+                               f"(point, area and constant environment lights are)")
     if getattr(scene, "spot_cone", None) is not None:
         raise PhotonbenchError(f"{estimator}: spot lights are not supported by the bidirectional estimators "
                                f"(point, area and constant environment lights are)")
@@ -99,6 +110,8 @@ def upload_vcm_lights(scene, device, eps: float, estimator: str = "vcm") -> VcmL
     L.env_radius = float(r)
     L.nrm = upload_normals(scene, device)
     L.eps = float(eps)
+    L.tex = upload_textures(scene, device)
+    L.et = upload_emitter_textures(scene, device)
     return L
 
 
@@ -157,7 +170,8 @@ def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3:
         local = cosine_hemisphere(u1, u2)
         d = wp.normalize(onb_from(n, local))
         cos_light = local[2]
-        energy = L.tri_emission[code] * cos_light
+        energy = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code], accel.v2[code],
+                                  q) * cos_light
         emission_pdf = inv_area * cos_light / wp.pi * pick
         direct_pdf = inv_area * pick
         o = offset_origin(q, ng, d, L.eps)
@@ -203,7 +217,8 @@ def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: flo
         wi = to_l / dist
         cos_l = -wp.dot(n, wi)
         if cos_l > 0.0:
-            radiance = L.tri_emission[code]
+            radiance = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code],
+                                        accel.v2[code], q)
             direct_pdf = inv_area * dist2 / cos_l
             emission_pdf = inv_area * cos_l / wp.pi
             cos_light = cos_l
@@ -236,7 +251,7 @@ def radiance_hit(L: VcmLights, accel: KdAccel, prim: int, q: wp.vec3, d: wp.vec3
     if cos_l > 0.0:
         pick = L.prob[li]
         inv_area = 1.0 / triangle_area(accel, prim)
-        radiance = L.tri_emission[prim]
+        radiance = emitted_radiance(L.et, L.tex, L.tri_emission, prim, p0, p1, p2, q)
         direct_pdf = inv_area * pick
         emission_pdf = inv_area * cos_l / wp.pi * pick
     return radiance, direct_pdf, emission_pdf

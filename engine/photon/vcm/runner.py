@@ -12,6 +12,10 @@ merged through the photon maps' index (--photon-index: the paper's kd-cells, or 
 merge_index.py) rebuilt every pass over the compacted vertices. A
 pass keeps all its light vertices at once (VERTEX_BYTES each, max_depth - 1 per subpath):
 `memory_budget` bounds them, and a pass that would exceed it is refused with the passes it needs.
+The subpaths run in the tracer's kernel layout (--layout): uber walks them inside the two path
+kernels (kernels.py); split, multipass and wavefront cut them at every ray, traced by the
+layout's own kernels (wavefront.py: the same blocks, random numbers and images, up to the
+order of light tracing's splats); a layout the traversal strategy does not run in is refused.
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ from ..seeds import EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix
 from .kernels import compact_vertices, resolve_vcm, vcm_kernels
 from .lights import upload_vcm_lights
 from .merge_index import MergeIndex, dummy_cells
+from .wavefront import WavefrontPaths
 
 # The techniques of each estimator: (connections: next-event, light subpath vertices, light
 # tracing; merging; light tracing alone, every weight 1).
@@ -92,6 +97,13 @@ class BidirectionalRunner(PassSum):
                                                   tracer.strategy.walk("any", False), used_kinds(scene), merge)
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
+        self.wave = None  # split, multipass, wavefront: the subpaths cut at every ray (wavefront.py)
+        if params.layout != "uber":
+            from ...layouts import get_layout
+            if params.layout not in tracer.strategy.layouts:
+                raise PhotonbenchError(f"photon mapping: strategy {tracer.strategy.name} does not run in the "
+                                       f"{params.layout} layout (it runs in: {', '.join(tracer.strategy.layouts)})")
+            self.wave = WavefrontPaths(self, get_layout(params.layout), used_kinds(scene), merge)
         self.capacity = 0
         self.splat = wp.zeros(self.pixels, dtype=wp.vec3, device=dev)
         self.colors = wp.zeros(self.n_camera, dtype=wp.vec3, device=dev)
@@ -134,7 +146,8 @@ class BidirectionalRunner(PassSum):
 
     def compile(self) -> float:
         t0 = time.perf_counter()
-        for k in (self.k_light, self.k_camera, compact_vertices, resolve_vcm, accumulate_image):
+        paths = [self.k_light, self.k_camera] if self.wave is None else self.wave.kernels()
+        for k in (*paths, compact_vertices, resolve_vcm, accumulate_image):
             wp.load_module(k.module, device=self.device)
         return time.perf_counter() - t0
 
@@ -177,14 +190,19 @@ class BidirectionalRunner(PassSum):
         coherent = int(p.photon_groups == "coherent")
         accel = self.tracer.accel
         lv = [self.lv_pos, self.lv_thr, self.lv_wi, self.lv_mis, self.lv_prim, self.lv_len, self.lv_count]
+        weights = dict(power=power, vm_weight=vm_weight, vc_weight=vc_weight, hit_weight=hit_weight)
         self.splat.zero_()
         with self.timer.stage("trace_s"):
-            self.launch(self.k_light, n_light, [
-                accel, self.sf, self.lights, self.cam, self.cam_inv, self.a_pix, float(n_light), p.spp,
-                mix(pass_seed, EMIT), self._seq_first(k), mix(p.seed, WHOLE_RENDER, EMIT_SEQUENCE), coherent,
-                p.cone_angle, self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
-                self.use_vc,
-                self.store, connect, self.lt_only, self.side, self.splat, *lv])
+            if self.wave is not None:
+                self.wave.light_paths(n_light, mix(pass_seed, EMIT), self._seq_first(k),
+                                      mix(p.seed, WHOLE_RENDER, EMIT_SEQUENCE), coherent, weights, lv)
+            else:
+                self.launch(self.k_light, n_light, [
+                    accel, self.sf, self.lights, self.cam, self.cam_inv, self.a_pix, float(n_light), p.spp,
+                    mix(pass_seed, EMIT), self._seq_first(k), mix(p.seed, WHOLE_RENDER, EMIT_SEQUENCE), coherent,
+                    p.cone_angle, self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, hit_weight,
+                    self.use_vc,
+                    self.store, connect, self.lt_only, self.side, self.splat, *lv])
         use_vm = self.use_vm
         if self.use_vm:
             with self.timer.stage("index_s"):
@@ -201,11 +219,15 @@ class BidirectionalRunner(PassSum):
         self.counts["light_paths"] += n_light
         self.counts["camera_paths"] += self.n_camera
         with self.timer.stage("eye_s"):
-            self.launch(self.k_camera, self.n_camera, [
-                accel, self.sf, self.lights, self.cam, self.a_pix, float(n_light), int(n_light), p.spp,
-                mix(pass_seed, EYE), k, mix(p.seed, WHOLE_RENDER, EYE_SEQUENCE), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, self.use_vc,
-                use_vm, self.lt_only, 1.0 / eta, float(radius), *self._merge_args(use_vm), self.side, *lv,
-                self.colors])
+            if self.wave is not None:
+                self.wave.camera_paths(n_light, mix(pass_seed, EYE), k, mix(p.seed, WHOLE_RENDER, EYE_SEQUENCE),
+                                       weights, use_vm, 1.0 / eta, radius, self._merge_args(use_vm), lv)
+            else:
+                self.launch(self.k_camera, self.n_camera, [
+                    accel, self.sf, self.lights, self.cam, self.a_pix, float(n_light), int(n_light), p.spp,
+                    mix(pass_seed, EYE), k, mix(p.seed, WHOLE_RENDER, EYE_SEQUENCE), self.max_len, p.rr_depth, self.slots, power, vm_weight, vc_weight, self.use_vc,
+                    use_vm, self.lt_only, 1.0 / eta, float(radius), *self._merge_args(use_vm), self.side, *lv,
+                    self.colors])
             self.launch(resolve_vcm, self.pixels, [self.colors, self.splat, p.spp, self.tracer.scene.camera.width,
                                                    self.img])
         return self.img
