@@ -1,7 +1,7 @@
 """Kernel layouts; importing this package registers every one of them."""
 from . import multipass, split, uber, wavefront  # noqa: F401  (each registers itself)
 from .common import RAY_TYPES, FrameResult  # noqa: F401
-from .registry import LAYOUTS, Layout, get_layout, names, parse_pair  # noqa: F401
+from .registry import LAYOUTS, Layout, get_layout, names, parse_pair, strategy_layout  # noqa: F401
 
 
 def valid_pairs() -> list[tuple[str, str]]:

@@ -51,6 +51,15 @@ def get_layout(name: str, params: dict | None = None) -> Layout:
         raise PhotonbenchError(f"layout {name}: {e}") from None
 
 
+def strategy_layout(strategy, name: str, what: str = "photon mapping") -> Layout:
+    """Layout `name` for rays of traversal strategy `strategy` (one-line error where the
+    strategy does not run in it)."""
+    if name not in strategy.layouts:
+        raise PhotonbenchError(f"{what}: strategy {strategy.name} does not run in the {name} layout "
+                               f"(it runs in: {', '.join(strategy.layouts)})")
+    return get_layout(name)
+
+
 def names() -> list[str]:
     return sorted(LAYOUTS)
 

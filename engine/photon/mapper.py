@@ -268,11 +268,8 @@ class _PassRunner(PassSum):
         self.layout = None
         self.no_timer = StageTimer(dev, enabled=False)
         if params.layout != "uber":
-            from ..layouts import get_layout
-            if params.layout not in tracer.strategy.layouts:
-                raise PhotonbenchError(f"photon mapping: strategy {tracer.strategy.name} does not run in the "
-                                       f"{params.layout} layout (it runs in: {', '.join(tracer.strategy.layouts)})")
-            self.layout = get_layout(params.layout)
+            from ..layouts import strategy_layout
+            self.layout = strategy_layout(tracer.strategy, params.layout)
             n_rays = max(block_photons, tiled_pixels(cam.width, cam.height) * params.spp)
             self.ray_o = wp.empty(n_rays, dtype=wp.vec3, device=dev)
             self.ray_d = wp.empty(n_rays, dtype=wp.vec3, device=dev)

@@ -93,17 +93,15 @@ class BidirectionalRunner(PassSum):
         self.sf = upload_surfaces(scene, dev)
         self.lights = upload_vcm_lights(scene, dev, self.sf.eps, name)
         merge = params.photon_index  # the photon maps' index serves the merges (merge_index.py)
+        kinds = used_kinds(scene)
         self.k_light, self.k_camera = vcm_kernels(tracer.strategy.walk("closest", False),
-                                                  tracer.strategy.walk("any", False), used_kinds(scene), merge)
+                                                  tracer.strategy.walk("any", False), kinds, merge)
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
         self.wave = None  # split, multipass, wavefront: the subpaths cut at every ray (wavefront.py)
         if params.layout != "uber":
-            from ...layouts import get_layout
-            if params.layout not in tracer.strategy.layouts:
-                raise PhotonbenchError(f"photon mapping: strategy {tracer.strategy.name} does not run in the "
-                                       f"{params.layout} layout (it runs in: {', '.join(tracer.strategy.layouts)})")
-            self.wave = WavefrontPaths(self, get_layout(params.layout), used_kinds(scene), merge)
+            from ...layouts import strategy_layout
+            self.wave = WavefrontPaths(self, strategy_layout(tracer.strategy, params.layout), kinds, merge)
         self.capacity = 0
         self.splat = wp.zeros(self.pixels, dtype=wp.vec3, device=dev)
         self.colors = wp.zeros(self.n_camera, dtype=wp.vec3, device=dev)
