@@ -255,7 +255,6 @@ def test_scene_without_textured_emitters_is_unchanged_bit_for_bit(light_kind, mo
     -1, every point light no projector) leaves the images bit for bit as they are."""
     import engine.direct
     import engine.photon.bsdf
-    import engine.photon.vcm.lights
     from engine.scene import emission_texture as et_mod
     s = scene_from_dict(plain_dict(light_kind), light_kind, "test")
     assert s.tri_emit_tex is None and s.point_tex is None and s.proj_tan is None
@@ -274,7 +273,7 @@ def test_scene_without_textured_emitters_is_unchanged_bit_for_bit(light_kind, mo
         t.point_tex = wp.array(np.full(max(1, len(scene.point_pos)), -1, np.int32), dtype=wp.int32, device=device)
         t.proj_tan = wp.zeros(max(1, len(scene.point_pos)), dtype=wp.vec2, device=device)
         return t
-    for mod in (engine.direct, engine.photon.bsdf, engine.photon.vcm.lights):
+    for mod in (engine.direct, engine.photon.bsdf):  # (the bidirectional lights share Surfaces' textures)
         monkeypatch.setattr(mod, "upload_emitter_textures", forced)
     assert engine.direct.upload_shading(s, "cpu").et.has_proj == 1
     after = _renders(tr, estimators)

@@ -28,9 +28,9 @@ import warp as wp
 from ...direct import sample_cdf, sample_triangle
 from ...errors import PhotonbenchError
 from ...sampling import cosine_hemisphere, onb_from
-from ...scene.emission_texture import EmitterTextures, emitted_radiance, upload_emitter_textures
-from ...scene.normals import Normals, offset_origin, shading_normal, upload_normals
-from ...scene.textures import Textures, upload_textures
+from ...scene.emission_texture import EmitterTextures, emitted_radiance
+from ...scene.normals import Normals, offset_origin, shading_normal
+from ...scene.textures import Textures
 from ...traversal.common import KdAccel, geometric_normal
 from ..bsdf import uniform_sphere
 from ..emission import ENV_CODE, env_sphere, light_powers
@@ -76,7 +76,9 @@ def check_vcm_lights(scene, estimator: str):
                                f"estimators (a constant environment is)")
 
 
-def upload_vcm_lights(scene, device, eps: float, estimator: str = "vcm") -> VcmLights:
+def upload_vcm_lights(scene, sf, device, estimator: str = "vcm") -> VcmLights:
+    """The scene's lights; its emission, normals, textures and ray offset shared with the
+    path kernels' Surfaces sf (engine/photon/bsdf.upload_surfaces), not uploaded again."""
     check_vcm_lights(scene, estimator)
     codes, power = light_powers(scene)
     scalar = power.mean(1)
@@ -98,7 +100,7 @@ def upload_vcm_lights(scene, device, eps: float, estimator: str = "vcm") -> VcmL
     env = np.flatnonzero(codes == int(ENV_CODE))
     L.env_light = int(env[0]) if len(env) else -1
     L.count = len(codes)
-    L.tri_emission = wp.array(np.ascontiguousarray(scene.tri_emission, np.float32), dtype=wp.vec3, device=device)
+    L.tri_emission = sf.tri_emission
     pp = scene.point_pos if len(scene.point_pos) else np.zeros((1, 3), np.float32)
     pi = scene.point_intensity if len(scene.point_intensity) else np.zeros((1, 3), np.float32)
     L.point_pos = wp.array(np.ascontiguousarray(pp, np.float32), dtype=wp.vec3, device=device)
@@ -108,10 +110,10 @@ def upload_vcm_lights(scene, device, eps: float, estimator: str = "vcm") -> VcmL
     c, r = env_sphere(scene)
     L.env_centre = wp.vec3(*c.tolist())
     L.env_radius = float(r)
-    L.nrm = upload_normals(scene, device)
-    L.eps = float(eps)
-    L.tex = upload_textures(scene, device)
-    L.et = upload_emitter_textures(scene, device)
+    L.nrm = sf.nrm
+    L.eps = sf.eps
+    L.tex = sf.tex
+    L.et = sf.et
     return L
 
 

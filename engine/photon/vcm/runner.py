@@ -91,7 +91,7 @@ class BidirectionalRunner(PassSum):
         self.pixels = cam.width * cam.height
         self.n_camera = tiled_pixels(cam.width, cam.height) * params.spp
         self.sf = upload_surfaces(scene, dev)
-        self.lights = upload_vcm_lights(scene, dev, self.sf.eps, name)
+        self.lights = upload_vcm_lights(scene, self.sf, dev, name)
         merge = params.photon_index  # the photon maps' index serves the merges (merge_index.py)
         kinds = used_kinds(scene)
         self.k_light, self.k_camera = vcm_kernels(tracer.strategy.walk("closest", False),
