@@ -409,7 +409,7 @@ def render_direct(tracer, spp: int = 16, light_samples: int = 1, seed: int = 0) 
         out = wp.zeros(n, dtype=wp.vec3)
         side = make_side(1, False, 0, dev)
         ray_count = wp.zeros(1, dtype=wp.int64)
-        k = _direct_kernel(tracer.strategy.walk("closest", False), tracer.strategy.walk("any", False))
+        k = _direct_kernel(tracer.walk("closest"), tracer.walk("any"))
         inputs = [tracer.accel, sh, cam.warp_params(), int(spp), int(light_samples),
                   light_slots(sh, int(light_samples)), int(seed), side, out, ray_count]
         t0 = time.perf_counter()

@@ -15,6 +15,7 @@ import warp as wp
 from .camera import CameraParams, camera_ray
 from .device import MAX_PIXELS, check_resolution, init_warp, resolve_device  # noqa: F401  (the tracer's own names too)
 from .errors import PhotonbenchError, unknown
+from .scene.cutouts import has_cutouts
 from .traversal import get_strategy
 from .traversal.common import DeviceGeometry, KdAccel, Side, geometric_normal, make_side, upload_kdtree
 
@@ -103,7 +104,15 @@ class Tracer:
             self.accel = self.strategy.prepare(scene, self.accel, self.device)
             wp.synchronize_device(self.device)
         self.timings["upload_s" if self.strategy.uses_kdtree else "bvh_build_s"] = time.perf_counter() - t0
+        self.cutouts = has_cutouts(scene)
 
+    def walk(self, kind: str):
+        """The strategy's walk for rendering: through the scene's alpha cut-outs where it has masks
+        (engine/traversal/cutout.py; the traversal benchmarks walk the bare geometry, as Mitsuba's
+        ray_intersect does)."""
+        if self.cutouts:
+            return self.strategy.walk(kind, False, cutouts=True)
+        return self.strategy.walk(kind, False)  # the same cache key (and kernels) as before
 
     def primary_kernel(self, stats: bool = False):
         return primary_kernel(self.strategy.walk("closest", stats))

@@ -13,7 +13,7 @@ from engine.mitsuba_util import best_variant, set_variant
 def converted_dict(scene) -> dict:
     """The converted `Scene` written back as a Mitsuba scene dict: one PLY mesh per source
     shape (its triangles exactly as the engine sees them, with its corner normals where it
-    shades smooth, face normals otherwise), its material and
+    shades smooth, face normals otherwise), its material (inside its mask) and
     area emitter (a textured radiance: its texture, one mesh per texture), the point lights
     (spots, projectors), the camera and a path integrator of the scene's max_depth. The PLY
     files go to the cache, keyed by the scene's content hash."""
@@ -45,25 +45,39 @@ def converted_dict(scene) -> dict:
             b["reflectance"] = attribute_reflectance(scene, int(m.tex[i])) or bitmap(int(m.tex[i]))
         return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
 
-    def bitmap(k):
+    def bitmap(k, info=None, data=None, uv_rows=None, name="texture"):
         """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found
-        (a checkerboard: its two colours and to_uv)."""
+        (a checkerboard: its two colours and to_uv); info, data, uv_rows: another table than the
+        scene's textures (its masks' opacities)."""
         from engine.scene.textures import CHECKERBOARD, FILTERS, WRAP_MODES
-        off, w, h, wrap, filt = (int(x) for x in scene.tex_info[k])
-        a = scene.tex_to_uv[k].astype(np.float64)
+        info = scene.tex_info if info is None else info
+        data = scene.tex_data if data is None else data
+        off, w, h, wrap, filt = (int(x) for x in info[k])
+        a = (scene.tex_to_uv if uv_rows is None else uv_rows)[k].astype(np.float64)
         to_uv = [[a[0, 0], a[0, 1], 0.0, a[0, 2]], [a[1, 0], a[1, 1], 0.0, a[1, 2]],
                  [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
         if filt == CHECKERBOARD:
-            return {"type": "checkerboard", "color0": rgb(scene.tex_data[off]), "color1": rgb(scene.tex_data[off + 1]),
-                    "to_uv": to_uv}
-        path = folder / f"texture{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
+            return {"type": "checkerboard", "color0": rgb(data[off]), "color1": rgb(data[off + 1]), "to_uv": to_uv}
+        path = folder / f"{name}{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
         if not path.exists():
             import mitsuba as mi
-            texels = np.ascontiguousarray(scene.tex_data[off:off + w * h].reshape(h, w, 3), np.float32)
+            texels = np.ascontiguousarray(data[off:off + w * h].reshape(h, w, 3), np.float32)
             mi.Bitmap(texels).write(str(path))
         return {"type": "bitmap", "filename": str(path), "raw": True,
                 "wrap_mode": {v: n for n, v in WRAP_MODES.items()}[wrap],
                 "filter_type": {v: n for n, v in FILTERS.items()}[filt], "to_uv": to_uv}
+
+    tri_mask = getattr(scene, "tri_mask", None)
+
+    def masked(b: dict, k: int) -> dict:
+        """b inside mask k (engine/scene/cutouts.py): its constant or textured opacity (grey texels,
+        whose luminance Mitsuba reads is the grey)."""
+        if scene.mask_info[k][1] == 0:
+            return {"type": "mask", "opacity": float(scene.mask_opacity[k]), "bsdf": b}
+        tex = bitmap(k, scene.mask_info, scene.mask_data, scene.mask_to_uv, "mask")
+        if tex["type"] == "checkerboard":  # Mitsuba's eval_1 swaps the colours (textures.convert_checkerboard)
+            tex["color0"], tex["color1"] = tex["color1"], tex["color0"]
+        return {"type": "mask", "bsdf": b, "opacity": tex}
 
     cam = scene.camera
     d = {"type": "scene",
@@ -90,7 +104,8 @@ def converted_dict(scene) -> dict:
         tri = np.stack([scene.v0[sel], scene.v1[sel], scene.v2[sel]], 1).reshape(-1, 3)
         path = folder / f"mesh{g}.ply"
         mat = int(key[1])
-        textured = (m.tex is not None and m.tex[mat] >= 0) or key[2] < 0
+        mask = -1 if tri_mask is None else int(tri_mask[sel[0]])  # a shape's triangles share its mask
+        textured = (m.tex is not None and m.tex[mat] >= 0) or key[2] < 0 or (mask >= 0 and scene.mask_info[mask][1] > 0)
         if not path.exists() and not write_attribute_ply(path, scene, sel,  # its mesh-attribute colours
                                                          None if smooth is None else smooth[sel].reshape(-1, 3)):
             write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
@@ -99,6 +114,8 @@ def converted_dict(scene) -> dict:
         sname = scene.shape_names[int(key[0])] if int(key[0]) < len(scene.shape_names) else None
         shape = {"type": "ply", "filename": str(path), "face_normals": smooth is None,
                  "bsdf": {"type": "ref", "id": f"material{mat}"}}
+        if mask >= 0:
+            shape["bsdf"] = masked(shape["bsdf"], mask)
         if key[2:].max() > 0:
             shape["emitter"] = {"type": "area", "radiance": rgb(key[2:])}
         elif key[2] < 0:
@@ -149,7 +166,8 @@ def to_mitsuba_transforms(mi, d: dict):
             b = v.get("bsdf", v)
             em = v.get("emitter")
             for tex in (b.get("reflectance") if isinstance(b, dict) else None, v.get("irradiance"),
-                        em.get("radiance") if isinstance(em, dict) else None):
+                        em.get("radiance") if isinstance(em, dict) else None,
+                        b.get("opacity") if isinstance(b, dict) else None):
                 if isinstance(tex, dict) and isinstance(tex.get("to_uv"), list):
                     tex["to_uv"] = mi.ScalarTransform4f(tex["to_uv"])
 

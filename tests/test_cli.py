@@ -87,8 +87,8 @@ def test_bad_input_one_line_error(tmp_path, capsys, argv, message):
     (tmp_path / "dark.py").write_text(
         "scene = {'type': 'scene', 'box': {'type': 'cube'}, 'sensor': {'type': 'perspective', "
         "'film': {'type': 'hdrfilm', 'width': 8, 'height': 8}}}\n")
-    (tmp_path / "sphere.py").write_text(  # spheres are tessellated now; a rough BSDF is not supported
-        "scene = {'type': 'scene', 'ball': {'type': 'sphere', 'bsdf': {'type': 'mask', 'opacity': 0.5, 'bsdf': {'type': 'diffuse'}}}, "
+    (tmp_path / "sphere.py").write_text(  # spheres are tessellated now; a hair BSDF is not supported
+        "scene = {'type': 'scene', 'ball': {'type': 'sphere', 'bsdf': {'type': 'hair'}}, "
         "'sensor': {'type': 'perspective'}}\n")
     argv = [a.format(d=tmp_path, o=tmp_path / "out") for a in argv]
     assert run_cli(*argv) == 2

@@ -79,7 +79,7 @@ def test_unsupported_analytic_shape_named(tmp_path):
 
 
 @pytest.mark.parametrize("shape, match", [
-    ({"type": "rectangle", "bsdf": {"type": "mask", "opacity": 0.5, "bsdf": {"type": "diffuse"}}}, r"MaskBSDF"),
+    ({"type": "rectangle", "bsdf": {"type": "hair"}}, r"BSDF Hair"),
     ({"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "mesh_attribute",
                                                                         "name": "vertex_color"}}}, r"texture"),
 ])

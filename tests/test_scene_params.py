@@ -128,13 +128,12 @@ def test_check_lists_contents_of_a_good_scene(tmp_path, capsys):
 
 
 def test_check_refused_scene(tmp_path, capsys):
-    p = write_scene(tmp_path / "mask.xml", bsdf='<bsdf type="mask"><float name="opacity" value="0.5"/>'
-                                                '<bsdf type="diffuse"/></bsdf>')
+    p = write_scene(tmp_path / "hair.xml", bsdf='<bsdf type="hair"/>')
     assert run_cli("scenes", "--check", p) == 2
     cap = capsys.readouterr()
-    assert "mask 1" in cap.out and cap.out.splitlines()[-1] == "loads: no"
+    assert "hair 1" in cap.out and cap.out.splitlines()[-1] == "loads: no"
     err = cap.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and "unsupported plugin" in err[0] and "MaskBSDF" in err[0]
+    assert len(err) == 1 and err[0].startswith("error: ") and "unsupported plugin" in err[0] and "Hair" in err[0]
     # A parameter without a value: nothing loads, the same one line.
     assert run_cli("scenes", "--check", write_scene(tmp_path / "w.xml", size='value="$width"')) == 2
     cap = capsys.readouterr()

@@ -38,6 +38,7 @@ from ..errors import PhotonbenchError, check_params, unknown
 from ..launcher import Launcher
 from ..timing import StageTimer
 from ..traversal.common import make_side
+from ..traversal.cutout import trace_cutouts
 from .bsdf import non_lambertian, upload_surfaces
 from .emission import emit_photons, total_power, upload_lights
 from .estimators import ESTIMATORS, estimator_params, get_estimator
@@ -255,7 +256,7 @@ class _PassRunner(PassSum):
         cam = scene.camera
         self.pixels = cam.width * cam.height
         self.rr_power_total = total_power(scene)
-        self.walk = walk = tracer.strategy.walk("closest", False)
+        self.walk = walk = tracer.walk("closest")
         kinds = non_lambertian(scene)
         self.k_trace = trace_kernel(walk, bool(kinds))
         self.k_apply_hits = apply_hits_kernel(bool(kinds))
@@ -336,7 +337,7 @@ class _PassRunner(PassSum):
         chains, segment by segment in the layout's kernels, to the diffuse hits in points."""
         n = points.n
         for _ in range(EYE_MAX_SEGMENTS):
-            t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
+            t, prim = trace_cutouts(self.layout, self.tracer, o, d, tm, "closest", self.no_timer)
             self.eye_active.zero_()
             self.launch(self.k_advance, n, [self.tracer.accel, self.sf, self.side, self.max_depth, paths, t, prim, o,
                                          d, tm, self.eye_active])
@@ -346,7 +347,7 @@ class _PassRunner(PassSum):
 
     def trace_rays(self, o, d, tm, kind: str):
         """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""
-        return self._ray_layout().trace(self.tracer, o, d, tm, kind, self.no_timer)
+        return trace_cutouts(self._ray_layout(), self.tracer, o, d, tm, kind, self.no_timer)
 
     def _ray_layout(self):
         if self.layout is None:
@@ -376,7 +377,7 @@ class _PassRunner(PassSum):
         b = self.block
         o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
         self.launch(photon_rays, n, [b.pos, b.dir, b.flags, o, d, tm])
-        t, prim = self.layout.trace(self.tracer, o, d, tm, "closest", self.no_timer)
+        t, prim = trace_cutouts(self.layout, self.tracer, o, d, tm, "closest", self.no_timer)
         self.launch(self.k_apply_hits, n, [self.tracer.accel, self.sf, self.side, o, d, t, prim, b.pos, b.power,
                                            b.prim, b.flags])
 

@@ -6,7 +6,9 @@ from either side), stays in flight after a Dirac-only one (mirror, glass, thin g
 of two), and dies otherwise; survivors scatter in place
 (diffuse: cosine hemisphere, in coherent groups as at emission, engine/photon/emission.py;
 mirror: Fresnel-weighted reflection; glass: the Fresnel choice; the rest: their own
-importance-mode sampling, engine/materials), with Russian roulette from rr_depth on.
+importance-mode sampling, engine/materials), with Russian roulette from rr_depth on. A photon
+stored on a partly opaque mask (engine/scene/cutouts.py) weighs 1 / opacity in the map (the
+eye's hit stays there with the same probability), and bounces with its own power.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import warp as wp
 
 from ..materials import ROUGHDIELECTRIC, THINDIELECTRIC, dispatch, has_transmission, is_delta, lobe_is_delta
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
+from ..scene.cutouts import stay_weight
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo
 from ..traversal.common import KdAccel, Side, geometric_normal
@@ -78,6 +81,8 @@ def photon_hit_func(glossy: bool = False):
                     state = DEAD
                 elif state == STORED:
                     power[i] = power[i] * (cs / cg)
+            if accel.cut.has != 0 and state == STORED:  # a partly opaque hit that stayed: 1 / opacity
+                power[i] = power[i] * stay_weight(accel.cut, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
             pos[i] = with_segments(p, seg)
             prim[i] = hit
         flags[i] = make_flags(seg, state) | (f & DIFFUSE_BIT)
@@ -192,6 +197,10 @@ def _bounce_kernel(kinds: tuple):
         kind = sf.mat_kind[mat]
         cos_i = -wp.dot(n, d)                      # > 0 on the (shading) front side
         pw = power[i]
+        if accel.cut.has != 0 and photon_state(f) == STORED:  # undo photon_hit's 1 / opacity
+            sw = stay_weight(accel.cut, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
+            if sw > 0.0:
+                pw = pw / sw
         wo = wp.vec3(0.0)
         path_bit = f & DIFFUSE_BIT                 # the photon's class bit, set by its first diffuse bounce
         if kind == DIFFUSE:

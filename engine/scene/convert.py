@@ -9,14 +9,16 @@ to_world); vertex normals are kept where Mitsuba shades with them, and a `normal
 texture coordinates becomes its nested BSDF, the material, and the map on the shape's
 triangles, which perturbs their shading normal as Mitsuba's frame does
 (engine/scene/normals.py; its flip_invalid_normals and shadowing term are not reproduced, and
-are logged where on); a `constant` emitter is the environment. Emitters: area lights (a constant
+are logged where on); a `mask` outermost on a shape's BSDF becomes its nested BSDF and
+alpha cut-outs on the shape's triangles (engine/scene/cutouts.py); a `constant` emitter is the environment. Emitters: area lights (a constant
 radiance, or a bitmap or checkerboard one on a mesh with uvs: engine/scene/emission_texture.py,
 each triangle's mean radiance kept as its power), point, spot and projector lights (a projector:
 a point light with its frame, irradiance texture and frustum), directional lights, `constant`
 and `envmap` environments. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than those above,
 maps on analytic or emitting shapes or without uvs, a twosided around a map, a blendbsdf
-with a textured weight or a blend inside it, textured principled parameters, masked BSDFs)
+with a textured weight or a blend inside it, textured principled parameters, a mask that is not
+outermost or on an emitter)
 with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
@@ -35,6 +37,7 @@ from . import parse
 from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params,
                          params_from_mitsuba)
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
+from .cutouts import convert_mask, is_mask, pack_masks
 from .emission_texture import area_radiance_texture, convert_projector, triangle_means
 from .envmap import convert_envmap
 from .normals import MAP_CLASSES, convert_surface_map, corner_normals, face_corner_normals, map_effect, pack_maps, \
@@ -45,7 +48,7 @@ from .volume_texture import pack_volumes
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "10"  # bump when the conversion changes, to invalidate caches (10: textured area-light
+CONVERTER_VERSION = "11"  # bump when the conversion changes, to invalidate caches (11: masks; 10: textured area-light
 #                            radiance and projectors; 9: normalmap, bumpmap and volume textures; 8: mesh_attribute;
 #                            7: every BSDF's parameters kept, rough and layered BSDFs converted)
 
@@ -130,6 +133,21 @@ def _convert_bsdf(mi, bsdf, source: str):
             None, p)
 
 
+def _unwrap_mask(mi, bsdf, source: str):
+    """(the BSDF below a mask or bsdf itself, the mask or None); SceneError for a mask inside a
+    mask."""
+    if not is_mask(bsdf):
+        return bsdf, None
+    from .textures import _child
+    nested = _child(mi, bsdf, "nested_bsdf")
+    if nested is None or not hasattr(nested, "class_name"):
+        raise SceneError(f"BSDF {_where(bsdf, source)}: could not reach its nested BSDF")
+    if is_mask(nested):
+        raise SceneError(f"unsupported plugin: {_where(nested, source)} inside BSDF {_where(bsdf, source)}; only one "
+                         f"mask per BSDF is supported")
+    return nested, bsdf
+
+
 def _unwrap_map(mi, bsdf, source: str):
     """(the BSDF to convert, the normalmap / bumpmap wrapping it or None): a wrapper's nested
     BSDF is the material, the wrapper itself the map (engine/scene/normals.py). SceneError for
@@ -183,14 +201,28 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     attrs = []  # per shape: its triangles' mesh-attribute colours (n,3,3), or None (engine/scene/textures.py)
     maps, map_index, tri_maps, dpdus = [], {}, [], []  # normal and bump maps (engine/scene/normals.py)
     emit_tex = []  # per shape: its triangles' radiance texture, -1: constant (engine/scene/emission_texture.py)
+    masks, mask_index, tri_masks = [], {}, []  # alpha cut-outs (engine/scene/cutouts.py)
     alive = []  # the BSDF objects keyed by id() below, kept alive so that no id is reused
     rel = default_rel() if tessellation is None else check_rel(tessellation)
     bb = scene.bbox()
     diag = float(np.linalg.norm(np.array(bb.max, np.float64) - np.array(bb.min, np.float64)))
     tess = {"rel": rel, "tolerance": rel * diag, "shapes": []}
     for si, shape in enumerate(scene.shapes()):
-        bsdf, wrapper = _unwrap_map(mi, shape.bsdf(), source)  # a normalmap / bumpmap: its nested BSDF
-        alive.append((bsdf, wrapper))
+        outer, mask = _unwrap_mask(mi, shape.bsdf(), source)  # a mask: its nested BSDF
+        bsdf, wrapper = _unwrap_map(mi, outer, source)  # a normalmap / bumpmap: its nested BSDF
+        alive.append((bsdf, wrapper, mask))
+        ck = -1  # the shape's mask
+        if mask is not None:
+            if shape.emitter() is not None:
+                raise SceneError(f"shape {_where(shape, source)}: its BSDF {_where(mask, source)} is a mask; masks on "
+                                 f"area lights' shapes are not supported")
+            if id(mask) not in mask_index:
+                mask_index[id(mask)] = len(masks)
+                masks.append(convert_mask(mi, mask, _where(mask, source)))
+            ck = mask_index[id(mask)]
+            if masks[ck].texels is not None and not (shape.is_mesh() and shape.has_vertex_texcoords()):
+                raise SceneError(f"shape {_where(shape, source)}: its BSDF {_where(mask, source)} has a textured "
+                                 f"opacity, which is supported on meshes with texture coordinates only")
         key = id(bsdf)  # BSDFs shared by reference become one material
         if key not in mat_index:
             kind, alb, eta, k, two, tex, bp = _convert_bsdf(mi, bsdf, source)
@@ -248,8 +280,9 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if textured and not shape.has_vertex_texcoords():
                 raise SceneError(f"shape {_where(shape, source)}: its BSDF has a texture (bitmap, checkerboard) but the "
                                  f"mesh has no texture coordinates")
+            uv_needed = textured or mk >= 0 or etex is not None or (ck >= 0 and masks[ck].texels is not None)
             uv = (np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)[faces]
-                  if textured or mk >= 0 or etex is not None else np.zeros((len(faces), 3, 2), np.float32))
+                  if uv_needed else np.zeros((len(faces), 3, 2), np.float32))
             attr = attribute_texture(mi, shape, tex, faces, _where(shape, source))
         else:
             attr = attribute_texture(mi, shape, tex, None, _where(shape, source))  # refuses a mesh_attribute
@@ -275,6 +308,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         normals.append(cn)
         n = len(tri)
         tri_maps.append(np.full(n, mk, np.int32))
+        tri_masks.append(np.full(n, ck, np.int32))
         dpdus.append(np.zeros((n, 2, 3), np.float32) if dp is None else dp)
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
@@ -381,7 +415,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind,
                      float(sp["aperture_radius"]), float(sp["focus_distance"]))
     tex_arrays, means = pack_textures(textures, uvs, attrs, keep, np.concatenate(mats_of_tri)[keep], mat_tex)
-    if maps and tex_arrays[0] is None:  # the mapped triangles' uvs, with no texture to bring them
+    if (maps or any(m.texels is not None for m in masks)) and tex_arrays[0] is None:
+        # the mapped or masked triangles' uvs, with no texture to bring them
         tex_arrays[0] = np.concatenate(uvs)[keep].astype(np.float32)
     tex_to_local, tex_depth = pack_volumes(textures)
     for i, mean in means.items():  # a mesh_attribute's mean colour, as a bitmap's mean texel
@@ -400,7 +435,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None,
               env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1],
               tex_to_local=tex_to_local, tex_depth=tex_depth, **pack_maps(maps, tri_maps, dpdus, keep),
-              tri_emit_tex=tri_emit_tex, **proj)
+              tri_emit_tex=tri_emit_tex, **proj, **pack_masks(masks, tri_masks, keep))
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)
     return s

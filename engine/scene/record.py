@@ -29,7 +29,8 @@ def _params_json(params: list) -> str:
 # Optional arrays added after env_to_world (volume textures, normal and bump maps): saved,
 # loaded and hashed where present, by name.
 NEW_ARRAYS = ("tex_to_local", "tex_depth", "tri_map", "tri_dpdu", "map_data", "map_info", "map_to_uv", "map_scale",
-              "tri_emit_tex", "point_tex", "proj_tan")
+              "tri_emit_tex", "point_tex", "proj_tan", "tri_mask", "mask_opacity", "mask_info", "mask_data",
+              "mask_to_uv")
 
 
 @dataclass
@@ -122,6 +123,13 @@ class Scene:
     tri_emit_tex: np.ndarray | None = None  # int32 (N,) texture index, -1: constant radiance
     point_tex: np.ndarray | None = None     # int32 (P,) texture index, -1: a point or spot light
     proj_tan: np.ndarray | None = None      # float32 (P,2)
+    # Alpha cut-outs (Mitsuba's mask, engine/scene/cutouts.py); None: none. tri_uv then holds the
+    # uvs of the triangles with a textured mask too.
+    tri_mask: np.ndarray | None = None      # int32 (N,) the triangle's mask, -1: none
+    mask_opacity: np.ndarray | None = None  # float32 (M,) constant opacity (a texture's mean)
+    mask_info: np.ndarray | None = None     # int32 (M,5) offset, W (0: constant), H, wrap, filter
+    mask_data: np.ndarray | None = None     # float32 (K,3) the mask textures' grey texels
+    mask_to_uv: np.ndarray | None = None    # float32 (M,2,3)
 
     @property
     def num_triangles(self) -> int:

@@ -67,6 +67,16 @@ ATTRIBUTE_FILTERS = (VERTEX_ATTRIBUTE, FACE_ATTRIBUTE)
 log = logging.getLogger("photonbench")
 
 
+# Mitsuba's luminance (linear sRGB): what eval_1 of an RGB texture returns (a mask's opacity)
+LUMINANCE = np.array([0.212671, 0.715160, 0.072169], np.float64)
+
+
+def grey_texels(texels: np.ndarray) -> np.ndarray:
+    """(...,3) linear RGB -> (...,3) float32, its luminance three times (Mitsuba's eval_1)."""
+    lum = (np.asarray(texels, np.float64) @ LUMINANCE).astype(np.float32)
+    return np.repeat(lum[..., None], 3, axis=-1)
+
+
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, np.float64)
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
@@ -231,12 +241,14 @@ def fit_bitmap(texels: np.ndarray, to_uv: np.ndarray, uv: np.ndarray, want: np.n
 
 
 def convert_bitmap(mi, bsdf, params, prefix: str, where: str, slot: str = "reflectance", evaluate=None,
-                   owner: str = "BSDF") -> tuple[np.ndarray, int, int, np.ndarray]:
+                   owner: str = "BSDF", grey: bool = False) -> tuple[np.ndarray, int, int, np.ndarray]:
     """A diffuse BSDF's bitmap reflectance -> (texels (H,W,3) float32 linear, wrap, filter,
     to_uv (3,3)), checked against Mitsuba's own evaluation. (Another plugin's texture: its
     parameter `slot`, `evaluate(uv (N,2))` Mitsuba's values there, `owner` its kind in messages;
-    engine/scene/emission_texture.py's emitters.)"""
+    engine/scene/emission_texture.py's emitters; `grey`: a float texture, read as its luminance.)"""
     texels = bitmap_texels(np.array(params[prefix + slot + ".data"]), "raw = 1" in str(bsdf))
+    if grey:
+        texels = grey_texels(texels)
     h, w = texels.shape[:2]
     to_uv = np.array(mi.ScalarTransform3f(params[prefix + slot + ".to_uv"]).matrix, np.float64)
     # Probe Mitsuba at points in and around the image (in the mesh's uv space).
@@ -294,7 +306,7 @@ def _constant_rgb(params, key: str):
 
 
 def convert_checkerboard(mi, bsdf, params, prefix: str, where: str, slot: str = "reflectance", evaluate=None,
-                         owner: str = "BSDF") -> tuple[np.ndarray, int, int, np.ndarray]:
+                         owner: str = "BSDF", grey: bool = False) -> tuple[np.ndarray, int, int, np.ndarray]:
     """A diffuse BSDF's checkerboard reflectance -> (texels (1,2,3) float32: color0, color1;
     wrap 0; CHECKERBOARD; to_uv (3,3)), checked against Mitsuba's own evaluation (slot,
     evaluate, owner: as convert_bitmap's)."""
@@ -306,7 +318,11 @@ def convert_checkerboard(mi, bsdf, params, prefix: str, where: str, slot: str = 
                              f"checkerboard {slot} of {owner} {where}; only constant colours are supported there")
         cols.append(_constant_rgb(params, base + c + ".value"))
     to_uv = np.array(mi.ScalarTransform3f(params[base + "to_uv"]).matrix, np.float64)
+    if grey:  # Mitsuba 3.9.1's checkerboard eval_1 (a float texture) takes color1 where eval takes color0
+        cols = cols[::-1]
     texels = np.stack(cols)[None].astype(np.float32)
+    if grey:
+        texels = grey_texels(texels)
     # Probe Mitsuba at points in and around [0, 1]^2 of the checkerboard's own uv space.
     rng = np.random.default_rng(1)
     q = rng.uniform(-1.7, 2.7, (64, 2))
@@ -324,21 +340,21 @@ def convert_checkerboard(mi, bsdf, params, prefix: str, where: str, slot: str = 
 
 
 def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attributes: bool = False,
-                            slot: str = "reflectance", evaluate=None, owner: str = "BSDF"):
+                            slot: str = "reflectance", evaluate=None, owner: str = "BSDF", grey: bool = False):
     """A diffuse BSDF's reflectance: None where it is a constant (read as such by the caller),
     the texture tuple (texels (H,W,3), wrap, filter, to_uv (3,3)) of a bitmap or checkerboard,
     with `attributes` (a converter that calls attribute_texture per shape and packs with
     pack_textures and volume_texture.pack_volumes) a MeshAttributeTexture for a mesh_attribute and a
     VolumeTexture for a volume texture, or SceneError naming any other texture. (slot, evaluate,
-    owner: another plugin's texture, as convert_bitmap's.)"""
+    owner, grey: another plugin's texture, as convert_bitmap's.)"""
     base = prefix + slot
     if base + ".value" in params or not any(k.startswith(base + ".") for k in params.keys()):
         return None
     if base + ".data" in params:
-        return convert_bitmap(mi, bsdf, params, prefix, where, slot, evaluate, owner)
+        return convert_bitmap(mi, bsdf, params, prefix, where, slot, evaluate, owner, grey)
     name = _texture_name(mi, bsdf, base)
     if name.startswith("Checkerboard") and base + ".to_uv" in params:
-        return convert_checkerboard(mi, bsdf, params, prefix, where, slot, evaluate, owner)
+        return convert_checkerboard(mi, bsdf, params, prefix, where, slot, evaluate, owner, grey)
     if attributes and name.startswith("MeshAttribute"):
         return convert_mesh_attribute(mi, bsdf, params, prefix, where)
     if attributes and name.startswith("VolumeAdapter"):

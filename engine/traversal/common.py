@@ -11,6 +11,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import check_params
+from ..scene.cutouts import Cutouts, upload_cutouts
 from .native import ldg_node, ldg_vec4
 
 # Per-ray counters (instrumentation; compiled out when off).
@@ -53,6 +54,8 @@ class KdAccel:
     light_node: int                        # ropes with light_leaf only: the same for the point light, where
     light_lo: wp.vec3                      # any-hit segments that end inside its box start, walked backwards
     light_hi: wp.vec3
+    cut: Cutouts                           # alpha cut-outs (engine/scene/cutouts.py): walks built with
+    #                                        cutouts=True pass through their holes (traversal/cutout.py)
 
 
 @wp.struct
@@ -262,6 +265,7 @@ def upload_kdtree(tree, geom: DeviceGeometry, device, scene=None) -> KdAccel:
     a.tri_woop4 = wp.zeros(1, dtype=wp.vec4, device=device)
     a.origin_node = -1
     a.light_node = -1
+    a.cut = upload_cutouts(scene, device)
     return a
 
 

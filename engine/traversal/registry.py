@@ -49,15 +49,21 @@ class TraversalStrategy:
 
     @functools.cache
     def walk(self, handler: str, stats: bool, vector_loads: bool = False, triangles: str = "inline",
-             leaf_refs: str = "array", intersection: str = "watertight"):
+             leaf_refs: str = "array", intersection: str = "watertight", cutouts: bool = False):
         """The walk for a leaf handler; `vector_loads` reads nodes and triangles with 64- and
         128-bit loads, `triangles` = "indexed" reads a leaf's triangles through their indices
         (128-bit loads) instead of from per-reference copies, `leaf_refs` = "node" takes a
         leaf's reference range from its node instead of leaf_begin, `intersection` = "woop"
         tests Woop's precomputed unit-triangle records instead of the vertices (kd-tree walks
-        only: other accelerators ignore all four)."""
+        only: other accelerators ignore all four). `cutouts`: closest and any-hit rays pass
+        through the scene's alpha cut-outs (engine/traversal/cutout.py: the closest walk, continued)."""
         from .common import NODE_FETCH
         from .leaf import leaf_handlers
+        if cutouts:
+            if handler == "record":
+                raise ValueError("leaf lists (the split layout's record walk) cannot pass through cut-outs")
+            from .cutout import cutout_walk
+            return cutout_walk(self.walk("closest", stats, vector_loads, triangles, leaf_refs, intersection))
         if not self.uses_kdtree:
             vector_loads, triangles, leaf_refs, intersection = False, "inline", "array", "watertight"
         return self.make_walk(leaf_handlers(triangles, vector_loads, leaf_refs == "node", intersection)[handler],

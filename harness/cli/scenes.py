@@ -58,6 +58,12 @@ def check(args) -> int:
             rows.append(("triangles", f"{c.mesh_triangles:,} in meshes"
                          + (f", {c.analytic_shapes} analytic shape(s) not tessellated" if c.analytic_shapes else "")))
         rows.append(("materials", _counts(c.plugins.get("materials"))))
+        if s is not None and getattr(s, "tri_mask", None) is not None:
+            kinds = ["constant opacity %.3g" % s.mask_opacity[k] if s.mask_info[k][1] == 0
+                     else "textured opacity %dx%d, mean %.3g" % (s.mask_info[k][1], s.mask_info[k][2], s.mask_opacity[k])
+                     for k in range(len(s.mask_opacity))]
+            rows.append(("cut-outs", f"{len(kinds)} mask(s) on {int((s.tri_mask >= 0).sum()):,} triangles "
+                                     f"({'; '.join(kinds)}): alpha-tested in traversal"))
         em = _counts(c.plugins.get("emitters"))
         if s is not None and s.tri_emission.any():
             em += f" ({int((s.tri_emission.max(1) > 0).sum()):,} emitting triangles)"

@@ -37,6 +37,7 @@ from ...materials import dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
 from ...sampling import coordinate_system, to_local, to_world
 from ...scene import DIFFUSE
+from ...scene.cutouts import stay_weight
 from ...scene.normals import offset_origin, shading_normal
 from ...scene.textures import diffuse_albedo
 from ...traversal.common import KdAccel, Side, geometric_normal
@@ -577,6 +578,13 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
                      merge_term, camera_scatter)
 
 
+@wp.func
+def cutout_merge_weight(accel: KdAccel, v: PathVertex) -> float:
+    """A merge at camera vertex v weighs 1 / opacity there (engine/scene/cutouts.py: both subpaths
+    stopped on the partly opaque surface; the connections' vertices need no such weight)."""
+    return stay_weight(accel.cut, v.prim, accel.v0[v.prim], accel.v1[v.prim], accel.v2[v.prim], v.p)
+
+
 @functools.cache
 def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
     """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks, the scene's
@@ -689,8 +697,9 @@ def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
                             if ps < 0:
                                 color += cc
                 if use_vm != 0:
-                    color += merge_term(sf, v, m, thr, length, max_len, vc_weight, power, vm_norm, radius, cells,
-                                        grid, merge_slot, lv_pos, lv_thr, lv_wi, lv_mis, lv_len)
+                    color += merge_term(sf, v, m, thr * cutout_merge_weight(accel, v), length, max_len, vc_weight,
+                                        power, vm_norm, radius, cells, grid, merge_slot, lv_pos, lv_thr, lv_wi,
+                                        lv_mis, lv_len)
             alive, rng, thr, m, o, d = camera_scatter(sf, v, thr, m, length, rr_depth, rng, use_vc, vm_weight,
                                                       vc_weight, power)
             if alive == 0:

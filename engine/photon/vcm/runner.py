@@ -94,8 +94,8 @@ class BidirectionalRunner(PassSum):
         self.lights = upload_vcm_lights(scene, self.sf, dev, name)
         merge = params.photon_index  # the photon maps' index serves the merges (merge_index.py)
         kinds = used_kinds(scene)
-        self.k_light, self.k_camera = vcm_kernels(tracer.strategy.walk("closest", False),
-                                                  tracer.strategy.walk("any", False), kinds, merge)
+        self.k_light, self.k_camera = vcm_kernels(tracer.walk("closest"),
+                                                  tracer.walk("any"), kinds, merge)
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
         self.wave = None  # split, multipass, wavefront: the subpaths cut at every ray (wavefront.py)

@@ -38,10 +38,12 @@ import warp as wp
 from ...camera import CameraParams
 from ...timing import StageTimer
 from ...traversal.common import KdAccel, Side
+from ...traversal.cutout import trace_cutouts
 from ..bsdf import Surfaces
 from ..index.kd_cells import KdCells
 from ..record import GROUP_SIZE
-from .kernels import camera_start, emission_term, keep_vertex, light_partner, light_start, max3, path_funcs
+from .kernels import (camera_start, cutout_merge_weight, emission_term, keep_vertex, light_partner, light_start, max3,
+                      path_funcs)
 from .lights import VcmLights, radiance_hit
 
 # Bytes of a subpath's arrays: state 60 (4 vec3, length, finite, rng), queue 16 (two path
@@ -278,8 +280,9 @@ def wavefront_kernels(kinds: tuple, merge: str = "kd-cells"):
                                     sh_c[first + 1 + e] = cc
                                     rays += 1
                         if use_vm != 0:
-                            merge_c[k] = merge_term(sf, v, m, thr, length, max_len, vc_weight, power, vm_norm, radius,
-                                                  cells, grid, merge_slot, lv_pos, lv_thr, lv_wi, lv_mis, lv_len)
+                            merge_c[k] = merge_term(sf, v, m, thr * cutout_merge_weight(accel, v), length, max_len,
+                                                    vc_weight, power, vm_norm, radius, cells, grid, merge_slot,
+                                                    lv_pos, lv_thr, lv_wi, lv_mis, lv_len)
                             merged[k] = 1
                     alive, rng, thr, m, o, d = camera_scatter(sf, v, thr, m, length, rr_depth, rng, use_vc,
                                                               vm_weight, vc_weight, power)
@@ -342,7 +345,7 @@ class WavefrontPaths:
         return s
 
     def _trace(self, o, d, t_max, kind: str):
-        return self.layout.trace(self.r.tracer, o, d, t_max, kind, self.no_timer)
+        return trace_cutouts(self.layout, self.r.tracer, o, d, t_max, kind, self.no_timer)
 
     def _survivors(self, s: _Stream, m: int, cur: int) -> int:
         """Queue s.path[cur][:m]'s survivors to s.path[1 - cur] with their rays: how many."""
