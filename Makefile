@@ -20,9 +20,12 @@ demo: system-deps $(STAMP)
 	$(BIN)/python -m harness render cornell-box --estimator nee --progressive --passes 8 --photons 1M --spp 1 --out out/demo.exr
 
 # lint-imports: the layering of pyproject.toml's [tool.importlinter] (README, "Architecture")
+# The suite in parallel (pytest-xdist) on up to 4 cores: TEST_WORKERS=1 runs it serially.
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 4 ] && n=4; echo $$n)
+
 test: system-deps $(STAMP)
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
