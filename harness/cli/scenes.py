@@ -59,9 +59,13 @@ def check(args) -> int:
                          + (f", {c.analytic_shapes} analytic shape(s) not tessellated" if c.analytic_shapes else "")))
         rows.append(("materials", _counts(c.plugins.get("materials"))))
         if s is not None and getattr(s, "tri_mask", None) is not None:
-            kinds = ["constant opacity %.3g" % s.mask_opacity[k] if s.mask_info[k][1] == 0
-                     else "textured opacity %dx%d, mean %.3g" % (s.mask_info[k][1], s.mask_info[k][2], s.mask_opacity[k])
-                     for k in range(len(s.mask_opacity))]
+            def opacity(k):
+                off, w, h, wrap, filt = (int(x) for x in s.mask_info[k])
+                if w == 0:
+                    return "constant opacity %.3g" % s.mask_opacity[k]
+                what = "checkerboard opacity" if filt == 2 else f"bitmap opacity {w}x{h}"
+                return f"{what}, mean {s.mask_opacity[k]:.3g}"
+            kinds = [opacity(k) for k in range(len(s.mask_opacity))]
             rows.append(("cut-outs", f"{len(kinds)} mask(s) on {int((s.tri_mask >= 0).sum()):,} triangles "
                                      f"({'; '.join(kinds)}): alpha-tested in traversal"))
         em = _counts(c.plugins.get("emitters"))
