@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError
-from .textures import barycentrics, convert_diffuse_texture, lookup, texel_lookup
+from .textures import barycentrics, convert_diffuse_texture, interpolated_uv, lookup, texel_lookup
 
 class Mask(NamedTuple):
     opacity: float                       # the constant opacity (a texture's: its mean, for reports)
@@ -157,8 +157,7 @@ def opacity_at(c: Cutouts, prim: int, a: wp.vec3, b: wp.vec3, cc: wp.vec3, p: wp
         return 1.0
     if c.info[5 * m + 1] == 0:
         return c.opacity[m]
-    w = barycentrics(a, b, cc, p)
-    uv = c.tri_uv[3 * prim] * (1.0 - w[0] - w[1]) + c.tri_uv[3 * prim + 1] * w[0] + c.tri_uv[3 * prim + 2] * w[1]
+    uv = interpolated_uv(c.tri_uv, prim, barycentrics(a, b, cc, p))
     return texel_lookup(c.texels, c.info, c.to_uv, m, uv)[0]
 
 

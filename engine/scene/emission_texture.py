@@ -41,7 +41,7 @@ import warp as wp
 
 from ..errors import SceneError
 from .textures import (CHECKERBOARD, FILTERS, WRAP_MODES, Textures, _child, barycentrics, convert_diffuse_texture,
-                       lookup, texture_rgb)
+                       interpolated_uv, lookup, texture_rgb)
 
 MEAN_GRID = 8     # a triangle's mean radiance: MEAN_GRID^2 stratified points, uniform over its area
 MEAN_FLOOR = 1e-3  # ... at least this fraction of the texture's largest texel (per channel), so that
@@ -234,10 +234,7 @@ def emitted_radiance(et: EmitterTextures, tx: Textures, tri_emission: wp.array(d
     if et.has_tri != 0:
         k = et.tri_tex[prim]
         if k >= 0:
-            bc = barycentrics(a, b, c, p)
-            uv = (tx.tri_uv[3 * prim] * (1.0 - bc[0] - bc[1]) + tx.tri_uv[3 * prim + 1] * bc[0]
-                  + tx.tri_uv[3 * prim + 2] * bc[1])
-            return texture_rgb(tx, k, uv)
+            return texture_rgb(tx, k, interpolated_uv(tx.tri_uv, prim, barycentrics(a, b, c, p)))
     return tri_emission[prim]
 
 

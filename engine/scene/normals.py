@@ -52,7 +52,7 @@ import warp as wp
 
 from ..errors import SceneError
 from ..sampling import coordinate_system
-from .textures import barycentrics, texel_gradient, texel_lookup  # noqa: F401  (barycentrics: re-exported)
+from .textures import barycentrics, interpolated_uv, texel_gradient, texel_lookup  # noqa: F401  (barycentrics: re-exported)
 
 log = logging.getLogger("photonbench")
 
@@ -374,8 +374,7 @@ def _perturbed(nm: Normals, prim: int, k: int, a: wp.vec3, b: wp.vec3, c: wp.vec
                n0: wp.vec3) -> wp.vec3:
     """Map k's normal at point p of triangle prim, whose unperturbed shading normal is n0
     (module docstring: Mitsuba's normalmap / bumpmap frame, without the flip)."""
-    w = barycentrics(a, b, c, p)
-    uv = nm.uv[3 * prim] * (1.0 - w[0] - w[1]) + nm.uv[3 * prim + 1] * w[0] + nm.uv[3 * prim + 2] * w[1]
+    uv = interpolated_uv(nm.uv, prim, barycentrics(a, b, c, p))
     dpdu = nm.dpdu[2 * prim]
     if nm.mode[3 * k] == 1:  # bumpmap
         g = texel_gradient(nm.texels, nm.info, nm.to_uv, k, uv) * nm.scale[k]

@@ -633,6 +633,23 @@ def _affine_row(m0: float, m1: float, m2: float, x: float, y: float) -> float:
 
 
 @wp.func
+def interpolated_uv(tri_uv: wp.array(dtype=wp.vec2), prim: int, bc: wp.vec2) -> wp.vec2:
+    """Triangle prim's texture coordinates (3 per triangle in tri_uv) at barycentrics bc."""
+    return tri_uv[3 * prim] * (1.0 - bc[0] - bc[1]) + tri_uv[3 * prim + 1] * bc[0] + tri_uv[3 * prim + 2] * bc[1]
+
+
+@wp.func
+def _bilinear_cell(u: float, v: float, w: int, h: int):
+    """(x0, y0, fx, fy): the lower texel of the four a bilinear lookup of a W x H image at
+    (u, v) blends, and the weights towards the upper ones."""
+    px = u * float(w) - 0.5
+    py = v * float(h) - 0.5
+    fx0 = wp.floor(px)
+    fy0 = wp.floor(py)
+    return int(fx0), int(fy0), px - fx0, py - fy0
+
+
+@wp.func
 def texel_lookup(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32), to_uv: wp.array(dtype=wp.float32),
                  k: int, uv: wp.vec2) -> wp.vec3:
     """Texture k of a table (texels, info 5 per texture, to_uv 6 per texture: the Textures
@@ -657,14 +674,7 @@ def texel_lookup(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32)
         return texels[off + 1]
     if filt == 1:  # nearest
         return _texel(texels, off, w, h, mode, int(wp.floor(u * float(w))), int(wp.floor(v * float(h))))
-    px = u * float(w) - 0.5
-    py = v * float(h) - 0.5
-    fx0 = wp.floor(px)
-    fy0 = wp.floor(py)
-    fx = px - fx0
-    fy = py - fy0
-    x0 = int(fx0)
-    y0 = int(fy0)
+    x0, y0, fx, fy = _bilinear_cell(u, v, w, h)
     return (_texel(texels, off, w, h, mode, x0, y0) * ((1.0 - fx) * (1.0 - fy))
             + _texel(texels, off, w, h, mode, x0 + 1, y0) * (fx * (1.0 - fy))
             + _texel(texels, off, w, h, mode, x0, y0 + 1) * ((1.0 - fx) * fy)
@@ -688,14 +698,7 @@ def texel_gradient(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int3
     w = info[5 * k + 1]
     h = info[5 * k + 2]
     mode = info[5 * k + 3]
-    px = u * float(w) - 0.5
-    py = v * float(h) - 0.5
-    fx0 = wp.floor(px)
-    fy0 = wp.floor(py)
-    fx = px - fx0
-    fy = py - fy0
-    x0 = int(fx0)
-    y0 = int(fy0)
+    x0, y0, fx, fy = _bilinear_cell(u, v, w, h)
     f00 = _texel(texels, off, w, h, mode, x0, y0)[0]
     f10 = _texel(texels, off, w, h, mode, x0 + 1, y0)[0]
     f01 = _texel(texels, off, w, h, mode, x0, y0 + 1)[0]
@@ -732,5 +735,4 @@ def diffuse_albedo(tx: Textures, albedo: wp.vec3, mat: int, prim: int, a: wp.vec
     if filt == 3:  # VERTEX_ATTRIBUTE: its corners' colours blended as Mesh::eval_attribute
         o = tx.info[5 * k] + 3 * prim
         return tx.texels[o] * (1.0 - b1 - b2) + tx.texels[o + 1] * b1 + tx.texels[o + 2] * b2
-    uv = tx.tri_uv[3 * prim] * (1.0 - b1 - b2) + tx.tri_uv[3 * prim + 1] * b1 + tx.tri_uv[3 * prim + 2] * b2
-    return texture_rgb(tx, k, uv)
+    return texture_rgb(tx, k, interpolated_uv(tx.tri_uv, prim, bc))
