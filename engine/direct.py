@@ -22,14 +22,14 @@ import numpy as np
 import warp as wp
 
 from .camera import THINLENS, CameraParams, camera_ray
-from .materials import (BLEND, ROUGHDIELECTRIC, THINDIELECTRIC, BsdfTable, bsdf_eval, bsdf_pdf, bsdf_sample,
-                        is_delta, lobe_is_delta, upload_bsdf_table)
+from .materials import (ALL_KINDS, BLEND, ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch, is_delta,
+                        is_textured, lobe_is_delta, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
 from .scene.emission_texture import EmitterTextures, emitted_radiance, projector_weight, upload_emitter_textures
 from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
-from .scene.textures import Textures, diffuse_albedo, upload_textures
+from .scene.textures import Textures, diffuse_albedo, hit_uv, texture_table, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
 
 
@@ -91,7 +91,7 @@ def upload_shading(scene, device) -> SceneShading:
     s.envmap = upload_envmap(scene, device)
     s.has_env = int(s.has_env or s.envmap.has)
     s.nrm = upload_normals(scene, device)
-    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
+    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device, texture_table(scene))
     s.has_spot, s.spot_frame, s.spot_cone = upload_spots(scene, device)
     dl = getattr(scene, "dir_lights", None)
     s.num_dir = 0 if dl is None else len(dl)
@@ -282,7 +282,11 @@ def emitter_pdf(accel: KdAccel, sh: SceneShading, light_samples: int, p: wp.vec3
 
 
 @functools.cache
-def _direct_kernel(closest, any_hit):
+def _direct_kernel(closest, any_hit, textured: bool = False):
+    # the full BSDF dispatch; with textured parameters read at the hit's uv where a scene has them
+    D = dispatch(ALL_KINDS + ((TEXTURED,) if textured else ()))
+    bsdf_eval, bsdf_pdf, bsdf_sample = D.eval, D.pdf, D.sample
+
     @wp.kernel(module="unique")
     def render_direct(accel: KdAccel, sh: SceneShading, cam: CameraParams, spp: int, light_samples: int,
                       slots: int, seed: int, side: Side, out: wp.array(dtype=wp.vec3),
@@ -333,6 +337,9 @@ def _direct_kernel(closest, any_hit):
             if kind == DIFFUSE:
                 alb = diffuse_albedo(sh.tex, sh.mat_albedo[mat], mat, prim, accel.v0[prim], accel.v1[prim],
                                      accel.v2[prim], p)
+            tuv = wp.vec2(0.0)  # the hit's texture coordinates, where BSDF parameters are textured
+            if wp.static(textured):
+                tuv = hit_uv(sh.tex, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], p)
             both = int(0)
             if kind == ROUGHDIELECTRIC or kind >= BLEND:
                 both = 1
@@ -351,8 +358,8 @@ def _direct_kernel(closest, any_hit):
                                 fcos = alb * (wo_l[2] / wp.pi)
                                 pdf_b = wo_l[2] / wp.pi
                         else:
-                            fcos = bsdf_eval(sh.bsdf, mat, wi_l, wo_l)
-                            pdf_b = bsdf_pdf(sh.bsdf, mat, wi_l, wo_l)
+                            fcos = bsdf_eval(sh.bsdf, mat, tuv, wi_l, wo_l)
+                            pdf_b = bsdf_pdf(sh.bsdf, mat, tuv, wi_l, wo_l)
                         if wp.max(fcos[0], wp.max(fcos[1], fcos[2])) > 0.0:
                             ts, ps = any_hit(accel, side, i, offset_origin(p, ng, wi, sh.eps), wi, 0.0, t_max)
                             rays += 1
@@ -367,7 +374,7 @@ def _direct_kernel(closest, any_hit):
             # One BSDF sample: emission where it lands (delta lobes: the only way to see a light).
             u1 = wp.randf(rng)
             u2 = wp.vec2(wp.randf(rng), wp.randf(rng))
-            bs = bsdf_sample(sh.bsdf, mat, wi_l, u1, u2, 0)
+            bs = bsdf_sample(sh.bsdf, mat, tuv, wi_l, u1, u2, 0)
             wt = bs.weight
             if kind == DIFFUSE:
                 wt = alb
@@ -409,7 +416,8 @@ def render_direct(tracer, spp: int = 16, light_samples: int = 1, seed: int = 0) 
         out = wp.zeros(n, dtype=wp.vec3)
         side = make_side(1, False, 0, dev)
         ray_count = wp.zeros(1, dtype=wp.int64)
-        k = _direct_kernel(tracer.walk("closest"), tracer.walk("any"))
+        k = _direct_kernel(tracer.walk("closest"), tracer.walk("any"),
+                           scene.materials.params is not None and is_textured(scene.materials.params))
         inputs = [tracer.accel, sh, cam.warp_params(), int(spp), int(light_samples),
                   light_slots(sh, int(light_samples)), int(seed), side, out, ray_count]
         t0 = time.perf_counter()

@@ -19,6 +19,7 @@ def converted_dict(scene) -> dict:
     files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
     from engine.scene.builtin import write_ply
+    from engine.materials import is_textured
     from engine.scene.textures import attribute_reflectance, write_attribute_ply
     m = scene.materials
     folder = cache_dir() / "converted" / scene.content_hash()
@@ -30,7 +31,7 @@ def converted_dict(scene) -> dict:
     def bsdf(i):
         if m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC) and m.params is not None:
             from engine.materials import mitsuba_dict
-            b = mitsuba_dict(m.params[i])
+            b = mitsuba_dict(m.params[i], param_texture)
             return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
         if m.kind[i] == DIFFUSE:
             b = {"type": "diffuse", "reflectance": rgb(m.albedo[i])}
@@ -66,6 +67,14 @@ def converted_dict(scene) -> dict:
         return {"type": "bitmap", "filename": str(path), "raw": True,
                 "wrap_mode": {v: n for n, v in WRAP_MODES.items()}[wrap],
                 "filter_type": {v: n for n, v in FILTERS.items()}[filt], "to_uv": to_uv}
+
+    def param_texture(k: int, grey: bool) -> dict:
+        """A textured BSDF parameter's texture k (engine/materials/params.py); a float one's grey
+        checkerboard swapped back, as Mitsuba's eval_1 swaps it (textures.convert_checkerboard)."""
+        tex = bitmap(k)
+        if grey and tex["type"] == "checkerboard":
+            tex["color0"], tex["color1"] = tex["color1"], tex["color0"]
+        return tex
 
     tri_mask = getattr(scene, "tri_mask", None)
 
@@ -105,7 +114,8 @@ def converted_dict(scene) -> dict:
         path = folder / f"mesh{g}.ply"
         mat = int(key[1])
         mask = -1 if tri_mask is None else int(tri_mask[sel[0]])  # a shape's triangles share its mask
-        textured = (m.tex is not None and m.tex[mat] >= 0) or key[2] < 0 or (mask >= 0 and scene.mask_info[mask][1] > 0)
+        textured = ((m.tex is not None and m.tex[mat] >= 0) or key[2] < 0 or (mask >= 0 and scene.mask_info[mask][1] > 0)
+                    or (m.params is not None and is_textured([m.params[mat]])))
         if not path.exists() and not write_attribute_ply(path, scene, sel,  # its mesh-attribute colours
                                                          None if smooth is None else smooth[sel].reshape(-1, 3)):
             write_ply(path, tri, np.arange(len(tri)).reshape(-1, 3),
@@ -156,20 +166,21 @@ def converted_dict(scene) -> dict:
 
 
 def to_mitsuba_transforms(mi, d: dict):
-    """Bitmap `to_uv` (reflectance, area-light radiance, projector irradiance) and spot-light and
-    projector `to_world` matrices in a converted_dict (lists, variant-free) as Mitsuba transforms."""
+    """Texture `to_uv` (a reflectance, any textured BSDF parameter, an area light's radiance, a
+    projector's irradiance, a mask's opacity) and spot-light and projector `to_world` matrices in
+    a converted_dict (lists, variant-free) as Mitsuba transforms."""
+    def textures(v: dict):
+        for x in v.values():
+            if isinstance(x, dict):
+                if x.get("type") in ("bitmap", "checkerboard") and isinstance(x.get("to_uv"), list):
+                    x["to_uv"] = mi.ScalarTransform4f(x["to_uv"])
+                textures(x)
+
     for v in d.values():
         if isinstance(v, dict) and v.get("type") in ("spot", "envmap", "projector") and isinstance(v.get("to_world"),
                                                                                                  list):
             v["to_world"] = mi.ScalarTransform4f(v["to_world"])
-        if isinstance(v, dict):
-            b = v.get("bsdf", v)
-            em = v.get("emitter")
-            for tex in (b.get("reflectance") if isinstance(b, dict) else None, v.get("irradiance"),
-                        em.get("radiance") if isinstance(em, dict) else None,
-                        b.get("opacity") if isinstance(b, dict) else None):
-                if isinstance(tex, dict) and isinstance(tex.get("to_uv"), list):
-                    tex["to_uv"] = mi.ScalarTransform4f(tex["to_uv"])
+    textures(d)
 
 
 def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None,

@@ -308,13 +308,17 @@ def test_unrepresentable_blends_and_principled_are_refused(mi, d, match):
         M.params_from_mitsuba(mi, mi.load_dict(d))
 
 
-def test_converter_turns_a_textured_weight_into_one_scene_error(mi):
+def test_converter_turns_unsupported_textures_into_one_scene_error(mi):
+    """(A bitmap or checkerboard weight, base colour or roughness converts: tests/test_textured_params.py.)"""
     from engine.scene import scene_from_dict
-    bsdf = {"type": "blendbsdf", "weight": {"type": "checkerboard"}, "bsdf_0": {"type": "diffuse"},
-            "bsdf_1": {"type": "roughconductor"}}
-    with pytest.raises(SceneError, match="BlendBSDF .*'weight' is a non-constant texture") as e:
-        scene_from_dict(scene_dict(bsdf, ball=False), "t", "test")
-    assert "\n" not in str(e.value)
+    for bsdf, match in (({"type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": "vertex_color"},
+                          "bsdf_0": {"type": "diffuse"}, "bsdf_1": {"type": "roughconductor"}},
+                         "MeshAttribute .*as the weight of BSDF BlendBSDF"),
+                        ({"type": "principled", "clearcoat": {"type": "checkerboard"}},
+                         "Principled .*'clearcoat' is a non-constant texture")):
+        with pytest.raises(SceneError, match=match) as e:
+            scene_from_dict(scene_dict(bsdf, ball=False), "t", "test")
+        assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match="either 'eta' or 'specular'"):
         M.make_params(M.PRINCIPLED, eta=1.5, specular=0.5)
     with pytest.raises(ValueError, match="only one level of blending"):

@@ -71,8 +71,8 @@ def _k_eval(tab: M.BsdfTable, mat: wp.array(dtype=wp.int32), wi: wp.array(dtype=
             pdf: wp.array(dtype=float), flags: wp.array(dtype=wp.int32)):
     i = wp.tid()
     m = mat[i]
-    f[i] = M.bsdf_eval_mode(tab, m, wi[i], wo[i], adjoint[i])
-    pdf[i] = M.bsdf_pdf(tab, m, wi[i], wo[i])
+    f[i] = M.bsdf_eval_mode(tab, m, wp.vec2(0.0), wi[i], wo[i], adjoint[i])
+    pdf[i] = M.bsdf_pdf(tab, m, wp.vec2(0.0), wi[i], wo[i])
     fl = int(0)
     if M.is_delta(tab, m):
         fl = fl | 1
@@ -91,7 +91,7 @@ def _k_sample(tab: M.BsdfTable, mat: wp.array(dtype=wp.int32), wi: wp.array(dtyp
               wo: wp.array(dtype=wp.vec3), weight: wp.array(dtype=wp.vec3), pdf: wp.array(dtype=float),
               eta: wp.array(dtype=float), lobe: wp.array(dtype=wp.int32), component: wp.array(dtype=wp.int32)):
     i = wp.tid()
-    bs = M.bsdf_sample(tab, mat[i], wi[i], u1[i], u2[i], adjoint[i])
+    bs = M.bsdf_sample(tab, mat[i], wp.vec2(0.0), wi[i], u1[i], u2[i], adjoint[i])
     wo[i] = bs.wo
     weight[i] = bs.weight
     pdf[i] = bs.pdf

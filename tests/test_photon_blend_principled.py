@@ -206,9 +206,9 @@ def _dispatch_kernel(kinds: tuple, sample_kinds=None):
     def run(tab: M.BsdfTable, mat: int, wi: wp.array(dtype=wp.vec3), wo: wp.array(dtype=wp.vec3),
             u: wp.array(dtype=wp.vec3), out: wp.array2d(dtype=float)):
         i = wp.tid()
-        f = eval_mode(tab, mat, wi[i], wo[i], i % 2)
-        bs = sample(tab, mat, wi[i], u[i][0], wp.vec2(u[i][1], u[i][2]), i % 2)
-        vals = wp.vector(f[0], f[1], f[2], pdf(tab, mat, wi[i], wo[i]), bs.weight[0], bs.weight[1], bs.weight[2],
+        f = eval_mode(tab, mat, wp.vec2(0.0), wi[i], wo[i], i % 2)
+        bs = sample(tab, mat, wp.vec2(0.0), wi[i], u[i][0], wp.vec2(u[i][1], u[i][2]), i % 2)
+        vals = wp.vector(f[0], f[1], f[2], pdf(tab, mat, wp.vec2(0.0), wi[i], wo[i]), bs.weight[0], bs.weight[1], bs.weight[2],
                          bs.wo[0], bs.wo[1], bs.wo[2], bs.pdf, float(bs.lobe), wp.where(transmits(tab, mat), 1.0, 0.0),
                          wp.where(delta(tab, mat), 1.0, 0.0), length=14, dtype=float)
         for j in range(14):

@@ -3,7 +3,8 @@
 Modules: `microfacet` (Beckmann / GGX distribution, Fresnel, warps, BsdfSample, lobe codes),
 `roughconductor` (+ smooth conductor), `roughdielectric` (+ smooth dielectric), `plastic`
 (diffuse, plastic, roughplastic), `thindielectric`, `principled` (Mitsuba's Disney-style
-principled BSDF), `table` (per-material arrays and the dispatching bsdf_eval / bsdf_pdf /
+principled BSDF), `params` (the device table, each kind's parameters gathered from it, textured
+parameters looked up at the hit's uv), `table` (per-material arrays and the dispatching bsdf_eval / bsdf_pdf /
 bsdf_sample, which also mixes two of them for a `blendbsdf`, and `dispatch(kinds)`, the same
 compiled for a set of kinds only) and `mitsuba_io` (a material from a loaded Mitsuba BSDF, and
 back as a Mitsuba dict).
@@ -16,7 +17,9 @@ from .microfacet import (BECKMANN, GGX, LOBE_DELTA, LOBE_DELTA_REFLECTION, LOBE_
 from .table import (ALL_KINDS, BLEND, CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC,
                     PRINCIPLED, ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfDispatch, BsdfTable,
                     bsdf_eval, bsdf_eval_mode, bsdf_pdf, bsdf_sample, dispatch, has_delta, has_diffuse, has_glossy,
-                    has_transmission, is_delta, make_params, upload_bsdf_table)
+                    has_transmission, is_delta, is_textured, make_params, texture_slots, upload_bsdf_table)
+from .params import (SLOT_NAMES, TEX_ALPHA_U, TEX_ALPHA_V, TEX_METALLIC, TEX_REFLECTANCE, TEX_SLOTS, TEX_SPECULAR,
+                     TEX_TRANSMITTANCE, TEX_WEIGHT, TEXTURED, textured_float, textured_rgb)
 from .mitsuba_io import mitsuba_dict, params_from_mitsuba
 
 __all__ = [
@@ -29,4 +32,6 @@ __all__ = [
     "mitsuba_dict", "params_from_mitsuba",
     "upload_bsdf_table", "bsdf_eval", "bsdf_eval_mode", "bsdf_pdf", "bsdf_sample", "is_delta", "has_delta",
     "has_diffuse", "has_glossy", "has_transmission", "ALL_KINDS", "BsdfDispatch", "dispatch",
+    "SLOT_NAMES", "TEX_ALPHA_U", "TEX_ALPHA_V", "TEX_METALLIC", "TEX_REFLECTANCE", "TEX_SLOTS", "TEX_SPECULAR",
+    "TEX_TRANSMITTANCE", "TEX_WEIGHT", "TEXTURED", "is_textured", "texture_slots", "textured_float", "textured_rgb",
 ]

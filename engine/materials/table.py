@@ -34,6 +34,7 @@ from . import roughconductor as rc
 from . import roughdielectric as rd
 from . import thindielectric as td
 from .microfacet import BsdfSample
+from .params import SLOT_NAMES, TEX_SLOTS, TEXTURED, BsdfTable, gatherers
 
 DIFFUSE, CONDUCTOR, DIELECTRIC = 0, 1, 2
 ROUGHCONDUCTOR, ROUGHDIELECTRIC, PLASTIC, ROUGHPLASTIC, THINDIELECTRIC = 3, 4, 5, 6, 7
@@ -71,28 +72,6 @@ KIND_DEFAULTS = {
 }
 
 
-@wp.struct
-class BsdfTable:
-    kind: wp.array(dtype=wp.int32)
-    diffuse_reflectance: wp.array(dtype=wp.vec3)      # diffuse 'reflectance'; plastics' base
-    specular_reflectance: wp.array(dtype=wp.vec3)
-    specular_transmittance: wp.array(dtype=wp.vec3)
-    eta: wp.array(dtype=float)                        # dielectrics / plastics: int_ior / ext_ior
-    conductor_eta: wp.array(dtype=wp.vec3)            # conductors: complex IOR (eta + i k), RGB
-    conductor_k: wp.array(dtype=wp.vec3)
-    distribution: wp.array(dtype=wp.int32)            # mf.BECKMANN / mf.GGX
-    alpha_u: wp.array(dtype=float)                    # roughplastic: alpha_u = alpha_v = alpha
-    alpha_v: wp.array(dtype=float)
-    sample_visible: wp.array(dtype=wp.int32)
-    nonlinear: wp.array(dtype=wp.int32)
-    specular_sampling_weight: wp.array(dtype=float)
-    fdr_int: wp.array(dtype=float)                    # plastic
-    internal_reflectance: wp.array(dtype=float)       # roughplastic
-    transmittance_offset: wp.array(dtype=wp.int32)    # roughplastic, principled: start in external_transmittance
-    external_transmittance: wp.array(dtype=float)     # ROUGH_TRANSMITTANCE_RES per roughplastic, pr.SIZE
-    #                                                   per principled (its parameters, pr.FIELDS order)
-    children: wp.array(dtype=wp.vec2i)                # blendbsdf: the rows of its two nested BSDFs
-    blend_weight: wp.array(dtype=float)               # blendbsdf: weight, clipped to [0, 1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,8 +95,14 @@ def make_params(kind: int, **values) -> dict:
     """One material's full parameter dict: defaults filled, derived values precomputed.
     `alpha` sets alpha_u = alpha_v (isotropic), as in Mitsuba. BLEND: `weight` and `children`
     (bsdf_0's and bsdf_1's dicts, neither a blend); PRINCIPLED: Mitsuba's parameter names
-    (KIND_DEFAULTS; `eta` or `specular`)."""
+    (KIND_DEFAULTS; `eta` or `specular`). `textures`: {slot name (params.SLOT_NAMES): texture
+    index} of the parameters that are textures (their constants in the dict: each texture's
+    mean, as Mitsuba's plastics take a texture's mean for their sampling weight)."""
     values = dict(values)
+    textures = {str(k): int(v) for k, v in (values.pop("textures", None) or {}).items()}
+    bad = sorted(set(textures) - set(SLOT_NAMES))
+    if bad:
+        raise ValueError(f"{KIND_NAMES.get(kind, kind)}: unknown textured parameters {bad}")
     alpha = values.pop("alpha", None)
     if alpha is not None:
         values.update(alpha_u=alpha, alpha_v=alpha)
@@ -166,7 +151,22 @@ def make_params(kind: int, **values) -> dict:
             if k != "eta":
                 p[k] = float(f(p[k]))
         del p["specular"]   # an input only: eta (computed from it) is the parameter
+    if textures:
+        p["textures"] = textures
     return p
+
+
+def texture_slots(p: dict) -> list:
+    """A material's TEX_SLOTS texture indices (-1: the constant) from its dict's `textures`."""
+    out = [-1] * TEX_SLOTS
+    for name, k in (p.get("textures") or {}).items():
+        out[SLOT_NAMES.index(name)] = int(k)
+    return out
+
+
+def is_textured(params: list) -> bool:
+    """Whether any of the materials (or a blend's nested BSDFs) has a textured parameter."""
+    return any(p.get("textures") or is_textured(p.get("children") or []) for p in params)
 
 
 def _principled_eta(eta, specular, spec_trans) -> float:
@@ -186,8 +186,10 @@ def _principled_eta(eta, specular, spec_trans) -> float:
     return float(f(2) * (f(1) / (f(1) - np.sqrt(f(0.08) * s))) - f(1))
 
 
-def upload_bsdf_table(materials: list, device) -> BsdfTable:
-    """Pack parameter dicts (make_params / params_from_mitsuba) into a device BsdfTable."""
+def upload_bsdf_table(materials: list, device, textures=None) -> BsdfTable:
+    """Pack parameter dicts (make_params / params_from_mitsuba) into a device BsdfTable.
+    textures: the texture table (texels (K,3), info (T,5), to_uv (T,2,3): the Scene's tex_data,
+    tex_info, tex_to_uv) that the dicts' `textures` ({slot name: texture index}) refer to."""
     if not materials:
         raise ValueError("upload_bsdf_table: no materials")
     t = BsdfTable()
@@ -234,122 +236,17 @@ def upload_bsdf_table(materials: list, device) -> BsdfTable:
     flat = np.concatenate(tables) if tables else np.zeros(1, np.float32)
     t.transmittance_offset = wp.array(np.array(offsets, np.int32), dtype=wp.int32, device=device)
     t.external_transmittance = wp.array(flat, dtype=float, device=device)
+    slots = np.array([texture_slots(m) for m in materials], np.int32).reshape(-1)
+    if (slots >= 0).any() and textures is None:
+        raise ValueError("upload_bsdf_table: a material has textured parameters but no texture table was given")
+    texels, info, to_uv = textures if textures is not None and (slots >= 0).any() else (
+        np.zeros((1, 3), np.float32), np.zeros((1, 5), np.int32), np.zeros((1, 2, 3), np.float32))
+    t.tex_slot = wp.array(slots, dtype=wp.int32, device=device)
+    t.tex_texels = wp.array(np.ascontiguousarray(texels, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
+    t.tex_info = wp.array(np.ascontiguousarray(info, np.int32).reshape(-1), dtype=wp.int32, device=device)
+    t.tex_to_uv = wp.array(np.ascontiguousarray(to_uv, np.float32).reshape(-1), dtype=wp.float32, device=device)
     return t
 
-
-# ---------------------------------------------------------------------------------------------
-# device side: gather one material's parameters into its module's struct
-
-@wp.func
-def _diffuse(tab: BsdfTable, mat: int) -> pl.DiffuseParams:
-    p = pl.DiffuseParams()
-    p.reflectance = tab.diffuse_reflectance[mat]
-    return p
-
-
-@wp.func
-def _conductor(tab: BsdfTable, mat: int) -> rc.ConductorParams:
-    p = rc.ConductorParams()
-    p.eta = tab.conductor_eta[mat]
-    p.k = tab.conductor_k[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    return p
-
-
-@wp.func
-def _roughconductor(tab: BsdfTable, mat: int) -> rc.RoughConductorParams:
-    p = rc.RoughConductorParams()
-    p.eta = tab.conductor_eta[mat]
-    p.k = tab.conductor_k[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.distribution = tab.distribution[mat]
-    p.alpha_u = tab.alpha_u[mat]
-    p.alpha_v = tab.alpha_v[mat]
-    p.sample_visible = tab.sample_visible[mat]
-    return p
-
-
-@wp.func
-def _dielectric(tab: BsdfTable, mat: int) -> rd.DielectricParams:
-    p = rd.DielectricParams()
-    p.eta = tab.eta[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.specular_transmittance = tab.specular_transmittance[mat]
-    return p
-
-
-@wp.func
-def _roughdielectric(tab: BsdfTable, mat: int) -> rd.RoughDielectricParams:
-    p = rd.RoughDielectricParams()
-    p.eta = tab.eta[mat]
-    p.distribution = tab.distribution[mat]
-    p.alpha_u = tab.alpha_u[mat]
-    p.alpha_v = tab.alpha_v[mat]
-    p.sample_visible = tab.sample_visible[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.specular_transmittance = tab.specular_transmittance[mat]
-    return p
-
-
-@wp.func
-def _plastic(tab: BsdfTable, mat: int) -> pl.PlasticParams:
-    p = pl.PlasticParams()
-    p.diffuse_reflectance = tab.diffuse_reflectance[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.eta = tab.eta[mat]
-    p.nonlinear = tab.nonlinear[mat]
-    p.specular_sampling_weight = tab.specular_sampling_weight[mat]
-    p.fdr_int = tab.fdr_int[mat]
-    return p
-
-
-@wp.func
-def _roughplastic(tab: BsdfTable, mat: int) -> pl.RoughPlasticParams:
-    p = pl.RoughPlasticParams()
-    p.diffuse_reflectance = tab.diffuse_reflectance[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.eta = tab.eta[mat]
-    p.distribution = tab.distribution[mat]
-    p.alpha = tab.alpha_u[mat]
-    p.sample_visible = tab.sample_visible[mat]
-    p.nonlinear = tab.nonlinear[mat]
-    p.specular_sampling_weight = tab.specular_sampling_weight[mat]
-    p.internal_reflectance = tab.internal_reflectance[mat]
-    p.external_transmittance = tab.external_transmittance
-    p.offset = tab.transmittance_offset[mat]
-    return p
-
-
-@wp.func
-def _thindielectric(tab: BsdfTable, mat: int) -> td.ThinDielectricParams:
-    p = td.ThinDielectricParams()
-    p.eta = tab.eta[mat]
-    p.specular_reflectance = tab.specular_reflectance[mat]
-    p.specular_transmittance = tab.specular_transmittance[mat]
-    return p
-
-
-@wp.func
-def _principled(tab: BsdfTable, mat: int) -> pr.PrincipledParams:
-    d = tab.external_transmittance
-    o = tab.transmittance_offset[mat]
-    p = pr.PrincipledParams()
-    p.base_color = wp.vec3(d[o], d[o + 1], d[o + 2])
-    p.roughness = d[o + 3]
-    p.anisotropic = d[o + 4]
-    p.metallic = d[o + 5]
-    p.spec_trans = d[o + 6]
-    p.spec_tint = d[o + 7]
-    p.sheen = d[o + 8]
-    p.sheen_tint = d[o + 9]
-    p.flatness = d[o + 10]
-    p.clearcoat = d[o + 11]
-    p.clearcoat_gloss = d[o + 12]
-    p.eta = d[o + 13]
-    p.spec_srate = d[o + 14]
-    p.clearcoat_srate = d[o + 15]
-    p.diff_refl_srate = d[o + 16]
-    return p
 
 
 # ---------------------------------------------------------------------------------------------
@@ -391,7 +288,9 @@ def _kind_has_glossy(kind: int) -> bool:
 # ---------------------------------------------------------------------------------------------
 # dispatch: a leaf dispatch over every kind but BLEND, and blendbsdf around the leaves (one call
 # site of each leaf function, so a kernel's code and registers grow little for scenes without
-# blends); `dispatch(kinds)` compiles only the given kinds' branches
+# blends); `dispatch(kinds)` compiles only the given kinds' branches. The BSDF functions take the
+# hit's texture coordinates uv, read only where a material has textured parameters
+# (engine/materials/params.py; anything, e.g. wp.vec2(0.0), in a dispatch without TEXTURED).
 
 ALL_KINDS = tuple(sorted(KIND_NAMES))
 
@@ -412,17 +311,19 @@ class BsdfDispatch(NamedTuple):
     leaf_eval: object
     leaf_pdf: object
     leaf_sample: object
+    blend_weight: object
 
 
 def dispatch(kinds, sample_kinds=None) -> BsdfDispatch:
     """bsdf_eval_mode / bsdf_eval / bsdf_pdf / bsdf_sample and the flags compiled for the given
     kinds only (a kernel variant per set of kinds a scene uses: engine/photon/bsdf.non_lambertian
-    lists them, a blend's nested BSDFs' kinds included). A material of another kind evaluates
-    as black and samples nothing, except in the flags, which test the Dirac-only and
-    transmitting kinds by kind for any material (a blend or a principled material of a kind
-    left out reads as a plain one). sample_kinds: the kinds that sample may pick a lobe of, if
-    fewer (a blend's other BSDF is still evaluated with every kind). dispatch(ALL_KINDS) is the
-    full one."""
+    lists them, a blend's nested BSDFs' kinds included, and the pseudo-kind TEXTURED where some
+    material has a textured parameter: only then is the hit's uv read). A material
+    of another kind evaluates as black and samples nothing, except in the flags, which test the
+    Dirac-only and transmitting kinds by kind for any material (a blend or a principled material
+    of a kind left out reads as a plain one). sample_kinds: the kinds that sample may pick a
+    lobe of, if fewer (a blend's other BSDF is still evaluated with every kind).
+    dispatch(ALL_KINDS) is the full one, untextured."""
     kinds = tuple(sorted(set(int(k) for k in kinds)))
     sampled = kinds if sample_kinds is None else tuple(sorted(set(int(k) for k in sample_kinds) & set(kinds)))
     return _dispatch(kinds, sampled)
@@ -430,6 +331,9 @@ def dispatch(kinds, sample_kinds=None) -> BsdfDispatch:
 
 @functools.cache
 def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
+    G = gatherers(TEXTURED in kinds)
+    kinds = tuple(k for k in kinds if k != TEXTURED)
+    sampled = tuple(k for k in sampled if k != TEXTURED)
     diffuse, roughconductor, roughdielectric = DIFFUSE in kinds, ROUGHCONDUCTOR in kinds, ROUGHDIELECTRIC in kinds
     plastic, roughplastic = PLASTIC in kinds, ROUGHPLASTIC in kinds
     blend, principled = BLEND in kinds, PRINCIPLED in kinds
@@ -438,90 +342,93 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
     s_plastic, s_roughplastic = PLASTIC in sampled, ROUGHPLASTIC in sampled
     s_thindielectric, s_principled = THINDIELECTRIC in sampled, PRINCIPLED in sampled
     every = set(sampled) >= set(ALL_KINDS) - {BLEND}   # every leaf kind sampled: none to test for last
+    blend_weight = G.blend_weight
 
     @wp.func
-    def leaf_eval(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
+    def leaf_eval(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
         kind = tab.kind[mat]
         if wp.static(diffuse):
             if kind == _DIFFUSE:
-                return pl.eval(_diffuse(tab, mat), wi, wo)
+                return pl.eval(G.diffuse(tab, mat, uv), wi, wo)
         if wp.static(roughconductor):
             if kind == _ROUGHCONDUCTOR:
-                return rc.eval(_roughconductor(tab, mat), wi, wo)
+                return rc.eval(G.roughconductor(tab, mat, uv), wi, wo)
         if wp.static(roughdielectric):
             if kind == _ROUGHDIELECTRIC:
-                return rd.eval(_roughdielectric(tab, mat), wi, wo, adjoint)
+                return rd.eval(G.roughdielectric(tab, mat, uv), wi, wo, adjoint)
         if wp.static(plastic):
             if kind == _PLASTIC:
-                return pl.eval(_plastic(tab, mat), wi, wo)
+                return pl.eval(G.plastic(tab, mat, uv), wi, wo)
         if wp.static(roughplastic):
             if kind == _ROUGHPLASTIC:
-                return pl.eval(_roughplastic(tab, mat), wi, wo)
+                return pl.eval(G.roughplastic(tab, mat, uv), wi, wo)
         if wp.static(principled):
             if kind == _PRINCIPLED:
-                return pr.eval(_principled(tab, mat), wi, wo, adjoint)
+                return pr.eval(G.principled(tab, mat, uv), wi, wo, adjoint)
         return wp.vec3(0.0)   # the Dirac-only kinds
 
     @wp.func
-    def leaf_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
+    def leaf_pdf(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3) -> float:
         kind = tab.kind[mat]
         if wp.static(diffuse):
             if kind == _DIFFUSE:
-                return pl.pdf(_diffuse(tab, mat), wi, wo)
+                return pl.pdf(G.diffuse(tab, mat, uv), wi, wo)
         if wp.static(roughconductor):
             if kind == _ROUGHCONDUCTOR:
-                return rc.pdf(_roughconductor(tab, mat), wi, wo)
+                return rc.pdf(G.roughconductor(tab, mat, uv), wi, wo)
         if wp.static(roughdielectric):
             if kind == _ROUGHDIELECTRIC:
-                return rd.pdf(_roughdielectric(tab, mat), wi, wo)
+                return rd.pdf(G.roughdielectric(tab, mat, uv), wi, wo)
         if wp.static(plastic):
             if kind == _PLASTIC:
-                return pl.pdf(_plastic(tab, mat), wi, wo)
+                return pl.pdf(G.plastic(tab, mat, uv), wi, wo)
         if wp.static(roughplastic):
             if kind == _ROUGHPLASTIC:
-                return pl.pdf(_roughplastic(tab, mat), wi, wo)
+                return pl.pdf(G.roughplastic(tab, mat, uv), wi, wo)
         if wp.static(principled):
             if kind == _PRINCIPLED:
-                return pr.pdf(_principled(tab, mat), wi, wo)
+                return pr.pdf(G.principled(tab, mat, uv), wi, wo)
         return 0.0
 
     @wp.func
-    def leaf_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
+    def leaf_sample(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, u1: float, u2: wp.vec2,
+                    adjoint: int) -> BsdfSample:
         kind = tab.kind[mat]
         if wp.static(s_diffuse):
             if kind == _DIFFUSE:
-                return pl.sample(_diffuse(tab, mat), wi, u1, u2)
+                return pl.sample(G.diffuse(tab, mat, uv), wi, u1, u2)
         if wp.static(s_conductor):
             if kind == _CONDUCTOR:
-                return rc.sample(_conductor(tab, mat), wi, u1, u2)
+                return rc.sample(G.conductor(tab, mat, uv), wi, u1, u2)
         if wp.static(s_dielectric):
             if kind == _DIELECTRIC:
-                return rd.sample(_dielectric(tab, mat), wi, u1, u2, adjoint)
+                return rd.sample(G.dielectric(tab, mat, uv), wi, u1, u2, adjoint)
         if wp.static(s_roughconductor):
             if kind == _ROUGHCONDUCTOR:
-                return rc.sample(_roughconductor(tab, mat), wi, u1, u2)
+                return rc.sample(G.roughconductor(tab, mat, uv), wi, u1, u2)
         if wp.static(s_roughdielectric):
             if kind == _ROUGHDIELECTRIC:
-                return rd.sample(_roughdielectric(tab, mat), wi, u1, u2, adjoint)
+                return rd.sample(G.roughdielectric(tab, mat, uv), wi, u1, u2, adjoint)
         if wp.static(s_plastic):
             if kind == _PLASTIC:
-                return pl.sample(_plastic(tab, mat), wi, u1, u2)
+                return pl.sample(G.plastic(tab, mat, uv), wi, u1, u2)
         if wp.static(s_roughplastic):
             if kind == _ROUGHPLASTIC:
-                return pl.sample(_roughplastic(tab, mat), wi, u1, u2)
+                return pl.sample(G.roughplastic(tab, mat, uv), wi, u1, u2)
         if wp.static(s_principled):
             if kind == _PRINCIPLED:
-                return pr.sample(_principled(tab, mat), wi, u1, u2, adjoint)
+                return pr.sample(G.principled(tab, mat, uv), wi, u1, u2, adjoint)
         if wp.static(s_thindielectric and every):
-            return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)   # the last kind left
+            return td.sample(G.thindielectric(tab, mat, uv), wi, u1, u2, adjoint)   # the last kind left
         else:
             if wp.static(s_thindielectric):
                 if kind == _THINDIELECTRIC:
-                    return td.sample(_thindielectric(tab, mat), wi, u1, u2, adjoint)
+                    return td.sample(G.thindielectric(tab, mat, uv), wi, u1, u2, adjoint)
             return BsdfSample()
 
     @wp.func
-    def blend_eval_mode(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3, adjoint: int) -> wp.vec3:
+    def blend_eval_mode(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3,
+                        adjoint: int) -> wp.vec3:
         """f(wi, wo) |cos theta_o| in the local frame; adjoint = 1: importance transport.
         A blend: (1 - w) f_0 + w f_1."""
         kind = tab.kind[mat]
@@ -529,7 +436,7 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
         w = float(0.0)
         if kind == _BLEND:
             n = 2
-            w = tab.blend_weight[mat]
+            w = blend_weight(tab, mat, uv)
         result = wp.vec3(0.0)
         for i in range(n):
             m = mat
@@ -541,11 +448,11 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
                 if i == 1:
                     m = c[1]
                     s = w
-            result = result + leaf_eval(tab, m, wi, wo, adjoint) * s
+            result = result + leaf_eval(tab, m, uv, wi, wo, adjoint) * s
         return result
 
     @wp.func
-    def blend_pdf(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> float:
+    def blend_pdf(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3) -> float:
         """Solid-angle density of bsdf_sample's continuous lobes (the same in both modes).
         A blend: (1 - w) pdf_0 + w pdf_1."""
         kind = tab.kind[mat]
@@ -553,7 +460,7 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
         w = float(0.0)
         if kind == _BLEND:
             n = 2
-            w = tab.blend_weight[mat]
+            w = blend_weight(tab, mat, uv)
         result = float(0.0)
         for i in range(n):
             m = mat
@@ -565,11 +472,12 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
                 if i == 1:
                     m = c[1]
                     s = w
-            result = result + leaf_pdf(tab, m, wi, wo) * s
+            result = result + leaf_pdf(tab, m, uv, wi, wo) * s
         return result
 
     @wp.func
-    def blend_sample(tab: BsdfTable, mat: int, wi: wp.vec3, u1: float, u2: wp.vec2, adjoint: int) -> BsdfSample:
+    def blend_sample(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, u1: float, u2: wp.vec2,
+                     adjoint: int) -> BsdfSample:
         """Sample wo: u1 picks the lobe, u2 the direction (Mitsuba's sample1 / sample2).
         A blend (Mitsuba's blendbsdf): u1 > w samples bsdf_0 with u1 -> (u1 - w) / (1 - w), else
         bsdf_1 with u1 / w; the other BSDF's eval and pdf at the sampled wo then make the sample a
@@ -583,7 +491,7 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
         w_other = float(0.0)
         if kind == _BLEND:
             c = tab.children[mat]
-            w = tab.blend_weight[mat]
+            w = blend_weight(tab, mat, uv)
             if u1 > w:
                 m = c[0]
                 other = c[1]
@@ -596,10 +504,10 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
                 u = u1 / w
                 w_self = w
                 w_other = 1.0 - w
-        bs = leaf_sample(tab, m, wi, u, u2, adjoint)
+        bs = leaf_sample(tab, m, uv, wi, u, u2, adjoint)
         if kind == _BLEND:
-            f_other = leaf_eval(tab, other, wi, bs.wo, adjoint)
-            pdf_other = leaf_pdf(tab, other, wi, bs.wo)
+            f_other = leaf_eval(tab, other, uv, wi, bs.wo, adjoint)
+            pdf_other = leaf_pdf(tab, other, uv, wi, bs.wo)
             pdf_weighted = w_other * pdf_other + w_self * bs.pdf
             inv = float(0.0)
             if pdf_weighted > 0.0:
@@ -612,9 +520,9 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
                                                                                        leaf_sample)
 
     @wp.func
-    def eval_radiance(tab: BsdfTable, mat: int, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
+    def eval_radiance(tab: BsdfTable, mat: int, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3) -> wp.vec3:
         """f(wi, wo) |cos theta_o|, radiance transport (Mitsuba's default BSDFContext)."""
-        return eval_mode(tab, mat, wi, wo, 0)
+        return eval_mode(tab, mat, uv, wi, wo, 0)
 
     @wp.func
     def is_delta(tab: BsdfTable, mat: int) -> bool:
@@ -672,7 +580,7 @@ def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
             return _kind_has_transmission(tab.kind[mat])
 
     return BsdfDispatch(kinds, eval_mode, eval_radiance, pdf, sample, is_delta, has_delta, has_diffuse, has_glossy,
-                        has_transmission, leaf_eval, leaf_pdf, leaf_sample)
+                        has_transmission, leaf_eval, leaf_pdf, leaf_sample, blend_weight)
 
 
 # the full dispatch: every kind (engine/direct.py, the photon mapper's VCM, the tests)

@@ -15,7 +15,7 @@ import functools
 import numpy as np
 import warp as wp
 
-from ..materials import ALL_KINDS, PLASTIC, THINDIELECTRIC, BsdfTable, dispatch, upload_bsdf_table
+from ..materials import ALL_KINDS, PLASTIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch, is_textured, upload_bsdf_table
 from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
 from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
                         to_world)                                                  # modules take them from here)
@@ -23,7 +23,7 @@ from ..scene import DIELECTRIC, MIRROR
 from ..scene.emission_texture import EmitterTextures, upload_emitter_textures
 from ..scene.envmap import EnvMap, upload_envmap
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
-from ..scene.textures import Textures, upload_textures
+from ..scene.textures import Textures, texture_table, upload_textures
 
 
 @wp.struct
@@ -48,18 +48,22 @@ def non_lambertian(scene) -> tuple:
     """The BSDF kinds that a scene's kernels evaluate or sample through engine/materials' table:
     every used material of a rough or layered kind (thin glass, blendbsdf and principled
     included) and the kinds of a blend's two nested BSDFs (diffuse, mirror or glass among them),
-    sorted. Empty (false) for a scene of diffuse, mirror and glass only: the kernels that need
+    sorted, and engine/materials' pseudo-kind TEXTURED (last) where one of them has a textured
+    parameter. Empty (false) for a scene of diffuse, mirror and glass only: the kernels that need
     BSDF evaluation or sampling are compiled only for a non-empty one (the kernel factories
     take this tuple, `bsdf_kinds`), so a Lambertian scene's kernels stay as they were."""
     from ..materials import BLEND, ROUGHCONDUCTOR
     m = scene.materials
     kinds = set()
-    for i in np.unique(scene.tri_material):
+    used = [int(i) for i in np.unique(scene.tri_material)]
+    for i in used:
         k = int(m.kind[i])
         if k >= ROUGHCONDUCTOR:
             kinds.add(k)
         if k == BLEND:
             kinds.update(int(c["kind"]) for c in m.params[i]["children"])
+    if kinds and m.params is not None and is_textured([m.params[i] for i in used]):
+        kinds.add(TEXTURED)
     return tuple(sorted(kinds))
 
 
@@ -87,7 +91,7 @@ def upload_surfaces(scene, device) -> Surfaces:
     s.tex = upload_textures(scene, device)
     s.env = wp.vec3(*(scene.env_radiance if scene.env_radiance is not None else np.zeros(3)).tolist())
     s.nrm = upload_normals(scene, device)
-    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device)
+    s.bsdf = upload_bsdf_table(scene.materials.bsdf_params(), device, texture_table(scene))
     s.envmap = upload_envmap(scene, device)
     s.et = upload_emitter_textures(scene, device)
     return s
@@ -154,15 +158,16 @@ def photon_bsdf_func(kinds: tuple = ALL_KINDS):
     bsdf_eval = dispatch(kinds).eval
 
     @wp.func
-    def photon_bsdf(tab: BsdfTable, mat: int, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
-        """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n and
-        eye direction wi (world, pointing away): the photon's power already carries the cosine
-        (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is divided by it."""
+    def photon_bsdf(tab: BsdfTable, mat: int, uv: wp.vec2, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
+        """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n,
+        texture coordinates uv and eye direction wi (world, pointing away): the photon's power
+        already carries the cosine (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is
+        divided by it."""
         wo = local_dir(-ph_dir, n)
         c = wp.abs(wo[2])
         if c <= 0.0:
             return wp.vec3(0.0)
-        return bsdf_eval(tab, mat, local_dir(wi, n), wo) / c
+        return bsdf_eval(tab, mat, uv, local_dir(wi, n), wo) / c
 
     return photon_bsdf
 
@@ -194,13 +199,13 @@ def leaf_delta_probability(tab: BsdfTable, mat: int, cos_i: float) -> float:
 
 
 @wp.func
-def blend_delta_choice(tab: BsdfTable, mat: int, cos_i: float, u1: float) -> wp.vec2:
-    """Blend mat at incidence cos_i: (the probability that bsdf_sample with a uniform u1 picks a
-    Dirac lobe of one of its BSDFs, 1 if this u1 does, else 0), from the blend's own split of u1
-    (u1 > w: bsdf_0 with (u1 - w) / (1 - w), else bsdf_1 with u1 / w; table.bsdf_sample) and
-    each BSDF's (plastic: u < its coating probability)."""
+def blend_delta_choice(tab: BsdfTable, mat: int, w: float, cos_i: float, u1: float) -> wp.vec2:
+    """Blend mat of weight w (at the hit: BsdfDispatch.blend_weight) at incidence cos_i: (the
+    probability that bsdf_sample with a uniform u1 picks a Dirac lobe of one of its BSDFs, 1 if
+    this u1 does, else 0), from the blend's own split of u1 (u1 > w: bsdf_0 with
+    (u1 - w) / (1 - w), else bsdf_1 with u1 / w; table.bsdf_sample) and each BSDF's (plastic:
+    u < its coating probability)."""
     c = tab.children[mat]
-    w = tab.blend_weight[mat]
     p0 = leaf_delta_probability(tab, c[0], cos_i)
     p1 = leaf_delta_probability(tab, c[1], cos_i)
     dirac = float(0.0)

@@ -15,14 +15,14 @@ import functools
 import warp as wp
 
 from ..camera import THINLENS, CameraParams, camera_ray
-from ..materials import (BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, THINDIELECTRIC, dispatch,
-                         has_transmission, lobe_is_delta)
+from ..materials import (BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED,
+                         THINDIELECTRIC, dispatch, has_transmission, lobe_is_delta, textured_rgb)
 from ..materials import thindielectric as td
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.emission_texture import emitted_radiance
 from ..scene.envmap import env_radiance
 from ..scene.normals import shading_normal
-from ..scene.textures import diffuse_albedo
+from ..scene.textures import diffuse_albedo, hit_uv
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import (Surfaces, blend_delta_choice, bsdf_kinds, fresnel_conductor, fresnel_dielectric, local_dir,
                    non_lambertian, offset_origin, plastic_coat_probability,
@@ -61,13 +61,17 @@ def pixel_slot(x: int, y: int, width: int) -> int:
 class VisiblePoints:
     """spp eye samples per pixel slot (tiled_pixels of them, in tile order) of one pass: slot j
     owns samples j * spp ... j * spp + spp - 1; padding slots beyond the image see nothing.
-    BYTES per sample, outside the photon memory budget; `tab` is the scene's BsdfTable (the
-    gathers evaluate a non-Lambertian point's BSDF per photon)."""
+    BYTES per sample (and UV_BYTES more with textured BSDF parameters), outside the photon
+    memory budget; `tab` is the scene's BsdfTable (the gathers evaluate a non-Lambertian point's
+    BSDF per photon, its textured parameters at the point's uv)."""
     BYTES = 4 * 12 + 4 + 16
+    UV_BYTES = 8
 
-    def __init__(self, n: int, device, tab):
+    def __init__(self, n: int, device, tab, textured: bool = False):
         self.n = n
         self.tab = tab
+        self.uv = wp.zeros(n if textured else 1, dtype=wp.vec2, device=device)  # texture coordinates (textured
+        #                                                                        BSDF parameters only)
         self.pos = wp.empty(n, dtype=wp.vec3, device=device)
         self.nrm = wp.empty(n, dtype=wp.vec3, device=device)      # shading normal (the BSDF frame's z)
         self.wo = wp.empty(n, dtype=wp.vec4, device=device)       # eye direction; w: material, -1 Lambertian
@@ -91,6 +95,7 @@ class EyePath:
     wo: wp.vec4        # eye direction at the visible point; w: its material (-1: Lambertian)
     fw: wp.vec3        # path weight * albedo / pi (a non-Lambertian point: the path weight)
     max_seg: int
+    uv: wp.vec2        # the visible point's texture coordinates (a scene with textured BSDF parameters)
 
 
 @wp.func
@@ -146,7 +151,9 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
     # dispatch of the scene's kinds: compiled only where a blend may have one
     dirac_kinds = (MIRROR, DIELECTRIC, THINDIELECTRIC, PLASTIC)
     blends = BLEND in kinds and any(k in kinds for k in dirac_kinds)
-    bsdf_sample = dispatch(kinds, sample_kinds=dirac_kinds).sample  # (the other BSDF: any kind)
+    textured = TEXTURED in kinds
+    D = dispatch(kinds, sample_kinds=dirac_kinds)  # (the other BSDF: any kind)
+    bsdf_sample = D.sample
 
     @wp.func
     def eye_hit(accel: KdAccel, sf: Surfaces, s: EyePath, t: float, prim: int, max_depth: int) -> EyePath:
@@ -199,6 +206,9 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
         if transmits:
             nb = n
         rng = s.rng
+        tuv = wp.vec2(0.0)  # the hit's texture coordinates: where textured BSDF parameters are read
+        if wp.static(textured):
+            tuv = hit_uv(sf.tex, prim, accel.v0[prim], accel.v1[prim], accel.v2[prim], hp)
         if wp.static(glossy):
             if kind >= ROUGHCONDUCTOR and kind != THINDIELECTRIC:
                 # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
@@ -212,7 +222,7 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                 if wp.static(blends):
                     wi = local_dir(-d, nb)
                     if kind == BLEND:
-                        choice = blend_delta_choice(sf.bsdf, mat, wi[2], u1)
+                        choice = blend_delta_choice(sf.bsdf, mat, D.blend_weight(sf.bsdf, mat, tuv), wi[2], u1)
                         coat = choice[0]
                         dirac = choice[1] > 0.0
                 if not dirac:
@@ -221,6 +231,7 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                         out.pos = hp
                         out.nrm = nb
                         out.wo = wp.vec4(-d[0], -d[1], -d[2], float(mat))
+                        out.uv = tuv
                         out.fw = s.w / (1.0 - coat)
                         out.max_seg = max_depth - s.e
                     out.done = 1
@@ -229,13 +240,16 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                     if kind == BLEND:
                         # Mitsuba's blendbsdf sample (radiance mode): the Dirac BSDF's lobe, weighted by
                         # the mixture of both BSDFs (table.bsdf_sample); its probability is in u1's choice
-                        bs = bsdf_sample(sf.bsdf, mat, wi, u1, wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+                        bs = bsdf_sample(sf.bsdf, mat, tuv, wi, u1, wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
                         out.w = wp.cw_mul(s.w, bs.weight)
                         if bs.pdf <= 0.0 or not lobe_is_delta(bs.lobe):
                             out.w = wp.vec3(0.0)
                         d = world_dir(bs.wo, nb)
                 if kind == PLASTIC:
-                    out.w = wp.cw_mul(s.w, sf.bsdf.specular_reflectance[mat]) * (
+                    spec = sf.bsdf.specular_reflectance[mat]
+                    if wp.static(textured):
+                        spec = textured_rgb(sf.bsdf, mat, TEX_SPECULAR, tuv, spec)
+                    out.w = wp.cw_mul(s.w, spec) * (
                         fresnel_dielectric(wp.abs(cos_i), sf.bsdf.eta[mat])[0] / coat)
                     d = reflect(d, ns)
                 out.rng = rng
@@ -251,6 +265,10 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
             tp.eta = sf.bsdf.eta[mat]
             tp.specular_reflectance = sf.bsdf.specular_reflectance[mat]
             tp.specular_transmittance = sf.bsdf.specular_transmittance[mat]
+            if wp.static(textured):
+                tp.specular_reflectance = textured_rgb(sf.bsdf, mat, TEX_SPECULAR, tuv, tp.specular_reflectance)
+                tp.specular_transmittance = textured_rgb(sf.bsdf, mat, TEX_TRANSMITTANCE, tuv,
+                                                         tp.specular_transmittance)
             bs = td.sample(tp, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
             out.w = wp.cw_mul(s.w, bs.weight)
             d = world_dir(bs.wo, nb)
@@ -279,13 +297,16 @@ def eye_flags(scene) -> tuple[tuple, bool]:
 @wp.func
 def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                         vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
-                        vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
+                        vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3),
+                        vp_uv: wp.array(dtype=wp.vec2)):
     vp_pos[i] = s.pos
     vp_nrm[i] = s.nrm
     vp_wo[i] = s.wo
     vp_weight[i] = s.fw
     vp_max_seg[i] = s.max_seg
     vp_acc[i] = s.emitted
+    if i < vp_uv.shape[0]:  # (one element where no BSDF parameter is textured)
+        vp_uv[i] = s.uv
 
 
 def eye_kernel(walk, kinds=(), envmap: bool = False):
@@ -301,7 +322,8 @@ def _eye_kernel(walk, kinds: tuple, envmap: bool):
     def trace_eye(accel: KdAccel, sf: Surfaces, cam: CameraParams, side: Side, spp: int, seed: int, pass_k: int,
                   seq_seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                   vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
-                  vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3)):
+                  vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3),
+                  vp_uv: wp.array(dtype=wp.vec2)):
         i = wp.tid()
         s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
         for _bounce in range(EYE_MAX_SEGMENTS):
@@ -310,7 +332,7 @@ def _eye_kernel(walk, kinds: tuple, envmap: bool):
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc)
+        write_visible_point(s, i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_uv)
     return trace_eye
 
 
@@ -367,9 +389,9 @@ def _eye_advance_kernel(kinds: tuple, envmap: bool):
 @wp.kernel
 def eye_end(paths: wp.array(dtype=EyePath), vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
             vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-            vp_acc: wp.array(dtype=wp.vec3)):
+            vp_acc: wp.array(dtype=wp.vec3), vp_uv: wp.array(dtype=wp.vec2)):
     i = wp.tid()
-    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc)
+    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_uv)
 
 
 @wp.kernel

@@ -16,11 +16,11 @@ import functools
 
 import warp as wp
 
-from ..materials import ROUGHDIELECTRIC, THINDIELECTRIC, dispatch, has_transmission, is_delta, lobe_is_delta
+from ..materials import ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, dispatch, has_transmission, is_delta, lobe_is_delta
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.cutouts import stay_weight
 from ..scene.normals import shading_normal
-from ..scene.textures import diffuse_albedo
+from ..scene.textures import diffuse_albedo, hit_uv
 from ..traversal.common import KdAccel, Side, geometric_normal
 from .bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, local_dir,
                    offset_origin, onb_from, reflect, refract, world_dir)
@@ -174,6 +174,7 @@ def bounce_kernel(kinds=()):
 @functools.cache
 def _bounce_kernel(kinds: tuple):
     glossy = bool(kinds)
+    textured = TEXTURED in kinds
     bsdf_sample = dispatch(kinds).sample  # the scene's kinds only (a full dispatch would spill registers)
 
     @wp.kernel(module="unique")
@@ -239,7 +240,11 @@ def _bounce_kernel(kinds: tuple):
             nb = n
             if cos_i < 0.0 and sf.mat_twosided[mat] != 0:
                 nb = -n
-            bs = bsdf_sample(sf.bsdf, mat, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+            tuv = wp.vec2(0.0)
+            if wp.static(textured):
+                tuv = hit_uv(sf.tex, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
+            bs = bsdf_sample(sf.bsdf, mat, tuv, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)),
+                             1)
             wo = world_dir(bs.wo, nb)
             pw = wp.cw_mul(pw, bs.weight)
             if not lobe_is_delta(bs.lobe):

@@ -10,14 +10,20 @@ texture coordinates becomes its nested BSDF, the material, and the map on the sh
 triangles, which perturbs their shading normal as Mitsuba's frame does
 (engine/scene/normals.py; its flip_invalid_normals and shadowing term are not reproduced, and
 are logged where on); a `mask` outermost on a shape's BSDF becomes its nested BSDF and
-alpha cut-outs on the shape's triangles (engine/scene/cutouts.py); a `constant` emitter is the environment. Emitters: area lights (a constant
+alpha cut-outs on the shape's triangles (engine/scene/cutouts.py); the other BSDF parameters
+that Mitsuba allows a texture (a roughness, a specular reflectance or transmittance, a
+plastic's diffuse reflectance, principled's base_color, roughness and metallic, a blend's
+weight) may be a bitmap or a checkerboard on a mesh with uvs, added to the scene's textures
+and named by slot in the material's parameters (engine/materials/params.py, looked up at each
+hit); a `constant` emitter is the environment. Emitters: area lights (a constant
 radiance, or a bitmap or checkerboard one on a mesh with uvs: engine/scene/emission_texture.py,
 each triangle's mean radiance kept as its power), point, spot and projector lights (a projector:
 a point light with its frame, irradiance texture and frustum), directional lights, `constant`
 and `envmap` environments. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than those above,
-maps on analytic or emitting shapes or without uvs, a twosided around a map, a blendbsdf
-with a textured weight or a blend inside it, textured principled parameters, a mask that is not
+maps on analytic or emitting shapes or without uvs, a twosided around a map, a blend inside a
+blendbsdf, textures on other parameters (an IOR, a conductor's eta and k, principled's other
+parameters) or on a smooth conductor or dielectric outside a blend, a mask that is not
 outermost or on an emitter)
 with a message that names the plugin, its id and the file.
 """
@@ -34,8 +40,8 @@ from ..camera import Camera
 from ..errors import SceneError
 from ..mitsuba_util import set_variant
 from . import parse
-from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, make_params,
-                         params_from_mitsuba)
+from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, is_textured,
+                         make_params, params_from_mitsuba)
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
 from .cutouts import convert_mask, is_mask, pack_masks
 from .emission_texture import area_radiance_texture, convert_projector, triangle_means
@@ -48,8 +54,9 @@ from .volume_texture import pack_volumes
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "11"  # bump when the conversion changes, to invalidate caches (11: masks; 10: textured area-light
-#                            radiance and projectors; 9: normalmap, bumpmap and volume textures; 8: mesh_attribute;
+CONVERTER_VERSION = "12"  # bump when the conversion changes, to invalidate caches (12: textured BSDF parameters;
+#                            11: masks; 10: textured area-light radiance and projectors; 9: normalmap, bumpmap and
+#                            volume textures; 8: mesh_attribute;
 #                            7: every BSDF's parameters kept, rough and layered BSDFs converted)
 
 
@@ -66,10 +73,12 @@ def _where(obj, source: str) -> str:
     return f"{obj.class_name()} (id '{obj.id()}') in {source}"
 
 
-def _convert_bsdf(mi, bsdf, source: str):
+def _convert_bsdf(mi, bsdf, source: str, textures: list | None = None):
     """-> (kind, albedo, eta, k, twosided, texture or None, params) or SceneError naming the plugin;
     texture: (texels, wrap, filter, to_uv) of a diffuse bitmap reflectance (engine/scene/textures.py);
-    params: every parameter of the BSDF (engine/materials: the direct-light renderer's table)."""
+    params: every parameter of the BSDF (engine/materials: the direct-light renderer's table), its
+    other textured parameters (bitmap, checkerboard: engine/materials/params.py) appended to
+    `textures` (the scene's texture list) and named by index in the dict's `textures`."""
     twosided = False
     name = bsdf.class_name()
     params = mi.traverse(bsdf)
@@ -95,11 +104,20 @@ def _convert_bsdf(mi, bsdf, source: str):
         if tex is not None:
             mean = tex[0].reshape(-1, 3).mean(0)
             return kind, mean, one, zero, twosided, tex, make_params(DIFFUSE, diffuse_reflectance=mean)
+    def texture(obj, obj_params, obj_prefix, pname, grey):
+        from .textures import convert_param_texture
+        tex, mean = convert_param_texture(mi, obj, obj_params, obj_prefix, pname, _where(obj, source), grey)
+        textures.append(tex)
+        return len(textures) - 1, mean
+
     try:
-        p = params_from_mitsuba(mi, bsdf, prefix, name)
+        p = params_from_mitsuba(mi, bsdf, prefix, name, texture=None if textures is None else texture)
     except ValueError as e:
-        raise SceneError(f"{what}: {e}; only constant values (and a bitmap or checkerboard on a diffuse reflectance) are "
-                         f"supported") from None
+        raise SceneError(f"{what}: {e}; supported textures: bitmap and checkerboard") from None
+    if p.get("textures") and kind in (MIRROR, DIELECTRIC):
+        raise SceneError(f"{what}: a textured {', '.join(sorted(p['textures']))} of a smooth "
+                         f"{'conductor' if kind == MIRROR else 'dielectric'} is supported only inside a blendbsdf "
+                         f"(the renderers' Dirac paths read its constants)")
     if kind == DIFFUSE:
         return kind, _color(params, prefix + "reflectance.value", what), one, zero, twosided, None, p
     if kind == MIRROR:
@@ -225,7 +243,10 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
                                  f"opacity, which is supported on meshes with texture coordinates only")
         key = id(bsdf)  # BSDFs shared by reference become one material
         if key not in mat_index:
-            kind, alb, eta, k, two, tex, bp = _convert_bsdf(mi, bsdf, source)
+            n_tex = len(textures)
+            kind, alb, eta, k, two, tex, bp = _convert_bsdf(mi, bsdf, source, textures)
+            if tex is not None and len(textures) > n_tex:  # (a diffuse texture has no other textures)
+                raise SceneError(f"BSDF {_where(bsdf, source)}: unexpected textured parameters")
             mat_index[key] = len(kinds)
             bsdf_params.append(bp)
             kinds.append(kind); albedos.append(alb); etas.append(eta); ks.append(k); twos.append(two)
@@ -234,7 +255,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if tex is not None:
                 textures.append(tex)
         tex = textures[mat_tex[mat_index[key]]] if mat_tex[mat_index[key]] >= 0 else None
-        textured = needs_uv(tex)  # a bitmap or checkerboard (a mesh_attribute or volume needs no uvs)
+        # a bitmap or checkerboard (a mesh_attribute or volume needs no uvs), or textured BSDF parameters
+        textured = needs_uv(tex) or is_textured([bsdf_params[mat_index[key]]])
         mk = -1  # the shape's normal or bump map
         if wrapper is not None:
             if id(wrapper) not in map_index:

@@ -43,7 +43,8 @@ the kernels take no new branch for untextured materials.
 The kernels see a `Textures` struct: per material a texture index (-1: constant albedo),
 per triangle three uvs, the texels of every texture back to back (linear RGB) and, per
 texture, (offset, W, H, wrap, filter), the 2x3 affine `to_uv` and a volume's map and depth.
-`texel_lookup` and `texel_gradient` read any such table (engine/scene/normals.py's maps too).
+`texel_lookup` and `texel_gradient` (engine/texture_lookup.py) read any such table
+(engine/scene/normals.py's maps, engine/materials' textured parameters too).
 """
 from __future__ import annotations
 
@@ -55,7 +56,8 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError
-from .volume_texture import VOLUME_FILTERS, convert_volume, is_volume, volume_rgb, wrap_index, wrap_indices
+from ..texture_lookup import texel_gradient, texel_lookup  # noqa: F401  (texel_gradient: re-exported)
+from .volume_texture import VOLUME_FILTERS, convert_volume, is_volume, volume_rgb, wrap_indices
 
 WRAP_MODES = {"repeat": 0, "mirror": 1, "clamp": 2}
 FILTERS = {"bilinear": 0, "nearest": 1}  # Mitsuba's bitmap filter_type
@@ -365,6 +367,33 @@ def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attribute
                      + (", mesh_attribute, volume (of a gridvolume)" if attributes else ""))
 
 
+def convert_param_texture(mi, obj, params, prefix: str, name: str, where: str, grey: bool):
+    """A BSDF parameter `name` (below `prefix` of the loaded BSDF obj) that is a bitmap or a
+    checkerboard -> (its texture tuple as convert_bitmap's, its mean: an RGB triple, or a float
+    where grey), checked against the texture's own eval (RGB) or eval_1 (grey: a float
+    parameter such as a roughness or a blend weight, the luminance of an RGB image); SceneError
+    naming any other texture."""
+    tex_obj = _texture_object(mi, obj, prefix + name)
+
+    def evaluate(uv):
+        out = np.empty((len(uv), 3))
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(0, 0, 1)
+        for i, (u, v) in enumerate(uv):
+            si.uv = mi.Point2f(float(u), float(v))
+            out[i] = (float(np.array(tex_obj.eval_1(si)).reshape(-1)[0]) if grey
+                      else np.array(tex_obj.eval(si), np.float64).reshape(-1)[:3])
+        return out
+
+    if tex_obj is None:
+        raise SceneError(f"BSDF {where}: could not reach the texture of its parameter '{name}'")
+    tex = convert_diffuse_texture(mi, obj, params, prefix, where, slot=name, evaluate=evaluate, grey=grey)
+    if tex is None:
+        raise SceneError(f"BSDF {where}: could not read the texture of its parameter '{name}'")
+    mean = np.asarray(tex[0], np.float64).reshape(-1, 3).mean(0)
+    return tex, (float(mean[0]) if grey else [float(x) for x in mean])
+
+
 # -- mesh attributes -------------------------------------------------------------------------
 class MeshAttributeTexture(NamedTuple):
     """A mesh_attribute reflectance as the converter holds it among its textures. The first
@@ -583,6 +612,14 @@ class Textures:
     depth: wp.array(dtype=wp.int32)       # per texture: a volume's Z
 
 
+def texture_table(scene):
+    """(tex_data, tex_info, tex_to_uv) of a Scene with textures, else None: the table that
+    engine/materials' textured parameters index (upload_bsdf_table)."""
+    if scene.tex_info is None or not len(scene.tex_info):
+        return None
+    return scene.tex_data, scene.tex_info, scene.tex_to_uv
+
+
 def upload_textures(scene, device) -> Textures:
     t = Textures()
     m = scene.materials
@@ -620,92 +657,16 @@ def barycentrics(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> wp.vec2:
 
 
 @wp.func
-def _texel(texels: wp.array(dtype=wp.vec3), off: int, w: int, h: int, mode: int, x: int, y: int) -> wp.vec3:
-    return texels[off + wrap_index(y, h, mode) * w + wrap_index(x, w, mode)]
-
-
-@wp.func
-def _affine_row(m0: float, m1: float, m2: float, x: float, y: float) -> float:
-    """One row of Mitsuba's float32 transform_affine: fma(m1, y, fma(m0, x, m2)), each fused
-    step rounded once to float32 (the products are exact in float64)."""
-    t = wp.float32(wp.float64(m0) * wp.float64(x) + wp.float64(m2))
-    return wp.float32(wp.float64(m1) * wp.float64(y) + wp.float64(t))
-
-
-@wp.func
 def interpolated_uv(tri_uv: wp.array(dtype=wp.vec2), prim: int, bc: wp.vec2) -> wp.vec2:
     """Triangle prim's texture coordinates (3 per triangle in tri_uv) at barycentrics bc."""
     return tri_uv[3 * prim] * (1.0 - bc[0] - bc[1]) + tri_uv[3 * prim + 1] * bc[0] + tri_uv[3 * prim + 2] * bc[1]
 
 
 @wp.func
-def _bilinear_cell(u: float, v: float, w: int, h: int):
-    """(x0, y0, fx, fy): the lower texel of the four a bilinear lookup of a W x H image at
-    (u, v) blends, and the weights towards the upper ones."""
-    px = u * float(w) - 0.5
-    py = v * float(h) - 0.5
-    fx0 = wp.floor(px)
-    fy0 = wp.floor(py)
-    return int(fx0), int(fy0), px - fx0, py - fy0
-
-
-@wp.func
-def texel_lookup(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32), to_uv: wp.array(dtype=wp.float32),
-                 k: int, uv: wp.vec2) -> wp.vec3:
-    """Texture k of a table (texels, info 5 per texture, to_uv 6 per texture: the Textures
-    struct's layout) at the mesh's texture coordinates uv (bitmap or checkerboard, module
-    docstring); engine/scene/normals.py looks up normal and bump maps with it too."""
-    u = _affine_row(to_uv[6 * k], to_uv[6 * k + 1], to_uv[6 * k + 2], uv[0], uv[1])
-    v = _affine_row(to_uv[6 * k + 3], to_uv[6 * k + 4], to_uv[6 * k + 5], uv[0], uv[1])
-    off = info[5 * k]
-    w = info[5 * k + 1]
-    h = info[5 * k + 2]
-    mode = info[5 * k + 3]
-    filt = info[5 * k + 4]
-    if filt == 2:  # CHECKERBOARD: color0 where fract(u') > 0.5 and fract(v') > 0.5 agree
-        hu = int(0)
-        hv = int(0)
-        if u - wp.floor(u) > 0.5:
-            hu = 1
-        if v - wp.floor(v) > 0.5:
-            hv = 1
-        if hu == hv:
-            return texels[off]
-        return texels[off + 1]
-    if filt == 1:  # nearest
-        return _texel(texels, off, w, h, mode, int(wp.floor(u * float(w))), int(wp.floor(v * float(h))))
-    x0, y0, fx, fy = _bilinear_cell(u, v, w, h)
-    return (_texel(texels, off, w, h, mode, x0, y0) * ((1.0 - fx) * (1.0 - fy))
-            + _texel(texels, off, w, h, mode, x0 + 1, y0) * (fx * (1.0 - fy))
-            + _texel(texels, off, w, h, mode, x0, y0 + 1) * ((1.0 - fx) * fy)
-            + _texel(texels, off, w, h, mode, x0 + 1, y0 + 1) * (fx * fy))
-
-
-@wp.func
-def texel_gradient(texels: wp.array(dtype=wp.vec3), info: wp.array(dtype=wp.int32),
-                   to_uv: wp.array(dtype=wp.float32), k: int, uv: wp.vec2) -> wp.vec2:
-    """The uv gradient of bitmap k's first channel at uv, as Mitsuba's eval_1_grad (host
-    twin: lookup_gradient): zero for a nearest filter."""
-    if info[5 * k + 4] != 0:
-        return wp.vec2(0.0, 0.0)
-    m00 = to_uv[6 * k]
-    m01 = to_uv[6 * k + 1]
-    m10 = to_uv[6 * k + 3]
-    m11 = to_uv[6 * k + 4]
-    u = _affine_row(m00, m01, to_uv[6 * k + 2], uv[0], uv[1])
-    v = _affine_row(m10, m11, to_uv[6 * k + 5], uv[0], uv[1])
-    off = info[5 * k]
-    w = info[5 * k + 1]
-    h = info[5 * k + 2]
-    mode = info[5 * k + 3]
-    x0, y0, fx, fy = _bilinear_cell(u, v, w, h)
-    f00 = _texel(texels, off, w, h, mode, x0, y0)[0]
-    f10 = _texel(texels, off, w, h, mode, x0 + 1, y0)[0]
-    f01 = _texel(texels, off, w, h, mode, x0, y0 + 1)[0]
-    f11 = _texel(texels, off, w, h, mode, x0 + 1, y0 + 1)[0]
-    gx = (1.0 - fy) * (f10 - f00) + fy * (f11 - f01)
-    gy = (1.0 - fx) * (f01 - f00) + fx * (f11 - f10)
-    return wp.vec2(float(w) * (m00 * gx + m10 * gy), float(h) * (m01 * gx + m11 * gy))
+def hit_uv(tx: Textures, prim: int, a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> wp.vec2:
+    """The texture coordinates at point p of triangle prim (vertices a, b, c): what a textured
+    BSDF parameter is looked up at (engine/materials/params.py)."""
+    return interpolated_uv(tx.tri_uv, prim, barycentrics(a, b, c, p))
 
 
 @wp.func

@@ -14,8 +14,8 @@ points in and around the grid (convert_volume), and stores the grid as one more 
 texels, (offset, X, Y, wrap, VOLUME or VOLUME_NEAREST) with its depth Z and the 3x4 map in
 the Scene's tex_depth and tex_to_local. It needs no uvs: any shape, analytic ones too.
 
-The index wrapping of the wrap modes (wrap_indices, wrap_index) is shared with textures.py's
-bitmaps and lives here because textures.py imports this module (not the other way round).
+The index wrapping of the wrap modes (wrap_indices here, its device twin wrap_index in
+engine/texture_lookup.py) is shared with textures.py's bitmaps.
 """
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError
+from ..texture_lookup import wrap_index
 
 VOLUME = 5          # a `volume` texture of a gridvolume, trilinear: looked up at the hit point's position
 VOLUME_NEAREST = 6  # the same with the grid's filter_type "nearest"
@@ -176,24 +177,6 @@ def pack_volumes(textures: list) -> tuple[np.ndarray | None, np.ndarray | None]:
 
 
 # -- device side ---------------------------------------------------------------------------
-@wp.func
-def wrap_index(i: int, n: int, mode: int) -> int:
-    """Device twin of wrap_indices: index i wrapped into [0, n) by wrap mode `mode`."""
-    if mode == 0:
-        r = i % n
-        if r < 0:
-            r += n
-        return r
-    if mode == 1:
-        r = i % (2 * n)
-        if r < 0:
-            r += 2 * n
-        if r >= n:
-            r = 2 * n - 1 - r
-        return r
-    return wp.clamp(i, 0, n - 1)
-
-
 @wp.func
 def _voxel(texels: wp.array(dtype=wp.vec3), off: int, res: wp.vec3i, mode: int, x: int, y: int, z: int) -> wp.vec3:
     return texels[off + (wrap_index(z, res[2], mode) * res[1] + wrap_index(y, res[1], mode)) * res[0]

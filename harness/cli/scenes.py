@@ -35,6 +35,24 @@ def _counts(c) -> str:
     return ", ".join(f"{name} {n}" for name, n in sorted(c.items(), key=lambda kv: (-kv[1], kv[0]))) if c else "none"
 
 
+def _textured_parameters(s) -> list[str]:
+    """Per material with textured BSDF parameters (engine/materials/params.py): 'name (kind):
+    slot (texture), ...', a blend's nested BSDFs as name/bsdf_0, name/bsdf_1."""
+    from engine.materials import KIND_NAMES
+
+    def texture(k: int) -> str:
+        off, w, h, wrap, filt = (int(x) for x in s.tex_info[k])
+        return "checkerboard" if filt == 2 else f"bitmap {w}x{h}"
+
+    def walk(p: dict, name: str):
+        if p.get("textures"):
+            slots = ", ".join(f"{slot} ({texture(k)})" for slot, k in sorted(p["textures"].items()))
+            yield f"{name} ({KIND_NAMES[p['kind']]}): {slots}"
+        for i, child in enumerate(p.get("children") or []):
+            yield from walk(child, f"{name}/bsdf_{i}")
+    return [x for i, p in enumerate(s.materials.params) for x in walk(p, s.materials.names[i])]
+
+
 def check(args) -> int:
     from engine.errors import SceneError
     from engine.scene.check import check_scene
@@ -68,6 +86,10 @@ def check(args) -> int:
             kinds = [opacity(k) for k in range(len(s.mask_opacity))]
             rows.append(("cut-outs", f"{len(kinds)} mask(s) on {int((s.tri_mask >= 0).sum()):,} triangles "
                                      f"({'; '.join(kinds)}): alpha-tested in traversal"))
+        if s is not None and s.materials.params is not None:
+            textured = _textured_parameters(s)
+            if textured:
+                rows.append(("textured", "; ".join(textured) + ": looked up at each hit's uv"))
         em = _counts(c.plugins.get("emitters"))
         if s is not None and s.tri_emission.any():
             em += f" ({int((s.tri_emission.max(1) > 0).sum()):,} emitting triangles)"

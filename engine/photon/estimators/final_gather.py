@@ -29,6 +29,7 @@ from ...materials import dispatch, lobe_is_delta
 from ..bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from,
                     world_dir)
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, first_ray, pixel_slot, write_visible_point
+from ..gather import point_uv
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
@@ -53,7 +54,8 @@ def _gather_start_func(kinds: tuple):
     @wp.func
     def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                     vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
+                     vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                     vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
         """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
         v % spp of pixel slot v // spp), cosine-distributed about its normal at a Lambertian point,
         drawn from its BSDF's non-Dirac lobes elsewhere (a Dirac lobe's sample ends the ray: the
@@ -76,8 +78,8 @@ def _gather_start_func(kinds: tuple):
         if wp.static(glossy):
             if not lambertian:
                 rng = s.rng
-                bs = bsdf_sample(sf.bsdf, mat, local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), wp.randf(rng),
-                                 wp.vec2(u[0], u[1]), 0)
+                bs = bsdf_sample(sf.bsdf, mat, point_uv(vp_uv, v), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n),
+                                 wp.randf(rng), wp.vec2(u[0], u[1]), 0)
                 s.rng = rng
                 if bs.pdf <= 0.0 or lobe_is_delta(bs.lobe):
                     s.done = 1
@@ -110,20 +112,21 @@ def _gather_rays_kernel(walk, kinds: tuple, envmap: bool):
     def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
                           seq_seed: int, seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3),
                           vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                          vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                          gp_pos: wp.array(dtype=wp.vec3), gp_nrm: wp.array(dtype=wp.vec3),
-                          gp_wo: wp.array(dtype=wp.vec4), gp_weight: wp.array(dtype=wp.vec3),
-                          gp_max_seg: wp.array(dtype=wp.int32), gp_acc: wp.array(dtype=wp.vec3)):
+                          vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_max_seg: wp.array(dtype=wp.int32), gp_pos: wp.array(dtype=wp.vec3),
+                          gp_nrm: wp.array(dtype=wp.vec3), gp_wo: wp.array(dtype=wp.vec4),
+                          gp_weight: wp.array(dtype=wp.vec3), gp_max_seg: wp.array(dtype=wp.int32),
+                          gp_acc: wp.array(dtype=wp.vec3), gp_uv: wp.array(dtype=wp.vec2)):
         i = wp.tid()
-        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
-                         vp_max_seg)
+        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_uv, vp_weight,
+                  vp_max_seg)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
                 break
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, gp_pos, gp_nrm, gp_wo, gp_weight, gp_max_seg, gp_acc)
+        write_visible_point(s, i, gp_pos, gp_nrm, gp_wo, gp_weight, gp_max_seg, gp_acc, gp_uv)
         gp_acc[i] = wp.vec3(0.0)  # emission a gather ray meets is direct light or a caustic at x
     return trace_gather_rays
 
@@ -139,13 +142,13 @@ def _gather_begin_kernel(kinds: tuple):
     @wp.kernel(module="unique")
     def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                           vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                          vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-                          paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                          vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_max_seg: wp.array(dtype=wp.int32), paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                           t_max: wp.array(dtype=wp.float32)):
         """Split and multipass layouts: start every gather ray; its first segment as a ray."""
         i = wp.tid()
-        first_ray(start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_weight,
-                        vp_max_seg), i, paths, o, d, t_max)
+        first_ray(start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_uv,
+                        vp_weight, vp_max_seg), i, paths, o, d, t_max)
 
     return gather_rays_begin
 
@@ -187,7 +190,7 @@ class FinalGather(Estimator):
     def setup(self, runner):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
-        self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf)
+        self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf, runner.textured)
         self.glossy = non_lambertian(runner.tracer.scene)
         self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
@@ -203,11 +206,11 @@ class FinalGather(Estimator):
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
         common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
-                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg]
+                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.uv, vp.weight, vp.max_seg]
         if runner.layout is None:
             runner.launch(gather_rays_kernel(runner.walk, *runner.eye_flags), gp.n, [
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.wo, gp.weight, gp.max_seg,
-                gp.acc])
+                gp.acc, gp.uv])
         else:
             runner.launch(gather_begin_kernel(self.glossy), gp.n, [
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])

@@ -30,6 +30,7 @@ from ...direct import SceneShading
 from ...materials import has_transmission
 from ...scene.normals import offset_origin
 from ..bsdf import bsdf_kinds, non_lambertian, photon_bsdf_func
+from ..gather import point_uv
 from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -54,7 +55,8 @@ def _shadow_setup_kernel(kinds: tuple):
     @wp.kernel(module="unique")
     def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
                           seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                          vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2),
+                          vp_weight: wp.array(dtype=wp.vec3),
                           vp_max_seg: wp.array(dtype=wp.int32),
                           o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
                           contrib: wp.array(dtype=wp.vec3)):
@@ -91,7 +93,8 @@ def _shadow_setup_kernel(kinds: tuple):
                 c = wp.cw_mul(fw, le) * w
                 if wp.static(glossy):
                     if mat >= 0:
-                        f = photon_bsdf(sh.bsdf, mat, n, wp.vec3(wo[0], wo[1], wo[2]), -wi)  # f for light from wi
+                        f = photon_bsdf(sh.bsdf, mat, point_uv(vp_uv, i), n, wp.vec3(wo[0], wo[1], wo[2]),
+                                        -wi)  # f for light from wi
                         c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
             contrib[base + s] = c
 
@@ -141,7 +144,8 @@ class ShadowRays:
         r = self.runner
         r.launch(self.k_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
-            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.weight, points.max_seg, self.o,
+            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.uv, points.weight, points.max_seg,
+            self.o,
             self.d,
             self.t_max, self.contrib])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")

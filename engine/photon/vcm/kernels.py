@@ -33,13 +33,13 @@ import functools
 import warp as wp
 
 from ...camera import CameraParams, camera_ray
-from ...materials import dispatch, lobe_is_delta
+from ...materials import TEXTURED, dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
 from ...sampling import coordinate_system, to_local, to_world
 from ...scene import DIFFUSE
 from ...scene.cutouts import stay_weight
 from ...scene.normals import offset_origin, shading_normal
-from ...scene.textures import diffuse_albedo
+from ...scene.textures import diffuse_albedo, hit_uv
 from ...traversal.common import KdAccel, Side, geometric_normal
 from ..bsdf import Surfaces
 from ..eye import pass_sample, pixel_slot, tile_pixel
@@ -170,12 +170,14 @@ def vertex_funcs(kinds: tuple):
     compiled for the scene's kinds only (engine/materials.dispatch): the full one would more
     than double the path kernels' registers for BSDFs a scene does not have."""
     D = dispatch(kinds)
+    textured = TEXTURED in kinds
 
     @wp.func
     def surface_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
         """The BSDF frame where ray direction d reaches point p of triangle prim: (geometric normal,
         shading normal, tangents s, t, z sign (-1: a two-sided BSDF seen from the back), material,
-        kind, Lambertian albedo (textured), valid (0: a one-sided BSDF seen from the back, black))."""
+        kind, Lambertian albedo (textured), texture coordinates (where BSDF parameters are textured),
+        valid (0: a one-sided BSDF seen from the back, black))."""
         a = accel.v0[prim]
         b = accel.v1[prim]
         c = accel.v2[prim]
@@ -194,35 +196,40 @@ def vertex_funcs(kinds: tuple):
         alb = wp.vec3(0.0)
         if kind == DIFFUSE:
             alb = diffuse_albedo(sf.tex, sf.mat_albedo[mat], mat, prim, a, b, c, p)
-        return ng, n, fs, ft, zs, mat, kind, alb, valid
+        uv = wp.vec2(0.0)
+        if wp.static(textured):
+            uv = hit_uv(sf.tex, prim, a, b, c, p)
+        return ng, n, fs, ft, zs, mat, kind, alb, uv, valid
 
 
     @wp.func
-    def vertex_eval(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, wo: wp.vec3, adjoint: int):
+    def vertex_eval(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, uv: wp.vec2, wi: wp.vec3, wo: wp.vec3,
+                    adjoint: int):
         """(f(wi, wo) |cos wo|, pdf of sampling wo from wi, pdf of sampling wi from wo), local frame."""
         if kind == DIFFUSE:
             if wi[2] <= 0.0 or wo[2] <= 0.0:
                 return wp.vec3(0.0), 0.0, 0.0
             return alb * (wo[2] / wp.pi), wo[2] / wp.pi, wi[2] / wp.pi
-        return (D.eval_mode(sf.bsdf, mat, wi, wo, adjoint), D.pdf(sf.bsdf, mat, wi, wo),
-                D.pdf(sf.bsdf, mat, wo, wi))
+        return (D.eval_mode(sf.bsdf, mat, uv, wi, wo, adjoint), D.pdf(sf.bsdf, mat, uv, wi, wo),
+                D.pdf(sf.bsdf, mat, uv, wo, wi))
 
 
     @wp.func
-    def vertex_sample(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, u1: float, u2: wp.vec2,
-                      adjoint: int) -> BsdfSample:
-        bs = D.sample(sf.bsdf, mat, wi, u1, u2, adjoint)
+    def vertex_sample(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, uv: wp.vec2, wi: wp.vec3, u1: float,
+                      u2: wp.vec2, adjoint: int) -> BsdfSample:
+        bs = D.sample(sf.bsdf, mat, uv, wi, u1, u2, adjoint)
         if kind == DIFFUSE:
             bs.weight = alb
         return bs
 
     @wp.func
-    def vertex_scatter(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, wi: wp.vec3, bs: BsdfSample, m: wp.vec3,
+    def vertex_scatter(sf: Surfaces, mat: int, kind: int, alb: wp.vec3, uv: wp.vec2, wi: wp.vec3, bs: BsdfSample,
+                       m: wp.vec3,
                        use_vc: int, vm_weight: float, vc_weight: float, power: int, adjoint: int) -> wp.vec3:
         """The MIS quantities after the subpath scattered by bs (the reverse density evaluated here)."""
         pdf_rev = float(0.0)
         if not lobe_is_delta(bs.lobe):
-            f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, wi, bs.wo, adjoint)
+            f_unused, pdf_unused, pdf_rev = vertex_eval(sf, mat, kind, alb, uv, wi, bs.wo, adjoint)
         return mis_scatter(m, wp.abs(bs.wo[2]), bs.pdf, pdf_rev, lobe_is_delta(bs.lobe), use_vc, vm_weight, vc_weight,
                            power)
 
@@ -233,7 +240,7 @@ def vertex_funcs(kinds: tuple):
         if wp.dot(dq, dq) > c.r2 or c.lv_len[j] + c.length > c.max_len:
             return wp.vec3(0.0)
         wo_l = to_local(c.lv_wi[j], c.fs, c.ft, c.n, c.zs)
-        fc, pc_dir, pc_rev = vertex_eval(c.sf, c.mat, c.kind, c.alb, c.wi, wo_l, 0)
+        fc, pc_dir, pc_rev = vertex_eval(c.sf, c.mat, c.kind, c.alb, c.uv, c.wi, wo_l, 0)
         cos_o = wp.abs(wo_l[2])
         if max3(fc) <= 0.0 or cos_o <= 0.0:
             return wp.vec3(0.0)
@@ -268,8 +275,8 @@ def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
 @wp.struct
 class PathVertex:
     """A subpath's vertex on a surface as its blocks below see it: position, triangle, BSDF frame
-    (geometric and shading normals, tangents, z sign), material, kind, Lambertian albedo and the
-    direction back along the subpath in the local frame."""
+    (geometric and shading normals, tangents, z sign), material, kind, Lambertian albedo, texture
+    coordinates and the direction back along the subpath in the local frame."""
     p: wp.vec3
     prim: int
     ng: wp.vec3
@@ -280,6 +287,7 @@ class PathVertex:
     mat: int
     kind: int
     alb: wp.vec3
+    uv: wp.vec2          # texture coordinates (where BSDF parameters are textured)
     wi: wp.vec3
 
 
@@ -368,7 +376,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
     @wp.func
     def frame_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
         """(valid, the vertex) where ray direction d reaches point p of triangle prim."""
-        ng, n, fs, ft, zs, mat, kind, alb, valid = surface_at(accel, sf, prim, p, d)
+        ng, n, fs, ft, zs, mat, kind, alb, uv, valid = surface_at(accel, sf, prim, p, d)
         v = PathVertex()
         v.p = p
         v.prim = prim
@@ -380,6 +388,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         v.mat = mat
         v.kind = kind
         v.alb = alb
+        v.uv = uv
         v.wi = to_local(-d, fs, ft, n, zs)
         return valid, v
 
@@ -419,7 +428,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
             dist = wp.sqrt(dist2)
             dc = to_cam / dist
             wo_l = to_local(dc, v.fs, v.ft, v.n, v.zs)
-            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 1)
+            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.uv, v.wi, wo_l, 1)
             fcos = fcos * adjoint_factor(sf, v.ng, v.n, dc)
             cos_cam = -wp.dot(dc, cam.axis)
             if max3(fcos) > 0.0 and cos_cam > 0.0:
@@ -439,7 +448,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
                       rng: wp.uint32, use_vc: int, vm_weight: float, vc_weight: float, power: int):
         """A light subpath scattering at v (importance mode, the adjoint BSDF's departure half, Russian
         roulette): (ok (0: it ends), rng, throughput, MIS quantities, next origin and direction)."""
-        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.uv, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
         if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
             return 0, rng, thr, m, v.p, v.p
         wo = to_world(bs.wo, v.fs, v.ft, v.n, v.zs)
@@ -450,7 +459,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         if keep == 0.0:
             return 0, rng, thr, m, v.p, v.p
         return (1, rng, wp.cw_mul(thr, bs.weight) * (adj / keep),
-                vertex_scatter(sf, v.mat, v.kind, v.alb, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 1),
+                vertex_scatter(sf, v.mat, v.kind, v.alb, v.uv, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 1),
                 offset_origin(v.p, v.ng, wo, sf.eps), wo)
 
     @wp.func
@@ -474,7 +483,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
             L, accel, v.p, wp.randf(rng), wp.randf(rng), wp.randf(rng))
         if l_direct > 0.0 and max3(lr) > 0.0:
             wo_l = to_local(wl, v.fs, v.ft, v.n, v.zs)
-            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 0)
+            fcos, pdf_dir, pdf_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.uv, v.wi, wo_l, 0)
             if max3(fcos) > 0.0:
                 if l_delta != 0:
                     pdf_dir = 0.0
@@ -502,15 +511,15 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         dist = wp.sqrt(dist2)
         dv = dv / dist
         wo_l = to_local(dv, v.fs, v.ft, v.n, v.zs)
-        fc, pc_dir, pc_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.wi, wo_l, 0)
+        fc, pc_dir, pc_rev = vertex_eval(sf, v.mat, v.kind, v.alb, v.uv, v.wi, wo_l, 0)
         if max3(fc) <= 0.0:
             return 0, none, none, float(0.0), none
         lwi = lv_wi[j]
         lprim = lv_prim[j]
-        lng, ln, lfs, lft, lzs, lmat, lkind, lalb, lvalid = surface_at(accel, sf, lprim, q, -lwi)
+        lng, ln, lfs, lft, lzs, lmat, lkind, lalb, luv, lvalid = surface_at(accel, sf, lprim, q, -lwi)
         lwi_l = to_local(lwi, lfs, lft, ln, lzs)
         lwo_l = to_local(-dv, lfs, lft, ln, lzs)
-        fl, pl_dir, pl_rev = vertex_eval(sf, lmat, lkind, lalb, lwi_l, lwo_l, 1)
+        fl, pl_dir, pl_rev = vertex_eval(sf, lmat, lkind, lalb, luv, lwi_l, lwo_l, 1)
         fl = fl * adjoint_factor(sf, lng, ln, -dv)
         if max3(fl) <= 0.0:
             return 0, none, none, float(0.0), none
@@ -538,6 +547,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         mc.mat = v.mat
         mc.kind = v.kind
         mc.alb = v.alb
+        mc.uv = v.uv
         mc.wi = v.wi
         mc.m = m
         mc.r2 = radius * radius
@@ -562,7 +572,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
                        rng: wp.uint32, use_vc: int, vm_weight: float, vc_weight: float, power: int):
         """A camera subpath scattering at v (radiance mode, Russian roulette): (ok (0: it ends), rng,
         throughput, MIS quantities, next origin and direction)."""
-        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
+        bs = vertex_sample(sf, v.mat, v.kind, v.alb, v.uv, v.wi, wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)), 0)
         if bs.pdf <= 0.0 or max3(bs.weight) <= 0.0:
             return 0, rng, thr, m, v.p, v.p
         keep = survival(bs.weight, length, rr_depth, wp.randf(rng))
@@ -571,7 +581,7 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         thr_out = wp.cw_mul(thr, bs.weight) / keep
         wo = to_world(bs.wo, v.fs, v.ft, v.n, v.zs)
         return (1, rng, thr_out,
-                vertex_scatter(sf, v.mat, v.kind, v.alb, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 0),
+                vertex_scatter(sf, v.mat, v.kind, v.alb, v.uv, v.wi, bs, m, use_vc, vm_weight, vc_weight, power, 0),
                 offset_origin(v.p, v.ng, wo, sf.eps), wo)
 
     return PathFuncs(dispatch(kinds).is_delta, light_vertex, to_camera, light_scatter, camera_vertex, nee, connection,

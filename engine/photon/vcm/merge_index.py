@@ -60,6 +60,7 @@ class MergeCtx:
     mat: int
     kind: int
     alb: wp.vec3
+    uv: wp.vec2                       # texture coordinates (textured BSDF parameters)
     wi: wp.vec3                       # towards the previous camera vertex, local
     m: wp.vec3                        # its MIS quantities
     r2: float

@@ -1,0 +1,245 @@
+"""Textured BSDF parameters (engine/materials/params.py): a bitmap or checkerboard on a
+roughness, a specular reflectance, a plastic's or principled's colour, principled's roughness
+and metallic, a blend's weight, in every renderer.
+
+- The direct-light renderer against Mitsuba's `direct` pixel by pixel on tests/test_direct_bsdfs.py's
+  scene (the floor, a rectangle with uvs, of the textured BSDF; 32x32, 256 spp): relMSE below
+  0.02 and mean within 3% (measured 0.0017-0.0034 and 1.005-1.007); the same scene with every
+  texture replaced by its mean must be at least twice as far off, so each case can fail.
+- The photon estimators against Mitsuba's path tracer (1024 spp) on tests/test_glossy_photons.py's
+  scene, its floor a blend of a textured roughplastic and a textured roughconductor by a textured
+  weight (every slot kind at once, a blend's nested BSDFs' own textures included): mean within
+  3% (measured 0.9999-1.0013 for nee, sppm, final-gather, vcm, bdpt) and relMSE at most half
+  that against Mitsuba's image of the textures' means (measured 0.0005-0.0064 against
+  0.0117-0.0190; the means' image is only 0.6% off in the mean).
+- A texture of one constant texel (nearest) renders bit for bit as the constant in the
+  direct-light renderer and in the photon estimators (the gathers' and shadow rays' uv path).
+- Conversion (the dict's `textures`, the means as constants), the one-line refusals, the
+  write-back for --as-converted references and `scenes --check`'s row.
+"""
+import functools
+
+import numpy as np
+import pytest
+from test_direct_bsdfs import mitsuba_image, rgb
+from test_direct_bsdfs import scene_dict as direct_scene
+from test_glossy_photons import scene_dict as glossy_scene
+
+from engine import materials as M
+from engine.errors import SceneError
+from engine.mitsuba_util import set_variant
+from engine.scene import scene_from_dict
+from engine.tracer import Tracer
+from harness.report.metrics import mean_ratio, relmse
+
+
+def grey(v: float) -> dict:
+    return {"type": "rgb", "value": [v, v, v]}
+
+
+@functools.cache
+def images() -> dict:
+    """Bitmaps written once per test session: an 8x8 RGB and its first channel, linear."""
+    import tempfile
+    mi = set_variant("scalar_rgb")
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0.05, 0.6, (8, 8, 3)).astype(np.float32)
+    folder = tempfile.mkdtemp(prefix="textured-params-")
+    out = {}
+    for name, data in (("rgb", img), ("grey", np.ascontiguousarray(img[..., :1])),
+                       ("one", np.full((1, 1, 3), 0.3, np.float32))):
+        out[name] = f"{folder}/{name}.pfm"
+        mi.Bitmap(data).write(out[name])
+    return out
+
+
+def bitmap(name: str, **kw) -> dict:
+    return {"type": "bitmap", "filename": images()[name], "raw": True, **kw}
+
+
+def checker(a, b) -> dict:
+    return {"type": "checkerboard", "color0": grey(a) if np.isscalar(a) else rgb(*a),
+            "color1": grey(b) if np.isscalar(b) else rgb(*b)}
+
+
+CASES = {
+    "roughconductor-alpha": lambda: {"type": "roughconductor", "material": "Au", "distribution": "ggx",
+                                     "alpha": checker(0.05, 0.4)},
+    "roughconductor-specular": lambda: {"type": "roughconductor", "material": "Cu", "alpha": 0.2,
+                                        "specular_reflectance": bitmap("rgb")},
+    "roughplastic-diffuse": lambda: {"type": "roughplastic", "alpha": 0.15, "diffuse_reflectance": bitmap("rgb")},
+    "plastic-diffuse": lambda: {"type": "plastic", "diffuse_reflectance": checker((0.7, 0.1, 0.1), (0.1, 0.1, 0.6))},
+    "blend-weight": lambda: {"type": "blendbsdf", "weight": checker(0.0, 1.0),
+                             "bsdf_0": {"type": "diffuse", "reflectance": rgb(0.6, 0.2, 0.2)},
+                             "bsdf_1": {"type": "roughconductor", "material": "Al", "alpha": 0.1}},
+    "principled": lambda: {"type": "principled", "base_color": bitmap("rgb"), "roughness": checker(0.2, 0.7),
+                           "metallic": bitmap("grey")},
+}
+
+
+def untextured(s) -> dict:
+    """The converted material `mat` written back with each texture's mean in its place (its constant)."""
+    return M.mitsuba_dict(s.materials.params[s.materials.names.index("mat")])
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_direct_light_matches_mitsuba_pixel_by_pixel(name):
+    from engine.direct import render_direct
+    bsdf = CASES[name]()
+    d = direct_scene(bsdf, ball=False)
+    s = scene_from_dict(d, name, "test")
+    assert M.is_textured(s.materials.params)
+    ours, _ = render_direct(Tracer(s, "local-stack", "cpu"), spp=256, seed=3)
+    ref = mitsuba_image(d)
+    flat = mitsuba_image(direct_scene(untextured(s), ball=False))  # the textures' means
+    e, e_flat, mr = relmse(ours, ref), relmse(flat, ref), mean_ratio(ours, ref)
+    print(f"{name}: relMSE {e:.4f} (the means: {e_flat:.4f}), mean ratio {mr:.4f}")
+    assert np.isfinite(ours).all()
+    assert e < 0.02 and abs(mr - 1) < 0.03
+    assert e_flat > 2 * e, "the textures must matter for the test to mean anything"
+
+
+FLOOR = lambda: {"type": "blendbsdf", "weight": checker(0.25, 0.8),  # noqa: E731
+                 "bsdf_0": {"type": "roughplastic", "distribution": "beckmann", "alpha": 0.2,
+                            "diffuse_reflectance": bitmap("rgb")},
+                 "bsdf_1": {"type": "roughconductor", "material": "Au", "distribution": "ggx",
+                            "alpha": checker(0.05, 0.3), "specular_reflectance": bitmap("rgb")}}
+DEPTH = 5
+PHOTONS = {
+    "nee": dict(photons=500_000, radius=0.05),
+    "sppm": dict(photons=500_000, radius=0.1, passes=8),
+    "final-gather": dict(photons=200_000, radius=0.1, estimator_params={"gather_rays": 8}),
+    "vcm": dict(photons=65536, radius=0.05),
+    "bdpt": dict(photons=65536),
+}
+
+
+@functools.cache
+def glossy_case():
+    """(tracer, Mitsuba's path tracer on the scene, the same with each texture's mean in its place)."""
+    from reference.mitsuba import render
+    mi = set_variant("scalar_rgb")
+    d = glossy_scene(FLOOR())
+    s = scene_from_dict(d, "floor", "test")
+    floor = s.tri_material[s.tri_shape == s.shape_names.index("floor")][0]
+    flat = glossy_scene(M.mitsuba_dict(s.materials.params[floor]))
+    return (Tracer(s, "local-stack", "cpu"), render(mi.load_dict(d, parallel=False), spp=1024, seed=1)[0],
+            render(mi.load_dict(flat, parallel=False), spp=1024, seed=1)[0])
+
+
+@pytest.mark.parametrize("estimator", sorted(PHOTONS))
+def test_photon_estimators_match_mitsuba_in_the_mean(estimator):
+    from engine.photon import PhotonParams, render_photonmap
+    tracer, ref, flat = glossy_case()
+    p = dict(PHOTONS[estimator], spp=16, seed=1, max_depth=DEPTH, estimator=estimator)
+    img = render_photonmap(tracer, PhotonParams.from_params(p), progress=False)[0]
+    mr, e, e_flat = mean_ratio(img, ref), relmse(img, ref), relmse(img, flat)
+    print(f"textured blend floor, {estimator}: mean ratio {mr:.4f}, relMSE {e:.4f} (against the means' image "
+          f"{e_flat:.4f})")
+    assert np.isfinite(img).all()
+    assert abs(mr - 1) < 0.03
+    # the means' image is 0.6% off in the mean only: the textures show in the pixels
+    assert e < 0.5 * e_flat
+
+
+def _one_texel(bsdf_const: dict, bsdf_tex: dict, estimator: str | None):
+    """(image with the constant, image with a 1x1 nearest texture of the same value)."""
+    from engine.direct import render_direct
+    from engine.photon import PhotonParams, render_photonmap
+    out = []
+    for b in (bsdf_const, bsdf_tex):
+        s = scene_from_dict(glossy_scene(b), "one", "test")
+        tr = Tracer(s, "local-stack", "cpu")
+        if estimator is None:
+            out.append(render_direct(tr, spp=4, seed=2)[0])
+        else:
+            p = dict(photons=20_000, radius=0.1, spp=2, seed=2, max_depth=DEPTH, estimator=estimator)
+            out.append(render_photonmap(tr, PhotonParams.from_params(p), progress=False)[0])
+    return out
+
+
+@pytest.mark.parametrize("estimator", [None, "nee", "final-gather", "vcm"])
+def test_a_one_texel_texture_renders_as_its_constant(estimator):
+    """The textured kernels (uv at every hit, the visible points' uv, the gathers', shadow rays'
+    and bidirectional vertices' lookups) give the constant's image bit for bit."""
+    one = bitmap("one", filter_type="nearest")
+    const = {"type": "roughconductor", "material": "Au", "alpha": 0.3,
+             "specular_reflectance": grey(0.3)}
+    tex = dict(const, specular_reflectance=one)
+    a, b = _one_texel({"type": "roughplastic", "alpha": 0.2, "diffuse_reflectance": grey(0.3)} if estimator == "nee"
+                      else const,
+                      {"type": "roughplastic", "alpha": 0.2, "diffuse_reflectance": one} if estimator == "nee"
+                      else tex, estimator)
+    assert a.max() > 0
+    np.testing.assert_array_equal(a, b)
+
+
+def test_conversion_records_each_textured_slot_and_its_mean():
+    s = scene_from_dict(glossy_scene(FLOOR()), "floor", "test")
+    p = s.materials.params[s.tri_material[s.tri_shape == s.shape_names.index("floor")][0]]
+    assert p["kind"] == M.BLEND and set(p["textures"]) == {"weight"}
+    plastic, conductor = p["children"]
+    assert set(plastic["textures"]) == {"reflectance"}
+    assert set(conductor["textures"]) == {"alpha_u", "alpha_v", "specular_reflectance"}
+    assert conductor["textures"]["alpha_u"] == conductor["textures"]["alpha_v"]
+    assert p["weight"] == pytest.approx((0.25 + 0.8) / 2)  # a checkerboard's mean
+    assert conductor["alpha_u"] == pytest.approx((0.05 + 0.3) / 2)
+    k = plastic["textures"]["reflectance"]
+    off, w, h = (int(x) for x in s.tex_info[k][:3])
+    assert (w, h) == (8, 8)
+    np.testing.assert_allclose(plastic["diffuse_reflectance"], s.tex_data[off:off + 64].mean(0), rtol=1e-5)
+    from engine.photon.bsdf import non_lambertian
+    assert non_lambertian(s)[-1] == M.TEXTURED
+    plain = scene_from_dict(glossy_scene({"type": "roughconductor", "alpha": 0.2}), "plain", "test")
+    assert M.TEXTURED not in non_lambertian(plain)
+
+
+@pytest.mark.parametrize("bsdf, match", [
+    ({"type": "conductor", "specular_reflectance": checker(0.2, 0.8)},
+     "textured specular_reflectance of a smooth conductor is supported only inside a blendbsdf"),
+    ({"type": "roughconductor", "eta": checker(0.2, 0.8)}, "parameter 'eta' is a non-constant texture"),
+    ({"type": "roughconductor", "specular_reflectance": {"type": "mesh_attribute", "name": "vertex_color"}},
+     "MeshAttribute .*as the specular_reflectance of BSDF RoughConductor"),
+])
+def test_unsupported_textures_are_refused_in_one_line(bsdf, match):
+    with pytest.raises(SceneError, match=match) as e:
+        scene_from_dict(glossy_scene(bsdf), "t", "test")
+    assert "\n" not in str(e.value) and "in test" in str(e.value)
+
+
+def test_textured_parameters_on_an_analytic_shape_are_refused():
+    d = glossy_scene({"type": "diffuse"})
+    d["ball"]["bsdf"] = CASES["roughconductor-alpha"]()
+    with pytest.raises(SceneError, match="analytic shapes"):
+        scene_from_dict(d, "t", "test")
+
+
+def test_written_back_scene_renders_as_the_original():
+    """converted_dict (--as-converted references) writes each textured parameter back: Mitsuba
+    renders it as the scene as written."""
+    from reference.mitsuba import converted_dict, render, to_mitsuba_transforms
+    mi = set_variant("scalar_rgb")
+    d = direct_scene(FLOOR(), ball=False)
+    s = scene_from_dict(d, "back", "test")
+    back = converted_dict(s)
+    back["sensor"]["to_world"] = mi.ScalarTransform4f(back["sensor"]["to_world"])
+    back["integrator"] = d["integrator"]
+    to_mitsuba_transforms(mi, back)
+    mats = [v for v in back.values() if isinstance(v, dict) and v.get("type") == "blendbsdf"]
+    assert len(mats) == 1 and mats[0]["weight"]["type"] == "checkerboard"
+    assert mats[0]["bsdf_1"]["alpha_u"]["type"] == "checkerboard"
+    assert mats[0]["bsdf_0"]["diffuse_reflectance"]["type"] == "bitmap"
+    a = render(mi.load_dict(d, parallel=False), spp=64, seed=5)[0]
+    b = render(mi.load_dict(back, parallel=False), spp=64, seed=5)[0]
+    assert relmse(b, a) < 0.01 and abs(mean_ratio(b, a) - 1) < 0.01
+
+
+def test_scenes_check_names_the_textured_parameters(tmp_path, capsys):
+    from harness.cli.scenes import _textured_parameters
+    s = scene_from_dict(glossy_scene(FLOOR()), "floor", "test")
+    rows = _textured_parameters(s)
+    assert len(rows) == 3
+    assert any("(blendbsdf): weight (checkerboard)" in r for r in rows)
+    assert any("/bsdf_0 (roughplastic): reflectance (bitmap 8x8)" in r for r in rows)
+    assert any("/bsdf_1 (roughconductor): alpha_u (checkerboard), alpha_v (checkerboard), "
+               "specular_reflectance (bitmap 8x8)" in r for r in rows)
