@@ -28,8 +28,15 @@ def converted_dict(scene) -> dict:
     def rgb(v):
         return {"type": "rgb", "value": [float(x) for x in v]}
 
+    def tinted(i) -> bool:
+        """A smooth dielectric's specular reflectance or transmittance other than 1, or textured
+        parameters: written from its parameters, which hold them."""
+        p = m.params[i]
+        return bool(p.get("textures")) or (m.kind[i] == DIELECTRIC and any(
+            float(x) != 1.0 for k in ("specular_reflectance", "specular_transmittance") for x in p[k]))
+
     def bsdf(i):
-        if m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC) and m.params is not None:
+        if m.params is not None and (m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC) or tinted(i)):
             from engine.materials import mitsuba_dict
             b = mitsuba_dict(m.params[i], param_texture)
             return {"type": "twosided", "bsdf": b} if m.twosided[i] else b

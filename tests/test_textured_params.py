@@ -4,7 +4,7 @@ and metallic, a blend's weight, in every renderer.
 
 - The direct-light renderer against Mitsuba's `direct` pixel by pixel on tests/test_direct_bsdfs.py's
   scene (the floor, a rectangle with uvs, of the textured BSDF; 32x32, 256 spp): relMSE below
-  0.02 and mean within 3% (measured 0.0017-0.0034 and 1.005-1.007); the same scene with every
+  0.02 and mean within 3% (measured 0.0010-0.0034 and 1.005-1.007); the same scene with every
   texture replaced by its mean must be at least twice as far off, so each case can fail.
 - The photon estimators against Mitsuba's path tracer (1024 spp) on tests/test_glossy_photons.py's
   scene, its floor a blend of a textured roughplastic and a textured roughconductor by a textured
@@ -12,6 +12,8 @@ and metallic, a blend's weight, in every renderer.
   3% (measured 0.9999-1.0013 for nee, sppm, final-gather, vcm, bdpt) and relMSE at most half
   that against Mitsuba's image of the textures' means (measured 0.0005-0.0064 against
   0.0117-0.0190; the means' image is only 0.6% off in the mean).
+- A smooth conductor's textured specular reflectance and a smooth dielectric's tint in the
+  photon estimators' own Dirac paths (eye paths, photons).
 - A texture of one constant texel (nearest) renders bit for bit as the constant in the
   direct-light renderer and in the photon estimators (the gathers' and shadow rays' uv path).
 - Conversion (the dict's `textures`, the means as constants), the one-line refusals, the
@@ -74,6 +76,8 @@ CASES = {
                              "bsdf_1": {"type": "roughconductor", "material": "Al", "alpha": 0.1}},
     "principled": lambda: {"type": "principled", "base_color": bitmap("rgb"), "roughness": checker(0.2, 0.7),
                            "metallic": bitmap("grey")},
+    "conductor-specular": lambda: {"type": "conductor", "material": "Ag",
+                                   "specular_reflectance": checker((0.9, 0.3, 0.2), (0.2, 0.5, 0.9))},
 }
 
 
@@ -142,6 +146,81 @@ def test_photon_estimators_match_mitsuba_in_the_mean(estimator):
     assert e < 0.5 * e_flat
 
 
+@pytest.mark.parametrize("estimator", ["nee", "vcm"])
+def test_textured_mirror_floor_in_photon_paths(estimator):
+    """A smooth conductor's textured specular reflectance where eye paths and photons follow
+    its Dirac lobe (engine/photon/eye.py, tracing.py): Mitsuba's path tracer in the mean and
+    closer than its image of the texture's mean."""
+    from engine.photon import PhotonParams, render_photonmap
+    from reference.mitsuba import render
+    mi = set_variant("scalar_rgb")
+    d = glossy_scene(CASES["conductor-specular"]())
+    s = scene_from_dict(d, "mirror", "test")
+    ref = _mitsuba(d)
+    floor = s.tri_material[s.tri_shape == s.shape_names.index("floor")][0]
+    flat = render(mi.load_dict(glossy_scene(M.mitsuba_dict(s.materials.params[floor])), parallel=False),
+                  spp=1024, seed=1)[0]
+    p = dict(photons=200_000 if estimator == "nee" else 65536, radius=0.05, spp=16, seed=1, max_depth=DEPTH,
+             estimator=estimator)
+    img = render_photonmap(Tracer(s, "local-stack", "cpu"), PhotonParams.from_params(p), progress=False)[0]
+    mr, e, e_flat = mean_ratio(img, ref), relmse(img, ref), relmse(img, flat)
+    print(f"textured mirror floor, {estimator}: mean ratio {mr:.4f}, relMSE {e:.4f} (the mean's image {e_flat:.4f})")
+    assert abs(mr - 1) < 0.03 and e < 0.5 * e_flat
+
+
+@functools.cache
+def _mitsuba_cached(key):
+    from reference.mitsuba import render
+    mi = set_variant("scalar_rgb")
+    return render(mi.load_dict(_DICTS[key], parallel=False), spp=1024, seed=1)[0]
+
+
+_DICTS = {}
+
+
+def _mitsuba(d: dict):
+    key = repr(d)
+    _DICTS[key] = d
+    return _mitsuba_cached(key)
+
+
+def _ball_pixels(s):
+    prim = Tracer(s, "local-stack", "cpu").trace_primary()["prim"]
+    return (prim >= 0) & (s.tri_shape[np.maximum(prim, 0)] == s.shape_names.index("ball"))
+
+
+@pytest.mark.parametrize("estimator", ["nee", "sppm", "vcm"])
+def test_tinted_glass_in_eye_paths_and_photons(estimator):
+    """A smooth dielectric's specular_transmittance (a tint, not a texture), which the eye paths
+    and photons through its Dirac lobes take as Mitsuba's dielectric does (until 2026-12-20 they
+    ignored it: the eye saw through a tinted ball as through clear glass): the ball under a
+    constant environment (what the eye sees through it) on its pixels, and the floor lit through
+    it by the lamp (the photons' caustic), against Mitsuba's path tracer."""
+    from engine.photon import PhotonParams, render_photonmap
+    tint = {"type": "dielectric", "int_ior": 1.5, "specular_transmittance": rgb(0.3, 0.6, 0.9)}
+    env = glossy_scene({"type": "diffuse"})
+    for k in ("floor", "wall", "lamp"):
+        del env[k]
+    env["sky"] = {"type": "constant", "radiance": rgb(1.0, 1.0, 1.0)}
+    env["ball"]["bsdf"] = tint
+    lit = glossy_scene({"type": "diffuse"})
+    lit["ball"]["bsdf"] = tint
+    p = dict(photons=200_000 if estimator != "vcm" else 65536, radius=0.05, spp=16, seed=1, max_depth=DEPTH,
+             estimator=estimator, passes=4 if estimator == "sppm" else 1)
+    for name, d in (("seen through", env), ("lit through", lit)):
+        s = scene_from_dict(d, "tint", "test")
+        ref = _mitsuba(d)
+        img = render_photonmap(Tracer(s, "local-stack", "cpu"), PhotonParams.from_params(p), progress=False)[0]
+        if name == "seen through":
+            m = _ball_pixels(s)
+        else:
+            prim = Tracer(s, "local-stack", "cpu").trace_primary()["prim"]
+            m = (prim >= 0) & (s.tri_shape[np.maximum(prim, 0)] == s.shape_names.index("floor"))
+        ratio = img[m].mean(0) / ref[m].mean(0)
+        print(f"tinted glass {name}, {estimator}: mean ratio per channel {np.round(ratio, 4)}")
+        assert np.abs(ratio - 1).max() < 0.04  # measured 0.987-1.030 (ignoring the tint: 4.5x in red)
+
+
 def _one_texel(bsdf_const: dict, bsdf_tex: dict, estimator: str | None):
     """(image with the constant, image with a 1x1 nearest texture of the same value)."""
     from engine.direct import render_direct
@@ -195,8 +274,7 @@ def test_conversion_records_each_textured_slot_and_its_mean():
 
 
 @pytest.mark.parametrize("bsdf, match", [
-    ({"type": "conductor", "specular_reflectance": checker(0.2, 0.8)},
-     "textured specular_reflectance of a smooth conductor is supported only inside a blendbsdf"),
+    ({"type": "principled", "spec_trans": checker(0.2, 0.8)}, "parameter 'spec_trans' is a non-constant texture"),
     ({"type": "roughconductor", "eta": checker(0.2, 0.8)}, "parameter 'eta' is a non-constant texture"),
     ({"type": "roughconductor", "specular_reflectance": {"type": "mesh_attribute", "name": "vertex_color"}},
      "MeshAttribute .*as the specular_reflectance of BSDF RoughConductor"),

@@ -49,7 +49,7 @@ def non_lambertian(scene) -> tuple:
     every used material of a rough or layered kind (thin glass, blendbsdf and principled
     included) and the kinds of a blend's two nested BSDFs (diffuse, mirror or glass among them),
     sorted, and engine/materials' pseudo-kind TEXTURED (last) where one of them has a textured
-    parameter. Empty (false) for a scene of diffuse, mirror and glass only: the kernels that need
+    parameter. Empty (false) for a scene of untextured diffuse, mirror and glass only: the kernels that need
     BSDF evaluation or sampling are compiled only for a non-empty one (the kernel factories
     take this tuple, `bsdf_kinds`), so a Lambertian scene's kernels stay as they were."""
     from ..materials import BLEND, ROUGHCONDUCTOR
@@ -62,7 +62,7 @@ def non_lambertian(scene) -> tuple:
             kinds.add(k)
         if k == BLEND:
             kinds.update(int(c["kind"]) for c in m.params[i]["children"])
-    if kinds and m.params is not None and is_textured([m.params[i] for i in used]):
+    if m.params is not None and is_textured([m.params[i] for i in used]):
         kinds.add(TEXTURED)
     return tuple(sorted(kinds))
 

@@ -257,8 +257,10 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
             out.done = 1
             return out
         if kind == MIRROR:
-            out.w = wp.cw_mul(s.w, wp.cw_mul(sf.mat_albedo[mat],
-                                             fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+            spec = sf.mat_albedo[mat]
+            if wp.static(textured):
+                spec = textured_rgb(sf.bsdf, mat, TEX_SPECULAR, tuv, spec)
+            out.w = wp.cw_mul(s.w, wp.cw_mul(spec, fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
             d = reflect(d, ns)
         elif wp.static(glossy) and kind == THINDIELECTRIC:
             tp = td.ThinDielectricParams()  # its own sampler, not the dispatcher: a light kernel for every scene
@@ -274,12 +276,21 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
             d = world_dir(bs.wo, nb)
             out.rng = rng
         elif kind == DIELECTRIC:
+            # Mitsuba's dielectric: the lobe chosen with its Fresnel probability, weighted by the
+            # specular reflectance or transmittance (1 unless tinted)
             fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
             if wp.randf(rng) < fr[0]:
                 d = reflect(d, n)
+                spec = sf.bsdf.specular_reflectance[mat]
+                if wp.static(textured):
+                    spec = textured_rgb(sf.bsdf, mat, TEX_SPECULAR, tuv, spec)
+                out.w = wp.cw_mul(s.w, spec)
             else:
                 d = wp.normalize(refract(-d, n, fr[1], fr[3]))
-                out.w = s.w * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface (Mitsuba)
+                spec = sf.bsdf.specular_transmittance[mat]
+                if wp.static(textured):
+                    spec = textured_rgb(sf.bsdf, mat, TEX_TRANSMITTANCE, tuv, spec)
+                out.w = wp.cw_mul(s.w, spec) * (fr[3] * fr[3])  # radiance mode: x eta_ti^2 across the interface
             out.rng = rng
         out.d = d
         out.o = offset_origin(hp, ng, d, sf.eps)

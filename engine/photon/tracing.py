@@ -16,7 +16,8 @@ import functools
 
 import warp as wp
 
-from ..materials import ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, dispatch, has_transmission, is_delta, lobe_is_delta
+from ..materials import (ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED, THINDIELECTRIC, dispatch,
+                         has_transmission, is_delta, lobe_is_delta, textured_rgb)
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.cutouts import stay_weight
 from ..scene.normals import shading_normal
@@ -226,14 +227,27 @@ def _bounce_kernel(kinds: tuple):
             if cos_i < 0.0:
                 ns = -n
             wo = reflect(d, ns)
-            pw = wp.cw_mul(pw, wp.cw_mul(sf.mat_albedo[mat], fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
+            spec = sf.mat_albedo[mat]
+            if wp.static(textured):
+                spec = textured_rgb(sf.bsdf, mat, TEX_SPECULAR, hit_uv(sf.tex, hit, accel.v0[hit], accel.v1[hit],
+                                                                     accel.v2[hit], p), spec)
+            pw = wp.cw_mul(pw, wp.cw_mul(spec, fresnel_conductor(wp.abs(cos_i), sf.mat_eta[mat], sf.mat_k[mat])))
         elif kind == DIELECTRIC:
+            # lobe chosen with its Fresnel probability: the weight is the specular reflectance or
+            # transmittance (1 unless tinted)
             fr = fresnel_dielectric(cos_i, sf.mat_eta[mat][0])
+            slot = TEX_SPECULAR
+            spec = sf.bsdf.specular_reflectance[mat]
             if wp.randf(rng) < fr[0]:
                 wo = reflect(d, n)
             else:
                 wo = wp.normalize(refract(-d, n, fr[1], fr[3]))  # flux: no 1/eta^2 (importance transport)
-            # lobe chosen with its Fresnel probability: the weight is 1
+                slot = TEX_TRANSMITTANCE
+                spec = sf.bsdf.specular_transmittance[mat]
+            if wp.static(textured):
+                spec = textured_rgb(sf.bsdf, mat, slot, hit_uv(sf.tex, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit],
+                                                             p), spec)
+            pw = wp.cw_mul(pw, spec)
         elif wp.static(glossy):
             # engine/materials' BSDFs, sampled in importance mode; a non-Dirac lobe makes the path
             # "diffuse" for the photon classes (Dirac lobes alone count as specular for the caustic map)

@@ -23,8 +23,7 @@ and `envmap` environments. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than those above,
 maps on analytic or emitting shapes or without uvs, a twosided around a map, a blend inside a
 blendbsdf, textures on other parameters (an IOR, a conductor's eta and k, principled's other
-parameters) or on a smooth conductor or dielectric outside a blend, a mask that is not
-outermost or on an emitter)
+parameters), a mask that is not outermost or on an emitter)
 with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
@@ -114,14 +113,10 @@ def _convert_bsdf(mi, bsdf, source: str, textures: list | None = None):
         p = params_from_mitsuba(mi, bsdf, prefix, name, texture=None if textures is None else texture)
     except ValueError as e:
         raise SceneError(f"{what}: {e}; supported textures: bitmap and checkerboard") from None
-    if p.get("textures") and kind in (MIRROR, DIELECTRIC):
-        raise SceneError(f"{what}: a textured {', '.join(sorted(p['textures']))} of a smooth "
-                         f"{'conductor' if kind == MIRROR else 'dielectric'} is supported only inside a blendbsdf "
-                         f"(the renderers' Dirac paths read its constants)")
     if kind == DIFFUSE:
         return kind, _color(params, prefix + "reflectance.value", what), one, zero, twosided, None, p
-    if kind == MIRROR:
-        return (kind, _color(params, prefix + "specular_reflectance.value", what),
+    if kind == MIRROR:  # (a textured specular reflectance: its mean, the parameters' constant)
+        return (kind, np.asarray(p["specular_reflectance"], np.float32),
                 _color(params, prefix + "eta.value", what), _color(params, prefix + "k.value", what), twosided,
                 None, p)
     if kind == DIELECTRIC:
