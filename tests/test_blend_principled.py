@@ -314,8 +314,8 @@ def test_converter_turns_unsupported_textures_into_one_scene_error(mi):
     for bsdf, match in (({"type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": "vertex_color"},
                           "bsdf_0": {"type": "diffuse"}, "bsdf_1": {"type": "roughconductor"}},
                          "MeshAttribute .*as the weight of BSDF BlendBSDF"),
-                        ({"type": "principled", "clearcoat": {"type": "checkerboard"}},
-                         "Principled .*'clearcoat' is a non-constant texture")):
+                        ({"type": "principled", "spec_trans": {"type": "checkerboard"}},
+                         "Principled .*'spec_trans' is a non-constant texture")):
         with pytest.raises(SceneError, match=match) as e:
             scene_from_dict(scene_dict(bsdf, ball=False), "t", "test")
         assert "\n" not in str(e.value)

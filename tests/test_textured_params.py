@@ -1,11 +1,12 @@
 """Textured BSDF parameters (engine/materials/params.py): a bitmap or checkerboard on a
-roughness, a specular reflectance, a plastic's or principled's colour, principled's roughness
-and metallic, a blend's weight, in every renderer.
+roughness, a specular reflectance, a plastic's or principled's colour, principled's roughness,
+metallic and other float parameters (spec_trans aside), a blend's weight, in every renderer.
 
 - The direct-light renderer against Mitsuba's `direct` pixel by pixel on tests/test_direct_bsdfs.py's
   scene (the floor, a rectangle with uvs, of the textured BSDF; 32x32, 256 spp): relMSE below
-  0.02 and mean within 3% (measured 0.0010-0.0034 and 1.005-1.007); the same scene with every
-  texture replaced by its mean must be at least twice as far off, so each case can fail.
+  0.02 and mean within 3% (measured 0.0009-0.0024 and 1.005-1.008, eight cases); on the floor's
+  pixels Mitsuba's image of the scene with every texture replaced by its mean must be at least
+  twice as far off (measured 15x-2500x), so each case can fail.
 - The photon estimators against Mitsuba's path tracer (1024 spp) on tests/test_glossy_photons.py's
   scene, its floor a blend of a textured roughplastic and a textured roughconductor by a textured
   weight (every slot kind at once, a blend's nested BSDFs' own textures included): mean within
@@ -59,9 +60,12 @@ def bitmap(name: str, **kw) -> dict:
     return {"type": "bitmap", "filename": images()[name], "raw": True, **kw}
 
 
-def checker(a, b) -> dict:
-    return {"type": "checkerboard", "color0": grey(a) if np.isscalar(a) else rgb(*a),
-            "color1": grey(b) if np.isscalar(b) else rgb(*b)}
+def checker(a, b, scale: float = 1.0) -> dict:
+    d = {"type": "checkerboard", "color0": grey(a) if np.isscalar(a) else rgb(*a),
+         "color1": grey(b) if np.isscalar(b) else rgb(*b)}
+    if scale != 1.0:
+        d["to_uv"] = set_variant("scalar_rgb").ScalarTransform4f().scale([scale, scale, 1.0])
+    return d
 
 
 CASES = {
@@ -76,6 +80,10 @@ CASES = {
                              "bsdf_1": {"type": "roughconductor", "material": "Al", "alpha": 0.1}},
     "principled": lambda: {"type": "principled", "base_color": bitmap("rgb"), "roughness": checker(0.2, 0.7),
                            "metallic": bitmap("grey")},
+    "principled-others": lambda: {"type": "principled", "base_color": rgb(0.02, 0.02, 0.02), "roughness": 0.6,
+                                  "specular": 0.0, "clearcoat": checker(0.0, 1.0, 4), "clearcoat_gloss": bitmap("grey"),
+                                  "sheen": checker(1.0, 0.0, 4), "sheen_tint": 0.5, "anisotropic": bitmap("grey"),
+                                  "spec_tint": checker(0.0, 1.0), "flatness": bitmap("grey")},
     "conductor-specular": lambda: {"type": "conductor", "material": "Ag",
                                    "specular_reflectance": checker((0.9, 0.3, 0.2), (0.2, 0.5, 0.9))},
 }
@@ -93,14 +101,18 @@ def test_direct_light_matches_mitsuba_pixel_by_pixel(name):
     d = direct_scene(bsdf, ball=False)
     s = scene_from_dict(d, name, "test")
     assert M.is_textured(s.materials.params)
-    ours, _ = render_direct(Tracer(s, "local-stack", "cpu"), spp=256, seed=3)
+    tracer = Tracer(s, "local-stack", "cpu")
+    ours, _ = render_direct(tracer, spp=256, seed=3)
     ref = mitsuba_image(d)
     flat = mitsuba_image(direct_scene(untextured(s), ball=False))  # the textures' means
-    e, e_flat, mr = relmse(ours, ref), relmse(flat, ref), mean_ratio(ours, ref)
-    print(f"{name}: relMSE {e:.4f} (the means: {e_flat:.4f}), mean ratio {mr:.4f}")
+    e, mr = relmse(ours, ref), mean_ratio(ours, ref)
+    prim = tracer.trace_primary()["prim"]
+    floor = ((prim >= 0) & (s.tri_shape[np.maximum(prim, 0)] == s.shape_names.index("floor")))
+    e_floor, e_flat = relmse(ours[floor][None], ref[floor][None]), relmse(flat[floor][None], ref[floor][None])
+    print(f"{name}: relMSE {e:.4f}, mean ratio {mr:.4f}; on the floor {e_floor:.5f} (the means: {e_flat:.5f})")
     assert np.isfinite(ours).all()
     assert e < 0.02 and abs(mr - 1) < 0.03
-    assert e_flat > 2 * e, "the textures must matter for the test to mean anything"
+    assert e_flat > 2 * e_floor, "the textures must matter for the test to mean anything"
 
 
 FLOOR = lambda: {"type": "blendbsdf", "weight": checker(0.25, 0.8),  # noqa: E731

@@ -51,7 +51,9 @@ TEXTURABLE = {
     PLASTIC: {"diffuse_reflectance": ("reflectance", _RGB), "specular_reflectance": ("specular_reflectance", _RGB)},
     ROUGHPLASTIC: {"diffuse_reflectance": ("reflectance", _RGB),
                    "specular_reflectance": ("specular_reflectance", _RGB)},
-    PRINCIPLED: {"base_color": ("reflectance", _RGB), "roughness": ("alpha_u", _GREY), "metallic": ("metallic", _GREY)},
+    PRINCIPLED: {"base_color": ("reflectance", _RGB), "roughness": ("alpha_u", _GREY), "metallic": ("metallic", _GREY),
+                 **{name: (name, _GREY) for name in ("anisotropic", "spec_tint", "sheen", "sheen_tint", "flatness",
+                                                      "clearcoat", "clearcoat_gloss")}},
     BLEND: {"weight": ("weight", _GREY)},
 }
 

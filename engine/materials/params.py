@@ -13,7 +13,8 @@ they were.
 
 The slots: a diffuse reflectance (diffuse, plastic, roughplastic) or principled's base_color;
 specular_reflectance; specular_transmittance; alpha_u (alpha; principled's roughness) and
-alpha_v (alpha); blendbsdf's weight; principled's metallic. A float parameter's texture holds
+alpha_v (alpha); blendbsdf's weight; principled's metallic and its other float parameters but
+spec_trans (which decides whether the material transmits, a flag of the whole material). A float parameter's texture holds
 grey texels (the luminance Mitsuba's eval_1 reads). A blend's nested BSDFs are rows of their
 own, with slots of their own.
 """
@@ -32,14 +33,20 @@ from . import roughdielectric as rd
 from . import thindielectric as td
 
 TEX_REFLECTANCE, TEX_SPECULAR, TEX_TRANSMITTANCE, TEX_ALPHA_U, TEX_ALPHA_V, TEX_WEIGHT, TEX_METALLIC = range(7)
-TEX_SLOTS = 7
+# principled's other float parameters, in principled.FIELDS order
+TEX_ANISOTROPIC, TEX_SPEC_TINT, TEX_SHEEN, TEX_SHEEN_TINT, TEX_FLATNESS, TEX_CLEARCOAT, TEX_CLEARCOAT_GLOSS = range(7, 14)
+TEX_SLOTS = 14
 TEX_SLOTS_W = wp.constant(TEX_SLOTS)
 TEX_REFLECTANCE_W, TEX_SPECULAR_W, TEX_TRANSMITTANCE_W = (wp.constant(TEX_REFLECTANCE), wp.constant(TEX_SPECULAR),
                                                           wp.constant(TEX_TRANSMITTANCE))
 TEX_ALPHA_U_W, TEX_ALPHA_V_W = wp.constant(TEX_ALPHA_U), wp.constant(TEX_ALPHA_V)
 TEX_WEIGHT_W, TEX_METALLIC_W = wp.constant(TEX_WEIGHT), wp.constant(TEX_METALLIC)
 SLOT_NAMES = ("reflectance", "specular_reflectance", "specular_transmittance", "alpha_u", "alpha_v", "weight",
-              "metallic")
+              "metallic", "anisotropic", "spec_tint", "sheen", "sheen_tint", "flatness", "clearcoat", "clearcoat_gloss")
+_ANISO_W, _SPEC_TINT_W, _SHEEN_W, _SHEEN_TINT_W = (wp.constant(TEX_ANISOTROPIC), wp.constant(TEX_SPEC_TINT),
+                                                    wp.constant(TEX_SHEEN), wp.constant(TEX_SHEEN_TINT))
+_FLATNESS_W, _CLEARCOAT_W, _CLEARCOAT_GLOSS_W = (wp.constant(TEX_FLATNESS), wp.constant(TEX_CLEARCOAT),
+                                                 wp.constant(TEX_CLEARCOAT_GLOSS))
 # the pseudo-kind that a dispatch's kinds hold where some material has a textured parameter
 TEXTURED = 100
 
@@ -302,6 +309,13 @@ def gatherers(textured: bool) -> Gatherers:
             p.base_color = textured_rgb(tab, mat, TEX_REFLECTANCE_W, uv, p.base_color)
             p.roughness = textured_float(tab, mat, TEX_ALPHA_U_W, uv, p.roughness)
             p.metallic = textured_float(tab, mat, TEX_METALLIC_W, uv, p.metallic)
+            p.anisotropic = textured_float(tab, mat, _ANISO_W, uv, p.anisotropic)
+            p.spec_tint = textured_float(tab, mat, _SPEC_TINT_W, uv, p.spec_tint)
+            p.sheen = textured_float(tab, mat, _SHEEN_W, uv, p.sheen)
+            p.sheen_tint = textured_float(tab, mat, _SHEEN_TINT_W, uv, p.sheen_tint)
+            p.flatness = textured_float(tab, mat, _FLATNESS_W, uv, p.flatness)
+            p.clearcoat = textured_float(tab, mat, _CLEARCOAT_W, uv, p.clearcoat)
+            p.clearcoat_gloss = textured_float(tab, mat, _CLEARCOAT_GLOSS_W, uv, p.clearcoat_gloss)
         return p
 
     @wp.func

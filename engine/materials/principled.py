@@ -13,9 +13,11 @@ rates), then pdf() / eval() of the chosen direction give the sample's density an
 exactly as Mitsuba's sample() does.
 
 Mitsuba switches lobes on when their parameter is given (`m_has_*`, get_flag()); for
-constants that is the same as the value being non-zero, which is what is tested here.
-Textured parameters are refused by engine/materials/mitsuba_io.py (params_from_mitsuba), so
-every parameter is a constant of the material.
+constants that is the same as the value being non-zero, which is what is tested here. Every
+parameter but spec_trans, eta and the sampling rates may be a texture (engine/materials/params.py
+gathers its value at the hit into PrincipledParams): a lobe whose textured weight is 0 at a
+hit then gets no sampling probability there (clearcoat: as Mitsuba's, whose probability is the
+weight's value; the others weigh nothing in the sampling).
 
 `adjoint` = 1 (importance transport) drops the transmission's 1/eta^2 radiance scale, as
 Mitsuba's TransportMode::Importance does; everything else is the same in both modes.

@@ -12,7 +12,7 @@ triangles, which perturbs their shading normal as Mitsuba's frame does
 are logged where on); a `mask` outermost on a shape's BSDF becomes its nested BSDF and
 alpha cut-outs on the shape's triangles (engine/scene/cutouts.py); the other BSDF parameters
 that Mitsuba allows a texture (a roughness, a specular reflectance or transmittance, a
-plastic's diffuse reflectance, principled's base_color, roughness and metallic, a blend's
+plastic's diffuse reflectance, principled's parameters but spec_trans, a blend's
 weight) may be a bitmap or a checkerboard on a mesh with uvs, added to the scene's textures
 and named by slot in the material's parameters (engine/materials/params.py, looked up at each
 hit); a `constant` emitter is the environment. Emitters: area lights (a constant
@@ -22,8 +22,8 @@ a point light with its frame, irradiance texture and frustum), directional light
 and `envmap` environments. The conversion refuses
 what the renderer cannot reproduce (other analytic shapes, textures other than those above,
 maps on analytic or emitting shapes or without uvs, a twosided around a map, a blend inside a
-blendbsdf, textures on other parameters (an IOR, a conductor's eta and k, principled's other
-parameters), a mask that is not outermost or on an emitter)
+blendbsdf, textures on other parameters (an IOR, a conductor's eta and k, principled's
+spec_trans), a mask that is not outermost or on an emitter)
 with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
