@@ -17,6 +17,7 @@ metallic and other float parameters (spec_trans aside), a blend's weight, in eve
   photon estimators' own Dirac paths (eye paths, photons).
 - A texture of one constant texel (nearest) renders bit for bit as the constant in the
   direct-light renderer and in the photon estimators (the gathers' and shadow rays' uv path).
+- Split, multipass and wavefront render the uber image.
 - Conversion (the dict's `textures`, the means as constants), the one-line refusals, the
   write-back for --as-converted references and `scenes --check`'s row.
 """
@@ -333,3 +334,23 @@ def test_scenes_check_names_the_textured_parameters(tmp_path, capsys):
     assert any("/bsdf_0 (roughplastic): reflectance (bitmap 8x8)" in r for r in rows)
     assert any("/bsdf_1 (roughconductor): alpha_u (checkerboard), alpha_v (checkerboard), "
                "specular_reflectance (bitmap 8x8)" in r for r in rows)
+
+
+@pytest.mark.parametrize("estimator", ["nee", "final-gather", "sppm", "vcm"])
+def test_every_layout_renders_the_uber_image(estimator):
+    """Split, multipass and wavefront (the visible points' uv through the layouts' eye kernels,
+    the bidirectional vertices' in wavefront) give the uber image: bit for bit, vcm's splats up
+    to the order of their float atomics (tests/test_vcm_layouts.py)."""
+    from engine.photon import PhotonParams, render_photonmap
+    tr = Tracer(scene_from_dict(glossy_scene(FLOOR()), "floor", "test"), "local-stack", "cpu")
+    p = dict(photons=8192, radius=0.1, passes=2, spp=2, seed=4, max_depth=DEPTH, estimator=estimator,
+             estimator_params={"gather_rays": 2} if estimator == "final-gather" else None)
+    ref = render_photonmap(tr, PhotonParams.from_params(p), progress=False)[0]
+    assert ref.mean() > 0
+    layouts = ["split", "multipass", "wavefront"]
+    for lay in layouts:
+        img = render_photonmap(tr, PhotonParams.from_params(dict(p, layout=lay)), progress=False)[0]
+        if estimator == "vcm":
+            np.testing.assert_allclose(img, ref, rtol=1e-5, atol=0, err_msg=lay)
+        else:
+            np.testing.assert_array_equal(img, ref, err_msg=lay)

@@ -41,7 +41,7 @@ import warp as wp
 
 from ..errors import SceneError
 from .textures import (CHECKERBOARD, FILTERS, WRAP_MODES, Textures, _child, barycentrics, convert_diffuse_texture,
-                       interpolated_uv, lookup, texture_rgb)
+                       interpolated_uv, lookup, texture_eval, texture_rgb)
 
 MEAN_GRID = 8     # a triangle's mean radiance: MEAN_GRID^2 stratified points, uniform over its area
 MEAN_FLOOR = 1e-3  # ... at least this fraction of the texture's largest texel (per channel), so that
@@ -49,26 +49,12 @@ MEAN_FLOOR = 1e-3  # ... at least this fraction of the texture's largest texel (
 
 
 # -- conversion from Mitsuba -----------------------------------------------------------------
-def _texture_eval(mi, obj):
-    """uv (N,2) -> (N,3): Mitsuba's own `obj.eval` (an emitter's, a texture's) at those uvs,
-    seen from the front (wi = +z)."""
-    def evaluate(uv):
-        out = np.empty((len(uv), 3))
-        si = mi.SurfaceInteraction3f()
-        si.wi = mi.Vector3f(0, 0, 1)
-        for i, (u, v) in enumerate(uv):
-            si.uv = mi.Point2f(float(u), float(v))
-            out[i] = np.array(obj.eval(si), np.float64).reshape(-1)[:3]
-        return out
-    return evaluate
-
-
 def area_radiance_texture(mi, emitter, where: str):
     """An area emitter's radiance: None for a constant (the converter reads it), else the
     texture tuple of engine/scene/textures.py (a bitmap or a checkerboard of constant colours),
     checked against the emitter's own eval; SceneError naming any other texture."""
     return convert_diffuse_texture(mi, emitter, mi.traverse(emitter), "", where, slot="radiance",
-                                   evaluate=_texture_eval(mi, emitter), owner="emitter")
+                                   evaluate=texture_eval(mi, emitter), owner="emitter")
 
 
 def triangle_means(tex, uv: np.ndarray) -> np.ndarray:
@@ -100,7 +86,7 @@ def convert_projector(mi, em, where: str) -> dict:
     if not np.allclose(lin.T @ lin, np.eye(3), atol=1e-5):
         raise SceneError(f"{what}: only a rigid to_world (rotation and translation) is supported for projectors")
     tex = convert_diffuse_texture(mi, em, p, "", where, slot="irradiance",
-                                  evaluate=_texture_eval(mi, _child(mi, em, "irradiance")), owner="emitter")
+                                  evaluate=texture_eval(mi, _child(mi, em, "irradiance")), owner="emitter")
     if tex is None:  # a constant irradiance: one texel, nearest, clamped
         v = np.array(p["irradiance.value"], np.float32).reshape(-1)
         tex = (np.broadcast_to(v if v.size == 3 else v[:1], (1, 1, 3)).astype(np.float32), WRAP_MODES["clamp"],

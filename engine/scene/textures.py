@@ -367,6 +367,21 @@ def convert_diffuse_texture(mi, bsdf, params, prefix: str, where: str, attribute
                      + (", mesh_attribute, volume (of a gridvolume)" if attributes else ""))
 
 
+def texture_eval(mi, obj, grey: bool = False):
+    """uv (N,2) -> (N,3): Mitsuba's own `obj.eval` (an emitter's, a texture's) at those uvs, seen
+    from the front (wi = +z); grey: a texture's eval_1 (a float parameter's value) in every channel."""
+    def evaluate(uv):
+        out = np.empty((len(uv), 3))
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(0, 0, 1)
+        for i, (u, v) in enumerate(uv):
+            si.uv = mi.Point2f(float(u), float(v))
+            out[i] = (float(np.array(obj.eval_1(si)).reshape(-1)[0]) if grey
+                      else np.array(obj.eval(si), np.float64).reshape(-1)[:3])
+        return out
+    return evaluate
+
+
 def convert_param_texture(mi, obj, params, prefix: str, name: str, where: str, grey: bool):
     """A BSDF parameter `name` (below `prefix` of the loaded BSDF obj) that is a bitmap or a
     checkerboard -> (its texture tuple as convert_bitmap's, its mean: an RGB triple, or a float
@@ -374,20 +389,10 @@ def convert_param_texture(mi, obj, params, prefix: str, name: str, where: str, g
     parameter such as a roughness or a blend weight, the luminance of an RGB image); SceneError
     naming any other texture."""
     tex_obj = _texture_object(mi, obj, prefix + name)
-
-    def evaluate(uv):
-        out = np.empty((len(uv), 3))
-        si = mi.SurfaceInteraction3f()
-        si.wi = mi.Vector3f(0, 0, 1)
-        for i, (u, v) in enumerate(uv):
-            si.uv = mi.Point2f(float(u), float(v))
-            out[i] = (float(np.array(tex_obj.eval_1(si)).reshape(-1)[0]) if grey
-                      else np.array(tex_obj.eval(si), np.float64).reshape(-1)[:3])
-        return out
-
     if tex_obj is None:
         raise SceneError(f"BSDF {where}: could not reach the texture of its parameter '{name}'")
-    tex = convert_diffuse_texture(mi, obj, params, prefix, where, slot=name, evaluate=evaluate, grey=grey)
+    tex = convert_diffuse_texture(mi, obj, params, prefix, where, slot=name, evaluate=texture_eval(mi, tex_obj, grey),
+                                  grey=grey)
     if tex is None:
         raise SceneError(f"BSDF {where}: could not read the texture of its parameter '{name}'")
     mean = np.asarray(tex[0], np.float64).reshape(-1, 3).mean(0)
