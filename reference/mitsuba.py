@@ -229,7 +229,7 @@ def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None
             raise SceneError(f"scene file not found: {p}")
         mi = set_variant(mi.variant())
         return parse.load_xml(mi, p, parse.xml_parameters(p, defines, width, height), integrator,
-                              (width, height)).scene
+                              (width, height), flatten=False).scene  # (Mitsuba's own instancing)
     else:
         raise SceneError(f'"{spec}": unknown scene')
     d = dict(d)
@@ -242,7 +242,7 @@ def load_mitsuba(spec: str, variant: str | None = None, width: int | None = None
     film["rfilter"] = {"type": "box"}
     sensor["film"] = film
     d["sensor"] = sensor
-    return parse.load_dict(mi, d, spec, integrator).scene
+    return parse.load_dict(mi, d, spec, integrator, flatten=False).scene
 
 
 def ray_intersect(mscene, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

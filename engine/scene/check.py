@@ -29,6 +29,7 @@ class SceneCheck:
     integrators: list[str] = field(default_factory=list)  # the scene's, dropped unbuilt
     plugins: dict[str, Counter] = field(default_factory=dict)  # category -> plugin name -> count
     bitmaps: list[str] = field(default_factory=list)     # file names of bitmap textures
+    instances: int = 0                                    # instances flattened (engine/scene/parse.py)
     mesh_triangles: int = 0                               # faces of Mitsuba's meshes
     analytic_shapes: int = 0                              # sphere, disk, cylinder, ...
     film: tuple[int, int] | None = None                   # the first sensor's film size, as written
@@ -86,6 +87,7 @@ def check_scene(spec: str, width: int | None = None, height: int | None = None,
         c.error = str(e)
         return c
     c.integrators = parsed.integrators
+    c.instances = parsed.instances
     for kind, plugin, filename in parsed.plugins:
         cat = CATEGORIES.get(kind)
         if cat:

@@ -1,4 +1,4 @@
-"""Scenes as people write them for Mitsuba, read by Mitsuba's own parser (`mi.parser`) with two
+"""Scenes as people write them for Mitsuba, read by Mitsuba's own parser (`mi.parser`) with three
 changes before anything is built:
 
 - Scene parameters: a `$name` in the XML takes its value from `--define NAME=VALUE` (Mitsuba's
@@ -9,6 +9,9 @@ changes before anything is built:
 - The integrator: photonbench never renders with the scene's, so it is dropped unbuilt (a
   `direct_projective` or `stokes` integrator cannot be built in scalar_rgb). Its max_depth is
   kept as the scene's, and a reference render puts its own integrator in its place.
+- Instances: each `instance` of a `shapegroup` becomes copies of the group's shapes under the
+  instance's transform (named instance/shape), so the converter sees plain shapes; references
+  keep Mitsuba's own instancing (reference/mitsuba.py loads with flatten=False).
 """
 from __future__ import annotations
 
@@ -123,6 +126,7 @@ class Parsed:
     plugins: list[tuple[str, str, str | None]] = field(default_factory=list)
     integrators: list[str] = field(default_factory=list)  # plugin names of the integrators dropped
     max_depth: int | None = None   # the dropped integrator's max_depth, where it gives one
+    instances: int = 0             # `instance` shapes flattened into their shapegroups' shapes
 
 
 def _config(mi):
@@ -219,6 +223,65 @@ def _set_film(mi, state, width: int | None, height: int | None):
     _add_child(mi, state, film, "rfilter", {"type": "box"})
 
 
+# analytic shapes, which Mitsuba builds from their own transform's rotation, uniform scale and offset
+_ANALYTIC = frozenset({"sphere", "disk", "cylinder"})
+
+
+def _flatten_instances(mi, state) -> int:
+    """Each `instance` among the root's shapes replaced by copies of its shapegroup's shapes, each
+    with the instance's to_world before its own (what Mitsuba renders: the group's shapes so
+    moved; their BSDFs shared), and the shapegroups unlinked; -> the instances flattened.
+    SceneError for an instance inside a shapegroup, and for an analytic shape under an instance
+    transform that is not a rotation, uniform scale and translation (Mitsuba's sphere, disk and
+    cylinder cannot take one as their own to_world)."""
+    import numpy as np
+    P = mi.parser
+    nodes = state.nodes  # one copy of the node list (each state.nodes is another), read by index
+    kids = lambda i: [(k, r) for k in nodes[i].props.keys() if (r := _ref(mi, nodes[i].props, k)) is not None]  # noqa: E731
+    added, unlink, count = [], [], 0  # (root key, node) to append; root keys to remove; instances
+    for key, j in kids(0):
+        props = nodes[j].props
+        name, inst_id = props.plugin_name(), props.id()
+        if name == "shapegroup":
+            unlink.append(key)
+        if name != "instance":
+            continue
+        # (the reference's key: "shapegroup" in a dict, a generated one for an XML <ref>)
+        g = next((c for _, c in kids(j) if nodes[c].props.plugin_name() == "shapegroup"), None)
+        if g is None:
+            raise SceneError(f"instance '{inst_id}': its shapegroup could not be resolved")
+        inst = props["to_world"] if "to_world" in props else mi.ScalarTransform4d()
+        m = np.array(inst.matrix, np.float64)[:3, :3]
+        s2 = abs(np.linalg.det(m)) ** (2 / 3)  # a rotation times a uniform scale s: m m^T = s^2 I
+        rigid = s2 > 0 and np.allclose(m @ m.T, s2 * np.eye(3), rtol=0, atol=1e-6 * s2)
+        for ckey, c in kids(g):
+            node = P.SceneNode(nodes[c])
+            cname, cid = node.props.plugin_name(), node.props.id()
+            if cname in ("instance", "shapegroup"):
+                raise SceneError(f"instance '{inst_id}': its shapegroup holds a shape of type {cname} ('{cid}'); nested "
+                                 f"instancing is not supported")
+            if cname in _ANALYTIC and not rigid:
+                raise SceneError(f"instance '{inst_id}': a {cname} ('{cid}') under a transform that shears or scales "
+                                 f"unevenly is not supported (flattened, it would be another shape)")
+            own = node.props["to_world"] if "to_world" in node.props else mi.ScalarTransform4d()
+            node.props["to_world"] = inst @ own
+            node.props.set_id(f"{inst_id}/{cid}")  # one shape per copy: named by both
+            added.append((f"{key}/{ckey}", node))
+        unlink.append(key)
+        count += 1
+    if not unlink:
+        return 0
+    first = len(nodes)  # (the copy, assigned back once: the state's node list is replaced)
+    nodes.extend(node for _, node in added)
+    state.nodes = nodes
+    root = state.nodes[0].props
+    for k, (key, _) in enumerate(added):
+        root[key] = mi.Properties.ResolvedReference(first + k)
+    for key in unlink:
+        del root[key]
+    return count
+
+
 def _plugins(mi, state) -> list[tuple[str, str, str | None]]:
     """(type, plugin name, file name) of the nodes reachable from the root, depth first (building
     the scene replaces the references with the objects, so this is read before)."""
@@ -237,7 +300,7 @@ def _plugins(mi, state) -> list[tuple[str, str, str | None]]:
     return out
 
 
-def _build(mi, state, integrator, film) -> Parsed:
+def _build(mi, state, integrator, film, flatten: bool = True) -> Parsed:
     P = mi.parser
     cfg = _config(mi)
     P.transform_all(cfg, state)
@@ -248,17 +311,19 @@ def _build(mi, state, integrator, film) -> Parsed:
         _add_child(mi, state, 0, "integrator", integrator)
     if film is not None:
         _set_film(mi, state, *film)
-    plugins = _plugins(mi, state)
-    return Parsed(P.instantiate(cfg, state), plugins, names, depth)
+    plugins = _plugins(mi, state)  # (as written: instances and shapegroups listed)
+    instances = _flatten_instances(mi, state) if flatten else 0
+    return Parsed(P.instantiate(cfg, state), plugins, names, depth, instances)
 
 
 def load_xml(mi, path: Path, params: dict | None = None, integrator: dict | None = None,
-             film: tuple | None = None) -> Parsed:
+             film: tuple | None = None, flatten: bool = True) -> Parsed:
     """The Mitsuba XML at `path` with `params` for its `$name`s (xml_parameters), built in the
     current variant without its integrator. `integrator`: a plugin dict put in its place, or a
     function of the dropped one's max_depth (None where it gives none) returning one; `film`:
     (width, height) to set (None: the file's), with a box filter. Relative file names resolve
-    against the file's folder, as in mi.load_file."""
+    against the file's folder, as in mi.load_file. flatten: instances made their groups' shapes
+    (_flatten_instances; False: Mitsuba's own instancing, for references)."""
     params = dict(params or {})
 
     def build():
@@ -268,7 +333,7 @@ def load_xml(mi, path: Path, params: dict | None = None, integrator: dict | None
         saved = [str(fr[i]) for i in range(len(fr))]
         fr.prepend(str(Path(path).resolve().parent))
         try:
-            return _build(mi, mi.parser.parse_file(_config(mi), str(path), **params), integrator, film)
+            return _build(mi, mi.parser.parse_file(_config(mi), str(path), **params), integrator, film, flatten)
         finally:
             fr.clear()
             for folder in saved:
@@ -277,7 +342,7 @@ def load_xml(mi, path: Path, params: dict | None = None, integrator: dict | None
     return _mitsuba(str(path), build, params)
 
 
-def load_dict(mi, d: dict, source: str, integrator: dict | None = None) -> Parsed:
+def load_dict(mi, d: dict, source: str, integrator: dict | None = None, flatten: bool = True) -> Parsed:
     """A Mitsuba scene dict built in the current variant without its integrator (entries whose
     type is an integrator plugin); `integrator` as for load_xml."""
-    return _mitsuba(source, lambda: _build(mi, mi.parser.parse_dict(_config(mi), d), integrator, None))
+    return _mitsuba(source, lambda: _build(mi, mi.parser.parse_dict(_config(mi), d), integrator, None, flatten))

@@ -63,7 +63,9 @@ def check(args) -> int:
     if c.integrators:
         rows.append(("integrator", f"{', '.join(c.integrators)} (ignored: photonbench never renders with it)"))
     if c.plugins or c.film:
-        rows.append(("shapes", _counts(c.plugins.get("shapes"))))
+        rows.append(("shapes", _counts(c.plugins.get("shapes"))
+                     + (f" ({c.instances} instance(s) flattened into their shapegroups' shapes)" if c.instances
+                        else "")))
         s = c.scene
         if s is not None:
             tess = s.tessellation
