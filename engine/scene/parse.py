@@ -160,9 +160,10 @@ def _ref(mi, props, key):
     return props[key].index() if props.type(key) == mi.Properties.Type.ResolvedReference else None
 
 
-def children(mi, state, i):
-    """(key, node index) of node i's child objects."""
-    props = state.nodes[i].props
+def children(mi, state, i, nodes=None):
+    """(key, node index) of node i's child objects (nodes: a copy of state.nodes to read, where a
+    caller reads many: each state.nodes is another copy)."""
+    props = (state.nodes if nodes is None else nodes)[i].props
     return [(k, j) for k in props.keys() if (j := _ref(mi, props, k)) is not None]
 
 
@@ -237,7 +238,9 @@ def _flatten_instances(mi, state) -> int:
     import numpy as np
     P = mi.parser
     nodes = state.nodes  # one copy of the node list (each state.nodes is another), read by index
-    kids = lambda i: [(k, r) for k in nodes[i].props.keys() if (r := _ref(mi, nodes[i].props, k)) is not None]  # noqa: E731
+
+    def kids(i):
+        return children(mi, state, i, nodes)
     added, unlink, count = [], [], 0  # (root key, node) to append; root keys to remove; instances
     for key, j in kids(0):
         props = nodes[j].props
