@@ -354,3 +354,20 @@ def test_every_layout_renders_the_uber_image(estimator):
             np.testing.assert_allclose(img, ref, rtol=1e-5, atol=0, err_msg=lay)
         else:
             np.testing.assert_array_equal(img, ref, err_msg=lay)
+
+
+def test_each_bitmap_keeps_its_own_raw_flag(tmp_path):
+    """Two 8-bit bitmaps of one BSDF, one `raw` and one sRGB-encoded: each is read as Mitsuba
+    reads it (checked against its own evaluation at load), not as the other."""
+    from engine.scene.textures import convert_param_texture
+    mi = set_variant("scalar_rgb")
+    img = (np.random.default_rng(1).uniform(0, 1, (4, 4, 3)) * 255).astype(np.uint8)
+    mi.Bitmap(img).write(str(tmp_path / "u8.png"))
+    b = mi.load_dict({"type": "roughplastic",
+                      "diffuse_reflectance": {"type": "bitmap", "filename": str(tmp_path / "u8.png"), "raw": True},
+                      "specular_reflectance": {"type": "bitmap", "filename": str(tmp_path / "u8.png")}})
+    params = mi.traverse(b)
+    raw, _ = convert_param_texture(mi, b, params, "", "diffuse_reflectance", "test", False)
+    srgb, _ = convert_param_texture(mi, b, params, "", "specular_reflectance", "test", False)
+    np.testing.assert_allclose(raw[0], img / 255.0, atol=1e-6)
+    assert (srgb[0] < raw[0] + 1e-6).all() and (srgb[0] < raw[0] - 0.01).any()  # sRGB decoded: darker

@@ -248,7 +248,9 @@ def convert_bitmap(mi, bsdf, params, prefix: str, where: str, slot: str = "refle
     to_uv (3,3)), checked against Mitsuba's own evaluation. (Another plugin's texture: its
     parameter `slot`, `evaluate(uv (N,2))` Mitsuba's values there, `owner` its kind in messages;
     engine/scene/emission_texture.py's emitters; `grey`: a float texture, read as its luminance.)"""
-    texels = bitmap_texels(np.array(params[prefix + slot + ".data"]), "raw = 1" in str(bsdf))
+    tex_obj = _texture_object(mi, bsdf, prefix + slot)  # its own `raw` (another bitmap of the BSDF may differ)
+    texels = bitmap_texels(np.array(params[prefix + slot + ".data"]), "raw = 1" in str(bsdf if tex_obj is None
+                                                                                       else tex_obj))
     if grey:
         texels = grey_texels(texels)
     h, w = texels.shape[:2]
