@@ -255,7 +255,7 @@ def test_estimator_parameters_have_one_home():
     assert estimator_params("sppm", {}).nee is True
     assert get_estimator("nee").params == estimator_params("nee", None)
     assert PhotonParams(estimator="final-gather").estimator_config().as_dict() == dict(
-        gather_rays=16, caustic_radius=0.5, light_samples=1)
+        gather_rays=16, caustic_radius=0.5, light_samples=1, mis=True)
     bad = [("final-gather", {"gather_rays": 0}), ("final-gather", {"gather_rays": 1.5}), ("nee", {"light_samples": 0}),
            ("nee", {"caustic_map": "maybe"}), ("nee", {"caustic_radius": 0.0}), ("direct-vis", {"gather_rays": 4}),
            ("sppm", {"radius": 1})]
@@ -276,7 +276,7 @@ def test_cli_estimator_flags(tmp_path, capsys):
                  "--spp", "1", "--estimator", "final-gather", "--estimator-param", "gather_rays=4",
                  "--estimator-param", "caustic_radius=0.25", "--quiet", "--out", str(out)]) == 0
     assert out.exists()
-    assert "photon map (final-gather: gather_rays=4, caustic_radius=0.25, light_samples=1)" in capsys.readouterr().out
+    assert "photon map (final-gather: gather_rays=4, caustic_radius=0.25, light_samples=1, mis=True)" in capsys.readouterr().out
     assert main(["render", "cornell-glass", "--device", "cpu", "--estimator", "nee", "--estimator-param", "bogus=1",
                  "--out", str(tmp_path / "x.exr")]) == 2
     err = capsys.readouterr().err

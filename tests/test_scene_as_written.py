@@ -13,12 +13,8 @@ from the file and matched to Mitsuba's path tracer in the mean by the photon est
   diffuse reflectance and a rough conductor with a checkerboard roughness.
 
 32x32, max_depth 6; Mitsuba `path` at 1024 spp; the mean within 3% (the issue's tolerance;
-measured over seeds 2-6: nee 0.974-1.018, sppm 0.988-1.006). (The bidirectional estimators refuse
-environment maps.) A sharper conductor (alpha 0.05) makes the
-photon estimators' means swing by up to 9% between seeds at these sample counts: their
-next-event rays to an environment follow the light (cosine-distributed for a constant one, by
-luminance for a map), which a near-specular lobe rarely meets (the direct-light renderer adds a BSDF sample, MIS-weighted, and matches Mitsuba to 0.1%
-there); the roughness here keeps that noise below the tolerance.
+measured over seeds 3-6: nee 0.995-1.004, sppm 0.993-1.003). (The bidirectional estimators refuse environment maps; a
+sharp glossy floor under an environment: tests/test_nee_mis.py.)
 """
 import numpy as np
 import pytest

@@ -21,3 +21,4 @@ EYE_SEQUENCE = 0    # the per-pixel shifts of the eye samples' sequence over pas
 LIGHT_SEQUENCE = 1  # ... and of their light samples' (estimators/nee.py, shadow_rays_setup)
 GATHER_SEQUENCE = 2  # ... and of their gather rays' directions (estimators/final_gather.py)
 EMIT_SEQUENCE = 3    # the photons' emission samples over passes (emission.py: emitter, direction)
+BSDF_SEQUENCE = 4    # ... and the eye samples' BSDF samples for MIS next-event (estimators/nee.py)

@@ -174,6 +174,7 @@ class FinalGatherParams(EstimatorParams):
     gather_rays: int = 16          # N: cosine-distributed gather rays per visible point
     caustic_radius: float = 0.5    # caustic-map radius / global radius
     light_samples: int = 1         # area-light (and environment) shadow rays per visible point
+    mis: bool = True               # and one BSDF sample, MIS-weighted (nee.ShadowRays)
 
     def check(self):
         if not 1 <= self.gather_rays <= MAX_GATHER_RAYS:
@@ -189,7 +190,7 @@ class FinalGather(Estimator):
 
     def setup(self, runner):
         n = self.params.gather_rays
-        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
+        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples, self.params.mis)
         self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf, runner.textured)
         self.glossy = non_lambertian(runner.tracer.scene)
         self.caustic_map = caustics_possible(runner.tracer.scene)
@@ -218,7 +219,7 @@ class FinalGather(Estimator):
             gp.acc.zero_()
 
     def kernels(self, runner) -> list:
-        return [self.shadow.k_setup, gather_begin_kernel(self.glossy), *runner.ray_kernels("any"),
+        return [*self.shadow.kernels(), gather_begin_kernel(self.glossy), *runner.ray_kernels("any"),
                 *([gather_rays_kernel(runner.walk, *runner.eye_flags)] if runner.layout is None else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:

@@ -4,9 +4,10 @@ At the eye's first diffuse hit, direct light comes from next-event estimation: s
 to the point lights (one each) and to sampled points of the area lights (`light_samples`,
 triangles by area, uniform on the triangle) and, under a constant environment, cosine-
 weighted shadow rays to it, engine/direct.py's light sampling (light_sample_at) with its
-uniforms from the pixel's R3 sequence over the render (engine/photon/qmc.py). Mitsuba's path
-tracer samples the same lights (it adds BSDF sampling with MIS, which changes the noise, not
-the mean). The photons stored at their first hit from a light (the direct photons) are left out
+uniforms from the pixel's R3 sequence over the render (engine/photon/qmc.py), and with `mis`
+(the default) one BSDF-sampled ray per point that adds the emission it meets, the two
+strategies combined by the power heuristic as Mitsuba's direct integrator and path tracer
+combine them (the same mean; far less noise on a glossy lobe narrower than the lights). The photons stored at their first hit from a light (the direct photons) are left out
 of every map, so nothing is counted twice; the rest is gathered from the photon maps:
 
   caustic_map = true (default)   a caustic map (light -> one or more specular bounces ->
@@ -25,32 +26,47 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ...direct import light_sample_at, light_slots, upload_shading
+from ...direct import emitter_pdf, light_sample_at, light_slots, power_heuristic, upload_shading
 from ...direct import SceneShading
-from ...materials import has_transmission
-from ...scene.normals import offset_origin
-from ..bsdf import bsdf_kinds, non_lambertian, photon_bsdf_func
+from ...materials import dispatch, has_transmission, lobe_is_delta
+from ...sampling import cosine_hemisphere, onb_from
+from ...scene.emission_texture import emitted_radiance
+from ...scene.envmap import env_radiance
+from ...scene.normals import offset_origin, shading_normal
+from ..bsdf import bsdf_kinds, local_dir, non_lambertian, photon_bsdf_func, world_dir
 from ..gather import point_uv
-from ...traversal.common import KdAccel, Side
+from ...traversal.common import KdAccel, Side, geometric_normal
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r3_sample, render_sample
-from ..seeds import LIGHT_SEQUENCE
+from ..seeds import BSDF_SEQUENCE, LIGHT_SEQUENCE
 from .registry import Estimator, EstimatorParams, register
 
 MAX_LIGHT_SAMPLES = 1024
 
 
-def shadow_setup_kernel(kinds=()):
+def shadow_setup_kernel(kinds=(), mis: bool = False):
     """shadow_rays_setup, with the BSDF evaluation of non-Lambertian points compiled in only
-    for a scene that has them (kinds: engine/photon/bsdf.non_lambertian's tuple, or a bool)."""
-    return _shadow_setup_kernel(bsdf_kinds(kinds))
+    for a scene that has them (kinds: engine/photon/bsdf.non_lambertian's tuple, or a bool);
+    mis: with one BSDF sample per point, MIS-weighted against the light samples."""
+    return _shadow_setup_kernel(bsdf_kinds(kinds), bool(mis))
 
 
 @functools.cache
-def _shadow_setup_kernel(kinds: tuple):
+def _shadow_setup_kernel(kinds: tuple, mis: bool):
     glossy = bool(kinds)
     photon_bsdf = photon_bsdf_func(kinds)
+    D = dispatch(kinds)
+
+    @wp.func
+    def point_pdf(sh: SceneShading, mat: int, vp_uv: wp.array(dtype=wp.vec2), i: int, n: wp.vec3, wo: wp.vec4,
+                  wi: wp.vec3) -> float:
+        """The density with which the point's BSDF sample draws wi (solid angle)."""
+        if wp.static(glossy):
+            if mat >= 0:
+                return D.pdf(sh.bsdf, mat, point_uv(vp_uv, i), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n),
+                             local_dir(wi, n))
+        return wp.max(wp.dot(n, wi), 0.0) / wp.pi
 
     @wp.kernel(module="unique")
     def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
@@ -59,7 +75,9 @@ def _shadow_setup_kernel(kinds: tuple):
                           vp_weight: wp.array(dtype=wp.vec3),
                           vp_max_seg: wp.array(dtype=wp.int32),
                           o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
-                          contrib: wp.array(dtype=wp.vec3)):
+                          contrib: wp.array(dtype=wp.vec3), bsdf_seq_seed: int, b_o: wp.array(dtype=wp.vec3),
+                          b_d: wp.array(dtype=wp.vec3), b_tmax: wp.array(dtype=wp.float32),
+                          b_thr: wp.array(dtype=wp.vec3), b_pdf: wp.array(dtype=wp.float32)):
         """Point i's shadow rays i * slots ... (engine/direct.py's samples) and what each brings.
         Point i is eye sample i of pass pass_k (slot i % spp of pixel i // spp); its light samples
         are points of the pixel's R3 sequence over the render (engine/photon/qmc.py), one per
@@ -70,6 +88,8 @@ def _shadow_setup_kernel(kinds: tuple):
             for s in range(slots):
                 t_max[base + s] = 0.0
                 contrib[base + s] = wp.vec3(0.0)
+            if wp.static(mis):
+                b_tmax[i] = 0.0
             return
         n = vp_nrm[i]
         po = vp_pos[i] + n * sh.eps
@@ -96,7 +116,34 @@ def _shadow_setup_kernel(kinds: tuple):
                         f = photon_bsdf(sh.bsdf, mat, point_uv(vp_uv, i), n, wp.vec3(wo[0], wo[1], wo[2]),
                                         -wi)  # f for light from wi
                         c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
+                if wp.static(mis):
+                    if _pdf > 0.0:  # an area light or the environment (a point light's is a Dirac)
+                        c = c * power_heuristic(float(light_samples), _pdf, 1.0, point_pdf(sh, mat, vp_uv, i, n, wo,
+                                                                                           wi))
             contrib[base + s] = c
+        if wp.static(mis):
+            # One BSDF sample (Mitsuba's direct and path tracer's other strategy): its ray finds the
+            # light it meets (bsdf_rays_apply), weighted by the power heuristic against the light samples.
+            u = r3_sample(render_sample(i, spp, pass_k), bsdf_seq_seed, i // spp)
+            dirn = wp.normalize(onb_from(n, cosine_hemisphere(u[0], u[1])))
+            thr = fw * wp.pi  # Lambertian: f cos / pdf = albedo, and fw = path weight * albedo / pi
+            pdf = wp.max(wp.dot(n, dirn), 0.0) / wp.pi
+            ok = pdf > 0.0
+            if wp.static(glossy):
+                if mat >= 0:
+                    bs = D.sample(sh.bsdf, mat, point_uv(vp_uv, i), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), u[0],
+                                  wp.vec2(u[1], u[2]), 0)
+                    dirn = world_dir(bs.wo, n)
+                    thr = wp.cw_mul(fw, bs.weight)
+                    pdf = bs.pdf
+                    ok = bs.pdf > 0.0 and not lobe_is_delta(bs.lobe)  # (a Dirac lobe: the point's other part)
+            b_o[i] = offset_origin(vp_pos[i], n, dirn, sh.eps)
+            b_d[i] = dirn
+            b_thr[i] = thr
+            b_pdf[i] = pdf
+            b_tmax[i] = 0.0
+            if ok:
+                b_tmax[i] = 3.0e38
 
     return shadow_rays_setup
 
@@ -119,15 +166,46 @@ def shadow_rays_apply(slots: int, t_max: wp.array(dtype=wp.float32), prim: wp.ar
         wp.atomic_add(side.rays, 0, wp.int64(rays))
 
 
+@wp.kernel
+def bsdf_rays_apply(accel: KdAccel, sh: SceneShading, light_samples: int, vp_pos: wp.array(dtype=wp.vec3),
+                    vp_nrm: wp.array(dtype=wp.vec3), b_d: wp.array(dtype=wp.vec3), b_tmax: wp.array(dtype=wp.float32),
+                    t: wp.array(dtype=wp.float32), prim: wp.array(dtype=wp.int32), b_thr: wp.array(dtype=wp.vec3),
+                    b_pdf: wp.array(dtype=wp.float32), side: Side, vp_acc: wp.array(dtype=wp.vec3)):
+    """Each point's BSDF-sampled ray: the emission it meets (an area light's front, or the
+    environment where it escapes), weighted by the power heuristic against the light samples'
+    density of its direction (engine/direct.py's emitter_pdf), as Mitsuba's direct integrator."""
+    i = wp.tid()
+    if b_tmax[i] <= 0.0:
+        return
+    wp.atomic_add(side.rays, 0, wp.int64(1))
+    d = b_d[i]
+    h = prim[i]
+    le = wp.vec3(0.0)
+    if h < 0:
+        le = env_radiance(sh.envmap, sh.env, d)
+    else:
+        q = vp_pos[i] + d * t[i]
+        ng = geometric_normal(accel.v0[h], accel.v1[h], accel.v2[h])
+        if wp.dot(shading_normal(sh.nrm, h, accel.v0[h], accel.v1[h], accel.v2[h], q, ng), d) < 0.0:
+            le = emitted_radiance(sh.et, sh.tex, sh.tri_emission, h, accel.v0[h], accel.v1[h], accel.v2[h], q)
+    if wp.max(le[0], wp.max(le[1], le[2])) > 0.0:
+        pe = emitter_pdf(accel, sh, light_samples, vp_pos[i], d, t[i], h, vp_nrm[i])
+        vp_acc[i] = vp_acc[i] + wp.cw_mul(b_thr[i], le) * power_heuristic(1.0, b_pdf[i], 1.0, pe)
+
+
 class ShadowRays:
     """Direct light at a set of gather points by next-event estimation: the shadow rays are
     device arrays traced in the runner's kernel layout (engine/layouts: uber, split,
-    multipass), `slots` per point."""
+    multipass), `slots` per point; with `mis`, one BSDF-sampled ray per point more (closest
+    hit), the two strategies combined by the power heuristic as in Mitsuba's direct integrator
+    (the same mean; less noise where a glossy lobe is narrower than what the light samples
+    cover, e.g. a near-specular surface under an environment)."""
 
-    def __init__(self, runner, n_points: int, light_samples: int):
+    def __init__(self, runner, n_points: int, light_samples: int, mis: bool = False):
         self.runner = runner
         self.sh = upload_shading(runner.tracer.scene, runner.device)
-        self.k_setup = shadow_setup_kernel(non_lambertian(runner.tracer.scene))
+        self.mis = bool(mis)
+        self.k_setup = shadow_setup_kernel(non_lambertian(runner.tracer.scene), self.mis)
         self.light_samples = int(light_samples)
         self.slots = light_slots(self.sh, self.light_samples)
         n = n_points * self.slots
@@ -136,6 +214,13 @@ class ShadowRays:
         self.d = wp.empty(n, dtype=wp.vec3, device=dev)
         self.t_max = wp.empty(n, dtype=wp.float32, device=dev)
         self.contrib = wp.empty(n, dtype=wp.vec3, device=dev)
+        m = n_points if self.mis else 1  # the BSDF rays (unused without mis)
+        self.b_o, self.b_d, self.b_thr = (wp.empty(m, dtype=wp.vec3, device=dev) for _ in range(3))
+        self.b_tmax, self.b_pdf = (wp.empty(m, dtype=wp.float32, device=dev) for _ in range(2))
+
+    def kernels(self) -> list:
+        """What add_direct launches (to load up front)."""
+        return [self.k_setup, *([bsdf_rays_apply] if self.mis else [])]
 
     def add_direct(self, points):
         """points.acc += direct light (points.weight = path weight * f at each point)."""
@@ -145,11 +230,15 @@ class ShadowRays:
         r.launch(self.k_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
             r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.uv, points.weight, points.max_seg,
-            self.o,
-            self.d,
-            self.t_max, self.contrib])
+            self.o, self.d, self.t_max, self.contrib, r.render_seed(BSDF_SEQUENCE), self.b_o, self.b_d, self.b_tmax,
+            self.b_thr, self.b_pdf])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         r.launch(shadow_rays_apply, points.n, [self.slots, self.t_max, prim, self.contrib, r.side, points.acc])
+        if self.mis:
+            t, prim = r.trace_rays(self.b_o, self.b_d, self.b_tmax, "closest")
+            r.launch(bsdf_rays_apply, points.n, [r.tracer.accel, self.sh, self.light_samples, points.pos, points.nrm,
+                                                 self.b_d, self.b_tmax, t, prim, self.b_thr, self.b_pdf, r.side,
+                                                 points.acc])
 
 
 def check_light_samples(n: int):
@@ -167,6 +256,7 @@ class NeeParams(EstimatorParams):
     caustic_map: bool = True       # caustics from their own map (else one map of every bounced photon)
     caustic_radius: float = 0.5    # caustic-map radius / global radius
     light_samples: int = 1         # area-light (and environment) shadow rays per visible point
+    mis: bool = True               # and one BSDF sample, MIS-weighted (ShadowRays)
 
     def check(self):
         check_light_samples(self.light_samples)
@@ -186,11 +276,12 @@ class Nee(Estimator):
     Params = NeeParams
 
     def setup(self, runner):
-        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples)
+        self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples, self.params.mis)
         self.caustic_map = self.params.caustic_map and caustics_possible(runner.tracer.scene)
 
     def kernels(self, runner) -> list:
-        return [self.shadow.k_setup, *runner.ray_kernels("any")]
+        return [*self.shadow.kernels(), *runner.ray_kernels("any"),
+                *(runner.ray_kernels("closest") if self.params.mis else [])]
 
     def eye(self, runner, seed: int):
         runner.trace_eye(seed)

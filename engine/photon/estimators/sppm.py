@@ -87,6 +87,7 @@ def resolve_sppm(direct: wp.array(dtype=wp.vec3d), tau: wp.array(dtype=wp.vec3d)
 class SppmParams(EstimatorParams):
     nee: bool = True               # direct light by shadow rays, photons after a bounce (pbrt's SPPM)
     light_samples: int = 1         # nee: area-light (and environment) shadow rays per visible point
+    mis: bool = True               # nee: and one BSDF sample, MIS-weighted (nee.ShadowRays)
 
     def check(self):
         check_light_samples(self.light_samples)
@@ -116,7 +117,7 @@ class Sppm(Estimator):
         self.direct = wp.empty(n, dtype=wp.vec3d, device=dev)
         self.found = wp.empty(n, dtype=wp.int32, device=dev)
         self.flux = wp.empty(n, dtype=wp.vec3, device=dev)
-        self.shadow = ShadowRays(runner, n, self.params.light_samples) if self.params.nee else None
+        self.shadow = ShadowRays(runner, n, self.params.light_samples, self.params.mis) if self.params.nee else None
         self.passes = 0
         self.emitted = 0
 
@@ -133,7 +134,7 @@ class Sppm(Estimator):
         self.flux.zero_()
 
     def kernels(self, runner) -> list:
-        return [sppm_update, *([self.shadow.k_setup, *runner.ray_kernels("any")] if self.params.nee else [])]
+        return [sppm_update, *([*self.shadow.kernels(), *runner.ray_kernels("any")] if self.params.nee else [])]
 
     def maps(self, radius: float, base: float) -> list[MapSpec]:
         classes = class_mask("caustic", "indirect") if self.params.nee else ALL_CLASSES
