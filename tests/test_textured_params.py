@@ -371,3 +371,16 @@ def test_each_bitmap_keeps_its_own_raw_flag(tmp_path):
     srgb, _ = convert_param_texture(mi, b, params, "", "specular_reflectance", "test", False)
     np.testing.assert_allclose(raw[0], img / 255.0, atol=1e-6)
     assert (srgb[0] < raw[0] + 1e-6).all() and (srgb[0] < raw[0] - 0.01).any()  # sRGB decoded: darker
+
+
+@pytest.mark.parametrize("estimator", ["nee", "sppm", "vcm"])
+def test_hashgrid_index_gathers_as_kd_cells(estimator):
+    """The hash grid's gathers (and vcm's merges) read the visible points' uv as kd-cells' do: the
+    same image up to the order of the float sums (measured 2e-7)."""
+    from engine.photon import PhotonParams, render_photonmap
+    tr = Tracer(scene_from_dict(glossy_scene(FLOOR()), "floor", "test"), "local-stack", "cpu")
+    p = dict(photons=20_000, radius=0.1, spp=2, seed=4, max_depth=DEPTH, estimator=estimator)
+    a = render_photonmap(tr, PhotonParams.from_params(p), progress=False)[0]
+    b = render_photonmap(tr, PhotonParams.from_params(dict(p, photon_index="hashgrid")), progress=False)[0]
+    assert a.mean() > 0
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-7 * float(a.max()))
