@@ -18,6 +18,7 @@ def converted_dict(scene) -> dict:
     (spots, projectors), the camera and a path integrator of the scene's max_depth. The PLY
     files go to the cache, keyed by the scene's content hash."""
     from engine.scene import DIELECTRIC, DIFFUSE, MIRROR, cache_dir
+    from engine.scene.record import params_beyond_arrays
     from engine.scene.builtin import write_ply
     from engine.materials import is_textured
     from engine.scene.textures import attribute_reflectance, write_attribute_ply
@@ -28,15 +29,9 @@ def converted_dict(scene) -> dict:
     def rgb(v):
         return {"type": "rgb", "value": [float(x) for x in v]}
 
-    def tinted(i) -> bool:
-        """A smooth dielectric's specular reflectance or transmittance other than 1, or textured
-        parameters: written from its parameters, which hold them."""
-        p = m.params[i]
-        return bool(p.get("textures")) or (m.kind[i] == DIELECTRIC and any(
-            float(x) != 1.0 for k in ("specular_reflectance", "specular_transmittance") for x in p[k]))
-
     def bsdf(i):
-        if m.params is not None and (m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC) or tinted(i)):
+        if m.params is not None and (m.kind[i] not in (DIFFUSE, MIRROR, DIELECTRIC)
+                                     or params_beyond_arrays(m.params[i])):  # (textures, a tinted glass)
             from engine.materials import mitsuba_dict
             b = mitsuba_dict(m.params[i], param_texture)
             return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
@@ -53,10 +48,11 @@ def converted_dict(scene) -> dict:
             b["reflectance"] = attribute_reflectance(scene, int(m.tex[i])) or bitmap(int(m.tex[i]))
         return {"type": "twosided", "bsdf": b} if m.twosided[i] else b
 
-    def bitmap(k, info=None, data=None, uv_rows=None, name="texture"):
+    def bitmap(k, info=None, data=None, uv_rows=None, name="texture", grey=False):
         """Texture k as a linear float PFM, with the wrap, filter and to_uv the converter found
-        (a checkerboard: its two colours and to_uv); info, data, uv_rows: another table than the
-        scene's textures (its masks' opacities)."""
+        (a checkerboard: its two colours and to_uv; grey, for a float parameter: swapped back, as
+        Mitsuba's eval_1 swaps them, textures.convert_checkerboard); info, data, uv_rows: another
+        table than the scene's textures (its masks' opacities)."""
         from engine.scene.textures import CHECKERBOARD, FILTERS, WRAP_MODES
         info = scene.tex_info if info is None else info
         data = scene.tex_data if data is None else data
@@ -65,7 +61,8 @@ def converted_dict(scene) -> dict:
         to_uv = [[a[0, 0], a[0, 1], 0.0, a[0, 2]], [a[1, 0], a[1, 1], 0.0, a[1, 2]],
                  [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
         if filt == CHECKERBOARD:
-            return {"type": "checkerboard", "color0": rgb(data[off]), "color1": rgb(data[off + 1]), "to_uv": to_uv}
+            c0, c1 = (data[off + 1], data[off]) if grey else (data[off], data[off + 1])
+            return {"type": "checkerboard", "color0": rgb(c0), "color1": rgb(c1), "to_uv": to_uv}
         path = folder / f"{name}{k}.pfm"  # PFM: Mitsuba's EXR writer can deadlock (IlmThread) in a busy process
         if not path.exists():
             import mitsuba as mi
@@ -76,12 +73,8 @@ def converted_dict(scene) -> dict:
                 "filter_type": {v: n for n, v in FILTERS.items()}[filt], "to_uv": to_uv}
 
     def param_texture(k: int, grey: bool) -> dict:
-        """A textured BSDF parameter's texture k (engine/materials/params.py); a float one's grey
-        checkerboard swapped back, as Mitsuba's eval_1 swaps it (textures.convert_checkerboard)."""
-        tex = bitmap(k)
-        if grey and tex["type"] == "checkerboard":
-            tex["color0"], tex["color1"] = tex["color1"], tex["color0"]
-        return tex
+        """A textured BSDF parameter's texture k (engine/materials/params.py)."""
+        return bitmap(k, grey=grey)
 
     tri_mask = getattr(scene, "tri_mask", None)
 
@@ -90,10 +83,8 @@ def converted_dict(scene) -> dict:
         whose luminance Mitsuba reads is the grey)."""
         if scene.mask_info[k][1] == 0:
             return {"type": "mask", "opacity": float(scene.mask_opacity[k]), "bsdf": b}
-        tex = bitmap(k, scene.mask_info, scene.mask_data, scene.mask_to_uv, "mask")
-        if tex["type"] == "checkerboard":  # Mitsuba's eval_1 swaps the colours (textures.convert_checkerboard)
-            tex["color0"], tex["color1"] = tex["color1"], tex["color0"]
-        return {"type": "mask", "bsdf": b, "opacity": tex}
+        return {"type": "mask", "bsdf": b, "opacity": bitmap(k, scene.mask_info, scene.mask_data, scene.mask_to_uv,
+                                                            "mask", grey=True)}
 
     cam = scene.camera
     d = {"type": "scene",

@@ -22,9 +22,10 @@ DIFFUSE, MIRROR, DIELECTRIC = 0, 1, 2
 MATERIAL_KINDS = {"SmoothDiffuse": DIFFUSE, "SmoothConductor": MIRROR, "SmoothDielectric": DIELECTRIC}
 
 
-def _beyond_arrays(p: dict) -> bool:
+def params_beyond_arrays(p: dict) -> bool:
     """Whether a diffuse, mirror or glass material's parameters hold more than the Materials arrays
-    (textured parameters, a tinted glass): the content hash then takes them in."""
+    (textured parameters, a tinted glass): the content hash then takes them in, and
+    reference/mitsuba.converted_dict writes the material from them."""
     return bool(p.get("textures")) or (p.get("kind") == DIELECTRIC and any(
         float(x) != 1.0 for k in ("specular_reflectance", "specular_transmittance") for x in p.get(k, (1.0,))))
 
@@ -169,7 +170,7 @@ class Scene:
             if a is not None:
                 h.update(np.ascontiguousarray(a).tobytes())
         if self.materials.params is not None and ((self.materials.kind > DIELECTRIC).any()
-                                                  or any(_beyond_arrays(p) for p in self.materials.params)):
+                                                  or any(params_beyond_arrays(p) for p in self.materials.params)):
             h.update(_params_json(self.materials.params).encode())
         c = self.camera  # a perspective camera's hash is what it always was
         lens = () if c.kind == "perspective" else (c.kind, c.near_clip, c.aperture_radius, c.focus_distance)
