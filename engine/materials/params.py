@@ -35,18 +35,9 @@ from . import thindielectric as td
 TEX_REFLECTANCE, TEX_SPECULAR, TEX_TRANSMITTANCE, TEX_ALPHA_U, TEX_ALPHA_V, TEX_WEIGHT, TEX_METALLIC = range(7)
 # principled's other float parameters, in principled.FIELDS order
 TEX_ANISOTROPIC, TEX_SPEC_TINT, TEX_SHEEN, TEX_SHEEN_TINT, TEX_FLATNESS, TEX_CLEARCOAT, TEX_CLEARCOAT_GLOSS = range(7, 14)
-TEX_SLOTS = 14
-TEX_SLOTS_W = wp.constant(TEX_SLOTS)
-TEX_REFLECTANCE_W, TEX_SPECULAR_W, TEX_TRANSMITTANCE_W = (wp.constant(TEX_REFLECTANCE), wp.constant(TEX_SPECULAR),
-                                                          wp.constant(TEX_TRANSMITTANCE))
-TEX_ALPHA_U_W, TEX_ALPHA_V_W = wp.constant(TEX_ALPHA_U), wp.constant(TEX_ALPHA_V)
-TEX_WEIGHT_W, TEX_METALLIC_W = wp.constant(TEX_WEIGHT), wp.constant(TEX_METALLIC)
+TEX_SLOTS = 14  # (Warp takes these module-level ints as compile-time constants)
 SLOT_NAMES = ("reflectance", "specular_reflectance", "specular_transmittance", "alpha_u", "alpha_v", "weight",
               "metallic", "anisotropic", "spec_tint", "sheen", "sheen_tint", "flatness", "clearcoat", "clearcoat_gloss")
-_ANISO_W, _SPEC_TINT_W, _SHEEN_W, _SHEEN_TINT_W = (wp.constant(TEX_ANISOTROPIC), wp.constant(TEX_SPEC_TINT),
-                                                    wp.constant(TEX_SHEEN), wp.constant(TEX_SHEEN_TINT))
-_FLATNESS_W, _CLEARCOAT_W, _CLEARCOAT_GLOSS_W = (wp.constant(TEX_FLATNESS), wp.constant(TEX_CLEARCOAT),
-                                                 wp.constant(TEX_CLEARCOAT_GLOSS))
 # the pseudo-kind that a dispatch's kinds hold where some material has a textured parameter
 TEXTURED = 100
 
@@ -198,7 +189,7 @@ def _principled(tab: BsdfTable, mat: int) -> pr.PrincipledParams:
 @wp.func
 def param_texture(tab: BsdfTable, mat: int, slot: int) -> int:
     """The texture of material mat's parameter `slot` (-1: its constant)."""
-    return tab.tex_slot[TEX_SLOTS_W * mat + slot]
+    return tab.tex_slot[TEX_SLOTS * mat + slot]
 
 
 @wp.func
@@ -241,81 +232,81 @@ def gatherers(textured: bool) -> Gatherers:
     def diffuse(tab: BsdfTable, mat: int, uv: wp.vec2) -> pl.DiffuseParams:
         p = _diffuse(tab, mat)
         if wp.static(textured):
-            p.reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE_W, uv, p.reflectance)
+            p.reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE, uv, p.reflectance)
         return p
 
     @wp.func
     def conductor(tab: BsdfTable, mat: int, uv: wp.vec2) -> rc.ConductorParams:
         p = _conductor(tab, mat)
         if wp.static(textured):
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
         return p
 
     @wp.func
     def roughconductor(tab: BsdfTable, mat: int, uv: wp.vec2) -> rc.RoughConductorParams:
         p = _roughconductor(tab, mat)
         if wp.static(textured):
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
-            p.alpha_u = textured_float(tab, mat, TEX_ALPHA_U_W, uv, p.alpha_u)
-            p.alpha_v = textured_float(tab, mat, TEX_ALPHA_V_W, uv, p.alpha_v)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
+            p.alpha_u = textured_float(tab, mat, TEX_ALPHA_U, uv, p.alpha_u)
+            p.alpha_v = textured_float(tab, mat, TEX_ALPHA_V, uv, p.alpha_v)
         return p
 
     @wp.func
     def dielectric(tab: BsdfTable, mat: int, uv: wp.vec2) -> rd.DielectricParams:
         p = _dielectric(tab, mat)
         if wp.static(textured):
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
-            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE_W, uv, p.specular_transmittance)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
+            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE, uv, p.specular_transmittance)
         return p
 
     @wp.func
     def roughdielectric(tab: BsdfTable, mat: int, uv: wp.vec2) -> rd.RoughDielectricParams:
         p = _roughdielectric(tab, mat)
         if wp.static(textured):
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
-            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE_W, uv, p.specular_transmittance)
-            p.alpha_u = textured_float(tab, mat, TEX_ALPHA_U_W, uv, p.alpha_u)
-            p.alpha_v = textured_float(tab, mat, TEX_ALPHA_V_W, uv, p.alpha_v)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
+            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE, uv, p.specular_transmittance)
+            p.alpha_u = textured_float(tab, mat, TEX_ALPHA_U, uv, p.alpha_u)
+            p.alpha_v = textured_float(tab, mat, TEX_ALPHA_V, uv, p.alpha_v)
         return p
 
     @wp.func
     def plastic(tab: BsdfTable, mat: int, uv: wp.vec2) -> pl.PlasticParams:
         p = _plastic(tab, mat)
         if wp.static(textured):
-            p.diffuse_reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE_W, uv, p.diffuse_reflectance)
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
+            p.diffuse_reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE, uv, p.diffuse_reflectance)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
         return p
 
     @wp.func
     def roughplastic(tab: BsdfTable, mat: int, uv: wp.vec2) -> pl.RoughPlasticParams:
         p = _roughplastic(tab, mat)
         if wp.static(textured):
-            p.diffuse_reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE_W, uv, p.diffuse_reflectance)
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
+            p.diffuse_reflectance = textured_rgb(tab, mat, TEX_REFLECTANCE, uv, p.diffuse_reflectance)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
         return p
 
     @wp.func
     def thindielectric(tab: BsdfTable, mat: int, uv: wp.vec2) -> td.ThinDielectricParams:
         p = _thindielectric(tab, mat)
         if wp.static(textured):
-            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR_W, uv, p.specular_reflectance)
-            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE_W, uv, p.specular_transmittance)
+            p.specular_reflectance = textured_rgb(tab, mat, TEX_SPECULAR, uv, p.specular_reflectance)
+            p.specular_transmittance = textured_rgb(tab, mat, TEX_TRANSMITTANCE, uv, p.specular_transmittance)
         return p
 
     @wp.func
     def principled(tab: BsdfTable, mat: int, uv: wp.vec2) -> pr.PrincipledParams:
         p = _principled(tab, mat)
         if wp.static(textured):
-            p.base_color = textured_rgb(tab, mat, TEX_REFLECTANCE_W, uv, p.base_color)
-            p.roughness = textured_float(tab, mat, TEX_ALPHA_U_W, uv, p.roughness)
-            p.metallic = textured_float(tab, mat, TEX_METALLIC_W, uv, p.metallic)
-            p.anisotropic = textured_float(tab, mat, _ANISO_W, uv, p.anisotropic)
-            p.spec_tint = textured_float(tab, mat, _SPEC_TINT_W, uv, p.spec_tint)
-            p.sheen = textured_float(tab, mat, _SHEEN_W, uv, p.sheen)
-            p.sheen_tint = textured_float(tab, mat, _SHEEN_TINT_W, uv, p.sheen_tint)
-            p.flatness = textured_float(tab, mat, _FLATNESS_W, uv, p.flatness)
-            p.clearcoat = textured_float(tab, mat, _CLEARCOAT_W, uv, p.clearcoat)
-            p.clearcoat_gloss = textured_float(tab, mat, _CLEARCOAT_GLOSS_W, uv, p.clearcoat_gloss)
+            p.base_color = textured_rgb(tab, mat, TEX_REFLECTANCE, uv, p.base_color)
+            p.roughness = textured_float(tab, mat, TEX_ALPHA_U, uv, p.roughness)
+            p.metallic = textured_float(tab, mat, TEX_METALLIC, uv, p.metallic)
+            p.anisotropic = textured_float(tab, mat, TEX_ANISOTROPIC, uv, p.anisotropic)
+            p.spec_tint = textured_float(tab, mat, TEX_SPEC_TINT, uv, p.spec_tint)
+            p.sheen = textured_float(tab, mat, TEX_SHEEN, uv, p.sheen)
+            p.sheen_tint = textured_float(tab, mat, TEX_SHEEN_TINT, uv, p.sheen_tint)
+            p.flatness = textured_float(tab, mat, TEX_FLATNESS, uv, p.flatness)
+            p.clearcoat = textured_float(tab, mat, TEX_CLEARCOAT, uv, p.clearcoat)
+            p.clearcoat_gloss = textured_float(tab, mat, TEX_CLEARCOAT_GLOSS, uv, p.clearcoat_gloss)
         return p
 
     @wp.func
@@ -323,8 +314,8 @@ def gatherers(textured: bool) -> Gatherers:
         """A blendbsdf's weight (its texture's clipped to [0, 1], as Mitsuba's blendbsdf clips it)."""
         w = tab.blend_weight[mat]
         if wp.static(textured):
-            if param_texture(tab, mat, TEX_WEIGHT_W) >= 0:
-                w = wp.clamp(textured_float(tab, mat, TEX_WEIGHT_W, uv, w), 0.0, 1.0)
+            if param_texture(tab, mat, TEX_WEIGHT) >= 0:
+                w = wp.clamp(textured_float(tab, mat, TEX_WEIGHT, uv, w), 0.0, 1.0)
         return w
 
     return Gatherers(diffuse, conductor, roughconductor, dielectric, roughdielectric, plastic, roughplastic,
