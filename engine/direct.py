@@ -23,7 +23,7 @@ import warp as wp
 
 from .camera import THINLENS, CameraParams, camera_ray
 from .materials import (ALL_KINDS, BLEND, ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch, is_delta,
-                        is_textured, lobe_is_delta, upload_bsdf_table)
+                        lobe_is_delta, material_kinds, upload_bsdf_table)
 from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
 from .scene.emission_texture import EmitterTextures, emitted_radiance, projector_weight, upload_emitter_textures
@@ -282,9 +282,12 @@ def emitter_pdf(accel: KdAccel, sh: SceneShading, light_samples: int, p: wp.vec3
 
 
 @functools.cache
-def _direct_kernel(closest, any_hit, textured: bool = False):
-    # the full BSDF dispatch; with textured parameters read at the hit's uv where a scene has them
-    D = dispatch(ALL_KINDS + ((TEXTURED,) if textured else ()))
+def _direct_kernel(closest, any_hit, kinds: tuple = ALL_KINDS):
+    # the BSDF dispatch of the scene's kinds (engine/materials.material_kinds: the full one would
+    # cost every scene the registers and local memory of every kind); with textured parameters
+    # read at the hit's uv where a scene has them
+    D = dispatch(kinds)
+    textured = TEXTURED in kinds
     bsdf_eval, bsdf_pdf, bsdf_sample = D.eval, D.pdf, D.sample
 
     @wp.kernel(module="unique")
@@ -417,7 +420,7 @@ def render_direct(tracer, spp: int = 16, light_samples: int = 1, seed: int = 0) 
         side = make_side(1, False, 0, dev)
         ray_count = wp.zeros(1, dtype=wp.int64)
         k = _direct_kernel(tracer.walk("closest"), tracer.walk("any"),
-                           scene.materials.params is not None and is_textured(scene.materials.params))
+                           material_kinds(scene.materials, scene.tri_material))
         inputs = [tracer.accel, sh, cam.warp_params(), int(spp), int(light_samples),
                   light_slots(sh, int(light_samples)), int(seed), side, out, ray_count]
         t0 = time.perf_counter()

@@ -169,6 +169,24 @@ def is_textured(params: list) -> bool:
     return any(p.get("textures") or is_textured(p.get("children") or []) for p in params)
 
 
+def material_kinds(materials, tri_material, table_only: bool = False) -> tuple:
+    """The BSDF kinds a scene's kernels dispatch on, sorted: every kind of a material some
+    triangle has, a blend's two nested kinds included, and the pseudo-kind TEXTURED (last) where
+    one of them has a textured parameter. table_only: only the rough and layered kinds (those
+    read through the table; engine/photon/bsdf.non_lambertian) and their nested kinds."""
+    used = [int(i) for i in np.unique(tri_material)]
+    kinds = set()
+    for i in used:
+        k = int(materials.kind[i])
+        if not table_only or k >= ROUGHCONDUCTOR:
+            kinds.add(k)
+        if k == BLEND:
+            kinds.update(int(c["kind"]) for c in materials.params[i]["children"])
+    if materials.params is not None and is_textured([materials.params[i] for i in used]):
+        kinds.add(TEXTURED)
+    return tuple(sorted(kinds))
+
+
 def _principled_eta(eta, specular, spec_trans) -> float:
     """principled's int_ior / ext_ior as its constructor sets it: `eta`, or from `specular`
     (default 0.5) by 2 / (1 - sqrt(0.08 specular)) - 1; with a transmission lobe eta = 1 becomes

@@ -15,7 +15,8 @@ import functools
 import numpy as np
 import warp as wp
 
-from ..materials import ALL_KINDS, PLASTIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch, is_textured, upload_bsdf_table
+from ..materials import (ALL_KINDS, PLASTIC, THINDIELECTRIC, BsdfTable, dispatch, material_kinds,
+                         upload_bsdf_table)
 from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
 from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
                         to_world)                                                  # modules take them from here)
@@ -52,19 +53,7 @@ def non_lambertian(scene) -> tuple:
     parameter. Empty (false) for a scene of untextured diffuse, mirror and glass only: the kernels that need
     BSDF evaluation or sampling are compiled only for a non-empty one (the kernel factories
     take this tuple, `bsdf_kinds`), so a Lambertian scene's kernels stay as they were."""
-    from ..materials import BLEND, ROUGHCONDUCTOR
-    m = scene.materials
-    kinds = set()
-    used = [int(i) for i in np.unique(scene.tri_material)]
-    for i in used:
-        k = int(m.kind[i])
-        if k >= ROUGHCONDUCTOR:
-            kinds.add(k)
-        if k == BLEND:
-            kinds.update(int(c["kind"]) for c in m.params[i]["children"])
-    if m.params is not None and is_textured([m.params[i] for i in used]):
-        kinds.add(TEXTURED)
-    return tuple(sorted(kinds))
+    return material_kinds(scene.materials, scene.tri_material, table_only=True)
 
 
 def bsdf_kinds(kinds) -> tuple:

@@ -29,7 +29,8 @@ from ...errors import PhotonbenchError
 from ...launcher import Launcher
 from ...timing import StageTimer
 from ...traversal.common import make_side
-from ..bsdf import non_lambertian, upload_surfaces
+from ...materials import material_kinds
+from ..bsdf import upload_surfaces
 from ..eye import tiled_pixels
 from ..images import STAGES, PassSum, accumulate_image
 from ..record import GROUP_SIZE, UNLIMITED
@@ -54,9 +55,7 @@ def path_segments(depth: int) -> int:
 def used_kinds(scene) -> tuple:
     """Every BSDF kind a triangle's material has, a blend's two nested ones included: the kinds
     the path kernels' dispatch is compiled for."""
-    m = scene.materials
-    kinds = {int(k) for k in m.kind[np.unique(scene.tri_material)]}
-    return tuple(sorted(kinds | set(non_lambertian(scene))))
+    return material_kinds(scene.materials, scene.tri_material)
 
 
 def check_camera(scene, estimator: str):
