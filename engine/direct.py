@@ -11,7 +11,8 @@ looked up at the point, as wherever emission is seen) and, under a constant
 environment, `light_samples` cosine-weighted shadow rays to it; the BSDF sample adds the
 emission (area light or environment) where it lands, with weight 1 for a Dirac lobe (a
 mirror's or glass's reflection of a light is seen only this way). Frames are the shading
-normal's (engine/scene/normals.py) with Mitsuba's tangents (engine/sampling.coordinate_system).
+normal's (engine/scene/normals.py) with Mitsuba's tangents (engine/scene/frames.py: dp/du where
+a BSDF may be anisotropic).
 """
 from __future__ import annotations
 
@@ -22,12 +23,13 @@ import numpy as np
 import warp as wp
 
 from .camera import THINLENS, CameraParams, camera_ray
-from .materials import (ALL_KINDS, BLEND, ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch, is_delta,
-                        lobe_is_delta, material_kinds, upload_bsdf_table)
-from .sampling import coordinate_system, cosine_hemisphere, onb_from, to_local, to_world
+from .materials import (ALL_KINDS, ANISOTROPIC, BLEND, ROUGHDIELECTRIC, TEXTURED, THINDIELECTRIC, BsdfTable, dispatch,
+                        is_delta, lobe_is_delta, material_kinds, upload_bsdf_table)
+from .sampling import cosine_hemisphere, onb_from, to_local, to_world
 from .scene import DIELECTRIC, DIFFUSE
 from .scene.emission_texture import EmitterTextures, emitted_radiance, projector_weight, upload_emitter_textures
 from .scene.envmap import EnvMap, env_radiance, envmap_eval, envmap_pdf, envmap_sample, upload_envmap
+from .scene.frames import frame_funcs
 from .scene.normals import Normals, offset_origin, shading_normal, upload_normals
 from .scene.textures import Textures, diffuse_albedo, hit_uv, texture_table, upload_textures
 from .traversal.common import KdAccel, Side, geometric_normal, make_side
@@ -288,6 +290,7 @@ def _direct_kernel(closest, any_hit, kinds: tuple = ALL_KINDS):
     # read at the hit's uv where a scene has them
     D = dispatch(kinds)
     textured = TEXTURED in kinds
+    F = frame_funcs(ANISOTROPIC in kinds)  # Mitsuba's dp/du tangents where a BSDF may be anisotropic
     bsdf_eval, bsdf_pdf, bsdf_sample = D.eval, D.pdf, D.sample
 
     @wp.kernel(module="unique")
@@ -330,7 +333,7 @@ def _direct_kernel(closest, any_hit, kinds: tuple = ALL_KINDS):
             if not front and sh.mat_twosided[mat] != 0:
                 zs = -1.0
             nf = n * zs
-            fs, ft = coordinate_system(n)
+            fs, ft = F.basis(n, F.tangent(sh.nrm, prim, n))
             wi_l = to_local(-d, fs, ft, n, zs)
             # (blendbsdf, principled: kinds >= BLEND, may transmit; their BSDFs give 0 where they do not)
             if (wi_l[2] <= 0.0 and kind != DIELECTRIC and kind != ROUGHDIELECTRIC and kind != THINDIELECTRIC

@@ -48,12 +48,6 @@ BSDFS = {
 }
 
 
-# Anisotropic roughness turns with the tangent frame: ours is coordinate_system(shading normal),
-# Mitsuba's the shape's dp/du; they agree on a rectangle (its uvs run along its axes) but not on
-# the sphere, so the anisotropic case is rendered without the ball (README: known limitations).
-ANISOTROPIC = {"roughconductor-beckmann-aniso"}
-
-
 def scene_dict(bsdf: dict, ball: bool = True) -> dict:
     mi = set_variant("scalar_rgb")
     T = mi.ScalarTransform4f
@@ -82,12 +76,11 @@ def mitsuba_image(d: dict) -> np.ndarray:
 @pytest.mark.parametrize("name", sorted(BSDFS))
 def test_direct_light_matches_mitsuba_direct(name):
     bsdf, changed = BSDFS[name]
-    ball = name not in ANISOTROPIC
-    d = scene_dict(bsdf, ball)
+    d = scene_dict(bsdf)
     s = scene_from_dict(d, name, "test")
     ours, _ = render_direct(Tracer(s, "local-stack", "cpu"), spp=SPP, seed=3)
     ref = mitsuba_image(d)
-    other = mitsuba_image(scene_dict({**bsdf, **changed}, ball))
+    other = mitsuba_image(scene_dict({**bsdf, **changed}))
     e, e_other = relmse(ours, ref), relmse(other, ref)
     mr = mean_ratio(ours, ref)
     print(f"{name}: relMSE {e:.5f} (the changed BSDF: {e_other:.5f}), mean ratio {mr:.4f}")

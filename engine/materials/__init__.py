@@ -17,10 +17,10 @@ from .microfacet import (BECKMANN, GGX, LOBE_DELTA, LOBE_DELTA_REFLECTION, LOBE_
 from .table import (ALL_KINDS, BLEND, CONDUCTOR, DIELECTRIC, DIFFUSE, KIND_NAMES, MITSUBA_CLASSES, PLASTIC,
                     PRINCIPLED, ROUGHCONDUCTOR, ROUGHDIELECTRIC, ROUGHPLASTIC, THINDIELECTRIC, BsdfDispatch, BsdfTable,
                     bsdf_eval, bsdf_eval_mode, bsdf_pdf, bsdf_sample, dispatch, has_delta, has_diffuse, has_glossy,
-                    has_transmission, is_delta, is_textured, make_params, material_kinds, texture_slots,
+                    has_transmission, is_anisotropic, is_delta, is_textured, make_params, material_kinds, texture_slots,
                     upload_bsdf_table)
-from .params import (SLOT_NAMES, TEX_ALPHA_U, TEX_ALPHA_V, TEX_METALLIC, TEX_REFLECTANCE, TEX_SLOTS, TEX_SPECULAR,
-                     TEX_TRANSMITTANCE, TEX_WEIGHT, TEXTURED, textured_float, textured_rgb)
+from .params import (ANISOTROPIC, SLOT_NAMES, TEX_ALPHA_U, TEX_ALPHA_V, TEX_METALLIC, TEX_REFLECTANCE, TEX_SLOTS,
+                     TEX_SPECULAR, TEX_TRANSMITTANCE, TEX_WEIGHT, TEXTURED, textured_float, textured_rgb)
 from .mitsuba_io import mitsuba_dict, params_from_mitsuba
 
 __all__ = [
@@ -34,6 +34,6 @@ __all__ = [
     "upload_bsdf_table", "bsdf_eval", "bsdf_eval_mode", "bsdf_pdf", "bsdf_sample", "is_delta", "has_delta",
     "has_diffuse", "has_glossy", "has_transmission", "ALL_KINDS", "BsdfDispatch", "dispatch",
     "SLOT_NAMES", "TEX_ALPHA_U", "TEX_ALPHA_V", "TEX_METALLIC", "TEX_REFLECTANCE", "TEX_SLOTS", "TEX_SPECULAR",
-    "TEX_TRANSMITTANCE", "TEX_WEIGHT", "TEXTURED", "is_textured", "material_kinds", "texture_slots", "textured_float",
-    "textured_rgb",
+    "TEX_TRANSMITTANCE", "TEX_WEIGHT", "TEXTURED", "ANISOTROPIC", "is_anisotropic", "is_textured", "material_kinds",
+    "texture_slots", "textured_float", "textured_rgb",
 ]

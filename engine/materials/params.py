@@ -40,6 +40,9 @@ SLOT_NAMES = ("reflectance", "specular_reflectance", "specular_transmittance", "
               "metallic", "anisotropic", "spec_tint", "sheen", "sheen_tint", "flatness", "clearcoat", "clearcoat_gloss")
 # the pseudo-kind that a dispatch's kinds hold where some material has a textured parameter
 TEXTURED = 100
+# the pseudo-kind of a scene whose kernels build Mitsuba's tangent frame from dp/du (some
+# material's roughness is anisotropic: engine/scene/frames.py); no dispatch reads it
+ANISOTROPIC = 101
 
 
 @wp.struct

@@ -34,7 +34,7 @@ from . import roughconductor as rc
 from . import roughdielectric as rd
 from . import thindielectric as td
 from .microfacet import BsdfSample
-from .params import SLOT_NAMES, TEX_SLOTS, TEXTURED, BsdfTable, gatherers
+from .params import ANISOTROPIC, SLOT_NAMES, TEX_SLOTS, TEXTURED, BsdfTable, gatherers
 
 DIFFUSE, CONDUCTOR, DIELECTRIC = 0, 1, 2
 ROUGHCONDUCTOR, ROUGHDIELECTRIC, PLASTIC, ROUGHPLASTIC, THINDIELECTRIC = 3, 4, 5, 6, 7
@@ -169,11 +169,28 @@ def is_textured(params: list) -> bool:
     return any(p.get("textures") or is_textured(p.get("children") or []) for p in params)
 
 
+def is_anisotropic(params: list) -> bool:
+    """Whether any of the materials (or a blend's nested BSDFs) may have anisotropic roughness
+    (alpha_u != alpha_v, principled's anisotropic != 0, or either textured): its BSDF then turns
+    with the tangent frame, which the kernels must build as Mitsuba does (engine/scene/frames.py)."""
+    for p in params:
+        tex = p.get("textures") or {}
+        if p["kind"] in (ROUGHCONDUCTOR, ROUGHDIELECTRIC) and (p["alpha_u"] != p["alpha_v"] or "alpha_u" in tex
+                                                              or "alpha_v" in tex):
+            return True
+        if p["kind"] == PRINCIPLED and (p["anisotropic"] != 0.0 or "anisotropic" in tex):
+            return True
+        if is_anisotropic(p.get("children") or []):
+            return True
+    return False
+
+
 def material_kinds(materials, tri_material, table_only: bool = False) -> tuple:
     """The BSDF kinds a scene's kernels dispatch on, sorted: every kind of a material some
-    triangle has, a blend's two nested kinds included, and the pseudo-kind TEXTURED (last) where
-    one of them has a textured parameter. table_only: only the rough and layered kinds (those
-    read through the table; engine/photon/bsdf.non_lambertian) and their nested kinds."""
+    triangle has, a blend's two nested kinds included, and the pseudo-kinds TEXTURED where one
+    of them has a textured parameter and ANISOTROPIC where one may be anisotropic (last).
+    table_only: only the rough and layered kinds (those read through the table;
+    engine/photon/bsdf.non_lambertian) and their nested kinds."""
     used = [int(i) for i in np.unique(tri_material)]
     kinds = set()
     for i in used:
@@ -184,6 +201,8 @@ def material_kinds(materials, tri_material, table_only: bool = False) -> tuple:
             kinds.update(int(c["kind"]) for c in materials.params[i]["children"])
     if materials.params is not None and is_textured([materials.params[i] for i in used]):
         kinds.add(TEXTURED)
+    if materials.params is not None and is_anisotropic([materials.params[i] for i in used]):
+        kinds.add(ANISOTROPIC)
     return tuple(sorted(kinds))
 
 
@@ -350,8 +369,8 @@ def dispatch(kinds, sample_kinds=None) -> BsdfDispatch:
 @functools.cache
 def _dispatch(kinds: tuple, sampled: tuple) -> BsdfDispatch:
     G = gatherers(TEXTURED in kinds)
-    kinds = tuple(k for k in kinds if k != TEXTURED)
-    sampled = tuple(k for k in sampled if k != TEXTURED)
+    kinds = tuple(k for k in kinds if k not in (TEXTURED, ANISOTROPIC))
+    sampled = tuple(k for k in sampled if k not in (TEXTURED, ANISOTROPIC))
     diffuse, roughconductor, roughdielectric = DIFFUSE in kinds, ROUGHCONDUCTOR in kinds, ROUGHDIELECTRIC in kinds
     plastic, roughplastic = PLASTIC in kinds, ROUGHPLASTIC in kinds
     blend, principled = BLEND in kinds, PRINCIPLED in kinds

@@ -39,21 +39,22 @@ from ..camera import Camera
 from ..errors import SceneError
 from ..mitsuba_util import set_variant
 from . import parse
-from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, is_textured,
-                         make_params, params_from_mitsuba)
+from ..materials import (BLEND, MITSUBA_CLASSES, PLASTIC, PRINCIPLED, ROUGHCONDUCTOR, ROUGHPLASTIC, is_anisotropic,
+                         is_textured, make_params, params_from_mitsuba)
 from .record import DIELECTRIC, DIFFUSE, MIRROR, Materials, Scene
 from .cutouts import convert_mask, is_mask, pack_masks
 from .emission_texture import area_radiance_texture, convert_projector, triangle_means
 from .envmap import convert_envmap
-from .normals import MAP_CLASSES, convert_surface_map, corner_normals, face_corner_normals, map_effect, pack_maps, \
-    uv_partials
+from .frames import analytic_partials, mesh_partials
+from .normals import MAP_CLASSES, convert_surface_map, corner_normals, face_corner_normals, map_effect, pack_maps
 from .tessellate import check_rel, default_rel, tessellate_shape
 from .textures import attribute_texture, needs_uv, pack_textures
 from .volume_texture import pack_volumes
 
 log = logging.getLogger("photonbench")
 
-CONVERTER_VERSION = "12"  # bump when the conversion changes, to invalidate caches (12: textured BSDF parameters;
+CONVERTER_VERSION = "13"  # bump when the conversion changes, to invalidate caches (13: dp/du of anisotropic scenes;
+#                            12: textured BSDF parameters;
 #                            11: masks; 10: textured area-light radiance and projectors; 9: normalmap, bumpmap and
 #                            volume textures; 8: mesh_attribute;
 #                            7: every BSDF's parameters kept, rough and layered BSDFs converted)
@@ -282,9 +283,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if not np.isfinite(pos).all():
                 bad = int((~np.isfinite(pos)).any(1).sum())
                 raise SceneError(f"shape {_where(shape, source)}: {bad} vertices are NaN or infinite")
-            if mk >= 0:  # Mitsuba's dp/du, dp/dv, from its own face order
-                tc = np.array(shape.vertex_texcoords_buffer(), np.float32).reshape(-1, 2)
-                dp = uv_partials(pos[faces], tc[faces])
+            dp = mesh_partials(mi, shape, pos, faces)  # Mitsuba's dp/du, dp/dv, from its own face order
             if shape.has_flipped_normals():  # Mitsuba negates both normals at the hit: wind the other way
                 faces = faces[:, ::-1]
             tri = pos[faces]
@@ -326,7 +325,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         n = len(tri)
         tri_maps.append(np.full(n, mk, np.int32))
         tri_masks.append(np.full(n, ck, np.int32))
-        dpdus.append(np.zeros((n, 2, 3), np.float32) if dp is None else dp)
+        dpdus.append((shape, tri) if dp is None else dp)  # an analytic shape's: below, where needed
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
         emis.append(np.broadcast_to(e, (n, 3)))
@@ -431,6 +430,14 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     else:
         cam = Camera(to_world, float(sp["x_fov"]), w, h, float(sp["near_clip"]), float(sp["far_clip"]), kind,
                      float(sp["aperture_radius"]), float(sp["focus_distance"]))
+    # dp/du per triangle (engine/scene/frames.py), kept for normal and bump maps and where some
+    # BSDF may be anisotropic (its tangent frame); analytic shapes' from Mitsuba's own
+    aniso = is_anisotropic(bsdf_params)
+    dpdus = [dp if not isinstance(dp, tuple) else
+             analytic_partials(mi, *dp) if aniso else np.zeros((len(dp[1]), 2, 3), np.float32) for dp in dpdus]
+    maps_kw = pack_maps(maps, tri_maps, dpdus, keep)
+    if aniso and maps_kw["tri_dpdu"] is None:
+        maps_kw["tri_dpdu"] = np.concatenate(dpdus)[keep].astype(np.float32)
     tex_arrays, means = pack_textures(textures, uvs, attrs, keep, np.concatenate(mats_of_tri)[keep], mat_tex)
     if (maps or any(m.texels is not None for m in masks)) and tex_arrays[0] is None:
         # the mapped or masked triangles' uvs, with no texture to bring them
@@ -451,7 +458,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
               spot_frame=spot_frame, spot_cone=spot_cone,
               dir_lights=np.array(dirs, np.float32).reshape(-1, 6) if dirs else None,
               env_map=None if env_map is None else env_map[0], env_to_world=None if env_map is None else env_map[1],
-              tex_to_local=tex_to_local, tex_depth=tex_depth, **pack_maps(maps, tri_maps, dpdus, keep),
+              tex_to_local=tex_to_local, tex_depth=tex_depth, **maps_kw,
               tri_emit_tex=tri_emit_tex, **proj, **pack_masks(masks, tri_masks, keep))
     log.info("%s: %d triangles, %d materials, %d point lights, converted in %.2f s", name,
              s.num_triangles, len(kinds), len(pp), time.perf_counter() - t0)

@@ -39,8 +39,8 @@ kernels see no incident direction there):
     tan^2 theta_o)), a2 = min(tan^2 theta_n / 8, 1), both angles measured from n0:
     `map_weight` gives that factor. The converter finds both flags by probing the loaded
     plugin's sample() (Mitsuba keeps them to itself) and logs a warning where they are on.
-  - the tangent frame of an anisotropic BSDF: the kernels take coordinate_system(n) of the
-    shading normal, Mitsuba the perturbed frame's s (from dp/du); isotropic BSDFs see none.
+  - the tangent frame of an anisotropic BSDF under a map: engine/scene/frames.py projects dp/du
+    on the perturbed normal in world space, Mitsuba in a mix of frames; isotropic BSDFs see none.
 """
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ class Normals:
     n: wp.array(dtype=wp.vec3)     # 3 per triangle: its corners' vertex normals (unit)
     tri_map: wp.array(dtype=wp.int32)  # per triangle: its map, -1 for none
     uv: wp.array(dtype=wp.vec2)    # 3 per triangle: its corners' texture coordinates
-    dpdu: wp.array(dtype=wp.vec3)  # 2 per triangle: Mitsuba's dp/du, dp/dv
+    dpdu: wp.array(dtype=wp.vec3)  # 2 per triangle: Mitsuba's dp/du, dp/dv (maps; anisotropic BSDFs' frames)
     texels: wp.array(dtype=wp.vec3)  # every map's texels (linear rgb; a bump map: its height 3 times)
     info: wp.array(dtype=wp.int32)   # 5 per map: offset, W, H, wrap, filter (engine/scene/textures.py's)
     to_uv: wp.array(dtype=wp.float32)  # 6 per map: rows 0 and 1 of its bitmap's to_uv
@@ -95,13 +95,14 @@ def upload_normals(scene, device) -> Normals:
     if tm is not None:
         info = np.asarray(scene.map_info, np.int32).reshape(-1, 8)
         uv = np.asarray(scene.tri_uv, np.float32).reshape(-1, 2)
-        dpdu = np.asarray(scene.tri_dpdu, np.float32).reshape(-1, 3)
         texels = np.asarray(scene.map_data, np.float32).reshape(-1, 3)
         to_uv, scale = np.asarray(scene.map_to_uv, np.float32).reshape(-1), np.asarray(scene.map_scale, np.float32)
     else:
-        info = uv = dpdu = texels = to_uv = scale = None
+        info = uv = texels = to_uv = scale = None
     s.uv = arr(uv, wp.vec2, np.zeros((1, 2), np.float32))
-    s.dpdu = arr(dpdu, wp.vec3, np.zeros((1, 3), np.float32))
+    dpdu = getattr(scene, "tri_dpdu", None)  # maps, and the tangent frames of anisotropic BSDFs (frames.py)
+    s.dpdu = wp.array(np.ascontiguousarray(np.zeros((1, 3), np.float32) if dpdu is None else
+                                           np.asarray(dpdu, np.float32).reshape(-1, 3)), dtype=wp.vec3, device=device)
     s.texels = arr(texels, wp.vec3, np.zeros((1, 3), np.float32))
     s.info = arr(None if info is None else info[:, :5].reshape(-1), wp.int32, np.zeros(5, np.int32))
     s.mode = arr(None if info is None else info[:, 5:].reshape(-1), wp.int32, np.zeros(3, np.int32))
