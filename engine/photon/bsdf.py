@@ -15,7 +15,7 @@ import functools
 import numpy as np
 import warp as wp
 
-from ..materials import (ALL_KINDS, PLASTIC, THINDIELECTRIC, BsdfTable, dispatch, material_kinds,
+from ..materials import (ALL_KINDS, ANISOTROPIC, PLASTIC, THINDIELECTRIC, BsdfTable, dispatch, material_kinds,
                          upload_bsdf_table)
 from ..materials.microfacet import fresnel_conductor  # noqa: F401  (the photon modules take it from here)
 from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local,  # noqa: F401  (the photon
@@ -23,6 +23,7 @@ from ..sampling import (coordinate_system, cosine_hemisphere, onb_from, to_local
 from ..scene import DIELECTRIC, MIRROR
 from ..scene.emission_texture import EmitterTextures, upload_emitter_textures
 from ..scene.envmap import EnvMap, upload_envmap
+from ..scene.frames import frame_funcs
 from ..scene.normals import Normals, offset_origin, upload_normals  # noqa: F401  (offset_origin: as above)
 from ..scene.textures import Textures, texture_table, upload_textures
 
@@ -141,22 +142,32 @@ def world_dir(v: wp.vec3, n: wp.vec3) -> wp.vec3:
     return to_world(v, s, t, n, 1.0)
 
 
+@wp.struct
+class PointSurface:
+    """What a gather point keeps of its surface beyond position and normal, for the BSDF
+    evaluated there per photon or light sample: its texture coordinates (textured BSDF
+    parameters) and its frame's tangent (anisotropic BSDFs, engine/scene/frames.py)."""
+    uv: wp.vec2
+    s: wp.vec3
+
+
 @functools.cache
 def photon_bsdf_func(kinds: tuple = ALL_KINDS):
     """photon_bsdf with the BSDF dispatch of the given kinds only (engine/materials.dispatch)."""
     bsdf_eval = dispatch(kinds).eval
+    F = frame_funcs(ANISOTROPIC in kinds)
 
     @wp.func
-    def photon_bsdf(tab: BsdfTable, mat: int, uv: wp.vec2, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
-        """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n,
-        texture coordinates uv and eye direction wi (world, pointing away): the photon's power
-        already carries the cosine (engine/photon/tracing.py), so Mitsuba's eval (f |cos|) is
-        divided by it."""
-        wo = local_dir(-ph_dir, n)
+    def photon_bsdf(tab: BsdfTable, mat: int, ps: PointSurface, n: wp.vec3, wi: wp.vec3, ph_dir: wp.vec3) -> wp.vec3:
+        """f(wi, towards the photon's light) of material mat at a gather point with BSDF frame n
+        (and tangent ps.s), texture coordinates ps.uv and eye direction wi (world, pointing away):
+        the photon's power already carries the cosine (engine/photon/tracing.py), so Mitsuba's
+        eval (f |cos|) is divided by it."""
+        wo = F.local(-ph_dir, n, ps.s)
         c = wp.abs(wo[2])
         if c <= 0.0:
             return wp.vec3(0.0)
-        return bsdf_eval(tab, mat, uv, local_dir(wi, n), wo) / c
+        return bsdf_eval(tab, mat, ps.uv, F.local(wi, n, ps.s), wo) / c
 
     return photon_bsdf
 

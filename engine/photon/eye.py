@@ -15,18 +15,18 @@ import functools
 import warp as wp
 
 from ..camera import THINLENS, CameraParams, camera_ray
-from ..materials import (BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED,
+from ..materials import (ANISOTROPIC, BLEND, PLASTIC, ROUGHCONDUCTOR, ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED,
                          THINDIELECTRIC, dispatch, has_transmission, lobe_is_delta, textured_rgb)
 from ..materials import thindielectric as td
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.emission_texture import emitted_radiance
 from ..scene.envmap import env_radiance
+from ..scene.frames import frame_funcs
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo, hit_uv
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, blend_delta_choice, bsdf_kinds, fresnel_conductor, fresnel_dielectric, local_dir,
-                   non_lambertian, offset_origin, plastic_coat_probability,
-                   reflect, refract, world_dir)
+from .bsdf import (PointSurface, Surfaces, blend_delta_choice, bsdf_kinds, fresnel_conductor, fresnel_dielectric,
+                   local_dir, non_lambertian, offset_origin, plastic_coat_probability, reflect, refract, world_dir)
 from .qmc import r2_sample, render_sample
 
 EYE_MAX_SEGMENTS = wp.constant(64)  # cap of the eye's specular chain for max_depth -1 (unlimited)
@@ -61,17 +61,17 @@ def pixel_slot(x: int, y: int, width: int) -> int:
 class VisiblePoints:
     """spp eye samples per pixel slot (tiled_pixels of them, in tile order) of one pass: slot j
     owns samples j * spp ... j * spp + spp - 1; padding slots beyond the image see nothing.
-    BYTES per sample (and UV_BYTES more with textured BSDF parameters), outside the photon
-    memory budget; `tab` is the scene's BsdfTable (the gathers evaluate a non-Lambertian point's
-    BSDF per photon, its textured parameters at the point's uv)."""
+    BYTES per sample (and SURFACE_BYTES more with textured or anisotropic BSDFs), outside the
+    photon memory budget; `tab` is the scene's BsdfTable (the gathers evaluate a non-Lambertian
+    point's BSDF per photon, its textured parameters at the point's uv, in its tangent frame)."""
     BYTES = 4 * 12 + 4 + 16
-    UV_BYTES = 8
+    SURFACE_BYTES = 20
 
-    def __init__(self, n: int, device, tab, textured: bool = False):
+    def __init__(self, n: int, device, tab, surface: bool = False):
         self.n = n
         self.tab = tab
-        self.uv = wp.zeros(n if textured else 1, dtype=wp.vec2, device=device)  # texture coordinates (textured
-        #                                                                        BSDF parameters only)
+        # texture coordinates and tangent (bsdf.PointSurface; kept only where a BSDF is textured or anisotropic)
+        self.surf = wp.zeros(n if surface else 1, dtype=PointSurface, device=device)
         self.pos = wp.empty(n, dtype=wp.vec3, device=device)
         self.nrm = wp.empty(n, dtype=wp.vec3, device=device)      # shading normal (the BSDF frame's z)
         self.wo = wp.empty(n, dtype=wp.vec4, device=device)       # eye direction; w: material, -1 Lambertian
@@ -96,6 +96,7 @@ class EyePath:
     fw: wp.vec3        # path weight * albedo / pi (a non-Lambertian point: the path weight)
     max_seg: int
     uv: wp.vec2        # the visible point's texture coordinates (a scene with textured BSDF parameters)
+    tan: wp.vec3       # its BSDF frame's tangent (a scene with anisotropic BSDFs: engine/scene/frames.py)
 
 
 @wp.func
@@ -152,6 +153,7 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
     dirac_kinds = (MIRROR, DIELECTRIC, THINDIELECTRIC, PLASTIC)
     blends = BLEND in kinds and any(k in kinds for k in dirac_kinds)
     textured = TEXTURED in kinds
+    F = frame_funcs(ANISOTROPIC in kinds)  # the BSDF's tangent frame (Mitsuba's dp/du where anisotropic)
     D = dispatch(kinds, sample_kinds=dirac_kinds)  # (the other BSDF: any kind)
     bsdf_sample = D.sample
 
@@ -214,13 +216,14 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                 # A non-Dirac BSDF: the visible point (photons weighed by f per direction), except
                 # where plastic's smooth coating is chosen (its Fresnel-weighted lobe choice, Mitsuba's)
                 # or a blend's Dirac BSDF (the blend's own choice of BSDF and lobe by u1).
+                tan = F.tangent(sf.nrm, prim, nb)
                 coat = float(0.0)
                 if kind == PLASTIC:
                     coat = plastic_coat_probability(sf.bsdf, mat, wp.abs(cos_i))
                 u1 = wp.randf(rng)
                 dirac = u1 < coat
                 if wp.static(blends):
-                    wi = local_dir(-d, nb)
+                    wi = F.local(-d, nb, tan)
                     if kind == BLEND:
                         choice = blend_delta_choice(sf.bsdf, mat, D.blend_weight(sf.bsdf, mat, tuv), wi[2], u1)
                         coat = choice[0]
@@ -232,6 +235,7 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                         out.nrm = nb
                         out.wo = wp.vec4(-d[0], -d[1], -d[2], float(mat))
                         out.uv = tuv
+                        out.tan = tan
                         out.fw = s.w / (1.0 - coat)
                         out.max_seg = max_depth - s.e
                     out.done = 1
@@ -244,7 +248,7 @@ def _eye_hit_func(kinds: tuple, envmap: bool):
                         out.w = wp.cw_mul(s.w, bs.weight)
                         if bs.pdf <= 0.0 or not lobe_is_delta(bs.lobe):
                             out.w = wp.vec3(0.0)
-                        d = world_dir(bs.wo, nb)
+                        d = F.world(bs.wo, nb, tan)
                 if kind == PLASTIC:
                     spec = sf.bsdf.specular_reflectance[mat]
                     if wp.static(textured):
@@ -309,15 +313,18 @@ def eye_flags(scene) -> tuple[tuple, bool]:
 def write_visible_point(s: EyePath, i: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                         vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
                         vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3),
-                        vp_uv: wp.array(dtype=wp.vec2)):
+                        vp_surf: wp.array(dtype=PointSurface)):
     vp_pos[i] = s.pos
     vp_nrm[i] = s.nrm
     vp_wo[i] = s.wo
     vp_weight[i] = s.fw
     vp_max_seg[i] = s.max_seg
     vp_acc[i] = s.emitted
-    if i < vp_uv.shape[0]:  # (one element where no BSDF parameter is textured)
-        vp_uv[i] = s.uv
+    if i < vp_surf.shape[0]:  # (one element where no BSDF is textured or anisotropic)
+        ps = PointSurface()
+        ps.uv = s.uv
+        ps.s = s.tan
+        vp_surf[i] = ps
 
 
 def eye_kernel(walk, kinds=(), envmap: bool = False):
@@ -334,7 +341,7 @@ def _eye_kernel(walk, kinds: tuple, envmap: bool):
                   seq_seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
                   vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3),
                   vp_max_seg: wp.array(dtype=wp.int32), vp_acc: wp.array(dtype=wp.vec3),
-                  vp_uv: wp.array(dtype=wp.vec2)):
+                  vp_surf: wp.array(dtype=PointSurface)):
         i = wp.tid()
         s = eye_start(cam, i, spp, seed, pass_k, seq_seed)
         for _bounce in range(EYE_MAX_SEGMENTS):
@@ -343,7 +350,7 @@ def _eye_kernel(walk, kinds: tuple, envmap: bool):
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_uv)
+        write_visible_point(s, i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_surf)
     return trace_eye
 
 
@@ -400,9 +407,9 @@ def _eye_advance_kernel(kinds: tuple, envmap: bool):
 @wp.kernel
 def eye_end(paths: wp.array(dtype=EyePath), vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
             vp_wo: wp.array(dtype=wp.vec4), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
-            vp_acc: wp.array(dtype=wp.vec3), vp_uv: wp.array(dtype=wp.vec2)):
+            vp_acc: wp.array(dtype=wp.vec3), vp_surf: wp.array(dtype=PointSurface)):
     i = wp.tid()
-    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_uv)
+    write_visible_point(paths[i], i, vp_pos, vp_nrm, vp_wo, vp_weight, vp_max_seg, vp_acc, vp_surf)
 
 
 @wp.kernel

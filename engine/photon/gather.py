@@ -19,7 +19,7 @@ import functools
 import warp as wp
 
 from ..materials import ALL_KINDS, BsdfTable, has_transmission
-from .bsdf import photon_bsdf_func
+from .bsdf import PointSurface, photon_bsdf_func
 
 GATHER_FIELDS = ("pos", "dir", "power")  # what the gathers read of a photon
 # A gather point on a non-Lambertian BSDF (a rough conductor, plastic, ...) weighs every photon
@@ -74,16 +74,16 @@ def photon_gathered_func(kinds: tuple = ALL_KINDS):
     photon_bsdf = photon_bsdf_func(kinds)
 
     @wp.func
-    def photon_gathered(tab: BsdfTable, n: wp.vec3, wo: wp.vec4, uv: wp.vec2, ph_dir: wp.array(dtype=wp.vec3),
+    def photon_gathered(tab: BsdfTable, n: wp.vec3, wo: wp.vec4, ps: PointSurface, ph_dir: wp.array(dtype=wp.vec3),
                         ph_power: wp.array(dtype=wp.vec3), j: int) -> wp.vec3:
         """What photon j (that counts) brings the gather point: its power, times the point's BSDF
         for its direction where the point is not Lambertian (wo: the eye direction and, in w, the
-        material; -1: Lambertian, the point's weight holds albedo / pi; uv: the point's texture
-        coordinates, for textured BSDF parameters)."""
+        material; -1: Lambertian, the point's weight holds albedo / pi; ps: the point's texture
+        coordinates and tangent, point_surface)."""
         mat = int(wo[3])
         if mat < 0:
             return ph_power[j]
-        return wp.cw_mul(photon_bsdf(tab, mat, uv, n, wp.vec3(wo[0], wo[1], wo[2]), ph_dir[j]), ph_power[j])
+        return wp.cw_mul(photon_bsdf(tab, mat, ps, n, wp.vec3(wo[0], wo[1], wo[2]), ph_dir[j]), ph_power[j])
 
     return photon_gathered
 
@@ -92,9 +92,9 @@ photon_gathered = photon_gathered_func(ALL_KINDS)  # every kind
 
 
 @wp.func
-def point_uv(vp_uv: wp.array(dtype=wp.vec2), i: int) -> wp.vec2:
-    """Gather point i's texture coordinates (VisiblePoints.uv: one element, unread, where no BSDF
-    parameter is textured)."""
-    if i < vp_uv.shape[0]:
-        return vp_uv[i]
-    return wp.vec2(0.0)
+def point_surface(vp_surf: wp.array(dtype=PointSurface), i: int) -> PointSurface:
+    """Gather point i's texture coordinates and tangent (VisiblePoints.surf: one element, unread,
+    where no BSDF parameter is textured and none is anisotropic)."""
+    if i < vp_surf.shape[0]:
+        return vp_surf[i]
+    return PointSurface()

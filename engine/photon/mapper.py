@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import PhotonbenchError, check_params, unknown
-from ..materials import TEXTURED
+from ..materials import ANISOTROPIC, TEXTURED
 from ..launcher import Launcher
 from ..timing import StageTimer
 from ..traversal.common import make_side
@@ -282,8 +282,10 @@ class _PassRunner(PassSum):
         self.lights = upload_lights(scene, dev)
         self.block = PhotonBlock(block_photons, dev)
         self.index = get_index(params.photon_index, tracer, params.cell_factor, params.cut_factor)
-        self.textured = TEXTURED in kinds  # some BSDF parameter is a texture: visible points keep their uv
-        self.vp = VisiblePoints(tiled_pixels(cam.width, cam.height) * params.spp, dev, self.sf.bsdf, self.textured)
+        # some BSDF is textured or anisotropic: visible points keep their uv and tangent (eye.VisiblePoints)
+        self.point_surface = TEXTURED in kinds or ANISOTROPIC in kinds
+        self.vp = VisiblePoints(tiled_pixels(cam.width, cam.height) * params.spp, dev, self.sf.bsdf,
+                                self.point_surface)
         self.img = wp.empty(self.pixels, dtype=wp.vec3, device=dev)
         self.side = make_side(1, False, 0, dev)
         self.cam = cam.warp_params()
@@ -327,7 +329,7 @@ class _PassRunner(PassSum):
         if self.layout is None:
             self.launch(self.k_eye, vp.n, [
                 self.tracer.accel, self.sf, self.cam, self.side, self.params.spp, seed, k, seq_seed,
-                self.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg, vp.acc, vp.uv])
+                self.max_depth, vp.pos, vp.nrm, vp.wo, vp.weight, vp.max_seg, vp.acc, vp.surf])
         else:
             n = vp.n
             o, d, tm = self.ray_o[:n], self.ray_d[:n], self.ray_tmax[:n]
@@ -346,7 +348,7 @@ class _PassRunner(PassSum):
             if int(self.eye_active.numpy()[0]) == 0:
                 break
         self.launch(eye_end, n, [paths, points.pos, points.nrm, points.wo, points.weight, points.max_seg, points.acc,
-                                 points.uv])
+                                 points.surf])
 
     def trace_rays(self, o, d, tm, kind: str):
         """Ray arrays (shadow rays: kind 'any') through the runner's layout: (t, prim)."""

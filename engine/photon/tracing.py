@@ -16,15 +16,16 @@ import functools
 
 import warp as wp
 
-from ..materials import (ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED, THINDIELECTRIC, dispatch,
-                         has_transmission, is_delta, lobe_is_delta, textured_rgb)
+from ..materials import (ANISOTROPIC, ROUGHDIELECTRIC, TEX_SPECULAR, TEX_TRANSMITTANCE, TEXTURED, THINDIELECTRIC,
+                         dispatch, has_transmission, is_delta, lobe_is_delta, textured_rgb)
 from ..scene import DIELECTRIC, DIFFUSE, MIRROR
 from ..scene.cutouts import stay_weight
+from ..scene.frames import frame_funcs
 from ..scene.normals import shading_normal
 from ..scene.textures import diffuse_albedo, hit_uv
 from ..traversal.common import KdAccel, Side, geometric_normal
-from .bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, local_dir,
-                   offset_origin, onb_from, reflect, refract, world_dir)
+from .bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, fresnel_conductor, fresnel_dielectric, offset_origin,
+                   onb_from, reflect, refract)
 from .emission import square_sample
 from .record import (DEAD, DIFFUSE_BIT, FLIGHT, GROUP, STORED, make_flags, photon_segments, photon_state,
                      with_segments, xyz)
@@ -177,6 +178,7 @@ def _bounce_kernel(kinds: tuple):
     glossy = bool(kinds)
     textured = TEXTURED in kinds
     bsdf_sample = dispatch(kinds).sample  # the scene's kinds only (a full dispatch would spill registers)
+    F = frame_funcs(ANISOTROPIC in kinds)  # the BSDF's tangent frame (Mitsuba's dp/du where anisotropic)
 
     @wp.kernel(module="unique")
     def bounce_photons(accel: KdAccel, sf: Surfaces, seed: int, group_seed: int, coherent: int, cone: float,
@@ -257,9 +259,10 @@ def _bounce_kernel(kinds: tuple):
             tuv = wp.vec2(0.0)
             if wp.static(textured):
                 tuv = hit_uv(sf.tex, hit, accel.v0[hit], accel.v1[hit], accel.v2[hit], p)
-            bs = bsdf_sample(sf.bsdf, mat, tuv, local_dir(-d, nb), wp.randf(rng), wp.vec2(wp.randf(rng), wp.randf(rng)),
-                             1)
-            wo = world_dir(bs.wo, nb)
+            tan = F.tangent(sf.nrm, hit, nb)
+            bs = bsdf_sample(sf.bsdf, mat, tuv, F.local(-d, nb, tan), wp.randf(rng),
+                             wp.vec2(wp.randf(rng), wp.randf(rng)), 1)
+            wo = F.world(bs.wo, nb, tan)
             pw = wp.cw_mul(pw, bs.weight)
             if not lobe_is_delta(bs.lobe):
                 path_bit = DIFFUSE_BIT

@@ -25,11 +25,11 @@ from dataclasses import dataclass
 import warp as wp
 
 from ...traversal.common import KdAccel, Side
-from ...materials import dispatch, lobe_is_delta
-from ..bsdf import (Surfaces, bsdf_kinds, cosine_hemisphere, local_dir, non_lambertian, offset_origin, onb_from,
-                    world_dir)
+from ...materials import ANISOTROPIC, dispatch, lobe_is_delta
+from ...scene.frames import frame_funcs
+from ..bsdf import PointSurface, Surfaces, bsdf_kinds, cosine_hemisphere, non_lambertian, offset_origin, onb_from
 from ..eye import EYE_MAX_SEGMENTS, EyePath, VisiblePoints, eye_hit_func, first_ray, pixel_slot, write_visible_point
-from ..gather import point_uv
+from ..gather import point_surface
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r4_pair, render_sample
@@ -50,11 +50,12 @@ def gather_start_func(kinds):
 def _gather_start_func(kinds: tuple):
     glossy = bool(kinds)
     bsdf_sample = dispatch(kinds).sample
+    F = frame_funcs(ANISOTROPIC in kinds)
 
     @wp.func
     def gather_start(sf: Surfaces, i: int, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                      vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                     vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                     vp_surf: wp.array(dtype=PointSurface), vp_weight: wp.array(dtype=wp.vec3),
                      vp_max_seg: wp.array(dtype=wp.int32)) -> EyePath:
         """Gather ray i: ray i % rays of visible point i // rays (eye sample v of pass pass_k: slot
         v % spp of pixel slot v // spp), cosine-distributed about its normal at a Lambertian point,
@@ -78,13 +79,14 @@ def _gather_start_func(kinds: tuple):
         if wp.static(glossy):
             if not lambertian:
                 rng = s.rng
-                bs = bsdf_sample(sf.bsdf, mat, point_uv(vp_uv, v), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n),
+                ps = point_surface(vp_surf, v)
+                bs = bsdf_sample(sf.bsdf, mat, ps.uv, F.local(wp.vec3(wo[0], wo[1], wo[2]), n, ps.s),
                                  wp.randf(rng), wp.vec2(u[0], u[1]), 0)
                 s.rng = rng
                 if bs.pdf <= 0.0 or lobe_is_delta(bs.lobe):
                     s.done = 1
                     return s
-                s.d = world_dir(bs.wo, n)
+                s.d = F.world(bs.wo, n, ps.s)
                 s.w = wp.cw_mul(vp_weight[v], bs.weight) / float(rays)
         else:
             lambertian = True
@@ -112,13 +114,13 @@ def _gather_rays_kernel(walk, kinds: tuple, envmap: bool):
     def trace_gather_rays(accel: KdAccel, sf: Surfaces, side: Side, rays: int, spp: int, pass_k: int,
                           seq_seed: int, seed: int, max_depth: int, vp_pos: wp.array(dtype=wp.vec3),
                           vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                          vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_surf: wp.array(dtype=PointSurface), vp_weight: wp.array(dtype=wp.vec3),
                           vp_max_seg: wp.array(dtype=wp.int32), gp_pos: wp.array(dtype=wp.vec3),
                           gp_nrm: wp.array(dtype=wp.vec3), gp_wo: wp.array(dtype=wp.vec4),
                           gp_weight: wp.array(dtype=wp.vec3), gp_max_seg: wp.array(dtype=wp.int32),
-                          gp_acc: wp.array(dtype=wp.vec3), gp_uv: wp.array(dtype=wp.vec2)):
+                          gp_acc: wp.array(dtype=wp.vec3), gp_surf: wp.array(dtype=PointSurface)):
         i = wp.tid()
-        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_uv, vp_weight,
+        s = start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_surf, vp_weight,
                   vp_max_seg)
         for _bounce in range(EYE_MAX_SEGMENTS):
             if s.done != 0:
@@ -126,7 +128,7 @@ def _gather_rays_kernel(walk, kinds: tuple, envmap: bool):
             t, prim = walk(accel, side, i, s.o, s.d, 0.0, 3.0e38)
             wp.atomic_add(side.rays, 0, wp.int64(1))
             s = eye_hit(accel, sf, s, t, prim, max_depth)
-        write_visible_point(s, i, gp_pos, gp_nrm, gp_wo, gp_weight, gp_max_seg, gp_acc, gp_uv)
+        write_visible_point(s, i, gp_pos, gp_nrm, gp_wo, gp_weight, gp_max_seg, gp_acc, gp_surf)
         gp_acc[i] = wp.vec3(0.0)  # emission a gather ray meets is direct light or a caustic at x
     return trace_gather_rays
 
@@ -142,12 +144,12 @@ def _gather_begin_kernel(kinds: tuple):
     @wp.kernel(module="unique")
     def gather_rays_begin(sf: Surfaces, rays: int, spp: int, pass_k: int, seq_seed: int, seed: int, max_depth: int,
                           vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4),
-                          vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3),
+                          vp_surf: wp.array(dtype=PointSurface), vp_weight: wp.array(dtype=wp.vec3),
                           vp_max_seg: wp.array(dtype=wp.int32), paths: wp.array(dtype=EyePath), o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                           t_max: wp.array(dtype=wp.float32)):
         """Split and multipass layouts: start every gather ray; its first segment as a ray."""
         i = wp.tid()
-        first_ray(start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_uv,
+        first_ray(start(sf, i, rays, spp, pass_k, seq_seed, seed, max_depth, vp_pos, vp_nrm, vp_wo, vp_surf,
                         vp_weight, vp_max_seg), i, paths, o, d, t_max)
 
     return gather_rays_begin
@@ -191,7 +193,7 @@ class FinalGather(Estimator):
     def setup(self, runner):
         n = self.params.gather_rays
         self.shadow = ShadowRays(runner, runner.vp.n, self.params.light_samples, self.params.mis)
-        self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf, runner.textured)
+        self.gp = VisiblePoints(runner.vp.n * n, runner.device, runner.sf.bsdf, runner.point_surface)
         self.glossy = non_lambertian(runner.tracer.scene)
         self.caustic_map = caustics_possible(runner.tracer.scene)
         if runner.layout is not None:
@@ -207,11 +209,11 @@ class FinalGather(Estimator):
         self.shadow.add_direct(vp)
         # Gather rays: from each visible point to the diffuse surfaces it sees.
         common = [n, runner.params.spp, runner.pass_info[0], runner.render_seed(GATHER_SEQUENCE),
-                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.uv, vp.weight, vp.max_seg]
+                  mix(seed, GATHER_RAYS), runner.max_depth, vp.pos, vp.nrm, vp.wo, vp.surf, vp.weight, vp.max_seg]
         if runner.layout is None:
             runner.launch(gather_rays_kernel(runner.walk, *runner.eye_flags), gp.n, [
                 runner.tracer.accel, runner.sf, runner.side, *common, gp.pos, gp.nrm, gp.wo, gp.weight, gp.max_seg,
-                gp.acc, gp.uv])
+                gp.acc, gp.surf])
         else:
             runner.launch(gather_begin_kernel(self.glossy), gp.n, [
                 runner.sf, *common, self.paths, self.ray_o, self.ray_d, self.ray_tmax])

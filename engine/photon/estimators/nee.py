@@ -28,13 +28,14 @@ import warp as wp
 
 from ...direct import emitter_pdf, light_sample_at, light_slots, power_heuristic, upload_shading
 from ...direct import SceneShading
-from ...materials import dispatch, has_transmission, lobe_is_delta
+from ...materials import ANISOTROPIC, dispatch, has_transmission, lobe_is_delta
 from ...sampling import cosine_hemisphere, onb_from
 from ...scene.emission_texture import emitted_radiance
 from ...scene.envmap import env_radiance
+from ...scene.frames import frame_funcs
 from ...scene.normals import offset_origin, shading_normal
-from ..bsdf import bsdf_kinds, local_dir, non_lambertian, photon_bsdf_func, world_dir
-from ..gather import point_uv
+from ..bsdf import PointSurface, bsdf_kinds, non_lambertian, photon_bsdf_func
+from ..gather import point_surface
 from ...traversal.common import KdAccel, Side, geometric_normal
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
@@ -57,21 +58,20 @@ def _shadow_setup_kernel(kinds: tuple, mis: bool):
     glossy = bool(kinds)
     photon_bsdf = photon_bsdf_func(kinds)
     D = dispatch(kinds)
+    F = frame_funcs(ANISOTROPIC in kinds)
 
     @wp.func
-    def point_pdf(sh: SceneShading, mat: int, vp_uv: wp.array(dtype=wp.vec2), i: int, n: wp.vec3, wo: wp.vec4,
-                  wi: wp.vec3) -> float:
+    def point_pdf(sh: SceneShading, mat: int, ps: PointSurface, n: wp.vec3, wo: wp.vec4, wi: wp.vec3) -> float:
         """The density with which the point's BSDF sample draws wi (solid angle)."""
         if wp.static(glossy):
             if mat >= 0:
-                return D.pdf(sh.bsdf, mat, point_uv(vp_uv, i), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n),
-                             local_dir(wi, n))
+                return D.pdf(sh.bsdf, mat, ps.uv, F.local(wp.vec3(wo[0], wo[1], wo[2]), n, ps.s), F.local(wi, n, ps.s))
         return wp.max(wp.dot(n, wi), 0.0) / wp.pi
 
     @wp.kernel(module="unique")
     def shadow_rays_setup(accel: KdAccel, sh: SceneShading, slots: int, light_samples: int, spp: int, pass_k: int,
                           seq_seed: int, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                          vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2),
+                          vp_wo: wp.array(dtype=wp.vec4), vp_surf: wp.array(dtype=PointSurface),
                           vp_weight: wp.array(dtype=wp.vec3),
                           vp_max_seg: wp.array(dtype=wp.int32),
                           o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), t_max: wp.array(dtype=wp.float32),
@@ -96,6 +96,7 @@ def _shadow_setup_kernel(kinds: tuple, mis: bool):
         fw = vp_weight[i]  # path weight * f (Lambertian), or the path weight (f evaluated here)
         wo = vp_wo[i]
         mat = int(wo[3])
+        ps = point_surface(vp_surf, i)
         both = int(0)
         if wp.static(glossy):
             if mat >= 0:
@@ -113,13 +114,11 @@ def _shadow_setup_kernel(kinds: tuple, mis: bool):
                 c = wp.cw_mul(fw, le) * w
                 if wp.static(glossy):
                     if mat >= 0:
-                        f = photon_bsdf(sh.bsdf, mat, point_uv(vp_uv, i), n, wp.vec3(wo[0], wo[1], wo[2]),
-                                        -wi)  # f for light from wi
+                        f = photon_bsdf(sh.bsdf, mat, ps, n, wp.vec3(wo[0], wo[1], wo[2]), -wi)  # f for light from wi
                         c = wp.cw_mul(wp.cw_mul(fw, f), le) * w
                 if wp.static(mis):
                     if _pdf > 0.0:  # an area light or the environment (a point light's is a Dirac)
-                        c = c * power_heuristic(float(light_samples), _pdf, 1.0, point_pdf(sh, mat, vp_uv, i, n, wo,
-                                                                                           wi))
+                        c = c * power_heuristic(float(light_samples), _pdf, 1.0, point_pdf(sh, mat, ps, n, wo, wi))
             contrib[base + s] = c
         if wp.static(mis):
             # One BSDF sample (Mitsuba's direct and path tracer's other strategy): its ray finds the
@@ -131,9 +130,9 @@ def _shadow_setup_kernel(kinds: tuple, mis: bool):
             ok = pdf > 0.0
             if wp.static(glossy):
                 if mat >= 0:
-                    bs = D.sample(sh.bsdf, mat, point_uv(vp_uv, i), local_dir(wp.vec3(wo[0], wo[1], wo[2]), n), u[0],
+                    bs = D.sample(sh.bsdf, mat, ps.uv, F.local(wp.vec3(wo[0], wo[1], wo[2]), n, ps.s), u[0],
                                   wp.vec2(u[1], u[2]), 0)
-                    dirn = world_dir(bs.wo, n)
+                    dirn = F.world(bs.wo, n, ps.s)
                     thr = wp.cw_mul(fw, bs.weight)
                     pdf = bs.pdf
                     ok = bs.pdf > 0.0 and not lobe_is_delta(bs.lobe)  # (a Dirac lobe: the point's other part)
@@ -229,8 +228,8 @@ class ShadowRays:
         r = self.runner
         r.launch(self.k_setup, points.n, [
             r.tracer.accel, self.sh, self.slots, self.light_samples, r.params.spp, r.pass_info[0],
-            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.uv, points.weight, points.max_seg,
-            self.o, self.d, self.t_max, self.contrib, r.render_seed(BSDF_SEQUENCE), self.b_o, self.b_d, self.b_tmax,
+            r.render_seed(LIGHT_SEQUENCE), points.pos, points.nrm, points.wo, points.surf, points.weight,
+            points.max_seg, self.o, self.d, self.t_max, self.contrib, r.render_seed(BSDF_SEQUENCE), self.b_o, self.b_d, self.b_tmax,
             self.b_thr, self.b_pdf])
         _, prim = r.trace_rays(self.o, self.d, self.t_max, "any")
         r.launch(shadow_rays_apply, points.n, [self.slots, self.t_max, prim, self.contrib, r.side, points.acc])

@@ -11,8 +11,8 @@ import math
 import warp as wp
 
 from ...materials import BsdfTable
-from ..bsdf import bsdf_kinds, non_lambertian
-from ..gather import photon_counts, photon_gathered_func, point_sided, point_uv
+from ..bsdf import PointSurface, bsdf_kinds, non_lambertian
+from ..gather import photon_counts, photon_gathered_func, point_sided, point_surface
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import MAX_MAPS, PhotonIndex, register
 
@@ -38,7 +38,7 @@ def _gather_kernels(kinds: tuple):
     photon_gathered = photon_gathered_func(kinds)
 
     @wp.func
-    def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, uv: wp.vec2, tab: BsdfTable, max_seg: int,
+    def hashgrid_query(grid: wp.uint64, first: int, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, ps: PointSurface, tab: BsdfTable, max_seg: int,
                        radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
                        ph_power: wp.array(dtype=wp.vec3)):
         """(summed power, count) of the map's photons (block slots first + grid point id) that
@@ -54,7 +54,7 @@ def _gather_kernels(kinds: tuple):
         while wp.hash_grid_query_next(query, j):
             if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, first + j, sided) != 0:
                 if wp.static(glossy):
-                    total += photon_gathered(tab, nv, wo, uv, ph_dir, ph_power, first + j)
+                    total += photon_gathered(tab, nv, wo, ps, ph_dir, ph_power, first + j)
                 else:
                     total += ph_power[first + j]
                 count += 1
@@ -63,7 +63,7 @@ def _gather_kernels(kinds: tuple):
 
     @wp.kernel(module="unique")
     def gather_hashgrid(grid: wp.uint64, first: int, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
-                        vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                        vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_surf: wp.array(dtype=PointSurface), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                         vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                         ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
                         radius: float, inv_area: float):
@@ -71,14 +71,14 @@ def _gather_kernels(kinds: tuple):
         max_seg = vp_max_seg[i]
         if max_seg <= 0:
             return
-        total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], point_uv(vp_uv, i), tab, max_seg, radius, ph_pos, ph_dir,
+        total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], point_surface(vp_surf, i), tab, max_seg, radius, ph_pos, ph_dir,
                                       ph_power)
         vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
     @wp.kernel(module="unique")
     def gather_hashgrid_counted(grid: wp.uint64, first: int, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
-                                vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2),
+                                vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_surf: wp.array(dtype=PointSurface),
                                 vp_weight: wp.array(dtype=wp.vec3),
                                 vp_max_seg: wp.array(dtype=wp.int32), vp_radius: wp.array(dtype=wp.float32),
                                 vp_count: wp.array(dtype=wp.int32), vp_flux: wp.array(dtype=wp.vec3),
@@ -88,7 +88,7 @@ def _gather_kernels(kinds: tuple):
         max_seg = vp_max_seg[i]
         if max_seg <= 0:
             return
-        total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], point_uv(vp_uv, i), tab, max_seg, vp_radius[i], ph_pos,
+        total, count = hashgrid_query(grid, first, vp_pos[i], vp_nrm[i], vp_wo[i], point_surface(vp_surf, i), tab, max_seg, vp_radius[i], ph_pos,
                                       ph_dir, ph_power)
         vp_count[i] = vp_count[i] + count
         vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
@@ -140,7 +140,7 @@ class HashGridIndex(PhotonIndex):
         if b <= a:
             return
         wp.launch(self.gathers[0], points.n, device=self.device,
-                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.uv, points.weight,
+                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.surf, points.weight,
                           points.max_seg, points.acc,
                           block.pos, block.dir, block.power, float(radius), 1.0 / (math.pi * radius * radius)])
 
@@ -149,7 +149,7 @@ class HashGridIndex(PhotonIndex):
         if b <= a:
             return
         wp.launch(self.gathers[1], points.n, device=self.device,
-                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.uv, points.weight,
+                  inputs=[self.grids[m].id, a, points.tab, points.pos, points.nrm, points.wo, points.surf, points.weight,
                           points.max_seg, radii, count,
                           flux, block.pos, block.dir, block.power])
 

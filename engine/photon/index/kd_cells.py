@@ -23,8 +23,8 @@ import warp as wp
 from ...accel.kdtree import node_boxes
 from ...traversal.common import LEAF, stack_int
 from ...materials import BsdfTable
-from ..bsdf import bsdf_kinds, non_lambertian
-from ..gather import photon_counts, photon_gathered_func, point_sided, point_uv
+from ..bsdf import PointSurface, bsdf_kinds, non_lambertian
+from ..gather import photon_counts, photon_gathered_func, point_sided, point_surface
 from ..record import STORED, photon_class, photon_state, xyz
 from .base import PhotonIndex, register
 
@@ -144,7 +144,7 @@ def _gather_kernels(kinds: tuple):
     photon_gathered = photon_gathered_func(kinds)
 
     @wp.func
-    def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, uv: wp.vec2, tab: BsdfTable, max_seg: int,
+    def kd_cells_query(cells: KdCells, x: wp.vec3, nv: wp.vec3, wo: wp.vec4, ps: PointSurface, tab: BsdfTable, max_seg: int,
                        radius: float, ph_pos: wp.array(dtype=wp.vec4), ph_dir: wp.array(dtype=wp.vec3),
                        ph_power: wp.array(dtype=wp.vec3)):
         """(summed power, count) of the map's photons that count for the point (x, nv; its eye
@@ -197,7 +197,7 @@ def _gather_kernels(kinds: tuple):
                     for j in range(cells.cell_start[row + x0], cells.cell_start[row + x1 + 1]):
                         if photon_counts(x, nv, max_seg, r2, ph_pos, ph_dir, j, sided) != 0:
                             if wp.static(glossy):
-                                total += photon_gathered(tab, nv, wo, uv, ph_dir, ph_power, j)
+                                total += photon_gathered(tab, nv, wo, ps, ph_dir, ph_power, j)
                             else:
                                 total += ph_power[j]
                             count += 1
@@ -210,7 +210,7 @@ def _gather_kernels(kinds: tuple):
 
     @wp.kernel(module="unique")
     def gather_kd_cells(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3), vp_nrm: wp.array(dtype=wp.vec3),
-                        vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
+                        vp_wo: wp.array(dtype=wp.vec4), vp_surf: wp.array(dtype=PointSurface), vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                         vp_acc: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
                         ph_dir: wp.array(dtype=wp.vec3), ph_power: wp.array(dtype=wp.vec3),
                         radius: float, inv_area: float):
@@ -218,14 +218,14 @@ def _gather_kernels(kinds: tuple):
         max_seg = vp_max_seg[i]
         if max_seg <= 0:
             return
-        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], point_uv(vp_uv, i), tab, max_seg, radius, ph_pos, ph_dir,
+        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], point_surface(vp_surf, i), tab, max_seg, radius, ph_pos, ph_dir,
                                       ph_power)
         vp_acc[i] = vp_acc[i] + wp.cw_mul(vp_weight[i], total) * inv_area
 
 
     @wp.kernel(module="unique")
     def gather_kd_cells_counted(cells: KdCells, tab: BsdfTable, vp_pos: wp.array(dtype=wp.vec3),
-                                vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_uv: wp.array(dtype=wp.vec2),
+                                vp_nrm: wp.array(dtype=wp.vec3), vp_wo: wp.array(dtype=wp.vec4), vp_surf: wp.array(dtype=PointSurface),
                                 vp_weight: wp.array(dtype=wp.vec3), vp_max_seg: wp.array(dtype=wp.int32),
                                 vp_radius: wp.array(dtype=wp.float32), vp_count: wp.array(dtype=wp.int32),
                                 vp_flux: wp.array(dtype=wp.vec3), ph_pos: wp.array(dtype=wp.vec4),
@@ -234,7 +234,7 @@ def _gather_kernels(kinds: tuple):
         max_seg = vp_max_seg[i]
         if max_seg <= 0:
             return
-        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], point_uv(vp_uv, i), tab, max_seg, vp_radius[i], ph_pos, ph_dir,
+        total, count = kd_cells_query(cells, vp_pos[i], vp_nrm[i], vp_wo[i], point_surface(vp_surf, i), tab, max_seg, vp_radius[i], ph_pos, ph_dir,
                                       ph_power)
         vp_count[i] = vp_count[i] + count
         vp_flux[i] = vp_flux[i] + wp.cw_mul(vp_weight[i], total)
@@ -329,14 +329,14 @@ class KdCellsIndex(PhotonIndex):
             self.launch(kd_cells_keys, n, [c, int(m.classes), block.pos, block.flags, block.sort_keys])
 
     def gather(self, points, block, radius: float, m: int = 0):
-        self.launch(self.gathers[0], points.n, [self.map_cells[m], points.tab, points.pos, points.nrm, points.wo, points.uv,
+        self.launch(self.gathers[0], points.n, [self.map_cells[m], points.tab, points.pos, points.nrm, points.wo, points.surf,
                                                  points.weight, points.max_seg, points.acc, block.pos, block.dir,
                                                  block.power,
                                                  float(radius), 1.0 / (math.pi * radius * radius)])
 
     def gather_counted(self, points, radii, count, flux, block, m: int = 0):
         self.launch(self.gathers[1], points.n, [self.map_cells[m], points.tab, points.pos, points.nrm,
-                                                         points.wo, points.uv, points.weight, points.max_seg, radii, count,
+                                                         points.wo, points.surf, points.weight, points.max_seg, radii, count,
                                                          flux, block.pos, block.dir, block.power])
 
     def stats(self) -> dict:

@@ -33,11 +33,12 @@ import functools
 import warp as wp
 
 from ...camera import CameraParams, camera_ray
-from ...materials import TEXTURED, dispatch, lobe_is_delta
+from ...materials import ANISOTROPIC, TEXTURED, dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
-from ...sampling import coordinate_system, to_local, to_world
+from ...sampling import to_local, to_world
 from ...scene import DIFFUSE
 from ...scene.cutouts import stay_weight
+from ...scene.frames import frame_funcs
 from ...scene.normals import offset_origin, shading_normal
 from ...scene.textures import diffuse_albedo, hit_uv
 from ...traversal.common import KdAccel, Side, geometric_normal
@@ -171,6 +172,7 @@ def vertex_funcs(kinds: tuple):
     than double the path kernels' registers for BSDFs a scene does not have."""
     D = dispatch(kinds)
     textured = TEXTURED in kinds
+    F = frame_funcs(ANISOTROPIC in kinds)  # the BSDF's tangent frame (Mitsuba's dp/du where anisotropic)
 
     @wp.func
     def surface_at(accel: KdAccel, sf: Surfaces, prim: int, p: wp.vec3, d: wp.vec3):
@@ -189,7 +191,7 @@ def vertex_funcs(kinds: tuple):
         zs = float(1.0)
         if not front and sf.mat_twosided[mat] != 0:
             zs = -1.0
-        fs, ft = coordinate_system(n)
+        fs, ft = F.basis(n, F.tangent(sf.nrm, prim, n))
         valid = int(1)
         if not front and zs > 0.0 and not D.has_transmission(sf.bsdf, mat):
             valid = 0
