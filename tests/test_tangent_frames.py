@@ -193,3 +193,20 @@ def test_isotropic_scenes_keep_the_old_frame(tmp_path):
     textured = {**ANISO, "alpha_u": {"type": "checkerboard"}}  # a textured roughness may be anisotropic
     s = scene_from_dict(scene_dict(tmp_path, textured, {"type": "direct"}), "tex", "test")
     assert ANISOTROPIC in material_kinds(s.materials, s.tri_material) and s.tri_dpdu is not None
+
+
+def test_scenes_check_names_the_anisotropic_materials(tmp_path, capsys):
+    from harness.cli import main
+    xml = tmp_path / "aniso.xml"
+    xml.write_text(f"""<scene version="3.0.0">
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="16"/>
+    <integer name="height" value="16"/></film></sensor>
+  <bsdf type="roughconductor" id="brushed"><float name="alpha_u" value="0.05"/><float name="alpha_v" value="0.3"/></bsdf>
+  <bsdf type="roughconductor" id="polished"><float name="alpha" value="0.1"/></bsdf>
+  <shape type="ply"><string name="filename" value="{floor_ply(tmp_path / 'floor.ply')}"/><ref id="brushed"/></shape>
+  <shape type="sphere"><ref id="polished"/></shape>
+  <emitter type="constant"/>
+</scene>""")
+    assert main(["scenes", "--check", str(xml)]) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if "anisotropic" in r]
+    assert len(rows) == 1 and "brushed" in rows[0] and "polished" not in rows[0] and "dp/du" in rows[0]

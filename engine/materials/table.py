@@ -171,13 +171,13 @@ def is_textured(params: list) -> bool:
 
 def is_anisotropic(params: list) -> bool:
     """Whether any of the materials (or a blend's nested BSDFs) may have anisotropic roughness
-    (alpha_u != alpha_v, principled's anisotropic != 0, or either textured): its BSDF then turns
+    (alpha_u != alpha_v or two textures for them, principled's anisotropic != 0 or textured): its BSDF then turns
     with the tangent frame, which the kernels must build as Mitsuba does (engine/scene/frames.py)."""
     for p in params:
         tex = p.get("textures") or {}
-        if p["kind"] in (ROUGHCONDUCTOR, ROUGHDIELECTRIC) and (p["alpha_u"] != p["alpha_v"] or "alpha_u" in tex
-                                                              or "alpha_v" in tex):
-            return True
+        if p["kind"] in (ROUGHCONDUCTOR, ROUGHDIELECTRIC) and (p["alpha_u"] != p["alpha_v"]
+                                                              or tex.get("alpha_u") != tex.get("alpha_v")):
+            return True  # (`alpha` textured: one texture for both, isotropic)
         if p["kind"] == PRINCIPLED and (p["anisotropic"] != 0.0 or "anisotropic" in tex):
             return True
         if is_anisotropic(p.get("children") or []):

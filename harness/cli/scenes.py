@@ -55,6 +55,7 @@ def _textured_parameters(s) -> list[str]:
 
 def check(args) -> int:
     from engine.errors import SceneError
+    from engine.materials import is_anisotropic
     from engine.scene.check import check_scene
     c = check_scene(args.check, args.width, args.height, args.tessellation, defines(args))
     rows = []
@@ -92,6 +93,10 @@ def check(args) -> int:
             textured = _textured_parameters(s)
             if textured:
                 rows.append(("textured", "; ".join(textured) + ": looked up at each hit's uv"))
+            aniso = [s.materials.names[i] for i, p in enumerate(s.materials.params) if is_anisotropic([p])]
+            if aniso:
+                rows.append(("anisotropic", ", ".join(aniso) + ": shaded in Mitsuba's tangent frame (the shapes' "
+                                                              "dp/du)"))
         em = _counts(c.plugins.get("emitters"))
         if s is not None and s.tri_emission.any():
             em += f" ({int((s.tri_emission.max(1) > 0).sum()):,} emitting triangles)"
