@@ -210,3 +210,21 @@ def test_scenes_check_names_the_anisotropic_materials(tmp_path, capsys):
     assert main(["scenes", "--check", str(xml)]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if "anisotropic" in r]
     assert len(rows) == 1 and "brushed" in rows[0] and "polished" not in rows[0] and "dp/du" in rows[0]
+
+
+@pytest.mark.parametrize("estimator", ["nee", "final-gather", "vcm"])
+def test_every_layout_renders_the_uber_image(references, estimator):
+    """Split, multipass and wavefront (the visible points' tangents through the layouts' eye
+    kernels, the bidirectional vertices' frames in wavefront) give the uber image: bit for bit,
+    vcm's splats up to the order of their float atomics."""
+    tr = Tracer(references["scene"], "local-stack", "cpu")
+    p = dict(photons=8192, radius=0.1, passes=2, spp=2, seed=4, max_depth=DEPTH, estimator=estimator,
+             estimator_params={"gather_rays": 2} if estimator == "final-gather" else None)
+    ref = render_photonmap(tr, PhotonParams.from_params(p), progress=False)[0]
+    assert ref.mean() > 0
+    for lay in ("split", "multipass", "wavefront"):
+        img = render_photonmap(tr, PhotonParams.from_params(dict(p, layout=lay)), progress=False)[0]
+        if estimator == "vcm":
+            np.testing.assert_allclose(img, ref, rtol=1e-5, atol=0, err_msg=lay)
+        else:
+            np.testing.assert_array_equal(img, ref, err_msg=lay)
