@@ -181,6 +181,6 @@ def test_unsupported_camera_and_lights_are_refused():
     scene.camera.kind = "orthographic"
     with pytest.raises(PhotonbenchError, match="pinhole camera"):
         check_camera(scene, "vcm")
-    scene.spot_cone = np.zeros((1, 2), np.float32)
-    with pytest.raises(PhotonbenchError, match="spot lights are not supported"):
+    scene.point_tex = np.zeros(1, np.int32)
+    with pytest.raises(PhotonbenchError, match="projector lights are not supported"):
         check_vcm_lights(scene, "bdpt")

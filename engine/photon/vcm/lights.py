@@ -11,29 +11,31 @@ are chosen by power (engine/photon/emission.light_powers, the photons' choice), 
 probability folded into every density, so each technique's weight sees the same choice.
 
 Lights: area-light triangles (Lambertian, front side of the shading normal, as Mitsuba's area
-light), point lights (a Dirac in position and in the direct density) and a constant
-environment (a uniform direction; positions on the disk of the scene's bounding sphere that
-faces it; infinite: its direct density stays per solid angle). An area light's radiance may
-be a texture (engine/scene/emission_texture.py): its choice and its densities stay those of
-its mean's power and its area, the radiance it emits, sees and illuminates with is the
-texture's at the point. Spot, projector, directional and environment-map lights are refused
-by `upload_vcm_lights`, as are the emitters of a scene that photonbench cannot express with
-these three.
+light), point lights (a Dirac in position and in the direct density; a spot emits uniformly
+in its cutoff cone, its falloff in the energy), directional lights (a Dirac in direction,
+positions on the disk of the scene's bounding sphere that faces it: SmallVCM's), and the
+environment (infinite: its direct density stays per solid angle; positions on that disk): a
+constant one by uniform directions, a map by its luminance (engine/scene/envmap.py, the
+photons' and the direct-light renderer's sampling). An area light's radiance may be a texture
+(engine/scene/emission_texture.py): its choice and its densities stay those of its mean's
+power and its area, the radiance it emits, sees and illuminates with is the texture's at the
+point. Projectors are refused by `upload_vcm_lights`.
 """
 from __future__ import annotations
 
 import numpy as np
 import warp as wp
 
-from ...direct import sample_cdf, sample_triangle
+from ...direct import sample_cdf, sample_triangle, spot_falloff, upload_spots
 from ...errors import PhotonbenchError
 from ...sampling import cosine_hemisphere, onb_from
 from ...scene.emission_texture import EmitterTextures, emitted_radiance
+from ...scene.envmap import EnvMap, envmap_eval, envmap_pdf, envmap_sample
 from ...scene.normals import Normals, offset_origin, shading_normal
 from ...scene.textures import Textures
 from ...traversal.common import KdAccel, geometric_normal
 from ..bsdf import uniform_sphere
-from ..emission import ENV_CODE, env_sphere, light_powers
+from ..emission import DIR_CODE, ENV_CODE, env_sphere, light_powers
 
 INV_4PI = wp.constant(1.0 / (4.0 * np.pi))
 
@@ -41,7 +43,7 @@ INV_4PI = wp.constant(1.0 / (4.0 * np.pi))
 @wp.struct
 class VcmLights:
     cdf: wp.array(dtype=wp.float32)        # lights chosen in proportion to their power
-    code: wp.array(dtype=wp.int32)         # triangle, -1 - k for point light k, ENV_CODE
+    code: wp.array(dtype=wp.int32)         # triangle, -1 - k for point light k, DIR_CODE - k, ENV_CODE
     prob: wp.array(dtype=wp.float32)       # each light's choice probability
     tri_light: wp.array(dtype=wp.int32)    # per triangle: its light index, or -1
     env_light: int                         # the environment's light index, or -1
@@ -50,6 +52,12 @@ class VcmLights:
     point_pos: wp.array(dtype=wp.vec3)
     point_intensity: wp.array(dtype=wp.vec3)
     env: wp.vec3                           # constant environment radiance
+    envmap: EnvMap                         # or the environment map (has 1)
+    has_spot: int                          # spot lights among the point lights (engine/direct.upload_spots)
+    spot_frame: wp.array(dtype=wp.mat33)
+    spot_cone: wp.array(dtype=wp.vec2)
+    dir_dir: wp.array(dtype=wp.vec3)       # directional lights' travel directions
+    dir_irr: wp.array(dtype=wp.vec3)       # and irradiance
     env_centre: wp.vec3                    # the scene's bounding sphere
     env_radius: float
     nrm: Normals                           # area lights emit about the shading normal
@@ -63,17 +71,7 @@ def check_vcm_lights(scene, estimator: str):
     pt = getattr(scene, "point_tex", None)
     if pt is not None and (pt >= 0).any():
         raise PhotonbenchError(f"{estimator}: projector lights are not supported by the bidirectional estimators "
-                               f"(point, area and constant environment lights are)")
-    if getattr(scene, "spot_cone", None) is not None:
-        raise PhotonbenchError(f"{estimator}: spot lights are not supported by the bidirectional estimators "
-                               f"(point, area and constant environment lights are)")
-    dl = getattr(scene, "dir_lights", None)
-    if dl is not None and len(dl):
-        raise PhotonbenchError(f"{estimator}: directional lights are not supported by the bidirectional "
-                               f"estimators (point, area and constant environment lights are)")
-    if getattr(scene, "env_map", None) is not None:
-        raise PhotonbenchError(f"{estimator}: environment maps are not supported by the bidirectional "
-                               f"estimators (a constant environment is)")
+                               f"(point, spot, directional, area and environment lights are)")
 
 
 def upload_vcm_lights(scene, sf, device, estimator: str = "vcm") -> VcmLights:
@@ -107,6 +105,12 @@ def upload_vcm_lights(scene, sf, device, estimator: str = "vcm") -> VcmLights:
     L.point_intensity = wp.array(np.ascontiguousarray(pi, np.float32), dtype=wp.vec3, device=device)
     e = scene.env_radiance if scene.env_radiance is not None else np.zeros(3)
     L.env = wp.vec3(*np.asarray(e, np.float64).tolist())
+    L.envmap = sf.envmap
+    L.has_spot, L.spot_frame, L.spot_cone = upload_spots(scene, device)
+    dl = getattr(scene, "dir_lights", None)
+    dl = dl if dl is not None and len(dl) else np.zeros((1, 6), np.float32)
+    L.dir_dir = wp.array(np.ascontiguousarray(dl[:, :3], np.float32), dtype=wp.vec3, device=device)
+    L.dir_irr = wp.array(np.ascontiguousarray(dl[:, 3:], np.float32), dtype=wp.vec3, device=device)
     c, r = env_sphere(scene)
     L.env_centre = wp.vec3(*c.tolist())
     L.env_radius = float(r)
@@ -134,11 +138,29 @@ def light_point(L: VcmLights, accel: KdAccel, e: int, u1: float, u2: float):
 
 
 @wp.func
+def disk_origin(L: VcmLights, d: wp.vec3, u1: float, u2: float) -> wp.vec3:
+    """An infinite light's ray start for direction d: a uniform point (density 1 / (pi R^2)) of
+    the disk of the scene's bounding sphere that faces d, behind the scene."""
+    r = L.env_radius * wp.sqrt(u1)
+    phi = 2.0 * wp.pi * u2
+    return L.env_centre - d * L.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
+
+
+@wp.func
+def spot_cone_pdf(L: VcmLights, k: int) -> float:
+    """The density of a spot's emitted directions: uniform in its cutoff cone (4 pi for a plain point light)."""
+    if L.has_spot == 0:
+        return INV_4PI
+    return 1.0 / (2.0 * wp.pi * (1.0 - wp.cos(L.spot_cone[k][0])))
+
+
+@wp.func
 def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3: float, u4: float):
     """A light subpath's start: (origin, direction, energy, emission pdf per solid angle (times
     the position's per area), direct pdf per area (per solid angle for the environment), the
-    cosine at the light, finite (0: the environment), delta (1: a point light)); the light's
-    choice probability included. throughput = energy / emission pdf."""
+    cosine at the light, finite (0: the environment, a directional light), delta (1: a point,
+    spot or directional light)); the light's choice probability included. throughput = energy
+    / emission pdf."""
     li = sample_cdf(L.cdf, L.count, u_light)
     code = L.code[li]
     pick = L.prob[li]
@@ -150,21 +172,44 @@ def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3:
     cos_light = float(1.0)
     finite = int(1)
     delta = int(0)
+    disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
     if code == ENV_CODE:
-        d = -uniform_sphere(u1, u2)
-        r = L.env_radius * wp.sqrt(u3)
-        phi = 2.0 * wp.pi * u4
-        o = L.env_centre - d * L.env_radius + onb_from(d, wp.vec3(r * wp.cos(phi), r * wp.sin(phi), 0.0))
-        energy = L.env
-        direct_pdf = INV_4PI * pick
-        emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius) * pick
+        pdf_w = INV_4PI
+        if L.envmap.has != 0:  # by the map's luminance
+            w_env, pdf_w = envmap_sample(L.envmap, u1, u2)
+            d = -w_env
+            if pdf_w > 0.0:
+                energy = envmap_eval(L.envmap, w_env)
+        else:
+            d = -uniform_sphere(u1, u2)
+            energy = L.env
+        o = disk_origin(L, d, u3, u4)
+        direct_pdf = pdf_w * pick
+        emission_pdf = pdf_w * disk * pick
         finite = 0
+    elif code <= DIR_CODE:
+        k = DIR_CODE - code
+        d = L.dir_dir[k]
+        o = disk_origin(L, d, u3, u4)
+        energy = L.dir_irr[k]
+        emission_pdf = disk * pick
+        direct_pdf = pick
+        finite = 0
+        delta = 1
     elif code < 0:
         k = -1 - code
         o = L.point_pos[k]
-        d = uniform_sphere(u1, u2)
         energy = L.point_intensity[k]
-        emission_pdf = INV_4PI * pick
+        if L.has_spot == 0:
+            d = uniform_sphere(u1, u2)
+        else:  # uniform in the spot's cone (the photons' sampling), its falloff in the energy
+            sc = L.spot_cone[k]
+            z = 1.0 - u1 * (1.0 - wp.cos(sc[0]))
+            rr = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+            phi = 2.0 * wp.pi * u2
+            d = L.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
+            energy = energy * spot_falloff(sc, z)
+        emission_pdf = spot_cone_pdf(L, k) * pick
         direct_pdf = pick
         delta = 1
     else:
@@ -183,8 +228,10 @@ def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3:
 @wp.func
 def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: float, u2: float):
     """Next-event sample from point p: (unit direction to the light, distance (3e38: the
-    environment), radiance, direct pdf per solid angle at p, emission pdf of the same ray,
-    cosine at the light, delta (point light), the light's choice probability)."""
+    environment, a directional light), radiance (a point light's intensity, a directional
+    light's irradiance), direct pdf per solid angle at p (a point light's: the squared
+    distance, a directional light's 1), emission pdf of the same ray, cosine at the light,
+    delta (point, spot, directional light), the light's choice probability)."""
     li = sample_cdf(L.cdf, L.count, u_light)
     code = L.code[li]
     pick = L.prob[li]
@@ -195,12 +242,26 @@ def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: flo
     emission_pdf = float(0.0)
     cos_light = float(1.0)
     delta = int(0)
+    disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
     if code == ENV_CODE:
-        wi = uniform_sphere(u1, u2)
         dist = 3.0e38
-        radiance = L.env
-        direct_pdf = INV_4PI
-        emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius)
+        if L.envmap.has != 0:
+            wi, direct_pdf = envmap_sample(L.envmap, u1, u2)
+            if direct_pdf > 0.0:
+                radiance = envmap_eval(L.envmap, wi)
+        else:
+            wi = uniform_sphere(u1, u2)
+            radiance = L.env
+            direct_pdf = INV_4PI
+        emission_pdf = direct_pdf * disk
+    elif code <= DIR_CODE:
+        k = DIR_CODE - code
+        wi = -L.dir_dir[k]
+        dist = 3.0e38
+        radiance = L.dir_irr[k]
+        direct_pdf = 1.0
+        emission_pdf = disk
+        delta = 1
     elif code < 0:
         k = -1 - code
         to_l = L.point_pos[k] - p
@@ -208,8 +269,11 @@ def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: flo
         dist = wp.sqrt(dist2)
         wi = to_l / dist
         radiance = L.point_intensity[k]
+        if L.has_spot != 0:
+            f = L.spot_frame[k]
+            radiance = radiance * spot_falloff(L.spot_cone[k], -wp.dot(wp.vec3(f[0, 2], f[1, 2], f[2, 2]), wi))
         direct_pdf = dist2
-        emission_pdf = INV_4PI
+        emission_pdf = spot_cone_pdf(L, k)
         delta = 1
     else:
         q, ng, n, inv_area = light_point(L, accel, code, u1, u2)
@@ -238,9 +302,13 @@ def radiance_hit(L: VcmLights, accel: KdAccel, prim: int, q: wp.vec3, d: wp.vec3
     if prim < 0:
         if L.env_light >= 0:
             pick = L.prob[L.env_light]
+            pdf_w = INV_4PI
             radiance = L.env
-            direct_pdf = INV_4PI * pick
-            emission_pdf = INV_4PI / (wp.pi * L.env_radius * L.env_radius) * pick
+            if L.envmap.has != 0:
+                pdf_w = envmap_pdf(L.envmap, d)
+                radiance = envmap_eval(L.envmap, d)
+            direct_pdf = pdf_w * pick
+            emission_pdf = pdf_w / (wp.pi * L.env_radius * L.env_radius) * pick
         return radiance, direct_pdf, emission_pdf
     li = L.tri_light[prim]
     if li < 0:
