@@ -172,6 +172,43 @@ def test_render_matches_mitsuba(kind, mitsuba_images):
     assert other > 4 * err
 
 
+@pytest.mark.parametrize("estimator", ["bdpt", "lt", "vcm"])
+def test_bidirectional_estimators_through_a_thin_lens(estimator, mitsuba_images):
+    """Camera subpaths from a uniform aperture point, light tracing to one (engine/photon/vcm):
+    the thin-lens image in the mean and pixel by pixel, as the photon mapper's above."""
+    scene = scene_from_dict(scene_dict("thinlens"), "t", "test")
+    settings = {"bdpt": dict(photons=65536, passes=2), "vcm": dict(photons=65536, passes=4, radius=0.05),
+                "lt": dict(photons=1 << 20, passes=4)}[estimator]  # (light tracing alone: the noisiest)
+    ours = render_photonmap(Tracer(scene, "local-stack", "cpu"), PhotonParams.from_params(
+        dict(settings, spp=4, estimator=estimator, max_depth=3)), progress=False)[0]
+    ref = mitsuba_images["thinlens"]
+    ratio, err = mean_ratio(ours, ref), relmse(ours, ref)
+    other = relmse(mitsuba_images["perspective"], ref)
+    print(f"thinlens {estimator}: mean ratio {ratio:.4f}, relMSE ours {err:.4f}, perspective vs thinlens {other:.4f}")
+    assert abs(ratio - 1) < 0.03
+    assert other > 2 * err
+
+
+def test_bidirectional_thin_lens_in_every_layout():
+    """The aperture draws in the same order in every layout: the uber image (vcm's splats up to
+    the order of their float atomics)."""
+    tr = Tracer(scene_from_dict(scene_dict("thinlens"), "t", "test"), "local-stack", "cpu")
+    p = dict(photons=4096, radius=0.1, passes=2, spp=2, seed=4, max_depth=3, estimator="vcm")
+    ref = render_photonmap(tr, PhotonParams.from_params(p), progress=False)[0]
+    assert ref.mean() > 0
+    for lay in ("split", "multipass", "wavefront"):
+        img = render_photonmap(tr, PhotonParams.from_params(dict(p, layout=lay)), progress=False)[0]
+        np.testing.assert_allclose(img, ref, rtol=1e-5, atol=0, err_msg=lay)
+
+
+def test_bidirectional_estimators_refuse_an_orthographic_camera():
+    from engine.errors import PhotonbenchError
+    scene = scene_from_dict(scene_dict("orthographic"), "t", "test")
+    with pytest.raises(PhotonbenchError, match="perspective or thin-lens camera"):
+        render_photonmap(Tracer(scene, "local-stack", "cpu"), PhotonParams.from_params(
+            dict(photons=1024, spp=1, estimator="bdpt", max_depth=3)), progress=False)
+
+
 def test_cache_and_hash(tmp_path):
     scenes = {k: scene_from_dict(scene_dict(k), "t", "test") for k in ("orthographic", "thinlens", "perspective")}
     for k, s in scenes.items():

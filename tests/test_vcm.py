@@ -179,7 +179,7 @@ def test_unsupported_camera_and_lights_are_refused():
     from engine.photon.vcm.runner import check_camera
     scene = load_scene("cornell-box", 8, 8)
     scene.camera.kind = "orthographic"
-    with pytest.raises(PhotonbenchError, match="pinhole camera"):
+    with pytest.raises(PhotonbenchError, match="perspective or thin-lens camera"):
         check_camera(scene, "vcm")
     scene.point_tex = np.zeros(1, np.int32)
     with pytest.raises(PhotonbenchError, match="projector lights are not supported"):

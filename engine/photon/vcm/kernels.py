@@ -32,10 +32,10 @@ import functools
 
 import warp as wp
 
-from ...camera import CameraParams, camera_ray
+from ...camera import THINLENS, CameraParams, camera_ray
 from ...materials import ANISOTROPIC, TEXTURED, dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
-from ...sampling import to_local, to_world
+from ...sampling import square_to_uniform_disk_concentric, to_local, to_world
 from ...scene import DIFFUSE
 from ...scene.cutouts import stay_weight
 from ...scene.frames import frame_funcs
@@ -266,12 +266,30 @@ def adjoint_factor(sf: Surfaces, ng: wp.vec3, n: wp.vec3, wo: wp.vec3) -> float:
 
 
 @wp.func
-def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
-    """Film position (sx, sy) in [0, 1)^2 of world point p seen by the pinhole (-1: behind it)."""
+def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3, a: wp.vec3) -> wp.vec2:
+    """Film position (sx, sy) in [0, 1)^2 of world point p seen through lens point a (camera
+    space, z 0; the pinhole's: 0) (-1: behind the camera): a thin lens maps the ray from a
+    through p to the film position of its point on the focal plane."""
     q = cam_inv * (p - cam.origin)
     if q[2] <= 0.0:
         return wp.vec2(-1.0, -1.0)
+    if cam.kind == THINLENS:
+        x = (q[0] - a[0]) / q[2] + a[0] / cam.focus_distance
+        y = (q[1] - a[1]) / q[2] + a[1] / cam.focus_distance
+        return wp.vec2(0.5 * (1.0 - x / cam.tan_x), 0.5 * (1.0 - y / cam.tan_y))
     return wp.vec2(0.5 * (1.0 - q[0] / (q[2] * cam.tan_x)), 0.5 * (1.0 - q[1] / (q[2] * cam.tan_y)))
+
+
+@wp.func
+def lens_point(cam: CameraParams, rng: wp.uint32):
+    """(a point of the aperture, uniform (camera space, z 0; the pinhole: 0), rng after its draws
+    (none for a pinhole))."""
+    a = wp.vec3(0.0)
+    if cam.kind == THINLENS:
+        u = wp.vec2(wp.randf(rng), wp.randf(rng))
+        a2 = square_to_uniform_disk_concentric(u) * cam.aperture_radius
+        a = wp.vec3(a2[0], a2[1], 0.0)
+    return a, rng
 
 
 @wp.struct
@@ -337,8 +355,16 @@ def camera_start(cam: CameraParams, a_pix: float, n_light: float, spp: int, c: i
     jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
     sx = (float(xy[0]) + jit[0]) / float(cam.width)
     sy = (float(xy[1]) + jit[1]) / float(cam.height)
-    o, d = camera_ray(cam, sx, sy, wp.vec2(0.5, 0.5))
-    cos_cam = wp.dot(d, cam.axis)
+    lens = wp.vec2(0.5, 0.5)
+    if cam.kind == THINLENS:  # the aperture sample, after the pixel position (as the eye paths')
+        lens = wp.vec2(wp.randf(rng), wp.randf(rng))
+    o, d = camera_ray(cam, sx, sy, lens)
+    cos_cam = wp.dot(d, cam.axis)  # a thin lens: the direction's density given the aperture point is
+    #                                the pinhole's (the aperture's own density is the light tracing's too)
+    if cam.kind == THINLENS:
+        # from the aperture point itself, not near_clip along the ray: the subpath's first
+        # segment length enters its MIS quantities (geometry nearer than near_clip is not clipped)
+        o = o - d * (cam.near_clip / cos_cam)
     camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
     return 1, rng, o, d, mis_camera_start(n_light, spp, camera_pdf, power)
 
@@ -419,13 +445,16 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
 
     @wp.func
     def to_camera(sf: Surfaces, cam: CameraParams, cam_inv: wp.mat33, a_pix: float, n_light: float, spp: int,
-                  lt_only: int, vm_weight: float, power: int, v: PathVertex, m: wp.vec3, thr: wp.vec3):
-        """Light tracing: light vertex v seen by the camera (a path of one segment more): (ok, the
-        shadow ray's origin, direction and t_max, what it splats unoccluded, the pixel)."""
+                  lt_only: int, vm_weight: float, power: int, v: PathVertex, m: wp.vec3, thr: wp.vec3,
+                  rng: wp.uint32):
+        """Light tracing: light vertex v seen by the camera (a path of one segment more), through a
+        uniform point of a thin lens's aperture (its density cancels against We's): (ok, the
+        shadow ray's origin, direction and t_max, what it splats unoccluded, the pixel, rng)."""
         none = wp.vec3(0.0)
-        sxy = raster(cam, cam_inv, v.p)
+        a, rng = lens_point(cam, rng)
+        sxy = raster(cam, cam_inv, v.p, a)
         if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:
-            to_cam = cam.origin - v.p
+            to_cam = cam.origin + cam.rot * a - v.p
             dist2 = wp.dot(to_cam, to_cam)
             dist = wp.sqrt(dist2)
             dc = to_cam / dist
@@ -442,8 +471,9 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
                 c = wp.cw_mul(thr, fcos) * (w * to_solid / (dist2 * n_light))
                 px = wp.min(int(sxy[0] * float(cam.width)), cam.width - 1)
                 py = wp.min(int(sxy[1] * float(cam.height)), cam.height - 1)
-                return 1, offset_origin(v.p, v.ng, dc, sf.eps), dc, dist * (1.0 - 1.0e-4), c, py * cam.width + px
-        return 0, none, none, float(0.0), none, int(0)
+                return (1, offset_origin(v.p, v.ng, dc, sf.eps), dc, dist * (1.0 - 1.0e-4), c, py * cam.width + px,
+                        rng)
+        return 0, none, none, float(0.0), none, int(0), rng
 
     @wp.func
     def light_scatter(sf: Surfaces, v: PathVertex, thr: wp.vec3, m: wp.vec3, length: int, rr_depth: int,
@@ -637,8 +667,8 @@ def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
                                     length)
                         count += 1
                     if connect != 0:
-                        seen, so, sd, st, c, pixel = to_camera(sf, cam, cam_inv, a_pix, n_light, spp, lt_only,
-                                                               vm_weight, power, v, m, thr)
+                        seen, so, sd, st, c, pixel, rng = to_camera(sf, cam, cam_inv, a_pix, n_light, spp,
+                                                                    lt_only, vm_weight, power, v, m, thr, rng)
                         if seen != 0:
                             ts, ps = any_hit(accel, side, i, so, sd, 0.0, st)
                             rays += 1

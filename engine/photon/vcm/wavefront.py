@@ -190,6 +190,7 @@ def wavefront_kernels(kinds: tuple, merge: str = "kd-cells"):
             length = st.length[q]
             alive, v, m, thr = light_vertex(accel, sf, h, st.o[q], d, t[k], length, st.finite[q], st.m[q],
                                             st.thr[q], power)
+            rng = st.rng[q]
             if alive != 0:
                 if not is_delta(sf.bsdf, v.mat):
                     count = lv_count[i]
@@ -198,8 +199,8 @@ def wavefront_kernels(kinds: tuple, merge: str = "kd-cells"):
                                     length)
                         lv_count[i] = count + 1
                     if connect != 0:
-                        seen, so, sd, stm, c, pixel = to_camera(sf, cam, cam_inv, a_pix, n_light, spp, lt_only,
-                                                                vm_weight, power, v, m, thr)
+                        seen, so, sd, stm, c, pixel, rng = to_camera(sf, cam, cam_inv, a_pix, n_light, spp, lt_only,
+                                                                     vm_weight, power, v, m, thr, rng)
                         if seen != 0:
                             sh_o[k] = so
                             sh_d[k] = sd
@@ -208,7 +209,7 @@ def wavefront_kernels(kinds: tuple, merge: str = "kd-cells"):
                             sh_px[k] = pixel
                             rays += 1
                 if length + 2 <= max_len:
-                    alive, rng, thr, m, o, d = light_scatter(sf, v, thr, m, length, rr_depth, st.rng[q], use_vc,
+                    alive, rng, thr, m, o, d = light_scatter(sf, v, thr, m, length, rr_depth, rng, use_vc,
                                                              vm_weight, vc_weight, power)
                     if alive != 0:
                         set_state(st, q, o, d, thr, m, length + 1, rng)
