@@ -172,19 +172,21 @@ def test_render_matches_mitsuba(kind, mitsuba_images):
     assert other > 4 * err
 
 
-@pytest.mark.parametrize("estimator", ["bdpt", "lt", "vcm"])
-def test_bidirectional_estimators_through_a_thin_lens(estimator, mitsuba_images):
-    """Camera subpaths from a uniform aperture point, light tracing to one (engine/photon/vcm):
-    the thin-lens image in the mean and pixel by pixel, as the photon mapper's above."""
-    scene = scene_from_dict(scene_dict("thinlens"), "t", "test")
+@pytest.mark.parametrize("kind,estimator", [("thinlens", "bdpt"), ("thinlens", "lt"), ("thinlens", "vcm"),
+                                            ("orthographic", "bdpt"), ("orthographic", "vcm")])
+def test_bidirectional_estimators_match_mitsuba(kind, estimator, mitsuba_images):
+    """Through a thin lens, camera subpaths from a uniform aperture point and light tracing to
+    one; an orthographic camera (a Dirac in direction) without light tracing (engine/photon/vcm):
+    the image in the mean and pixel by pixel, as the photon mapper's above."""
+    scene = scene_from_dict(scene_dict(kind), "t", "test")
     settings = {"bdpt": dict(photons=65536, passes=2), "vcm": dict(photons=65536, passes=4, radius=0.05),
                 "lt": dict(photons=1 << 20, passes=4)}[estimator]  # (light tracing alone: the noisiest)
     ours = render_photonmap(Tracer(scene, "local-stack", "cpu"), PhotonParams.from_params(
         dict(settings, spp=4, estimator=estimator, max_depth=3)), progress=False)[0]
-    ref = mitsuba_images["thinlens"]
+    ref = mitsuba_images[kind]
     ratio, err = mean_ratio(ours, ref), relmse(ours, ref)
     other = relmse(mitsuba_images["perspective"], ref)
-    print(f"thinlens {estimator}: mean ratio {ratio:.4f}, relMSE ours {err:.4f}, perspective vs thinlens {other:.4f}")
+    print(f"{kind} {estimator}: mean ratio {ratio:.4f}, relMSE ours {err:.4f}, perspective vs {kind} {other:.4f}")
     assert abs(ratio - 1) < 0.03
     assert other > 2 * err
 
@@ -201,12 +203,13 @@ def test_bidirectional_thin_lens_in_every_layout():
         np.testing.assert_allclose(img, ref, rtol=1e-5, atol=0, err_msg=lay)
 
 
-def test_bidirectional_estimators_refuse_an_orthographic_camera():
+def test_light_tracing_refuses_an_orthographic_camera():
     from engine.errors import PhotonbenchError
     scene = scene_from_dict(scene_dict("orthographic"), "t", "test")
-    with pytest.raises(PhotonbenchError, match="perspective or thin-lens camera"):
+    with pytest.raises(PhotonbenchError, match="cannot reach an orthographic camera") as e:
         render_photonmap(Tracer(scene, "local-stack", "cpu"), PhotonParams.from_params(
-            dict(photons=1024, spp=1, estimator="bdpt", max_depth=3)), progress=False)
+            dict(photons=1024, spp=1, estimator="lt", max_depth=3)), progress=False)
+    assert "\n" not in str(e.value)
 
 
 def test_cache_and_hash(tmp_path):

@@ -179,8 +179,8 @@ def test_unsupported_camera_and_lights_are_refused():
     from engine.photon.vcm.runner import check_camera
     scene = load_scene("cornell-box", 8, 8)
     scene.camera.kind = "orthographic"
-    with pytest.raises(PhotonbenchError, match="perspective or thin-lens camera"):
-        check_camera(scene, "vcm")
+    with pytest.raises(PhotonbenchError, match="cannot reach an orthographic camera"):
+        check_camera(scene, "lt")
     scene.point_tex = np.zeros(1, np.int32)
     with pytest.raises(PhotonbenchError, match="projector lights are not supported"):
         check_vcm_lights(scene, "bdpt")

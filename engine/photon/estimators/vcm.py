@@ -23,9 +23,9 @@ progressive photon mapping's), `max_depth` and `rr_depth` as for the photon esti
 They render in every kernel layout of the traversal strategy (uber: the walks inside the path
 kernels; split, multipass, wavefront: the subpaths cut at every ray, engine/photon/vcm/wavefront.py),
 from point, spot, directional, area and environment lights (constant or a map; projectors are
-refused: engine/photon/vcm/lights.py), through a perspective or thin-lens camera (light
-tracing through a uniform point of its aperture); anything else is refused (a layout the
-strategy does not run in by the pass runner, which knows the strategy).
+refused: engine/photon/vcm/lights.py), through a perspective, thin-lens (light tracing through a
+uniform point of its aperture) or orthographic camera (no light tracing: `lt` is refused); anything
+else is refused (a layout the strategy does not run in by the pass runner, which knows the strategy).
 """
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ import functools
 
 import warp as wp
 
-from ...camera import THINLENS, CameraParams, camera_ray
+from ...camera import ORTHOGRAPHIC, THINLENS, CameraParams, camera_ray
 from ...materials import ANISOTROPIC, TEXTURED, dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
 from ...sampling import square_to_uniform_disk_concentric, to_local, to_world
@@ -365,6 +365,8 @@ def camera_start(cam: CameraParams, a_pix: float, n_light: float, spp: int, c: i
         # from the aperture point itself, not near_clip along the ray: the subpath's first
         # segment length enters its MIS quantities (geometry nearer than near_clip is not clipped)
         o = o - d * (cam.near_clip / cos_cam)
+    if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no light subpath connects to it (no light tracing)
+        return 1, rng, o, d, wp.vec3(0.0)
     camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
     return 1, rng, o, d, mis_camera_start(n_light, spp, camera_pdf, power)
 
@@ -451,6 +453,8 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         uniform point of a thin lens's aperture (its density cancels against We's): (ok, the
         shadow ray's origin, direction and t_max, what it splats unoccluded, the pixel, rng)."""
         none = wp.vec3(0.0)
+        if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no connection reaches it
+            return 0, none, none, float(0.0), none, int(0), rng
         a, rng = lens_point(cam, rng)
         sxy = raster(cam, cam_inv, v.p, a)
         if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:

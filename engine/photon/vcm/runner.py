@@ -60,9 +60,11 @@ def used_kinds(scene) -> tuple:
 
 def check_camera(scene, estimator: str):
     cam = scene.camera
-    if cam.kind not in ("perspective", "thinlens"):
-        raise PhotonbenchError(f"{estimator}: the bidirectional estimators connect light subpaths to a perspective "
-                               f"or thin-lens camera; this scene's is {cam.kind}")
+    if cam.kind == "orthographic":
+        if estimator == "lt":  # (vcm, bdpt and bpm go without that technique)
+            raise PhotonbenchError("lt: light tracing cannot reach an orthographic camera (a Dirac in direction); "
+                                   "vcm, bdpt and bpm render it without light tracing")
+        return
     r = np.asarray(cam.to_world, np.float64)[:3, :3]
     if not np.allclose(r.T @ r, np.eye(3), atol=1e-4):
         raise PhotonbenchError(f"{estimator}: light tracing projects onto the film through the camera's "
