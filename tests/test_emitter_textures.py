@@ -13,7 +13,7 @@ projector's fov 55.
 Tolerances, as tests/test_lights.py states its own: the direct-light renderer against Mitsuba's
 `direct` pixel by pixel (area lights 256 spp each, projectors 64, a delta light: only the pixel
 samples differ): relMSE below 0.002, and the same comparison against the changed twin at least
-ten times as far off; the photon estimators (nee, direct-vis; vcm for the area lights) against
+ten times as far off; the photon estimators (nee, direct-vis) and the bidirectional vcm and bdpt against
 Mitsuba's path tracer (max_depth 4, 1024 spp) in the mean within 2%, and closer to it pixel by
 pixel than the changed twin's path-traced image is (relMSE at most a tenth of the twin's).
 Measured (CPU): direct relMSE 0.00003-0.00035 (the twins 0.028-0.31); photon mean ratios
@@ -33,7 +33,7 @@ import pytest
 import warp as wp
 
 from engine.direct import render_direct
-from engine.errors import PhotonbenchError, SceneError
+from engine.errors import SceneError
 from engine.mitsuba_util import set_variant
 from engine.photon import PhotonParams, render_photonmap
 from engine.scene import scene_from_dict
@@ -134,17 +134,12 @@ def path_refs(bitmaps):
     return get
 
 
-@pytest.mark.parametrize("estimator", ["nee", "direct-vis", "vcm"])
+@pytest.mark.parametrize("estimator", ["nee", "direct-vis", "vcm", "bdpt"])
 @pytest.mark.parametrize("kind", KINDS)
 def test_photon_estimators_match_mitsuba(kind, estimator, bitmaps, path_refs):
     d = scene_dict(kind, bitmaps, {"type": "path", "max_depth": 4})
     tr = Tracer(scene_from_dict(d, kind, "test"), "local-stack", "cpu")
     kw = dict(photons=500_000, radius=0.05, spp=16, seed=1, max_depth=4, estimator=estimator)
-    if estimator == "vcm" and kind.startswith("projector"):
-        with pytest.raises(PhotonbenchError, match="projector lights are not supported") as e:
-            render_photonmap(tr, PhotonParams.from_params(kw), progress=False)
-        assert "\n" not in str(e.value)
-        return
     img = render_photonmap(tr, PhotonParams.from_params(kw), progress=False)[0]
     ref, other = path_refs(kind), path_refs(kind, True)
     mr, e, e_other = mean_ratio(img, ref), relmse(img, ref), relmse(other, ref)

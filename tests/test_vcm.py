@@ -174,13 +174,10 @@ def test_refusals_are_one_line(kw, msg, tracers):
     assert msg in str(e.value) and "\n" not in str(e.value)
 
 
-def test_unsupported_camera_and_lights_are_refused():
-    from engine.photon.vcm.lights import check_vcm_lights
+def test_light_tracing_refuses_an_orthographic_camera():
     from engine.photon.vcm.runner import check_camera
     scene = load_scene("cornell-box", 8, 8)
     scene.camera.kind = "orthographic"
     with pytest.raises(PhotonbenchError, match="cannot reach an orthographic camera"):
         check_camera(scene, "lt")
-    scene.point_tex = np.zeros(1, np.int32)
-    with pytest.raises(PhotonbenchError, match="projector lights are not supported"):
-        check_vcm_lights(scene, "bdpt")
+    check_camera(scene, "bdpt")  # (without light tracing)

@@ -1,5 +1,6 @@
 """The bidirectional estimators (vcm, bdpt, bpm, lt) with spot, directional and environment-map
-lights (engine/photon/vcm/lights.py) against Mitsuba's path tracer.
+lights (engine/photon/vcm/lights.py) against Mitsuba's path tracer (projectors and textured
+area lights: tests/test_emitter_textures.py).
 
 Scenes: tests/test_lights.py's (a diffuse floor, wall and ball under one spot or one
 directional light) and tests/test_envmap.py's (under a sky map); reference: Mitsuba's path
@@ -61,13 +62,3 @@ def test_bidirectional_estimators_match_mitsuba(refs, kind, estimator):
     assert abs(mr - 1) < tol
     if estimator == "bdpt":
         assert e < 0.05 and e_other > 2 * e
-
-
-def test_projectors_are_refused_in_one_line():
-    from engine.errors import PhotonbenchError
-    from engine.photon.vcm.lights import check_vcm_lights
-    s = scene_from_dict(scene("spot"), "spot", "test")
-    s.point_tex = np.zeros(1, np.int32)
-    with pytest.raises(PhotonbenchError, match="projector lights are not supported") as e:
-        check_vcm_lights(s, "vcm")
-    assert "\n" not in str(e.value)

@@ -23,7 +23,7 @@ coordinates l (z along the axis) falls on the film at
     I = pi scale T(u, v) / cos^3(theta)   (0 outside [0, 1]^2 or behind),
 which is sample_direction's pi scale T / (z_local^2 cos theta) = I / dist^2. Its power is
 pi scale A mean(T) over the film of area A = 4 tan_x tan_y at z = 1; a photon leaves uniformly
-over the film (a direction of density cos^3 / A) with power pi scale A T(uv) / p. The light is
+over the film (a direction of density 1 / (A cos^3)) with power pi scale A T(uv) / p. The light is
 a point light of the scene (point_pos; point_intensity = pi scale) with the projector's rigid
 frame in spot_frame (spot_cone (pi, pi): no falloff), its texture in point_tex (-1: a point or
 spot light) and (tan_x, tan_y) in proj_tan. A constant irradiance is stored as a 1x1 texture.
@@ -259,7 +259,7 @@ def projector_weight(et: EmitterTextures, tx: Textures, k: int, frame: wp.mat33,
 @wp.func
 def projector_photon(et: EmitterTextures, tx: Textures, k: int, frame: wp.mat33, uv: wp.vec2):
     """Projector k's photon direction through film point uv (uniform over the film: density
-    cos^3 / A per solid angle) and what its power_over_pdf (pi scale A / p) is multiplied by,
+    1 / (A cos^3) per solid angle) and what its power_over_pdf (pi scale A / p) is multiplied by,
     the irradiance texture there."""
     tan = et.proj_tan[k]
     d = wp.normalize(frame * wp.vec3(tan[0] * (1.0 - 2.0 * uv[0]), tan[1] * (1.0 - 2.0 * uv[1]), 1.0))

@@ -22,8 +22,8 @@ progressive photon mapping's), `max_depth` and `rr_depth` as for the photon esti
 `heuristic`: the MIS heuristic, power (beta 2, Georgiev et al.'s) or balance (SmallVCM's).
 They render in every kernel layout of the traversal strategy (uber: the walks inside the path
 kernels; split, multipass, wavefront: the subpaths cut at every ray, engine/photon/vcm/wavefront.py),
-from point, spot, directional, area and environment lights (constant or a map; projectors are
-refused: engine/photon/vcm/lights.py), through a perspective, thin-lens (light tracing through a
+from point, spot, projector, directional, area and environment lights (constant or a map:
+engine/photon/vcm/lights.py), through a perspective, thin-lens (light tracing through a
 uniform point of its aperture) or orthographic camera (no light tracing: `lt` is refused); anything
 else is refused (a layout the strategy does not run in by the pass runner, which knows the strategy).
 """

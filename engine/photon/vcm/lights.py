@@ -13,13 +13,14 @@ probability folded into every density, so each technique's weight sees the same 
 Lights: area-light triangles (Lambertian, front side of the shading normal, as Mitsuba's area
 light), point lights (a Dirac in position and in the direct density; a spot emits uniformly
 in its cutoff cone, its falloff in the energy), directional lights (a Dirac in direction,
-positions on the disk of the scene's bounding sphere that faces it: SmallVCM's), and the
+positions on the disk of the scene's bounding sphere that faces it: SmallVCM's), projectors
+(uniform over their film, 1 / (A cos^3) per solid angle; their texture / cos^3 in the energy), and the
 environment (infinite: its direct density stays per solid angle; positions on that disk): a
 constant one by uniform directions, a map by its luminance (engine/scene/envmap.py, the
 photons' and the direct-light renderer's sampling). An area light's radiance may be a texture
 (engine/scene/emission_texture.py): its choice and its densities stay those of its mean's
 power and its area, the radiance it emits, sees and illuminates with is the texture's at the
-point. Projectors are refused by `upload_vcm_lights`.
+point.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ import warp as wp
 from ...direct import sample_cdf, sample_triangle, spot_falloff, upload_spots
 from ...errors import PhotonbenchError
 from ...sampling import cosine_hemisphere, onb_from
-from ...scene.emission_texture import EmitterTextures, emitted_radiance
+from ...scene.emission_texture import EmitterTextures, emitted_radiance, projector_photon, projector_weight
 from ...scene.envmap import EnvMap, envmap_eval, envmap_pdf, envmap_sample
 from ...scene.normals import Normals, offset_origin, shading_normal
 from ...scene.textures import Textures
@@ -66,18 +67,9 @@ class VcmLights:
     et: EmitterTextures
 
 
-def check_vcm_lights(scene, estimator: str):
-    """One-line refusals of the lights the bidirectional estimators do not sample yet."""
-    pt = getattr(scene, "point_tex", None)
-    if pt is not None and (pt >= 0).any():
-        raise PhotonbenchError(f"{estimator}: projector lights are not supported by the bidirectional estimators "
-                               f"(point, spot, directional, area and environment lights are)")
-
-
 def upload_vcm_lights(scene, sf, device, estimator: str = "vcm") -> VcmLights:
     """The scene's lights; its emission, normals, textures and ray offset shared with the
     path kernels' Surfaces sf (engine/photon/bsdf.upload_surfaces), not uploaded again."""
-    check_vcm_lights(scene, estimator)
     codes, power = light_powers(scene)
     scalar = power.mean(1)
     keep = scalar > 0
@@ -147,10 +139,31 @@ def disk_origin(L: VcmLights, d: wp.vec3, u1: float, u2: float) -> wp.vec3:
 
 
 @wp.func
-def spot_cone_pdf(L: VcmLights, k: int) -> float:
-    """The density of a spot's emitted directions: uniform in its cutoff cone (4 pi for a plain point light)."""
+def projects(L: VcmLights, k: int) -> bool:
+    """Point light k is a projector."""
+    if L.et.has_proj != 0:
+        return L.et.point_tex[k] >= 0
+    return False
+
+
+@wp.func
+def point_emission_pdf(L: VcmLights, k: int, d: wp.vec3) -> float:
+    """The density (per solid angle) with which point light k emits towards the unit direction d:
+    uniform over the sphere, over a spot's cutoff cone, or over a projector's film (1 / (A cos^3),
+    0 outside its frustum), as `emit` samples them."""
     if L.has_spot == 0:
         return INV_4PI
+    if projects(L, k):
+        f = L.spot_frame[k]
+        lz = wp.dot(wp.vec3(f[0, 2], f[1, 2], f[2, 2]), d)
+        if lz <= 0.0:
+            return 0.0
+        tan = L.et.proj_tan[k]
+        x = wp.dot(wp.vec3(f[0, 0], f[1, 0], f[2, 0]), d) / (lz * tan[0])
+        y = wp.dot(wp.vec3(f[0, 1], f[1, 1], f[2, 1]), d) / (lz * tan[1])
+        if wp.abs(x) > 1.0 or wp.abs(y) > 1.0:  # outside its frustum
+            return 0.0
+        return 1.0 / (4.0 * tan[0] * tan[1] * lz * lz * lz)
     return 1.0 / (2.0 * wp.pi * (1.0 - wp.cos(L.spot_cone[k][0])))
 
 
@@ -209,7 +222,10 @@ def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3:
             phi = 2.0 * wp.pi * u2
             d = L.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
             energy = energy * spot_falloff(sc, z)
-        emission_pdf = spot_cone_pdf(L, k) * pick
+            if projects(L, k):  # uniform over its film (the photons' sampling), its texture / cos^3
+                d, tw = projector_photon(L.et, L.tex, k, L.spot_frame[k], wp.vec2(u1, u2))
+                energy = wp.cw_mul(L.point_intensity[k], projector_weight(L.et, L.tex, k, L.spot_frame[k], d))
+        emission_pdf = point_emission_pdf(L, k, d) * pick
         direct_pdf = pick
         delta = 1
     else:
@@ -272,8 +288,10 @@ def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: flo
         if L.has_spot != 0:
             f = L.spot_frame[k]
             radiance = radiance * spot_falloff(L.spot_cone[k], -wp.dot(wp.vec3(f[0, 2], f[1, 2], f[2, 2]), wi))
+            if L.et.has_proj != 0:  # a projector's texture and cos^3 (1 for a spot)
+                radiance = wp.cw_mul(radiance, projector_weight(L.et, L.tex, k, f, -wi))
         direct_pdf = dist2
-        emission_pdf = spot_cone_pdf(L, k)
+        emission_pdf = point_emission_pdf(L, k, -wi)
         delta = 1
     else:
         q, ng, n, inv_area = light_point(L, accel, code, u1, u2)
