@@ -11,7 +11,10 @@ from harness.cli.args import (add_scene_args, add_strategy_args, check_out, kd_p
 # render's estimator: the cleanest image for its time at render's defaults (1M photons, one
 # pass, 4 spp), measured on the CPU at cornell-box's 256x256 against a 2048-spp Mitsuba render
 # (relMSE): nee 0.0081 in 1.55 s, direct-vis 0.0092 in 1.64 s; progressive nee, 8 passes of
-# 128K photons x 1 spp (make demo): 0.0042 in 2.0 s. The library and the experiments keep the
+# 128K photons x 1 spp (make demo): 0.0042 in 2.0 s. At 128x128 against a 4096-spp render, at
+# about 1.7 s each: progressive nee 0.0024, sppm 0.0026, nee (these defaults) 0.0041, and the
+# bidirectional ones well behind on the CPU: vcm (8 passes of 16K light subpaths x 1 spp) 0.0107,
+# bdpt 0.0105 (issue 33 re-decides on the GPU). The library and the experiments keep the
 # paper's direct visualisation (PhotonParams.estimator).
 RENDER_ESTIMATOR = "nee"
 
