@@ -28,7 +28,7 @@ SETTINGS = {
     "bdpt": dict(photons=16384, passes=2),
     "lt": dict(photons=65536, passes=2),
     "vcm": dict(photons=16384, radius=0.05, passes=2),
-    "bpm": dict(photons=65536, radius=0.05, passes=2),
+    "bpm": dict(photons=131072, radius=0.05, passes=4),  # (consistent: 0.978 of the map scene at 2 passes)
 }
 
 
