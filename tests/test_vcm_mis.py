@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from engine.photon.vcm.kernels import (mis_arrive, mis_camera_start, mis_emit, mis_scatter, weight_camera,
-                                       weight_connect, weight_hit, weight_merge, weight_nee)
+from engine.photon.vcm.mis import (mis_arrive, mis_camera_start, mis_emit, mis_scatter, weight_camera, weight_connect,
+                                   weight_hit, weight_merge, weight_nee)
 
 N = 5  # segments: y_0 (light), y_1 .. y_4, the camera
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import functools
+from typing import NamedTuple
 
 import warp as wp
 
@@ -48,121 +49,10 @@ from ..emission import emission_sample
 from ..index.kd_cells import KdCells
 from ..qmc import render_sample
 from ..record import GROUP
-from .lights import VcmLights, emit, illuminate, radiance_hit
+from .lights import LightFeatures, VcmLights, light_features, light_funcs
 from .merge_index import MergeCtx, for_each_funcs
-
-
-@wp.func
-def mis(x: float, power: int) -> float:
-    if power != 0:
-        return x * x
-    return x
-
-
-@wp.func
-def max3(v: wp.vec3) -> float:
-    return wp.max(v[0], wp.max(v[1], v[2]))
-
-
-# The MIS quantities m = (dVCM, dVC, dVM) of a subpath vertex and each technique's weight
-# (Georgiev 2012's technical report, eqs. 31-38 and 40-49; SmallVCM's names). Every weight is
-# 1 / (the technique's own (n p)^mis plus the others'), each term a ratio carried by m.
-
-@wp.func
-def mis_emit(direct_pdf: float, emission_pdf: float, cos_light: float, finite: int, delta: int,
-             hit_weight: float, power: int) -> wp.vec3:
-    """A light subpath's start (eqs. 31-33): delta lights have no connection to their vertex.
-    dVC here stands for the camera subpath finding this light (a technique of every estimator);
-    hit_weight = mis(1 / eta_VCM) scales it against merging, 0 without merging. (SmallVCM scales
-    it by the connections' factor, which leaves it out of bpm's merge weights: their sum with
-    the light hit's weight then exceeds one.)"""
-    d_vc = float(0.0)
-    if delta == 0:
-        used_cos = cos_light
-        if finite == 0:
-            used_cos = 1.0
-        d_vc = mis(used_cos / emission_pdf, power)
-    return wp.vec3(mis(direct_pdf / emission_pdf, power), d_vc, d_vc * hit_weight)
-
-
-@wp.func
-def mis_camera_start(n_light: float, spp: int, camera_pdf: float, power: int) -> wp.vec3:
-    """A camera subpath's start: light tracing's N_L samples against the pixel's spp."""
-    return wp.vec3(mis(n_light / (float(spp) * camera_pdf), power), 0.0, 0.0)
-
-
-@wp.func
-def mis_arrive(m: wp.vec3, dist2: float, cos_in: float, power: int) -> wp.vec3:
-    """At the next vertex (dist2 1: an infinite light's first segment, whose density stays per
-    solid angle)."""
-    c = mis(cos_in, power)
-    return wp.vec3(m[0] * mis(dist2, power) / c, m[1] / c, m[2] / c)
-
-
-@wp.func
-def mis_scatter(m: wp.vec3, cos_out: float, pdf: float, pdf_rev: float, delta: bool, use_vc: int, vm_weight: float,
-                vc_weight: float, power: int) -> wp.vec3:
-    """After scattering with density pdf (pdf_rev: the reverse direction's; eqs. 34-36). A Dirac
-    lobe: no connection or merge there, its probability cancelling in both directions."""
-    if delta:
-        return wp.vec3(0.0, m[1] * mis(cos_out, power), m[2] * mis(cos_out, power))
-    g = mis(cos_out / pdf, power)
-    return wp.vec3(mis(1.0 / pdf, power), g * (m[1] * mis(pdf_rev, power) + float(use_vc) * m[0] + vm_weight),
-                   g * (m[2] * mis(pdf_rev, power) + m[0] * vc_weight + 1.0))
-
-
-@wp.func
-def weight_hit(m: wp.vec3, direct_pdf: float, emission_pdf: float, use_vc: int, power: int) -> float:
-    """A camera subpath that finds a light (densities with the light's choice)."""
-    return 1.0 / (1.0 + float(use_vc) * mis(direct_pdf, power) * m[0] + mis(emission_pdf, power) * m[1])
-
-
-@wp.func
-def weight_nee(m: wp.vec3, pdf_dir: float, pdf_rev: float, direct_pdf: float, emission_ratio: float,
-               vm_weight: float, power: int) -> float:
-    """Next-event estimation: direct_pdf with the light's choice; emission_ratio = emission pdf x
-    cos at the receiver / (direct pdf x cos at the light); pdf_dir 0 for a delta light."""
-    w_light = mis(pdf_dir / direct_pdf, power)
-    w_camera = mis(emission_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power))
-    return 1.0 / (w_light + 1.0 + w_camera)
-
-
-@wp.func
-def weight_connect(ml: wp.vec3, mc: wp.vec3, cam_pdf_a: float, light_pdf_a: float, pl_rev: float, pc_rev: float,
-                   vm_weight: float, power: int) -> float:
-    """A light vertex connected to a camera vertex: cam_pdf_a / light_pdf_a the area densities of
-    each side sampling the other's vertex."""
-    w_light = mis(cam_pdf_a, power) * (vm_weight + ml[0] + ml[1] * mis(pl_rev, power))
-    w_camera = mis(light_pdf_a, power) * (vm_weight + mc[0] + mc[1] * mis(pc_rev, power))
-    return 1.0 / (w_light + 1.0 + w_camera)
-
-
-@wp.func
-def weight_merge(ml: wp.vec3, mc: wp.vec3, pc_dir: float, pc_rev: float, vc_weight: float, power: int) -> float:
-    """A light vertex merged at a camera vertex: pc_dir / pc_rev the camera BSDF's densities
-    towards the light vertex's predecessor and back."""
-    w_light = ml[0] * vc_weight + ml[2] * mis(pc_dir, power)
-    w_camera = mc[0] * vc_weight + mc[2] * mis(pc_rev, power)
-    return 1.0 / (w_light + 1.0 + w_camera)
-
-
-@wp.func
-def weight_camera(m: wp.vec3, camera_ratio: float, pdf_rev: float, vm_weight: float, power: int) -> float:
-    """Light tracing: a light vertex connected to the camera; camera_ratio = spp x the camera's
-    area density at the vertex / N_L."""
-    return 1.0 / (mis(camera_ratio, power) * (vm_weight + m[0] + m[1] * mis(pdf_rev, power)) + 1.0)
-
-
-@wp.func
-def survival(weight: wp.vec3, length: int, rr_depth: int, u: float) -> float:
-    """Russian roulette from rr_depth segments on, by the sample's weight: the survival
-    probability, 0 where the path ends (1 before rr_depth)."""
-    if length < rr_depth:
-        return 1.0
-    q = wp.min(max3(weight), 0.95)
-    if u >= q:
-        return 0.0
-    return q
+from .mis import (max3, mis_arrive, mis_camera_start, mis_emit, mis_scatter, survival, weight_camera, weight_connect,
+                  weight_hit, weight_merge, weight_nee)
 
 
 @functools.cache
@@ -266,18 +156,26 @@ def adjoint_factor(sf: Surfaces, ng: wp.vec3, n: wp.vec3, wo: wp.vec3) -> float:
 
 
 @wp.func
-def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3, a: wp.vec3) -> wp.vec2:
-    """Film position (sx, sy) in [0, 1)^2 of world point p seen through lens point a (camera
-    space, z 0; the pinhole's: 0) (-1: behind the camera): a thin lens maps the ray from a
-    through p to the film position of its point on the focal plane."""
+def raster(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3) -> wp.vec2:
+    """Film position (sx, sy) in [0, 1)^2 of world point p seen by the pinhole (-1: behind it)."""
     q = cam_inv * (p - cam.origin)
     if q[2] <= 0.0:
         return wp.vec2(-1.0, -1.0)
-    if cam.kind == THINLENS:
-        x = (q[0] - a[0]) / q[2] + a[0] / cam.focus_distance
-        y = (q[1] - a[1]) / q[2] + a[1] / cam.focus_distance
-        return wp.vec2(0.5 * (1.0 - x / cam.tan_x), 0.5 * (1.0 - y / cam.tan_y))
     return wp.vec2(0.5 * (1.0 - q[0] / (q[2] * cam.tan_x)), 0.5 * (1.0 - q[1] / (q[2] * cam.tan_y)))
+
+
+@wp.func
+def raster_lens(cam: CameraParams, cam_inv: wp.mat33, p: wp.vec3, a: wp.vec3) -> wp.vec2:
+    """raster through lens point a (camera space, z 0) of a thin lens: the film position of the
+    ray's point on the focal plane (another camera: the pinhole's)."""
+    if cam.kind != THINLENS:
+        return raster(cam, cam_inv, p)
+    q = cam_inv * (p - cam.origin)
+    if q[2] <= 0.0:
+        return wp.vec2(-1.0, -1.0)
+    x = (q[0] - a[0]) / q[2] + a[0] / cam.focus_distance
+    y = (q[1] - a[1]) / q[2] + a[1] / cam.focus_distance
+    return wp.vec2(0.5 * (1.0 - x / cam.tan_x), 0.5 * (1.0 - y / cam.tan_y))
 
 
 @wp.func
@@ -311,23 +209,44 @@ class PathVertex:
     wi: wp.vec3
 
 
-@wp.func
-def light_start(L: VcmLights, accel: KdAccel, i: int, seed: int, seq_first: wp.uint32, seq_seed: int,
-                coherent: int, cone: float, hit_weight: float, power: int):
-    """Light subpath i's start, its light and direction sampled as the photons' (coherent groups or
-    independent): (ok (0: nothing emitted), rng after its draws, origin, direction, throughput,
-    MIS quantities, finite)."""
-    rng = wp.rand_init(seed, i)
-    offset = wp.vec2(0.0)
-    if coherent != 0:
-        offset = wp.vec2(wp.randf(rng), wp.randf(rng))
-    es = emission_sample(i, seq_first, seq_seed, coherent, cone, offset)
-    o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, es[0], es[1], es[2],
-                                                                            wp.randf(rng), wp.randf(rng))
-    if emission_pdf > 0.0 and max3(energy) > 0.0:
-        return 1, rng, o, d, energy / emission_pdf, mis_emit(direct_pdf, emission_pdf, cos_light, finite, delta,
-                                                             hit_weight, power), finite
-    return 0, rng, o, d, wp.vec3(0.0), wp.vec3(0.0), finite
+class PathFeatures(NamedTuple):
+    """What a scene's subpaths need compiled in beyond its BSDF kinds (each costs every path kernel
+    registers where it is): its kinds of lights (lights.LightFeatures) and a thin-lens or an
+    orthographic camera. The defaults: everything (the generic kernels)."""
+    lights: LightFeatures = LightFeatures()
+    thinlens: bool = True
+    ortho: bool = True
+
+
+def path_features(scene) -> PathFeatures:
+    return PathFeatures(light_features(scene), scene.camera.kind == "thinlens", scene.camera.kind == "orthographic")
+
+
+@functools.cache
+def light_start_func(lights: LightFeatures = LightFeatures()):
+    emit = light_funcs(lights)[0]
+
+    @wp.func
+    def light_start(L: VcmLights, accel: KdAccel, i: int, seed: int, seq_first: wp.uint32, seq_seed: int,
+                    coherent: int, cone: float, hit_weight: float, power: int):
+        """Light subpath i's start, its light and direction sampled as the photons' (coherent groups or
+        independent): (ok (0: nothing emitted), rng after its draws, origin, direction, throughput,
+        MIS quantities, finite)."""
+        rng = wp.rand_init(seed, i)
+        offset = wp.vec2(0.0)
+        if coherent != 0:
+            offset = wp.vec2(wp.randf(rng), wp.randf(rng))
+        es = emission_sample(i, seq_first, seq_seed, coherent, cone, offset)
+        o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta = emit(L, accel, es[0], es[1], es[2],
+                                                                                wp.randf(rng), wp.randf(rng))
+        if emission_pdf > 0.0 and max3(energy) > 0.0:
+            return 1, rng, o, d, energy / emission_pdf, mis_emit(direct_pdf, emission_pdf, cos_light, finite, delta,
+                                                                 hit_weight, power), finite
+        return 0, rng, o, d, wp.vec3(0.0), wp.vec3(0.0), finite
+    return light_start
+
+
+light_start = light_start_func()  # every light (wavefront's generic start kernel)
 
 
 @wp.func
@@ -343,32 +262,41 @@ def keep_vertex(lv_pos: wp.array(dtype=wp.vec3), lv_thr: wp.array(dtype=wp.vec3)
     lv_len[j] = length
 
 
-@wp.func
-def camera_start(cam: CameraParams, a_pix: float, n_light: float, spp: int, c: int, seed: int, pass_k: int,
-                 seq_seed: int, power: int):
-    """Camera subpath c's first ray (its pixel c / spp in tile order, jittered as the photon mapper's
-    eye samples): (ok (0: a tile's pixel off the film), rng, origin, direction, MIS quantities)."""
-    xy = tile_pixel(c / spp, cam.width)
-    if xy[0] >= cam.width or xy[1] >= cam.height:
-        return 0, wp.uint32(0), wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0)
-    rng = wp.rand_init(seed, c)
-    jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
-    sx = (float(xy[0]) + jit[0]) / float(cam.width)
-    sy = (float(xy[1]) + jit[1]) / float(cam.height)
-    lens = wp.vec2(0.5, 0.5)
-    if cam.kind == THINLENS:  # the aperture sample, after the pixel position (as the eye paths')
-        lens = wp.vec2(wp.randf(rng), wp.randf(rng))
-    o, d = camera_ray(cam, sx, sy, lens)
-    cos_cam = wp.dot(d, cam.axis)  # a thin lens: the direction's density given the aperture point is
-    #                                the pinhole's (the aperture's own density is the light tracing's too)
-    if cam.kind == THINLENS:
-        # from the aperture point itself, not near_clip along the ray: the subpath's first
-        # segment length enters its MIS quantities (geometry nearer than near_clip is not clipped)
-        o = o - d * (cam.near_clip / cos_cam)
-    if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no light subpath connects to it (no light tracing)
-        return 1, rng, o, d, wp.vec3(0.0)
-    camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
-    return 1, rng, o, d, mis_camera_start(n_light, spp, camera_pdf, power)
+@functools.cache
+def camera_start_func(thinlens: bool = True, ortho: bool = True):
+    @wp.func
+    def camera_start(cam: CameraParams, a_pix: float, n_light: float, spp: int, c: int, seed: int, pass_k: int,
+                     seq_seed: int, power: int):
+        """Camera subpath c's first ray (its pixel c / spp in tile order, jittered as the photon mapper's
+        eye samples): (ok (0: a tile's pixel off the film), rng, origin, direction, MIS quantities)."""
+        xy = tile_pixel(c / spp, cam.width)
+        if xy[0] >= cam.width or xy[1] >= cam.height:
+            return 0, wp.uint32(0), wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0)
+        rng = wp.rand_init(seed, c)
+        jit = pass_sample(render_sample(c, spp, pass_k), seq_seed, c / spp)  # as the photon mapper's eye samples
+        sx = (float(xy[0]) + jit[0]) / float(cam.width)
+        sy = (float(xy[1]) + jit[1]) / float(cam.height)
+        lens = wp.vec2(0.5, 0.5)
+        if wp.static(thinlens):
+            if cam.kind == THINLENS:  # the aperture sample, after the pixel position (as the eye paths')
+                lens = wp.vec2(wp.randf(rng), wp.randf(rng))
+        o, d = camera_ray(cam, sx, sy, lens)
+        cos_cam = wp.dot(d, cam.axis)  # a thin lens: the direction's density given the aperture point is
+        #                                the pinhole's (the aperture's own density is the light tracing's too)
+        if wp.static(thinlens):
+            if cam.kind == THINLENS:
+                # from the aperture point itself, not near_clip along the ray: the subpath's first
+                # segment length enters its MIS quantities (geometry nearer than near_clip is not clipped)
+                o = o - d * (cam.near_clip / cos_cam)
+        if wp.static(ortho):
+            if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no light subpath connects to it (no light tracing)
+                return 1, rng, o, d, wp.vec3(0.0)
+        camera_pdf = 1.0 / (a_pix * cos_cam * cos_cam * cos_cam)
+        return 1, rng, o, d, mis_camera_start(n_light, spp, camera_pdf, power)
+    return camera_start
+
+
+camera_start = camera_start_func()  # every camera (wavefront's generic start kernel)
 
 
 @wp.func
@@ -394,12 +322,14 @@ PathFuncs = collections.namedtuple("PathFuncs", "is_delta light_vertex to_camera
 
 
 @functools.cache
-def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
+def path_funcs(kinds: tuple, merge: str = "kd-cells", features: PathFeatures = PathFeatures()) -> PathFuncs:
     """The blocks of the subpath kernels for the scene's BSDF kinds and the merging index: the uber
     kernels (vcm_kernels) and the other layouts' (engine/photon/vcm/wavefront.py) are made of them.
     Each takes its random numbers from rng in the uber kernels' order and hands rng back; the
     blocks that cast a shadow ray return it with what it brings unoccluded instead of tracing it."""
     surface_at, vertex_eval, vertex_sample, vertex_scatter, merge_visit = vertex_funcs(kinds)
+    illuminate = light_funcs(features.lights)[1]
+    thinlens, ortho = features.thinlens, features.ortho
     kd_cells_for_each, hashgrid_for_each = for_each_funcs(merge_visit)
     use_cells = merge == "kd-cells"
 
@@ -453,10 +383,15 @@ def path_funcs(kinds: tuple, merge: str = "kd-cells") -> PathFuncs:
         uniform point of a thin lens's aperture (its density cancels against We's): (ok, the
         shadow ray's origin, direction and t_max, what it splats unoccluded, the pixel, rng)."""
         none = wp.vec3(0.0)
-        if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no connection reaches it
-            return 0, none, none, float(0.0), none, int(0), rng
-        a, rng = lens_point(cam, rng)
-        sxy = raster(cam, cam_inv, v.p, a)
+        if wp.static(ortho):
+            if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no connection reaches it
+                return 0, none, none, float(0.0), none, int(0), rng
+        a = wp.vec3(0.0)
+        if wp.static(thinlens):
+            a, rng = lens_point(cam, rng)
+            sxy = raster_lens(cam, cam_inv, v.p, a)
+        else:
+            sxy = raster(cam, cam_inv, v.p)
         if sxy[0] >= 0.0 and sxy[0] < 1.0 and sxy[1] >= 0.0 and sxy[1] < 1.0:
             to_cam = cam.origin + cam.rot * a - v.p
             dist2 = wp.dot(to_cam, to_cam)
@@ -632,11 +567,14 @@ def cutout_merge_weight(accel: KdAccel, v: PathVertex) -> float:
 
 
 @functools.cache
-def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells"):
+def vcm_kernels(closest, any_hit, kinds: tuple, merge: str = "kd-cells", features: PathFeatures = PathFeatures()):
     """(light_paths, camera_paths) for the tracer's closest-hit and any-hit walks, the scene's
-    BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds) and the merging index
-    (engine/photon/vcm/merge_index.py: kd-cells or hashgrid)."""
-    F = path_funcs(kinds, merge)
+    BSDF kinds (every kind used, engine/photon/vcm/runner.used_kinds), the merging index
+    (engine/photon/vcm/merge_index.py: kd-cells or hashgrid) and its lights and camera (path_features)."""
+    F = path_funcs(kinds, merge, features)
+    light_start = light_start_func(features.lights)
+    camera_start = camera_start_func(features.thinlens, features.ortho)
+    radiance_hit = light_funcs(features.lights)[2]
     is_delta, light_vertex, to_camera, light_scatter = F.is_delta, F.light_vertex, F.to_camera, F.light_scatter
     camera_vertex, nee, connection, merge_term, camera_scatter = (F.camera_vertex, F.nee, F.connection,
                                                                   F.merge_term, F.camera_scatter)

@@ -24,6 +24,9 @@ point.
 """
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import numpy as np
 import warp as wp
 
@@ -167,179 +170,227 @@ def point_emission_pdf(L: VcmLights, k: int, d: wp.vec3) -> float:
     return 1.0 / (2.0 * wp.pi * (1.0 - wp.cos(L.spot_cone[k][0])))
 
 
-@wp.func
-def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3: float, u4: float):
-    """A light subpath's start: (origin, direction, energy, emission pdf per solid angle (times
-    the position's per area), direct pdf per area (per solid angle for the environment), the
-    cosine at the light, finite (0: the environment, a directional light), delta (1: a point,
-    spot or directional light)); the light's choice probability included. throughput = energy
-    / emission pdf."""
-    li = sample_cdf(L.cdf, L.count, u_light)
-    code = L.code[li]
-    pick = L.prob[li]
-    o = wp.vec3(0.0)
-    d = wp.vec3(0.0, 0.0, 1.0)
-    energy = wp.vec3(0.0)
-    emission_pdf = float(0.0)
-    direct_pdf = float(0.0)
-    cos_light = float(1.0)
-    finite = int(1)
-    delta = int(0)
-    disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
-    if code == ENV_CODE:
-        pdf_w = INV_4PI
-        if L.envmap.has != 0:  # by the map's luminance
-            w_env, pdf_w = envmap_sample(L.envmap, u1, u2)
-            d = -w_env
-            if pdf_w > 0.0:
-                energy = envmap_eval(L.envmap, w_env)
-        else:
-            d = -uniform_sphere(u1, u2)
-            energy = L.env
-        o = disk_origin(L, d, u3, u4)
-        direct_pdf = pdf_w * pick
-        emission_pdf = pdf_w * disk * pick
-        finite = 0
-    elif code <= DIR_CODE:
-        k = DIR_CODE - code
-        d = L.dir_dir[k]
-        o = disk_origin(L, d, u3, u4)
-        energy = L.dir_irr[k]
-        emission_pdf = disk * pick
-        direct_pdf = pick
-        finite = 0
-        delta = 1
-    elif code < 0:
-        k = -1 - code
-        o = L.point_pos[k]
-        energy = L.point_intensity[k]
-        if L.has_spot == 0:
-            d = uniform_sphere(u1, u2)
-        else:  # uniform in the spot's cone (the photons' sampling), its falloff in the energy
-            sc = L.spot_cone[k]
-            z = 1.0 - u1 * (1.0 - wp.cos(sc[0]))
-            rr = wp.sqrt(wp.max(0.0, 1.0 - z * z))
-            phi = 2.0 * wp.pi * u2
-            d = L.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
-            energy = energy * spot_falloff(sc, z)
-            if projects(L, k):  # uniform over its film (the photons' sampling), its texture / cos^3
-                d, tw = projector_photon(L.et, L.tex, k, L.spot_frame[k], wp.vec2(u1, u2))
-                energy = wp.cw_mul(L.point_intensity[k], projector_weight(L.et, L.tex, k, L.spot_frame[k], d))
-        emission_pdf = point_emission_pdf(L, k, d) * pick
-        direct_pdf = pick
-        delta = 1
-    else:
-        q, ng, n, inv_area = light_point(L, accel, code, u3, u4)
-        local = cosine_hemisphere(u1, u2)
-        d = wp.normalize(onb_from(n, local))
-        cos_light = local[2]
-        energy = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code], accel.v2[code],
-                                  q) * cos_light
-        emission_pdf = inv_area * cos_light / wp.pi * pick
-        direct_pdf = inv_area * pick
-        o = offset_origin(q, ng, d, L.eps)
-    return o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta
+class LightFeatures(NamedTuple):
+    """What a scene's lights need compiled into the path kernels (light_funcs): each costs
+    every kernel registers where it is compiled in, so a scene's kernels have only its own."""
+    spot: bool = True          # spot lights (and projectors) among the point lights
+    projector: bool = True
+    directional: bool = True
+    envmap: bool = True
 
 
-@wp.func
-def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: float, u2: float):
-    """Next-event sample from point p: (unit direction to the light, distance (3e38: the
-    environment, a directional light), radiance (a point light's intensity, a directional
-    light's irradiance), direct pdf per solid angle at p (a point light's: the squared
-    distance, a directional light's 1), emission pdf of the same ray, cosine at the light,
-    delta (point, spot, directional light), the light's choice probability)."""
-    li = sample_cdf(L.cdf, L.count, u_light)
-    code = L.code[li]
-    pick = L.prob[li]
-    wi = wp.vec3(0.0, 0.0, 1.0)
-    dist = float(0.0)
-    radiance = wp.vec3(0.0)
-    direct_pdf = float(0.0)
-    emission_pdf = float(0.0)
-    cos_light = float(1.0)
-    delta = int(0)
-    disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
-    if code == ENV_CODE:
-        dist = 3.0e38
-        if L.envmap.has != 0:
-            wi, direct_pdf = envmap_sample(L.envmap, u1, u2)
-            if direct_pdf > 0.0:
-                radiance = envmap_eval(L.envmap, wi)
+def light_features(scene) -> LightFeatures:
+    dl = getattr(scene, "dir_lights", None)
+    pt = getattr(scene, "point_tex", None)
+    return LightFeatures(getattr(scene, "spot_frame", None) is not None, pt is not None and bool((pt >= 0).any()),
+                         dl is not None and len(dl) > 0, getattr(scene, "env_map", None) is not None)
+
+
+@functools.cache
+def light_funcs(features: LightFeatures = LightFeatures()):
+    """(emit, illuminate, radiance_hit) with the code of the lights in `features` only."""
+    spot, projector, directional, envmap = (bool(f) for f in features)
+
+    @wp.func
+    def emit(L: VcmLights, accel: KdAccel, u_light: float, u1: float, u2: float, u3: float, u4: float):
+        """A light subpath's start: (origin, direction, energy, emission pdf per solid angle (times
+        the position's per area), direct pdf per area (per solid angle for the environment), the
+        cosine at the light, finite (0: the environment, a directional light), delta (1: a point,
+        spot or directional light)); the light's choice probability included. throughput = energy
+        / emission pdf."""
+        li = sample_cdf(L.cdf, L.count, u_light)
+        code = L.code[li]
+        pick = L.prob[li]
+        o = wp.vec3(0.0)
+        d = wp.vec3(0.0, 0.0, 1.0)
+        energy = wp.vec3(0.0)
+        emission_pdf = float(0.0)
+        direct_pdf = float(0.0)
+        cos_light = float(1.0)
+        finite = int(1)
+        delta = int(0)
+        disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
+        if code == ENV_CODE:
+            pdf_w = INV_4PI
+            if wp.static(envmap):
+                if L.envmap.has != 0:  # by the map's luminance
+                    w_env, pdf_w = envmap_sample(L.envmap, u1, u2)
+                    d = -w_env
+                    if pdf_w > 0.0:
+                        energy = envmap_eval(L.envmap, w_env)
+                else:
+                    d = -uniform_sphere(u1, u2)
+                    energy = L.env
+            else:
+                d = -uniform_sphere(u1, u2)
+                energy = L.env
+            o = disk_origin(L, d, u3, u4)
+            direct_pdf = pdf_w * pick
+            emission_pdf = pdf_w * disk * pick
+            finite = 0
+        elif code < 0:
+            point = int(1)
+            if wp.static(directional):
+                if code <= DIR_CODE:
+                    point = 0
+                    k = DIR_CODE - code
+                    d = L.dir_dir[k]
+                    o = disk_origin(L, d, u3, u4)
+                    energy = L.dir_irr[k]
+                    emission_pdf = disk * pick
+                    finite = 0
+            if point != 0:
+                k = -1 - code
+                o = L.point_pos[k]
+                energy = L.point_intensity[k]
+                pdf_w = INV_4PI
+                if wp.static(spot):
+                    if L.has_spot == 0:
+                        d = uniform_sphere(u1, u2)
+                    else:  # uniform in the spot's cone (the photons' sampling), its falloff in the energy
+                        sc = L.spot_cone[k]
+                        z = 1.0 - u1 * (1.0 - wp.cos(sc[0]))
+                        rr = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+                        phi = 2.0 * wp.pi * u2
+                        d = L.spot_frame[k] * wp.vec3(rr * wp.cos(phi), rr * wp.sin(phi), z)
+                        energy = energy * spot_falloff(sc, z)
+                        if wp.static(projector):
+                            if projects(L, k):  # uniform over its film (the photons' sampling), its texture / cos^3
+                                d, tw = projector_photon(L.et, L.tex, k, L.spot_frame[k], wp.vec2(u1, u2))
+                                energy = wp.cw_mul(L.point_intensity[k],
+                                                   projector_weight(L.et, L.tex, k, L.spot_frame[k], d))
+                    pdf_w = point_emission_pdf(L, k, d)
+                else:
+                    d = uniform_sphere(u1, u2)
+                emission_pdf = pdf_w * pick
+            direct_pdf = pick
+            delta = 1
         else:
+            q, ng, n, inv_area = light_point(L, accel, code, u3, u4)
+            local = cosine_hemisphere(u1, u2)
+            d = wp.normalize(onb_from(n, local))
+            cos_light = local[2]
+            energy = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code], accel.v2[code],
+                                      q) * cos_light
+            emission_pdf = inv_area * cos_light / wp.pi * pick
+            direct_pdf = inv_area * pick
+            o = offset_origin(q, ng, d, L.eps)
+        return o, d, energy, emission_pdf, direct_pdf, cos_light, finite, delta
+
+
+    @wp.func
+    def illuminate(L: VcmLights, accel: KdAccel, p: wp.vec3, u_light: float, u1: float, u2: float):
+        """Next-event sample from point p: (unit direction to the light, distance (3e38: the
+        environment, a directional light), radiance (a point light's intensity, a directional
+        light's irradiance), direct pdf per solid angle at p (a point light's: the squared
+        distance, a directional light's 1), emission pdf of the same ray, cosine at the light,
+        delta (point, spot, directional light), the light's choice probability)."""
+        li = sample_cdf(L.cdf, L.count, u_light)
+        code = L.code[li]
+        pick = L.prob[li]
+        wi = wp.vec3(0.0, 0.0, 1.0)
+        dist = float(0.0)
+        radiance = wp.vec3(0.0)
+        direct_pdf = float(0.0)
+        emission_pdf = float(0.0)
+        cos_light = float(1.0)
+        delta = int(0)
+        disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
+        if code == ENV_CODE:
+            dist = 3.0e38
             wi = uniform_sphere(u1, u2)
             radiance = L.env
             direct_pdf = INV_4PI
-        emission_pdf = direct_pdf * disk
-    elif code <= DIR_CODE:
-        k = DIR_CODE - code
-        wi = -L.dir_dir[k]
-        dist = 3.0e38
-        radiance = L.dir_irr[k]
-        direct_pdf = 1.0
-        emission_pdf = disk
-        delta = 1
-    elif code < 0:
-        k = -1 - code
-        to_l = L.point_pos[k] - p
-        dist2 = wp.dot(to_l, to_l)
-        dist = wp.sqrt(dist2)
-        wi = to_l / dist
-        radiance = L.point_intensity[k]
-        if L.has_spot != 0:
-            f = L.spot_frame[k]
-            radiance = radiance * spot_falloff(L.spot_cone[k], -wp.dot(wp.vec3(f[0, 2], f[1, 2], f[2, 2]), wi))
-            if L.et.has_proj != 0:  # a projector's texture and cos^3 (1 for a spot)
-                radiance = wp.cw_mul(radiance, projector_weight(L.et, L.tex, k, f, -wi))
-        direct_pdf = dist2
-        emission_pdf = point_emission_pdf(L, k, -wi)
-        delta = 1
-    else:
-        q, ng, n, inv_area = light_point(L, accel, code, u1, u2)
-        to_l = q - p
-        dist2 = wp.dot(to_l, to_l)
-        dist = wp.sqrt(dist2)
-        wi = to_l / dist
-        cos_l = -wp.dot(n, wi)
+            if wp.static(envmap):
+                if L.envmap.has != 0:
+                    radiance = wp.vec3(0.0)
+                    wi, direct_pdf = envmap_sample(L.envmap, u1, u2)
+                    if direct_pdf > 0.0:
+                        radiance = envmap_eval(L.envmap, wi)
+            emission_pdf = direct_pdf * disk
+        elif code < 0:
+            point = int(1)
+            if wp.static(directional):
+                if code <= DIR_CODE:
+                    point = 0
+                    k = DIR_CODE - code
+                    wi = -L.dir_dir[k]
+                    dist = 3.0e38
+                    radiance = L.dir_irr[k]
+                    direct_pdf = 1.0
+                    emission_pdf = disk
+            if point != 0:
+                k = -1 - code
+                to_l = L.point_pos[k] - p
+                dist2 = wp.dot(to_l, to_l)
+                dist = wp.sqrt(dist2)
+                wi = to_l / dist
+                radiance = L.point_intensity[k]
+                emission_pdf = INV_4PI
+                if wp.static(spot):
+                    if L.has_spot != 0:
+                        f = L.spot_frame[k]
+                        radiance = radiance * spot_falloff(L.spot_cone[k],
+                                                           -wp.dot(wp.vec3(f[0, 2], f[1, 2], f[2, 2]), wi))
+                        if wp.static(projector):
+                            if L.et.has_proj != 0:  # a projector's texture and cos^3 (1 for a spot)
+                                radiance = wp.cw_mul(radiance, projector_weight(L.et, L.tex, k, f, -wi))
+                    emission_pdf = point_emission_pdf(L, k, -wi)
+                direct_pdf = dist2
+            delta = 1
+        else:
+            q, ng, n, inv_area = light_point(L, accel, code, u1, u2)
+            to_l = q - p
+            dist2 = wp.dot(to_l, to_l)
+            dist = wp.sqrt(dist2)
+            wi = to_l / dist
+            cos_l = -wp.dot(n, wi)
+            if cos_l > 0.0:
+                radiance = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code],
+                                            accel.v2[code], q)
+                direct_pdf = inv_area * dist2 / cos_l
+                emission_pdf = inv_area * cos_l / wp.pi
+                cos_light = cos_l
+        return wi, dist, radiance, direct_pdf, emission_pdf, cos_light, delta, pick
+
+
+    @wp.func
+    def radiance_hit(L: VcmLights, accel: KdAccel, prim: int, q: wp.vec3, d: wp.vec3):
+        """What a camera subpath's ray d finds at triangle prim's point q (prim < 0: the
+        environment): (radiance, direct pdf per area (per solid angle for the environment), emission
+        pdf), both densities with the light's choice probability."""
+        radiance = wp.vec3(0.0)
+        direct_pdf = float(0.0)
+        emission_pdf = float(0.0)
+        if prim < 0:
+            if L.env_light >= 0:
+                pick = L.prob[L.env_light]
+                pdf_w = INV_4PI
+                radiance = L.env
+                if wp.static(envmap):
+                    if L.envmap.has != 0:
+                        pdf_w = envmap_pdf(L.envmap, d)
+                        radiance = envmap_eval(L.envmap, d)
+                direct_pdf = pdf_w * pick
+                emission_pdf = pdf_w / (wp.pi * L.env_radius * L.env_radius) * pick
+            return radiance, direct_pdf, emission_pdf
+        li = L.tri_light[prim]
+        if li < 0:
+            return radiance, direct_pdf, emission_pdf
+        p0 = accel.v0[prim]
+        p1 = accel.v1[prim]
+        p2 = accel.v2[prim]
+        n = shading_normal(L.nrm, prim, p0, p1, p2, q, geometric_normal(p0, p1, p2))
+        cos_l = -wp.dot(n, d)
         if cos_l > 0.0:
-            radiance = emitted_radiance(L.et, L.tex, L.tri_emission, code, accel.v0[code], accel.v1[code],
-                                        accel.v2[code], q)
-            direct_pdf = inv_area * dist2 / cos_l
-            emission_pdf = inv_area * cos_l / wp.pi
-            cos_light = cos_l
-    return wi, dist, radiance, direct_pdf, emission_pdf, cos_light, delta, pick
+            pick = L.prob[li]
+            inv_area = 1.0 / triangle_area(accel, prim)
+            radiance = emitted_radiance(L.et, L.tex, L.tri_emission, prim, p0, p1, p2, q)
+            direct_pdf = inv_area * pick
+            emission_pdf = inv_area * cos_l / wp.pi * pick
+        return radiance, direct_pdf, emission_pdf
+
+    return emit, illuminate, radiance_hit
 
 
-@wp.func
-def radiance_hit(L: VcmLights, accel: KdAccel, prim: int, q: wp.vec3, d: wp.vec3):
-    """What a camera subpath's ray d finds at triangle prim's point q (prim < 0: the
-    environment): (radiance, direct pdf per area (per solid angle for the environment), emission
-    pdf), both densities with the light's choice probability."""
-    radiance = wp.vec3(0.0)
-    direct_pdf = float(0.0)
-    emission_pdf = float(0.0)
-    if prim < 0:
-        if L.env_light >= 0:
-            pick = L.prob[L.env_light]
-            pdf_w = INV_4PI
-            radiance = L.env
-            if L.envmap.has != 0:
-                pdf_w = envmap_pdf(L.envmap, d)
-                radiance = envmap_eval(L.envmap, d)
-            direct_pdf = pdf_w * pick
-            emission_pdf = pdf_w / (wp.pi * L.env_radius * L.env_radius) * pick
-        return radiance, direct_pdf, emission_pdf
-    li = L.tri_light[prim]
-    if li < 0:
-        return radiance, direct_pdf, emission_pdf
-    p0 = accel.v0[prim]
-    p1 = accel.v1[prim]
-    p2 = accel.v2[prim]
-    n = shading_normal(L.nrm, prim, p0, p1, p2, q, geometric_normal(p0, p1, p2))
-    cos_l = -wp.dot(n, d)
-    if cos_l > 0.0:
-        pick = L.prob[li]
-        inv_area = 1.0 / triangle_area(accel, prim)
-        radiance = emitted_radiance(L.et, L.tex, L.tri_emission, prim, p0, p1, p2, q)
-        direct_pdf = inv_area * pick
-        emission_pdf = inv_area * cos_l / wp.pi * pick
-    return radiance, direct_pdf, emission_pdf
+emit, illuminate, radiance_hit = light_funcs()  # every light (the generic kernels: wavefront's starts)

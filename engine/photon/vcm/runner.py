@@ -35,7 +35,7 @@ from ..eye import tiled_pixels
 from ..images import STAGES, PassSum, accumulate_image
 from ..record import GROUP_SIZE, UNLIMITED
 from ..seeds import EMIT, EMIT_SEQUENCE, EYE, EYE_SEQUENCE, WHOLE_RENDER, mix
-from .kernels import compact_vertices, resolve_vcm, vcm_kernels
+from .kernels import compact_vertices, path_features, resolve_vcm, vcm_kernels
 from .lights import upload_vcm_lights
 from .merge_index import MergeIndex, dummy_cells
 from .wavefront import WavefrontPaths
@@ -95,14 +95,15 @@ class BidirectionalRunner(PassSum):
         self.lights = upload_vcm_lights(scene, self.sf, dev, name)
         merge = params.photon_index  # the photon maps' index serves the merges (merge_index.py)
         kinds = used_kinds(scene)
+        features = path_features(scene)  # its lights and camera: what the path kernels compile in
         self.k_light, self.k_camera = vcm_kernels(tracer.walk("closest"),
-                                                  tracer.walk("any"), kinds, merge)
+                                                  tracer.walk("any"), kinds, merge, features)
         self.store = int(self.use_vc or self.use_vm)
         self.slots = max(self.max_len - 1, 1) if self.store else 1
         self.wave = None  # split, multipass, wavefront: the subpaths cut at every ray (wavefront.py)
         if params.layout != "uber":
             from ...layouts import strategy_layout
-            self.wave = WavefrontPaths(self, strategy_layout(tracer.strategy, params.layout), kinds, merge)
+            self.wave = WavefrontPaths(self, strategy_layout(tracer.strategy, params.layout), kinds, merge, features)
         self.capacity = 0
         self.splat = wp.zeros(self.pixels, dtype=wp.vec3, device=dev)
         self.colors = wp.zeros(self.n_camera, dtype=wp.vec3, device=dev)

@@ -42,9 +42,10 @@ from ...traversal.cutout import trace_cutouts
 from ..bsdf import Surfaces
 from ..index.kd_cells import KdCells
 from ..record import GROUP_SIZE
-from .kernels import (camera_start, cutout_merge_weight, emission_term, keep_vertex, light_partner, light_start, max3,
-                      path_funcs)
-from .lights import VcmLights, radiance_hit
+from .kernels import (PathFeatures, camera_start, cutout_merge_weight, emission_term, keep_vertex, light_partner,
+                      light_start, path_funcs)
+from .lights import VcmLights, light_funcs
+from .mis import max3
 
 # Bytes of a subpath's arrays: state 60 (4 vec3, length, finite, rng), queue 16 (two path
 # lists, survivor flags, their scan), its ray and hit 36; a light subpath's shadow ray, hit,
@@ -159,9 +160,11 @@ def add_unoccluded(per: int, base: int, path: wp.array(dtype=wp.int32), t_max: w
 
 
 @functools.cache
-def wavefront_kernels(kinds: tuple, merge: str = "kd-cells"):
-    """(light_hit, camera_hit) for the scene's BSDF kinds and the merging index (as vcm_kernels)."""
-    F = path_funcs(kinds, merge)
+def wavefront_kernels(kinds: tuple, merge: str = "kd-cells", features: PathFeatures = PathFeatures()):
+    """(light_hit, camera_hit) for the scene's BSDF kinds, the merging index and its lights and
+    camera (as vcm_kernels)."""
+    F = path_funcs(kinds, merge, features)
+    radiance_hit = light_funcs(features.lights)[2]
     is_delta, light_vertex, to_camera, light_scatter = F.is_delta, F.light_vertex, F.to_camera, F.light_scatter
     camera_vertex, nee, connection, merge_term, camera_scatter = (F.camera_vertex, F.nee, F.connection,
                                                                   F.merge_term, F.camera_scatter)
@@ -323,10 +326,10 @@ class _Stream:
 class WavefrontPaths:
     """A BidirectionalRunner's subpaths in its layout (runner.py drives the pass; these its two halves)."""
 
-    def __init__(self, runner, layout, kinds: tuple, merge: str):
+    def __init__(self, runner, layout, kinds: tuple, merge: str, features: PathFeatures):
         self.r = runner
         self.layout = layout
-        self.k_light_hit, self.k_camera_hit = wavefront_kernels(kinds, merge)
+        self.k_light_hit, self.k_camera_hit = wavefront_kernels(kinds, merge, features)
         self.per = 1 + runner.slots if runner.use_vc else 0  # a camera vertex's shadow rays: next-event, connections
         self.no_timer = StageTimer(runner.device, enabled=False)
         self.light = self.camera = None
