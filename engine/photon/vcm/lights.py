@@ -142,6 +142,19 @@ def disk_origin(L: VcmLights, d: wp.vec3, u1: float, u2: float) -> wp.vec3:
 
 
 @wp.func
+def choose_light(L: VcmLights, u: float):
+    """(code, choice probability) of the light chosen by u (in proportion to power)."""
+    li = sample_cdf(L.cdf, L.count, u)
+    return L.code[li], L.prob[li]
+
+
+@wp.func
+def disk_pdf(L: VcmLights) -> float:
+    """disk_origin's density per area, 1 / (pi R^2)."""
+    return 1.0 / (wp.pi * L.env_radius * L.env_radius)
+
+
+@wp.func
 def projects(L: VcmLights, k: int) -> bool:
     """Point light k is a projector."""
     if L.et.has_proj != 0:
@@ -198,9 +211,7 @@ def light_funcs(features: LightFeatures = LightFeatures()):
         cosine at the light, finite (0: the environment, a directional light), delta (1: a point,
         spot or directional light)); the light's choice probability included. throughput = energy
         / emission pdf."""
-        li = sample_cdf(L.cdf, L.count, u_light)
-        code = L.code[li]
-        pick = L.prob[li]
+        code, pick = choose_light(L, u_light)
         o = wp.vec3(0.0)
         d = wp.vec3(0.0, 0.0, 1.0)
         energy = wp.vec3(0.0)
@@ -209,7 +220,7 @@ def light_funcs(features: LightFeatures = LightFeatures()):
         cos_light = float(1.0)
         finite = int(1)
         delta = int(0)
-        disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
+        disk = disk_pdf(L)
         if code == ENV_CODE:
             pdf_w = INV_4PI
             if wp.static(envmap):
@@ -285,9 +296,7 @@ def light_funcs(features: LightFeatures = LightFeatures()):
         light's irradiance), direct pdf per solid angle at p (a point light's: the squared
         distance, a directional light's 1), emission pdf of the same ray, cosine at the light,
         delta (point, spot, directional light), the light's choice probability)."""
-        li = sample_cdf(L.cdf, L.count, u_light)
-        code = L.code[li]
-        pick = L.prob[li]
+        code, pick = choose_light(L, u_light)
         wi = wp.vec3(0.0, 0.0, 1.0)
         dist = float(0.0)
         radiance = wp.vec3(0.0)
@@ -295,7 +304,7 @@ def light_funcs(features: LightFeatures = LightFeatures()):
         emission_pdf = float(0.0)
         cos_light = float(1.0)
         delta = int(0)
-        disk = 1.0 / (wp.pi * L.env_radius * L.env_radius)
+        disk = disk_pdf(L)
         if code == ENV_CODE:
             dist = 3.0e38
             wi = uniform_sphere(u1, u2)
@@ -372,7 +381,7 @@ def light_funcs(features: LightFeatures = LightFeatures()):
                         pdf_w = envmap_pdf(L.envmap, d)
                         radiance = envmap_eval(L.envmap, d)
                 direct_pdf = pdf_w * pick
-                emission_pdf = pdf_w / (wp.pi * L.env_radius * L.env_radius) * pick
+                emission_pdf = pdf_w * disk_pdf(L) * pick
             return radiance, direct_pdf, emission_pdf
         li = L.tri_light[prim]
         if li < 0:
