@@ -284,6 +284,17 @@ def test_cli_estimator_flags(tmp_path, capsys):
     assert not (tmp_path / "x.exr").exists()
 
 
+@pytest.mark.parametrize("estimator", ["vcm", "bdpt", "bpm", "lt"])
+def test_cli_renders_the_bidirectional_estimators(estimator, tmp_path, capsys):
+    """`render --estimator vcm` (and the others) writes the image and a summary of its subpaths."""
+    from harness.cli import main
+    out = tmp_path / "b.exr"
+    assert main(["render", "cornell-box", "--device", "cpu", "--width", "16", "--height", "16", "--photons", "8K",
+                 "--spp", "1", "--estimator", estimator, "--quiet", "--out", str(out)]) == 0
+    assert out.exists() and out.with_suffix(".png").exists()
+    assert "8,000 light and 256 camera subpaths in 1 pass(es)" in capsys.readouterr().out  # (8K: 8,000)
+
+
 def test_measure_photons_runs_every_estimator():
     """The bench's photons measure takes the estimator (and its parameters) and validates the
     frame against Mitsuba by its mean radiance, as for direct-vis."""

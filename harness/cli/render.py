@@ -73,9 +73,13 @@ def run(args) -> int:
                 stages[k] = st[f"{k}_s"]
         radius = st["radius"][0] if st.get("radius") else float("nan")
         est = ", ".join(f"{k}={v}" for k, v in st["estimator_params"].items())
-        what = (f"photon map ({pm.estimator}{f': {est}' if est else ''}): {st['photons_emitted']:,} photons in "
-                f"{pm.passes} pass(es), {st['photons_stored']:,} stored, radius {radius:.4g}"
-                f"{' (progressive)' if pm.progressive else ''}, {pm.spp} spp")
+        if "light_paths" in st:  # a bidirectional estimator: subpaths, their kept light vertices
+            counts = (f"{st['light_paths']:,} light and {st['camera_paths']:,} camera subpaths in {pm.passes} "
+                      f"pass(es), {st['photons_stored']:,} light vertices kept, merging radius {radius:.4g}")
+        else:
+            counts = (f"{st['photons_emitted']:,} photons in {pm.passes} pass(es), {st['photons_stored']:,} stored, "
+                      f"radius {radius:.4g}{' (progressive)' if pm.progressive else ''}")
+        what = f"photon map ({pm.estimator}{f': {est}' if est else ''}): {counts}, {pm.spp} spp"
         rays = st["rays"]
         secs = sum(st.get(f"{k}_s", 0.0) for k in ("emit", "trace", "index", "eye", "gather"))
         stages["frame (sum)"] = secs
