@@ -261,6 +261,21 @@ def power_heuristic(n_a: float, pdf_a: float, n_b: float, pdf_b: float) -> float
 
 
 @wp.func
+def seen_emission(accel: KdAccel, sh: SceneShading, prim: int, q: wp.vec3, d: wp.vec3) -> wp.vec3:
+    """What a ray along d finds where it reaches point q of triangle prim (prim < 0: it escapes):
+    an area light's radiance on its front side (of the shading normal, as Mitsuba's area light),
+    the environment, or nothing."""
+    if prim < 0:
+        return env_radiance(sh.envmap, sh.env, d)
+    a = accel.v0[prim]
+    b = accel.v1[prim]
+    c = accel.v2[prim]
+    if wp.dot(shading_normal(sh.nrm, prim, a, b, c, q, geometric_normal(a, b, c)), d) < 0.0:
+        return emitted_radiance(sh.et, sh.tex, sh.tri_emission, prim, a, b, c, q)
+    return wp.vec3(0.0)
+
+
+@wp.func
 def emitter_pdf(accel: KdAccel, sh: SceneShading, light_samples: int, p: wp.vec3, d: wp.vec3, t: float, prim: int,
                 nf: wp.vec3) -> float:
     """Solid-angle pdf (times its sample count) with which the light samples of the point p
@@ -388,16 +403,7 @@ def _direct_kernel(closest, any_hit, kinds: tuple = ALL_KINDS):
                 wo = to_world(bs.wo, fs, ft, n, zs)
                 tb, pb = closest(accel, side, i, offset_origin(p, ng, wo, sh.eps), wo, 0.0, 3.0e38)
                 rays += 1
-                le = wp.vec3(0.0)
-                if pb < 0:
-                    le = env_radiance(sh.envmap, sh.env, wo)
-                else:
-                    qb = p + wo * tb
-                    ngb = geometric_normal(accel.v0[pb], accel.v1[pb], accel.v2[pb])
-                    nb = shading_normal(sh.nrm, pb, accel.v0[pb], accel.v1[pb], accel.v2[pb], qb, ngb)
-                    if wp.dot(nb, wo) < 0.0:
-                        le = emitted_radiance(sh.et, sh.tex, sh.tri_emission, pb, accel.v0[pb], accel.v1[pb],
-                                              accel.v2[pb], qb)
+                le = seen_emission(accel, sh, pb, p + wo * tb, wo)
                 if wp.max(le[0], wp.max(le[1], le[2])) > 0.0:
                     mis = float(1.0)
                     if not lobe_is_delta(bs.lobe):

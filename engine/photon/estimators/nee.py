@@ -26,17 +26,15 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ...direct import emitter_pdf, light_sample_at, light_slots, power_heuristic, upload_shading
-from ...direct import SceneShading
+from ...direct import (SceneShading, emitter_pdf, light_sample_at, light_slots, power_heuristic, seen_emission,
+                       upload_shading)
 from ...materials import ANISOTROPIC, dispatch, has_transmission, lobe_is_delta
 from ...sampling import cosine_hemisphere, onb_from
-from ...scene.emission_texture import emitted_radiance
-from ...scene.envmap import env_radiance
 from ...scene.frames import frame_funcs
-from ...scene.normals import offset_origin, shading_normal
+from ...scene.normals import offset_origin
 from ..bsdf import PointSurface, bsdf_kinds, non_lambertian, photon_bsdf_func
 from ..gather import point_surface
-from ...traversal.common import KdAccel, Side, geometric_normal
+from ...traversal.common import KdAccel, Side
 from ..index.base import MapSpec
 from ..record import caustics_possible, class_mask
 from ..qmc import r3_sample, render_sample
@@ -179,14 +177,7 @@ def bsdf_rays_apply(accel: KdAccel, sh: SceneShading, light_samples: int, vp_pos
     wp.atomic_add(side.rays, 0, wp.int64(1))
     d = b_d[i]
     h = prim[i]
-    le = wp.vec3(0.0)
-    if h < 0:
-        le = env_radiance(sh.envmap, sh.env, d)
-    else:
-        q = vp_pos[i] + d * t[i]
-        ng = geometric_normal(accel.v0[h], accel.v1[h], accel.v2[h])
-        if wp.dot(shading_normal(sh.nrm, h, accel.v0[h], accel.v1[h], accel.v2[h], q, ng), d) < 0.0:
-            le = emitted_radiance(sh.et, sh.tex, sh.tri_emission, h, accel.v0[h], accel.v1[h], accel.v2[h], q)
+    le = seen_emission(accel, sh, h, vp_pos[i] + d * t[i], d)
     if wp.max(le[0], wp.max(le[1], le[2])) > 0.0:
         pe = emitter_pdf(accel, sh, light_samples, vp_pos[i], d, t[i], h, vp_nrm[i])
         vp_acc[i] = vp_acc[i] + wp.cw_mul(b_thr[i], le) * power_heuristic(1.0, b_pdf[i], 1.0, pe)
