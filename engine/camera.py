@@ -178,6 +178,14 @@ def camera_ray_dir(cam: CameraParams, sx: float, sy: float) -> wp.vec3:
 
 
 @wp.func
+def aperture_point(cam: CameraParams, lens: wp.vec2) -> wp.vec3:
+    """A thin lens's aperture point (camera space, z 0) for the lens sample `lens` in [0,1]^2, as
+    Mitsuba maps it (uniform over the disk)."""
+    a2 = square_to_uniform_disk_concentric(lens) * cam.aperture_radius
+    return wp.vec3(a2[0], a2[1], 0.0)
+
+
+@wp.func
 def camera_ray(cam: CameraParams, sx: float, sy: float, lens: wp.vec2):
     """(origin, unit direction) of the ray through film sample (sx, sy) in [0,1]^2 and, for
     thinlens, lens sample `lens` in [0,1]^2 (the others ignore it); as Camera.rays."""
@@ -185,8 +193,7 @@ def camera_ray(cam: CameraParams, sx: float, sy: float, lens: wp.vec2):
         p = wp.vec3((1.0 - 2.0 * sx) * cam.tan_x, (1.0 - 2.0 * sy) * cam.tan_y, cam.near_clip)
         return cam.origin + cam.rot * p, cam.axis
     if cam.kind == THINLENS:
-        a2 = square_to_uniform_disk_concentric(lens) * cam.aperture_radius
-        a = wp.vec3(a2[0], a2[1], 0.0)
+        a = aperture_point(cam, lens)
         f = cam.focus_distance
         dc = wp.normalize(wp.vec3((1.0 - 2.0 * sx) * cam.tan_x * f, (1.0 - 2.0 * sy) * cam.tan_y * f, f) - a)
         d = wp.normalize(cam.rot * dc)

@@ -33,10 +33,10 @@ from typing import NamedTuple
 
 import warp as wp
 
-from ...camera import ORTHOGRAPHIC, THINLENS, CameraParams, camera_ray
+from ...camera import ORTHOGRAPHIC, THINLENS, CameraParams, aperture_point, camera_ray
 from ...materials import ANISOTROPIC, TEXTURED, dispatch, lobe_is_delta
 from ...materials.microfacet import BsdfSample
-from ...sampling import square_to_uniform_disk_concentric, to_local, to_world
+from ...sampling import to_local, to_world
 from ...scene import DIFFUSE
 from ...scene.cutouts import stay_weight
 from ...scene.frames import frame_funcs
@@ -184,9 +184,7 @@ def lens_point(cam: CameraParams, rng: wp.uint32):
     (none for a pinhole))."""
     a = wp.vec3(0.0)
     if cam.kind == THINLENS:
-        u = wp.vec2(wp.randf(rng), wp.randf(rng))
-        a2 = square_to_uniform_disk_concentric(u) * cam.aperture_radius
-        a = wp.vec3(a2[0], a2[1], 0.0)
+        a = aperture_point(cam, wp.vec2(wp.randf(rng), wp.randf(rng)))
     return a, rng
 
 
@@ -287,7 +285,7 @@ def camera_start_func(thinlens: bool = True, ortho: bool = True):
             if cam.kind == THINLENS:
                 # from the aperture point itself, not near_clip along the ray: the subpath's first
                 # segment length enters its MIS quantities (geometry nearer than near_clip is not clipped)
-                o = o - d * (cam.near_clip / cos_cam)
+                o = cam.origin + cam.rot * aperture_point(cam, lens)
         if wp.static(ortho):
             if cam.kind == ORTHOGRAPHIC:  # a Dirac in direction: no light subpath connects to it (no light tracing)
                 return 1, rng, o, d, wp.vec3(0.0)
