@@ -199,10 +199,12 @@ def material_kinds(materials, tri_material, table_only: bool = False) -> tuple:
             kinds.add(k)
         if k == BLEND:
             kinds.update(int(c["kind"]) for c in materials.params[i]["children"])
-    if materials.params is not None and is_textured([materials.params[i] for i in used]):
-        kinds.add(TEXTURED)
-    if materials.params is not None and is_anisotropic([materials.params[i] for i in used]):
-        kinds.add(ANISOTROPIC)
+    if materials.params is not None:
+        params = [materials.params[i] for i in used]
+        if is_textured(params):
+            kinds.add(TEXTURED)
+        if is_anisotropic(params):
+            kinds.add(ANISOTROPIC)
     return tuple(sorted(kinds))
 
 

@@ -28,6 +28,7 @@ with a message that names the plugin, its id and the file.
 """
 from __future__ import annotations
 
+import functools
 import logging
 import runpy
 import time
@@ -283,7 +284,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
             if not np.isfinite(pos).all():
                 bad = int((~np.isfinite(pos)).any(1).sum())
                 raise SceneError(f"shape {_where(shape, source)}: {bad} vertices are NaN or infinite")
-            dp = mesh_partials(mi, shape, pos, faces)  # Mitsuba's dp/du, dp/dv, from its own face order
+            dp = functools.partial(mesh_partials, shape, pos, faces)  # dp/du, dp/dv in Mitsuba's face order
             if shape.has_flipped_normals():  # Mitsuba negates both normals at the hit: wind the other way
                 faces = faces[:, ::-1]
             tri = pos[faces]
@@ -325,7 +326,8 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
         n = len(tri)
         tri_maps.append(np.full(n, mk, np.int32))
         tri_masks.append(np.full(n, ck, np.int32))
-        dpdus.append((shape, tri) if dp is None else dp)  # an analytic shape's: below, where needed
+        # (computed below, where needed: a mapped mesh, or every shape where some BSDF may be anisotropic)
+        dpdus.append((functools.partial(analytic_partials, mi, shape, tri) if dp is None else dp, mk >= 0, n))
         mats_of_tri.append(np.full(n, mat_index[key], np.int32))
         shape_of_tri.append(np.full(n, si, np.int32))
         emis.append(np.broadcast_to(e, (n, 3)))
@@ -433,8 +435,7 @@ def convert_mitsuba_scene(mi, scene, name: str, source: str, max_depth: int = 8,
     # dp/du per triangle (engine/scene/frames.py), kept for normal and bump maps and where some
     # BSDF may be anisotropic (its tangent frame); analytic shapes' from Mitsuba's own
     aniso = is_anisotropic(bsdf_params)
-    dpdus = [dp if not isinstance(dp, tuple) else
-             analytic_partials(mi, *dp) if aniso else np.zeros((len(dp[1]), 2, 3), np.float32) for dp in dpdus]
+    dpdus = [dp() if aniso or mapped else np.zeros((n, 2, 3), np.float32) for dp, mapped, n in dpdus]
     maps_kw = pack_maps(maps, tri_maps, dpdus, keep)
     if aniso and maps_kw["tri_dpdu"] is None:
         maps_kw["tri_dpdu"] = np.concatenate(dpdus)[keep].astype(np.float32)

@@ -85,7 +85,7 @@ def frame_funcs(anisotropic: bool) -> FrameFuncs:
 
 
 # -- host side: dp/du per triangle ------------------------------------------------------------
-def mesh_partials(mi, shape, pos: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def mesh_partials(shape, pos: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,2,3) Mitsuba's dp/du, dp/dv of a mesh's faces (its own face order): from its uvs, or
     the barycentrics where it has none (p1 - p0, p2 - p0)."""
     if shape.has_vertex_texcoords():
